@@ -1,0 +1,76 @@
+"""The speed PI's one small interface.
+
+A strategy is a discrete PI, sampled every ``period_s``, whose output is
+saturated to ``+-output_limit`` (the torque limit e_sat of Espina et al.);
+strategies differ only in how the integrator is updated. The public
+:meth:`AntiWindupPI.update` owns the PI law and the saturation; a subclass
+implements one protected hook, :meth:`AntiWindupPI._next_integrator`
+(the split of python-can's ``BusABC.recv`` / ``_recv_internal``).
+
+The integrator is forward Euler, as firmware runs it:
+``u[k] = Kp e[k] + I[k]``, ``I[k+1] = I[k] + Ts * (dI/dt at k)``.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar
+
+
+@dataclass(frozen=True, slots=True)
+class PiGains:
+    """PI gains of the speed loop: output N.m, input rad/s (eq (7))."""
+
+    kp_nm_s_per_rad: float
+    ki_nm_per_rad: float
+
+    def __post_init__(self) -> None:
+        for name in ("kp_nm_s_per_rad", "ki_nm_per_rad"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class PiOutput:
+    """One sample of a strategy: what goes on the bus as Command and Telemetry."""
+
+    output: float               # saturated output, the torque reference (N.m)
+    unsaturated_output: float   # Kp e + I before saturation (N.m)
+    integrator: float           # I[k] that produced this output (N.m)
+    saturated: bool
+
+
+class AntiWindupPI(ABC):
+    """Discrete PI with output saturation; subclasses choose the anti-windup."""
+
+    name: ClassVar[str]
+    telemetry_id: ClassVar[int]  # value of the DBC's ControllerTelemetry.Strategy
+
+    def __init__(self, gains: PiGains, output_limit: float, period_s: float) -> None:
+        if not (math.isfinite(output_limit) and output_limit > 0):
+            raise ValueError(f"output_limit must be a finite number > 0, got {output_limit!r}")
+        if not (math.isfinite(period_s) and period_s > 0):
+            raise ValueError(f"period_s must be a finite number > 0, got {period_s!r}")
+        self.gains = gains
+        self.output_limit = float(output_limit)
+        self.period_s = float(period_s)
+        self.integrator = 0.0
+
+    def reset(self, integrator: float = 0.0) -> None:
+        self.integrator = float(integrator)
+
+    def update(self, error: float) -> PiOutput:
+        """One sample: output for ``error`` now, then advance the integrator."""
+        integrator = self.integrator
+        unsaturated = self.gains.kp_nm_s_per_rad * error + integrator
+        output = min(max(unsaturated, -self.output_limit), self.output_limit)
+        saturated = output != unsaturated
+        self.integrator = self._next_integrator(error, unsaturated, output)
+        return PiOutput(output, unsaturated, integrator, saturated)
+
+    @abstractmethod
+    def _next_integrator(self, error: float, unsaturated: float, saturated_output: float) -> float:
+        """I[k+1] from I[k] = ``self.integrator`` and this sample's signals."""

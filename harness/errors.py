@@ -1,0 +1,30 @@
+"""The harness's one error hierarchy (after cantools' ``Error`` root).
+
+Every error a user can cause or meet at the bench is a :class:`HilError`; the
+CLI prints it as one line and exits non-zero. Programming errors stay ordinary
+exceptions and keep their tracebacks.
+"""
+
+
+class HilError(Exception):
+    """Root of every error the bench reports to its user."""
+
+
+class ScenarioError(HilError):
+    """A scenario file is missing, malformed or out of range (names file and key)."""
+
+
+class BusError(HilError):
+    """A CAN bus could not be opened or used."""
+
+
+class LockstepTimeout(HilError):
+    """The controller did not answer a feedback frame in time (lists what was seen)."""
+
+
+class ControllerError(HilError):
+    """The controller under test misbehaved: died, faulted, or disagreed on the period."""
+
+
+class RunInterrupted(HilError):
+    """The user stopped a run (Ctrl-C); its partial outputs were written."""

@@ -1,0 +1,130 @@
+"""Starting and stopping the reference controller the bench runs against.
+
+* ``thread``: a :class:`ControllerNode` in a thread of this process, on its own
+  python-can bus object (the ``virtual`` default);
+* ``process``: ``hil controller`` as a child process on the same bus options
+  (any other interface); stopped by pid;
+* ``external``: nothing is started: someone else's controller is on the bus.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+from harness.bus import BusOptions, open_bus
+from harness.codec import BenchCodec
+from harness.controller_node import ControllerNode
+from harness.controllers import STRATEGIES, SpeedLoopController
+from harness.errors import ControllerError, HilError
+from harness.scenario import Scenario
+
+CONTROLLER_MODES = ("auto", "thread", "process", "external")
+STOP_GRACE_S = 5.0
+
+
+class ExternalController:
+    """Nothing to start or stop; liveness is the lockstep timeout's business."""
+
+    description = "external"
+
+    def __enter__(self) -> ExternalController:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+    def check(self) -> None:
+        pass
+
+
+class ThreadController:
+    description = "thread"
+
+    def __init__(self, scenario: Scenario, strategy: str, options: BusOptions, codec: BenchCodec) -> None:
+        controller = SpeedLoopController.from_settings(strategy, scenario.controller)
+        self._bus = open_bus(options, ControllerNode.frame_ids(codec))
+        self._node = ControllerNode(self._bus, codec, controller, STRATEGIES[strategy].telemetry_id,
+                                    scenario.control_period_s)
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._serve, name=f"controller-{strategy}", daemon=True)
+
+    def _serve(self) -> None:
+        try:
+            self._node.serve(exit_on_stop=True, stop=self._stop)
+        except Exception as err:  # reported to the bench by check()
+            self._error = err
+
+    def __enter__(self) -> ThreadController:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=STOP_GRACE_S)
+        self._bus.shutdown()
+
+    def check(self) -> None:
+        if self._error is not None:
+            raise ControllerError(f"the controller thread died: {self._error!r}") from self._error
+        if not self._thread.is_alive():
+            raise ControllerError("the controller thread stopped before the run ended")
+
+
+class ProcessController:
+    description = "process"
+
+    def __init__(self, scenario: Scenario, strategy: str, options: BusOptions, log_path: Path) -> None:
+        self.command = [sys.executable, "-m", "harness.cli", "controller", "--strategy", strategy,
+                        "--scenario", str(scenario.path), "--exit-on-stop", *options.cli_args()]
+        self.log_path = log_path
+        self._process: subprocess.Popen | None = None
+
+    def __enter__(self) -> ProcessController:
+        with self.log_path.open("wb") as log:
+            self._process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=log,
+                                             stderr=subprocess.STDOUT)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        process = self._process
+        if process is None:
+            return
+        try:
+            process.wait(timeout=STOP_GRACE_S)
+        except subprocess.TimeoutExpired:
+            process.terminate()
+            try:
+                process.wait(timeout=STOP_GRACE_S)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+
+    def check(self) -> None:
+        if self._process is not None and self._process.poll() is not None:
+            lines = self.log_path.read_text(errors="replace").strip().splitlines()
+            last = lines[-1] if lines else "no output"
+            raise ControllerError(f"the controller process (pid {self._process.pid}) exited with code "
+                                  f"{self._process.returncode}: {last} (log: {self.log_path})")
+
+
+def managed_controller(mode: str, scenario: Scenario, strategy: str, options: BusOptions, codec: BenchCodec,
+                       log_path: Path):
+    """The context manager that runs the controller for one strategy's run."""
+    if mode not in CONTROLLER_MODES:
+        raise HilError(f"unknown controller mode {mode!r}; allowed: {', '.join(CONTROLLER_MODES)}")
+    if mode == "auto":
+        mode = "thread" if options.interface == "virtual" else "process"
+    if mode == "external":
+        return ExternalController()
+    if mode == "thread":
+        if options.interface != "virtual":
+            raise HilError("--controller thread needs the virtual interface (a thread shares this process's bus)")
+        return ThreadController(scenario, strategy, options, codec)
+    if options.interface == "virtual":
+        raise HilError("--controller process cannot reach a virtual bus, which lives inside one process; "
+                       "use udp_multicast or socketcan")
+    return ProcessController(scenario, strategy, options, log_path)

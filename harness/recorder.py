@@ -1,0 +1,100 @@
+"""What a run leaves behind: the trace arrays and the complete frame log.
+
+The trace holds one row per control tick (t = k * Ts), one column per signal
+with its unit in the name. Controller telemetry arrives asynchronously and is
+filed under the tick whose feedback counter it echoes. The frame log is
+python-can's own writer (``can.Logger`` picks BLF/ASC/... by suffix), so it
+replays with ``python -m can.player`` and converts with ``python -m
+can.logconvert`` for ``cantools decode``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+
+#: Trace columns, in file order. Sample k is the state at tick k; the
+#: ``*_ref_*``, ``torque_limited`` and ``load_torque_nm`` columns describe the
+#: period [k, k+1) that starts there (NaN at the last tick).
+COLUMNS = (
+    "t_s",
+    "speed_ref_rad_s",
+    "speed_rad_s",
+    "torque_ref_nm",
+    "iq_ref_a",
+    "iq_a",
+    "id_a",
+    "vd_v",
+    "vq_v",
+    "voltage_limit_v",
+    "torque_nm",
+    "load_torque_nm",
+    "torque_limited",
+    "voltage_limited",
+    "integrator_nm",
+    "unsaturated_output_nm",
+    "saturated",
+)
+TELEMETRY_COLUMNS = ("integrator_nm", "unsaturated_output_nm", "saturated")
+
+
+class Trace:
+    """Preallocated columns for ``ticks`` samples; ``length`` ticks are valid."""
+
+    def __init__(self, ticks: int) -> None:
+        self.columns = {name: np.full(ticks, np.nan) for name in COLUMNS}
+        self.length = 0
+        self.telemetry_seen = 0
+
+    def file_telemetry(self, tick: int, integrator_nm: float, unsaturated_nm: float, saturated: float) -> None:
+        self.columns["integrator_nm"][tick] = integrator_nm
+        self.columns["unsaturated_output_nm"][tick] = unsaturated_nm
+        self.columns["saturated"][tick] = saturated
+        self.telemetry_seen += 1
+
+    def valid(self) -> dict[str, np.ndarray]:
+        return {name: column[: self.length] for name, column in self.columns.items()}
+
+    def write_csv(self, path: Path) -> None:
+        data = np.column_stack([self.columns[name][: self.length] for name in COLUMNS])
+        np.savetxt(path, data, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.17g")
+
+
+def read_trace_csv(path: Path) -> dict[str, np.ndarray]:
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    return {name: np.asarray(data[name], dtype=float) for name in data.dtype.names}
+
+
+class FrameLog:
+    """Every frame the bench sent or received, through python-can's writer.
+
+    Sent frames are stamped with the wall clock when sent; received frames
+    keep the interface's timestamp.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._writer = can.Logger(str(path))
+        self.frames = 0
+
+    def sent(self, msg: can.Message) -> None:
+        msg.timestamp = time.time()
+        msg.is_rx = False
+        self._writer.on_message_received(msg)
+        self.frames += 1
+
+    def received(self, msg: can.Message) -> None:
+        self._writer.on_message_received(msg)
+        self.frames += 1
+
+    def close(self) -> None:
+        self._writer.stop()
+
+    def __enter__(self) -> FrameLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

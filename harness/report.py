@@ -1,0 +1,167 @@
+"""Scores of a run and the reports: report.json, report.md, the Table II layout."""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harness.scenario import Scenario
+from harness.scoring import peak_abs, score_step, time_where
+
+REPORT_SCHEMA_VERSION = 1
+
+#: The rows of Espina et al. Tables II/III: (label, report key, scale to the paper's unit, paper key).
+TABLE_ROWS = (
+    ("t_r (ms)", "rise_time_s", 1e3, "rise_time_ms"),
+    ("t_p (ms)", "peak_time_s", 1e3, "peak_time_ms"),
+    ("M_p (rad/s)", "overshoot", 1.0, "overshoot_rad_s"),
+    ("t_s (ms)", "settling_time_s", 1e3, "settling_time_ms"),
+)
+
+
+@dataclass
+class StrategyRun:
+    """What one strategy's run produced; ``metrics`` is empty if nothing was scored."""
+
+    strategy: str
+    complete: bool
+    error: str | None
+    fault: str | None
+    metrics: dict[str, float]
+    files: dict[str, str]
+    timing: dict[str, float] = field(default_factory=dict)
+
+
+def score_trace(scenario: Scenario, columns: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """The run's scores from its trace (Tables II/III plus what a bench reports)."""
+    t_s = columns["t_s"]
+    if len(t_s) < 2:
+        return {}
+    scores = score_step(
+        t_s, columns["speed_rad_s"], step_time_s=scenario.step_time_s, start_value=scenario.step_start_rad_s,
+        target_value=scenario.step_target_rad_s, reference=columns["speed_ref_rad_s"], settings=scenario.scoring,
+        final_value=scenario.step_target_rad_s if scenario.final_value_is_target else None,
+    ).as_dict()
+    in_window = t_s >= scenario.step_time_s
+    saturated = columns["saturated"]
+    scores.update(
+        peak_torque_nm=peak_abs(columns["torque_nm"]),
+        torque_limited_time_s=time_where(t_s[in_window], columns["torque_limited"][in_window] == 1),
+        saturated_time_s=(time_where(t_s[in_window], saturated[in_window] == 1)
+                          if not np.isnan(saturated).all() else math.nan),
+        peak_integrator_nm=peak_abs(columns["integrator_nm"][~np.isnan(columns["integrator_nm"])])
+        if not np.isnan(columns["integrator_nm"]).all() else math.nan,
+    )
+    return scores
+
+
+def versions() -> dict[str, str]:
+    found = {"python": platform.python_version()}
+    for package in ("hil-bench", "python-can", "cantools", "numpy", "rerun-sdk"):
+        try:
+            found[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            found[package] = "not installed"
+    return found
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Mapping):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def build_report(scenario: Scenario, runs: list[StrategyRun], *, mode: str, bus: Mapping[str, Any],
+                 controller: str) -> dict[str, Any]:
+    return _json_safe({
+        "schema_version": REPORT_SCHEMA_VERSION,
+        "complete": bool(runs) and all(r.complete for r in runs),
+        "mode": mode,
+        "bus": dict(bus),
+        "controller": controller,
+        "seed": None,  # no randomness in lockstep runs of these scenarios
+        "scenario": {
+            "name": scenario.name, "path": str(scenario.path), "sha256": scenario.sha256,
+            "source": scenario.source, "description": scenario.description,
+            "control_period_s": scenario.control_period_s, "duration_s": scenario.duration_s,
+            "command_delay_periods": scenario.command_delay_periods, "plant_preset": scenario.plant_preset,
+            "file": scenario.raw,
+        },
+        "versions": versions(),
+        "results": {
+            r.strategy: {**r.metrics, "complete": r.complete, "error": r.error, "fault": r.fault,
+                         "files": r.files, "timing": r.timing}
+            for r in runs
+        },
+        "paper": {"table": scenario.paper_table, "results": scenario.paper_results},
+    })
+
+
+def _cell(value: Any, scale: float, paper: float | None) -> str:
+    ours = "-" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value * scale:.1f}"
+    return ours if paper is None else f"{ours} ({paper:g})"
+
+
+def comparison_table(report: Mapping[str, Any], markdown: bool = False) -> str:
+    """Tables II/III's layout: a row per score, a column per strategy, the paper's value in brackets."""
+    results = report["results"]
+    paper = report["paper"]["results"]
+    strategies = list(results)
+    header = ["", *strategies]
+    rows = [[label, *(_cell(results[s].get(key), scale, paper.get(s, {}).get(paper_key)) for s in strategies)]
+            for label, key, scale, paper_key in TABLE_ROWS]
+    if markdown:
+        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        lines += ["| " + " | ".join(row) + " |" for row in rows]
+        return "\n".join(lines)
+    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
+    return "\n".join("  ".join(str(c).rjust(w) for c, w in zip(r, widths)) for r in [header, *rows])
+
+
+def write_reports(report: Mapping[str, Any], out_dir: Path) -> None:
+    (out_dir / "report.json").write_text(json.dumps(report, indent=2, sort_keys=False) + "\n")
+    scenario = report["scenario"]
+    lines = [
+        f"# {scenario['name']}: {scenario['description']}",
+        "",
+        f"- source: {scenario['source']}",
+        f"- scenario file: `{scenario['path']}` (sha256 {scenario['sha256'][:12]})",
+        f"- mode: {report['mode']}, control period {scenario['control_period_s'] * 1e6:g} us, "
+        f"command delay {scenario['command_delay_periods']} period(s)",
+        f"- bus: {report['bus']['interface']} {report['bus']['channel']}; controller: {report['controller']}",
+        f"- complete: {'yes' if report['complete'] else '**no**'}",
+        "",
+        f"## Step response, ours ({report['paper']['table'] or 'paper'} in brackets)",
+        "",
+        comparison_table(report, markdown=True),
+        "",
+        "M_p is the absolute overshoot in rad/s; t_r runs from the step to the first crossing of the "
+        "upper rise limit; t_s is the last exit from the settling band.",
+        "",
+        "## All scores",
+        "",
+    ]
+    for strategy, result in report["results"].items():
+        lines.append(f"### {strategy}" + ("" if result["complete"] else " (INCOMPLETE)"))
+        if result["error"]:
+            lines.append(f"- error: {result['error']}")
+        if result["fault"]:
+            lines.append(f"- plant fault: {result['fault']}")
+        for key, value in result.items():
+            if key not in ("complete", "error", "fault", "files", "timing"):
+                lines.append(f"- {key}: {value if value is None else f'{value:.6g}'}")
+        lines.append("- files: " + ", ".join(f"`{f}`" for f in result["files"].values()))
+        lines.append("")
+    (out_dir / "report.md").write_text("\n".join(lines))

@@ -1,0 +1,369 @@
+"""Step-response scores of a sampled signal.
+
+The scores are those Espina et al. use to compare anti-windup strategies for
+the PMSM speed loop (Tables II and III: t_r, t_p, M_p, t_s(0.5 %)), measured
+from the step's start value and start time so that steps from a non-zero
+value and negative steps are scored with the same code:
+
+=================  ===============  ==========================================
+score              unit             paper / definition
+=================  ===============  ==========================================
+rise_time_s        s                t_r; the paper's t_r is 0-100 % (Ogata's
+                                    definition for underdamped responses):
+                                    ``rise_time_limits=(0.0, 1.0)``
+peak_time_s        s                t_p, measured from the step start time
+peak_value         signal unit      value of the extremum in the step's
+                                    direction
+overshoot          signal unit      M_p: the paper's M_p is this absolute
+                                    overshoot in rad/s, not a percentage
+overshoot_pct      %                overshoot / abs(final - start) * 100
+settling_time_s    s                t_s(0.5 %): ``settling_band=0.005`` on the
+                                    ``"final_value"`` basis (the default)
+steady_state_error signal unit      target - final value
+iae                signal unit * s  integral of abs(reference - y) dt
+=================  ===============  ==========================================
+
+Crossing instants (rise limits, settling band edge) are interpolated linearly
+between samples. python-control's ``step_info`` takes sample instants without
+interpolation (the first sample at or beyond a level, the first sample after
+the last one outside the band), so the two agree within one sample period;
+peak time and overshoot use the extreme sample in both.
+
+Reference: A. Espina, A. Arias, J. Balcells, C. Ortega, "Speed anti-windup PI
+strategies review for field oriented control of permanent magnet synchronous
+machines", Tables II and III.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Literal, get_args
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "SettlingBandBasis",
+    "StepScoreSettings",
+    "StepScores",
+    "peak_abs",
+    "score_step",
+    "time_where",
+]
+
+SettlingBandBasis = Literal["final_value", "step"]
+_SETTLING_BAND_BASES: tuple[str, ...] = get_args(SettlingBandBasis)
+
+
+@dataclass(frozen=True)
+class StepScoreSettings:
+    """Definitions behind the step scores.
+
+    =====================  ========  =============================================
+    field                  unit      meaning (default and source)
+    =====================  ========  =============================================
+    rise_time_limits       fraction  (lo, hi) of the step between which the rise
+                                     time is measured; (0.1, 0.9) by default, as
+                                     python-control's ``step_info``; (0.0, 1.0)
+                                     is the paper's t_r (Espina et al. Table II)
+    settling_band          fraction  half-width of the settling band; 0.005 is the
+                                     paper's t_s(0.5 %) (Espina et al. Table II)
+    settling_band_basis    -         ``"final_value"``: band = settling_band *
+                                     abs(final value), as the paper and
+                                     ``step_info``; ``"step"``: band =
+                                     settling_band * abs(final - start),
+                                     the one to use for steps to (nearly)
+                                     zero, where the first band vanishes
+    =====================  ========  =============================================
+
+    Raises:
+        ValueError: unless 0 <= lo < hi <= 1, settling_band is finite and > 0,
+            and settling_band_basis is one of the allowed values.
+    """
+
+    rise_time_limits: tuple[float, float] = (0.1, 0.9)
+    settling_band: float = 0.005
+    settling_band_basis: SettlingBandBasis = "final_value"
+
+    def __post_init__(self) -> None:
+        try:
+            lo, hi = (float(limit) for limit in self.rise_time_limits)
+        except (TypeError, ValueError) as err:
+            raise ValueError(
+                "rise_time_limits must be a pair (lo, hi) of fractions of the step,"
+                f" got {self.rise_time_limits!r}"
+            ) from err
+        if not 0.0 <= lo < hi <= 1.0:
+            raise ValueError(
+                f"rise_time_limits must satisfy 0 <= lo < hi <= 1, got {self.rise_time_limits!r}"
+            )
+        object.__setattr__(self, "rise_time_limits", (lo, hi))
+        try:
+            band = float(self.settling_band)
+        except (TypeError, ValueError) as err:
+            raise ValueError(
+                f"settling_band must be a fraction > 0, got {self.settling_band!r}"
+            ) from err
+        if not (math.isfinite(band) and band > 0.0):
+            raise ValueError(f"settling_band must be a finite fraction > 0, got {self.settling_band!r}")
+        object.__setattr__(self, "settling_band", band)
+        if self.settling_band_basis not in _SETTLING_BAND_BASES:
+            allowed = ", ".join(repr(basis) for basis in _SETTLING_BAND_BASES)
+            raise ValueError(
+                f"settling_band_basis must be one of {allowed}, got {self.settling_band_basis!r}"
+            )
+
+
+@dataclass(frozen=True)
+class StepScores:
+    """Scores of one step response; nan where a score is undefined.
+
+    ==================  ===============  =========================================
+    field               unit             meaning
+    ==================  ===============  =========================================
+    rise_time_s         s                lower to upper rise-limit crossing (t_r);
+                                         nan if the upper limit is never reached
+    peak_time_s         s                extremum in the step's direction, from
+                                         the step start time (t_p)
+    peak_value          signal unit      signal value at the peak
+    overshoot           signal unit      peak beyond the final value, >= 0 (M_p,
+                                         in rad/s for a speed signal)
+    overshoot_pct       %                overshoot / abs(final - start) * 100
+    settling_time_s     s                step start to the last entry into the
+                                         band for good (t_s); 0 if no scored
+                                         sample is outside the band; nan if the
+                                         last sample is outside it
+    steady_state_error  signal unit      target_value - final_value
+    iae                 signal unit * s  integral of abs(reference - y) dt from
+                                         the first scored sample (trapezoidal)
+    final_value         signal unit      value the step settles to
+    start_value         signal unit      value the step starts from
+    ==================  ===============  =========================================
+
+    With a zero step (final == start) the direction is undefined: rise, peak,
+    overshoot and settling scores are nan.
+    """
+
+    rise_time_s: float
+    peak_time_s: float
+    peak_value: float
+    overshoot: float
+    overshoot_pct: float
+    settling_time_s: float
+    steady_state_error: float
+    iae: float
+    final_value: float
+    start_value: float
+
+    def as_dict(self) -> dict[str, float]:
+        """The scores keyed by field name."""
+        return {field.name: getattr(self, field.name) for field in fields(self)}
+
+
+def score_step(
+    t_s: ArrayLike,
+    y: ArrayLike,
+    *,
+    step_time_s: float,
+    start_value: float,
+    target_value: float,
+    reference: ArrayLike | None = None,
+    final_value: float | None = None,
+    settings: StepScoreSettings = StepScoreSettings(),
+) -> StepScores:
+    """Score the response ``y(t_s)`` to a step applied at ``step_time_s``.
+
+    Only samples with ``t_s >= step_time_s`` are scored. Levels are fractions
+    of the step ``final_value - start_value`` and its sign is the step's
+    direction: for a negative step the rise limits are crossed downwards, the
+    peak is the minimum and the overshoot lies below the final value. The
+    defaults measure t_r (10-90 %), t_p, M_p and t_s(0.5 %) of Espina et al.
+    Tables II and III; pass ``StepScoreSettings(rise_time_limits=(0.0, 1.0))``
+    for the paper's 0-100 % t_r. A lower rise limit of 0.0 is the step start
+    time itself.
+
+    Crossings are interpolated linearly between samples; python-control's
+    ``step_info`` uses sample instants, so for a zero-start response scored
+    from its first sample the two agree within one sample period.
+
+    Args:
+        t_s: sample instants in seconds, strictly increasing.
+        y: signal samples, same length as ``t_s``, all finite.
+        step_time_s: instant of the step in seconds.
+        start_value: signal value before the step.
+        target_value: value the step commands; the steady-state error is
+            measured from it and it is the IAE reference by default.
+        reference: IAE reference samples, same length as ``t_s``.
+        final_value: value the response settles to; the last sample by
+            default, like ``step_info`` for time-series data.
+        settings: rise limits and settling band.
+
+    Returns:
+        The scores; undefined ones are nan (see `StepScores`).
+
+    Raises:
+        ValueError: malformed input: ``t_s`` and ``y`` (or ``reference``) of
+            different lengths, ``t_s`` not strictly increasing, non-finite
+            samples or scalars, or fewer than 2 samples at or after the step.
+    """
+    t_all = _time_vector(t_s, "t_s")
+    y_all = _samples_like(t_all, y, "y")
+    step_time_s = _finite_scalar(step_time_s, "step_time_s")
+    start_value = _finite_scalar(start_value, "start_value")
+    target_value = _finite_scalar(target_value, "target_value")
+    scored = t_all >= step_time_s
+    n_scored = int(np.count_nonzero(scored))
+    if n_scored < 2:
+        raise ValueError(
+            f"score_step needs at least 2 samples at or after step_time_s={step_time_s!r}, got {n_scored}"
+        )
+    t = t_all[scored]
+    y_step = y_all[scored]
+    ref = target_value if reference is None else _samples_like(t_all, reference, "reference")[scored]
+    y_final = float(y_step[-1]) if final_value is None else _finite_scalar(final_value, "final_value")
+
+    iae = _trapezoid(np.abs(ref - y_step), t)
+    step = y_final - start_value
+    nan = math.nan
+    if step == 0.0:
+        return StepScores(
+            rise_time_s=nan,
+            peak_time_s=nan,
+            peak_value=nan,
+            overshoot=nan,
+            overshoot_pct=nan,
+            settling_time_s=nan,
+            steady_state_error=target_value - y_final,
+            iae=iae,
+            final_value=y_final,
+            start_value=start_value,
+        )
+    direction = math.copysign(1.0, step)
+
+    lo, hi = settings.rise_time_limits
+    t_lo = step_time_s if lo == 0.0 else _first_crossing(t, y_step, start_value + lo * step, direction)
+    t_hi = _first_crossing(t, y_step, start_value + hi * step, direction)
+
+    k_peak = int(np.argmax(direction * y_step))
+    peak_value = float(y_step[k_peak])
+    overshoot = max(0.0, direction * (peak_value - y_final))
+
+    basis = y_final if settings.settling_band_basis == "final_value" else step
+    band = settings.settling_band * abs(basis)
+
+    return StepScores(
+        rise_time_s=t_hi - t_lo,
+        peak_time_s=float(t[k_peak]) - step_time_s,
+        peak_value=peak_value,
+        overshoot=overshoot,
+        overshoot_pct=100.0 * overshoot / abs(step),
+        settling_time_s=_settling_instant(t, y_step, y_final, band, step_time_s) - step_time_s,
+        steady_state_error=target_value - y_final,
+        iae=iae,
+        final_value=y_final,
+        start_value=start_value,
+    )
+
+
+def time_where(t_s: ArrayLike, mask: ArrayLike) -> float:
+    """Total time in seconds during which ``mask`` is true.
+
+    Each sample holds until the next one (zero-order hold); the last sample
+    holds for the median sample period.
+
+    Raises:
+        ValueError: ``mask`` not boolean or not the length of ``t_s``, fewer
+            than 2 samples, or ``t_s`` not strictly increasing.
+    """
+    t = _time_vector(t_s, "t_s")
+    held = np.asarray(mask)
+    if held.dtype != np.bool_:
+        raise ValueError(f"mask must be a boolean array, got dtype {held.dtype}")
+    if held.shape != t.shape:
+        raise ValueError(f"mask must have the shape of t_s {t.shape}, got {held.shape}")
+    if t.size < 2:
+        raise ValueError(f"time_where needs at least 2 samples to know the sample period, got {t.size}")
+    dt = np.diff(t)
+    hold_s = np.append(dt, np.median(dt))
+    return float(hold_s[held].sum())
+
+
+def peak_abs(y: ArrayLike) -> float:
+    """Largest absolute value of ``y``, in the signal's unit.
+
+    Raises:
+        ValueError: ``y`` empty or not all finite.
+    """
+    values = np.asarray(y, dtype=float)
+    if values.size == 0:
+        raise ValueError("peak_abs needs at least one sample")
+    if not np.all(np.isfinite(values)):
+        raise ValueError("y must be finite (no NaN or inf)")
+    return float(np.max(np.abs(values)))
+
+
+def _time_vector(t_s: ArrayLike, name: str) -> NDArray[np.float64]:
+    t = np.asarray(t_s, dtype=float)
+    if t.ndim != 1:
+        raise ValueError(f"{name} must be 1-D, got shape {t.shape}")
+    if not np.all(np.diff(t) > 0.0) or not np.all(np.isfinite(t)):
+        raise ValueError(f"{name} must be finite and strictly increasing")
+    return t
+
+
+def _samples_like(t: NDArray[np.float64], samples: ArrayLike, name: str) -> NDArray[np.float64]:
+    values = np.asarray(samples, dtype=float)
+    if values.shape != t.shape:
+        raise ValueError(f"{name} must have the length of t_s ({t.size}), got shape {values.shape}")
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"{name} must be finite (no NaN or inf)")
+    return values
+
+
+def _finite_scalar(value: float, name: str) -> float:
+    number = float(value)
+    if not math.isfinite(number):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return number
+
+
+def _trapezoid(f: NDArray[np.float64], t: NDArray[np.float64]) -> float:
+    return float(0.5 * np.sum((f[1:] + f[:-1]) * np.diff(t)))
+
+
+def _first_crossing(
+    t: NDArray[np.float64], y: NDArray[np.float64], level: float, direction: float
+) -> float:
+    """Interpolated instant at which ``y`` first reaches ``level`` moving in ``direction``; nan if never."""
+    reached = direction * (y - level) >= 0.0
+    k = int(np.argmax(reached))
+    if not reached[k]:
+        return math.nan
+    if k == 0:
+        return float(t[0])
+    fraction = (level - y[k - 1]) / (y[k] - y[k - 1])
+    return float(t[k - 1] + fraction * (t[k] - t[k - 1]))
+
+
+def _settling_instant(
+    t: NDArray[np.float64], y: NDArray[np.float64], final: float, band: float, step_time_s: float
+) -> float:
+    """Interpolated instant after which ``y`` stays within ``band`` of ``final``.
+
+    ``step_time_s`` if no sample is outside the band; nan if the last sample
+    is outside it or the band is empty (a final value of 0 on the
+    ``"final_value"`` basis).
+    """
+    if band <= 0.0:
+        return math.nan
+    outside = np.abs(y - final) > band
+    if outside[-1]:
+        return math.nan
+    outside_idx = np.flatnonzero(outside)
+    if outside_idx.size == 0:
+        return step_time_s
+    k = int(outside_idx[-1])
+    edge = final + math.copysign(band, y[k] - final)
+    fraction = (edge - y[k]) / (y[k + 1] - y[k])
+    return float(t[k] + fraction * (t[k + 1] - t[k]))

@@ -1,0 +1,48 @@
+"""Root-locus tuning of the paper's PI loops, in closed form (Espina et al. Sec. II).
+
+Both loops are a first-order plant ``K / (tau s + 1)`` under a PI; with
+``PI(s) = Kp + Ki/s`` the closed loop's characteristic polynomial is
+
+* speed loop, plant eq (6) ``1 / (J s + B)``:  ``J s^2 + (B + Kp) s + Ki``
+  (the denominator of eq (9));
+* current loop, plant eq (4) ``1 / (L s + R)``: ``L s^2 + (R + Kp) s + Ki``.
+
+Matching ``s^2 + 2 zeta wn s + wn^2`` (eq (8)) gives
+``Kp = 2 zeta wn X - Y`` and ``Ki = wn^2 X`` with ``(X, Y) = (J, B)`` or
+``(L, R)``. The paper's eq (7) gains (0.393, 123) come back from zeta = 0.707,
+wn = 392 rad/s with Table I's J and the printed B = 0.05; eq (5)'s (16.06,
+20200) from zeta = 0.70, wn = 1532 rad/s with Lq and R.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class SecondOrder:
+    zeta: float
+    wn_rad_s: float
+
+
+def pi_from_second_order(zeta: float, wn_rad_s: float, storage: float, loss: float) -> tuple[float, float]:
+    """(Kp, Ki) placing the closed loop of ``1/(storage s + loss)`` at (zeta, wn).
+
+    ``storage``/``loss`` are (J, B) for the speed loop, (L, R) for a current loop.
+    Raises ValueError if the plant's own damping exceeds the requested one (Kp <= 0).
+    """
+    if zeta <= 0 or wn_rad_s <= 0 or storage <= 0 or loss < 0:
+        raise ValueError("zeta, wn and storage must be > 0 and loss >= 0")
+    kp = 2 * zeta * wn_rad_s * storage - loss
+    if kp <= 0:
+        raise ValueError(f"zeta={zeta}, wn={wn_rad_s} rad/s need Kp = {kp:.4g} <= 0: the plant alone is more damped")
+    return kp, wn_rad_s**2 * storage
+
+
+def second_order_from_pi(kp: float, ki: float, storage: float, loss: float) -> SecondOrder:
+    """Inverse of :func:`pi_from_second_order`."""
+    if kp <= 0 or ki <= 0 or storage <= 0 or loss < 0:
+        raise ValueError("kp, ki and storage must be > 0 and loss >= 0")
+    wn = math.sqrt(ki / storage)
+    return SecondOrder(zeta=(loss + kp) / (2 * storage * wn), wn_rad_s=wn)

@@ -1,0 +1,184 @@
+"""Parameters of the emulated drive, one frozen dataclass a component, SI units.
+
+Defaults are the Yaskawa 200 W motor of Espina et al., Table I, with the two
+decisions that Table I cannot support as printed (see ``presets/espina_table1.toml``
+and ../shared/design.md, "Known inconsistencies").
+
+=========================  =========  ===========================================
+field                      unit       source of the default
+=========================  =========  ===========================================
+stator_resistance_ohm      ohm        Table I, R = 2.5
+d_inductance_h             H          Table I, Ld = 8.3 mH
+q_inductance_h             H          Table I, Lq = 8.6 mH
+magnet_flux_wb             Wb         Table I, lambda_m = 0.046
+pole_pairs                 -          Table I, P = 4
+inertia_kg_m2              kg m^2     Table I, J = 0.8e-3
+viscous_friction_nm_s      N m s      5e-5; Table I's 0.05 is a misprint (design.md)
+rated_torque_nm            N m        Table I, 0.64
+rated_speed_rad_s          rad/s      Table I, 3000 r.p.m.
+current_kp_v_per_a         V/A        eq (5), Kp = 16.06
+current_ki_v_per_a_s       V/(A s)    eq (5), Ki = 20200
+torque_limit_nm            N m        1.6 = 2.5 x rated (Fig. 5, design.md)
+input_line_voltage_rms_v   V          120; not in the paper, see ConverterParameters
+=========================  =========  ===========================================
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+
+def _require_positive(owner: object, *names: str) -> None:
+    for name in names:
+        value = getattr(owner, name)
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{type(owner).__name__}.{name} must be a finite number > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class PmsmParameters:
+    """Motor in the dq frame, eqs (1)-(3), and its shaft (eq (6))."""
+
+    stator_resistance_ohm: float = 2.5
+    d_inductance_h: float = 8.3e-3
+    q_inductance_h: float = 8.6e-3
+    magnet_flux_wb: float = 0.046
+    pole_pairs: int = 4
+    inertia_kg_m2: float = 0.8e-3
+    viscous_friction_nm_s: float = 5e-5
+    rated_torque_nm: float = 0.64
+    rated_speed_rad_s: float = 3000 * 2 * math.pi / 60
+
+    def __post_init__(self) -> None:
+        _require_positive(
+            self, "stator_resistance_ohm", "d_inductance_h", "q_inductance_h", "magnet_flux_wb",
+            "pole_pairs", "inertia_kg_m2", "rated_torque_nm", "rated_speed_rad_s",
+        )
+        if not (math.isfinite(self.viscous_friction_nm_s) and self.viscous_friction_nm_s >= 0):
+            raise ValueError(f"PmsmParameters.viscous_friction_nm_s must be >= 0, got {self.viscous_friction_nm_s!r}")
+
+    @property
+    def torque_constant_nm_per_a(self) -> float:
+        """dTe/diq at id = 0: 1.5 * P * lambda_m, eq (3)."""
+        return 1.5 * self.pole_pairs * self.magnet_flux_wb
+
+
+@dataclass(frozen=True)
+class CurrentLoopParameters:
+    """The drive's d and q current PIs, eq (5): Kp = 16.06, Ki = 20200.
+
+    The printed ``20200 (1 + 0.0081 s) / s`` disagrees with Kp = 16.06
+    (it would be 163.6); Kp and Ki are trusted (design.md). Their anti-windup
+    is conditioned integration on the voltage vector limit (eq (12) applied to
+    both axes): the integrators hold while the converter limits the voltage.
+    """
+
+    kp_v_per_a: float = 16.06
+    ki_v_per_a_s: float = 20200.0
+
+    def __post_init__(self) -> None:
+        _require_positive(self, "kp_v_per_a", "ki_v_per_a_s")
+
+
+@dataclass(frozen=True)
+class ConverterParameters:
+    """Matrix converter: output voltage limited to sqrt(3)/2 of the input voltage.
+
+    Espina et al. (Introduction) give the 86 % ratio but not the input voltage
+    of their set-up. The default 120 V line-to-line rms input is the smallest
+    round value at which the converter reaches the motor's 100 V rating
+    (0.866 * 120 V = 104 V); it leaves the 100 rad/s scenarios unsaturated in
+    voltage (they need about 40 V), so the speed loop's torque limit is the only
+    active limit there, as in Tables II and III. Lower it to reproduce the
+    voltage windup of Fig. 6.
+    """
+
+    input_line_voltage_rms_v: float = 120.0
+
+    def __post_init__(self) -> None:
+        _require_positive(self, "input_line_voltage_rms_v")
+
+    @property
+    def voltage_limit_v(self) -> float:
+        """Limit on |v_dq| (amplitude-invariant Park: the phase-voltage peak).
+
+        sqrt(3)/2 of the input phase-voltage peak, which is
+        ``input_line_voltage_rms_v * sqrt(2) / sqrt(3)``.
+        """
+        return math.sqrt(3) / 2 * self.input_line_voltage_rms_v * math.sqrt(2) / math.sqrt(3)
+
+
+@dataclass(frozen=True)
+class DriveLimits:
+    """Limits the drive enforces on what the speed controller commands."""
+
+    torque_limit_nm: float = 1.6
+    overspeed_rad_s: float = 1.2 * 3000 * 2 * math.pi / 60
+
+    def __post_init__(self) -> None:
+        _require_positive(self, "torque_limit_nm", "overspeed_rad_s")
+
+
+@dataclass(frozen=True)
+class IntegrationSettings:
+    """Fixed-step RK4, sub-stepped inside each control period.
+
+    The fastest dynamics are the closed current loop, |s| = sqrt(Ki/L) =
+    1.53e3 rad/s (eq (5) with Lq), and the dq cross-coupling at rated speed,
+    omega_e = P * 314 rad/s = 1.26e3 rad/s. With h = 20 us, h*|s| <= 0.06:
+    far inside RK4's stability region (|h s| < 2.78 on both axes) and a local
+    error of order (h|s|)^5 / 120 ~ 1e-8 of the state per step.
+    """
+
+    max_substep_s: float = 20e-6
+
+    def __post_init__(self) -> None:
+        _require_positive(self, "max_substep_s")
+
+
+@dataclass(frozen=True)
+class DriveParameters:
+    """Everything the plant emulator needs, from a preset file plus overrides."""
+
+    motor: PmsmParameters = field(default_factory=PmsmParameters)
+    current_loop: CurrentLoopParameters = field(default_factory=CurrentLoopParameters)
+    converter: ConverterParameters = field(default_factory=ConverterParameters)
+    limits: DriveLimits = field(default_factory=DriveLimits)
+    integration: IntegrationSettings = field(default_factory=IntegrationSettings)
+
+    @property
+    def iq_limit_a(self) -> float:
+        """q current limit that realises the torque limit at id = 0 (eq (3))."""
+        return self.limits.torque_limit_nm / self.motor.torque_constant_nm_per_a
+
+
+    @classmethod
+    def from_mapping(cls, tables: Mapping[str, Any], base: DriveParameters | None = None) -> DriveParameters:
+        """Build from ``{"motor": {...}, "limits": {...}, ...}`` over ``base``.
+
+        Unknown sections or keys and values of the wrong type raise ValueError
+        naming ``section.key`` and the allowed names; range checks are the
+        components' own.
+        """
+        base = base or cls()
+        sections = {f.name for f in fields(cls)}
+        updates: dict[str, Any] = {}
+        for section, table in tables.items():
+            if section not in sections:
+                raise ValueError(f"unknown section {section!r}; allowed: {', '.join(sorted(sections))}")
+            if not isinstance(table, Mapping):
+                raise ValueError(f"{section} must be a table of parameters, got {table!r}")
+            component = getattr(base, section)
+            allowed = {f.name: f for f in fields(component)}
+            for key, value in table.items():
+                if key not in allowed:
+                    raise ValueError(f"unknown key {section}.{key}; allowed: {', '.join(sorted(allowed))}")
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ValueError(f"{section}.{key} must be a number, got {value!r}")
+                if allowed[key].type == "int" and not isinstance(value, int):
+                    raise ValueError(f"{section}.{key} must be an integer, got {value!r}")
+            updates[section] = replace(component, **table)
+        return replace(base, **updates)
