@@ -111,20 +111,25 @@ class ProcessController:
                                   f"{self._process.returncode}: {last} (log: {self.log_path})")
 
 
-def managed_controller(mode: str, scenario: Scenario, strategy: str, options: BusOptions, codec: BenchCodec,
-                       log_path: Path):
-    """The context manager that runs the controller for one strategy's run."""
+def resolve_mode(mode: str, options: BusOptions) -> str:
+    """``auto`` made concrete for these (resolved) bus options; HilError if they cannot work together."""
     if mode not in CONTROLLER_MODES:
         raise HilError(f"unknown controller mode {mode!r}; allowed: {', '.join(CONTROLLER_MODES)}")
     if mode == "auto":
-        mode = "thread" if options.interface == "virtual" else "process"
+        return "thread" if options.interface == "virtual" else "process"
+    if mode == "thread" and options.interface != "virtual":
+        raise HilError("--controller thread needs the virtual interface (a thread shares this process's bus)")
+    if mode == "process" and options.interface == "virtual":
+        raise HilError("--controller process cannot reach a virtual bus, which lives inside one process; "
+                       "use udp_multicast or socketcan")
+    return mode
+
+
+def managed_controller(mode: str, scenario: Scenario, strategy: str, options: BusOptions, codec: BenchCodec,
+                       log_path: Path):
+    """The context manager that runs the controller of one strategy's run (``mode`` from resolve_mode)."""
     if mode == "external":
         return ExternalController()
     if mode == "thread":
-        if options.interface != "virtual":
-            raise HilError("--controller thread needs the virtual interface (a thread shares this process's bus)")
         return ThreadController(scenario, strategy, options, codec)
-    if options.interface == "virtual":
-        raise HilError("--controller process cannot reach a virtual bus, which lives inside one process; "
-                       "use udp_multicast or socketcan")
     return ProcessController(scenario, strategy, options, log_path)

@@ -8,8 +8,8 @@ controller answers within the period and the drive applies the newest command
 at its next tick). Runs are deterministic and as fast as the bus allows.
 
 Before the first tick the bench sends the initial ``SpeedReference`` and a
-``BenchControl`` START carrying the control period, repeated until the
-controller acknowledges it (see ``harness.controller_node``): a controller
+``BenchControl`` START carrying the control period, both repeated until the
+controller acknowledges START (see ``harness.controller_node``): a controller
 process may still be starting when the run begins.
 """
 
@@ -40,18 +40,19 @@ class LockstepRunner:
 
     ``liveness`` is called while a wait is blocked; it raises if the
     controller is known to be dead (a child process that exited).
+    ``on_start`` is called once the controller has acknowledged START.
     """
 
     def __init__(self, scenario: Scenario, bus: can.BusABC, codec: BenchCodec, frame_log: FrameLog,
                  trace: Trace, liveness: Callable[[], None] = lambda: None,
-                 startup_timeout_s: float = 30.0) -> None:
+                 on_start: Callable[[], None] = lambda: None) -> None:
         self.scenario = scenario
         self.bus = bus
         self.codec = codec
         self.frame_log = frame_log
         self.trace = trace
         self.liveness = liveness
-        self.startup_timeout_s = startup_timeout_s
+        self.on_start = on_start
         self.fault: str | None = None
         self._recent: deque[can.Message] = deque(maxlen=6)
         self._sequence = 0
@@ -78,8 +79,8 @@ class LockstepRunner:
         pending = deque([0.0] * sc.command_delay_periods)
         status = None
 
-        self._send_reference(reference[0])
-        self._handshake()
+        self._handshake(reference[0])
+        self.on_start()
         encode_feedback = self.codec.feedback.encode
         for k in range(ticks):
             self._tick = k
@@ -154,24 +155,27 @@ class LockstepRunner:
 
     # -- frames in ----------------------------------------------------------
 
-    def _handshake(self) -> None:
-        """START until the controller acknowledges it in RUNNING state."""
-        deadline = time.monotonic() + self.startup_timeout_s
-        while True:
+    def _handshake(self, initial_reference_rad_s: float) -> None:
+        """Reference and START, repeated every POLL_S, until the controller acknowledges START running.
+
+        The reference goes first each time so that the controller's pre-filter
+        starts from it even if the controller was still starting a moment ago.
+        """
+        timeout_s = self.scenario.startup_timeout_s
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self._send_reference(initial_reference_rad_s)
             sequence = self._send_bench_control(START)
-            ack = self._receive_command(lambda c: c["CounterEcho"] == sequence, min(POLL_S, self.startup_timeout_s),
-                                        deadline)
+            ack = self._receive_command(lambda c: c["CounterEcho"] == sequence, POLL_S,
+                                        min(deadline, time.monotonic() + POLL_S))
             if ack is None:
-                if time.monotonic() >= deadline:
-                    raise LockstepTimeout(
-                        f"no controller acknowledged BenchControl START within {self.startup_timeout_s:g} s"
-                        f"{self._seen()}")
                 continue
             if ack["ControllerState"] != CONTROLLER_RUNNING:
                 raise ControllerError(
                     f"the controller answered START in state {int(ack['ControllerState'])} instead of RUNNING: "
                     f"does it run the scenario's {self.scenario.control_period_us} us control period?")
             return
+        raise LockstepTimeout(f"no controller acknowledged BenchControl START within {timeout_s:g} s{self._seen()}")
 
     def _await_command(self, counter: int) -> float:
         timeout_s = self.scenario.answer_timeout_s

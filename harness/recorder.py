@@ -72,7 +72,9 @@ class FrameLog:
     """Every frame the bench sent or received, through python-can's writer.
 
     Sent frames are stamped with the wall clock when sent; received frames
-    keep the interface's timestamp.
+    keep the interface's timestamp. The bench runs one bus, logged as the
+    writer's default channel: BLF channels are small integers, and python-can
+    names channels with strings (``virtual``'s ``hil-...``, a multicast group).
     """
 
     def __init__(self, path: Path) -> None:
@@ -83,10 +85,12 @@ class FrameLog:
     def sent(self, msg: can.Message) -> None:
         msg.timestamp = time.time()
         msg.is_rx = False
+        msg.channel = None
         self._writer.on_message_received(msg)
         self.frames += 1
 
     def received(self, msg: can.Message) -> None:
+        msg.channel = None
         self._writer.on_message_received(msg)
         self.frames += 1
 

@@ -86,6 +86,7 @@ SCHEMA: dict[str, dict[str, _Key]] = {
         "control_period_s": _Key(_number(1e-6, 1.0), required=True),
         "command_delay_periods": _Key(_integer(0, 100)),
         "answer_timeout_s": _Key(POSITIVE),
+        "startup_timeout_s": _Key(POSITIVE),
         "initial_speed_rad_s": _Key(_number()),
     },
     "plant": {"preset": _Key(_text)},
@@ -145,6 +146,7 @@ class Scenario:
     control_period_s: float
     command_delay_periods: int
     answer_timeout_s: float
+    startup_timeout_s: float
     initial_speed_rad_s: float
     plant_preset: str
     plant: DriveParameters
@@ -277,6 +279,7 @@ class _Parser:
             source=head.get("source", ""), duration_s=duration_s, control_period_s=period_s,
             command_delay_periods=head.get("command_delay_periods", 1),
             answer_timeout_s=float(head.get("answer_timeout_s", 5.0)),
+            startup_timeout_s=float(head.get("startup_timeout_s", 30.0)),
             initial_speed_rad_s=float(head.get("initial_speed_rad_s", 0.0)),
             plant_preset=preset, plant=plant, reference=reference,
             reference_send_period_s=float(self.raw.get("reference", {}).get("send_period_s", 0.01)),

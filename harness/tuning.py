@@ -32,7 +32,7 @@ def pi_from_second_order(zeta: float, wn_rad_s: float, storage: float, loss: flo
     ``storage``/``loss`` are (J, B) for the speed loop, (L, R) for a current loop.
     Raises ValueError if the plant's own damping exceeds the requested one (Kp <= 0).
     """
-    if zeta <= 0 or wn_rad_s <= 0 or storage <= 0 or loss < 0:
+    if not (zeta > 0 and wn_rad_s > 0 and storage > 0 and loss >= 0):  # also refuses nan
         raise ValueError("zeta, wn and storage must be > 0 and loss >= 0")
     kp = 2 * zeta * wn_rad_s * storage - loss
     if kp <= 0:
@@ -42,7 +42,7 @@ def pi_from_second_order(zeta: float, wn_rad_s: float, storage: float, loss: flo
 
 def second_order_from_pi(kp: float, ki: float, storage: float, loss: float) -> SecondOrder:
     """Inverse of :func:`pi_from_second_order`."""
-    if kp <= 0 or ki <= 0 or storage <= 0 or loss < 0:
+    if not (kp > 0 and ki > 0 and storage > 0 and loss >= 0):
         raise ValueError("kp, ki and storage must be > 0 and loss >= 0")
     wn = math.sqrt(ki / storage)
     return SecondOrder(zeta=(loss + kp) / (2 * storage * wn), wn_rad_s=wn)

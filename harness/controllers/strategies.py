@@ -133,8 +133,10 @@ class TrackingWithGain(Tracking):
 
     def __init__(self, gains: PiGains, output_limit: float, period_s: float, gain: float = 0.5,
                  tracking_time_constant_s: float | None = None) -> None:
-        if not 0 < gain <= 1:
+        if not 0 < gain <= 1:  # also refuses nan
             raise ValueError(f"tracking gain G must be in (0, 1] (eq (14)), got {gain!r}")
         base = 1.0 / gains.ki_nm_per_rad if tracking_time_constant_s is None else float(tracking_time_constant_s)
+        if not base > 0:
+            raise ValueError(f"tracking_time_constant_s must be > 0, got {tracking_time_constant_s!r}")
         super().__init__(gains, output_limit, period_s, tracking_time_constant_s=base / gain)
         self.gain = float(gain)

@@ -1,0 +1,213 @@
+"""The bench end to end in one process: plant and runner here, the reference
+controller in a thread, every frame through python-can's virtual bus."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+
+import can
+import numpy as np
+import pytest
+
+from harness.bench import run_scenario
+from harness.bus import BusOptions, open_bus
+from harness.codec import DBC_PATH, BenchCodec
+from harness.controller_node import ControllerNode
+from harness.controllers import STRATEGIES, SpeedLoopController
+from harness.recorder import COLUMNS, read_trace_csv
+from harness.scenario import load_scenario
+
+pytestmark = pytest.mark.bus
+
+STABLE_KEYS = ("rise_time_s", "peak_time_s", "overshoot", "overshoot_pct", "settling_time_s",
+               "steady_state_error", "iae")
+
+
+def quiet(_line: str) -> None:
+    pass
+
+
+@pytest.fixture(scope="module")
+def table2_compare(tmp_path_factory):
+    """Every strategy on Table II's step, shortened to 0.12 s (past none's first peak at ~99 ms)."""
+    out = tmp_path_factory.mktemp("table2")
+    path = out / "table2.toml"
+    text = load_scenario("espina_table2_no_load").path.read_text().replace("duration_s = 0.3", "duration_s = 0.12")
+    path.write_text(text)
+    return run_scenario(load_scenario(path), list(STRATEGIES), out, BusOptions(), "auto", progress=quiet), out
+
+
+def test_report_has_every_strategy_with_stable_keys(table2_compare):
+    report, out = table2_compare
+    assert report["complete"] and report["mode"] == "lockstep" and report["bus"]["interface"] == "virtual"
+    assert list(report["results"]) == list(STRATEGIES)
+    for result in report["results"].values():
+        assert all(isinstance(result[key], float) for key in STABLE_KEYS if key != "settling_time_s")
+    assert set(report["versions"]) >= {"python", "python-can", "cantools", "numpy", "rerun-sdk"}
+    assert json.loads((out / "report.json").read_text()) == report
+    markdown = (out / "report.md").read_text()
+    assert "| t_r (ms) |" in markdown and "(50.9)" in markdown
+
+
+def test_conditioned_rise_time_within_10_percent_of_table2(table2_compare):
+    report, _ = table2_compare
+    # Table II: conditioned t_r = 50.9 ms; it follows from J and the torque limit
+    # (100 rad/s at 1.6 N.m / 0.8e-3 kg m^2 = 2000 rad/s^2 takes 50 ms).
+    assert report["results"]["conditioned"]["rise_time_s"] == pytest.approx(50.9e-3, rel=0.10)
+
+
+def test_conditioned_rise_time_within_10_percent_of_table3(tmp_path, scenario_variant):
+    path = scenario_variant("espina_table3_full_load", duration_s="0.12")
+    report = run_scenario(load_scenario(path), ["conditioned"], tmp_path, BusOptions(), "auto", progress=quiet)
+    # Table III: 80.6 ms; (1.6 - 0.64) N.m / J = 1200 rad/s^2 gives 83 ms.
+    assert report["results"]["conditioned"]["rise_time_s"] == pytest.approx(80.6e-3, rel=0.10)
+
+
+def test_none_winds_up_and_every_strategy_removes_the_windup_overshoot(table2_compare):
+    results = table2_compare[0]["results"]
+    worst_anti_windup = max(r["overshoot"] for name, r in results.items() if name != "none")
+    # Integrator wound to ~Ki * integral(e) = 123 * 2.5 rad = 300 N.m by the time
+    # the speed reaches 100 rad/s: it must unwind through a long overshoot.
+    assert results["none"]["overshoot"] > 20.0
+    assert results["none"]["overshoot"] > 10 * worst_anti_windup
+    assert worst_anti_windup < 6.0  # Table II's worst (tracking with gain) is 4 rad/s
+
+
+def test_telemetry_over_the_bus_shows_the_conditioned_integrator_held(table2_compare):
+    _, out = table2_compare
+    trace = read_trace_csv(out / "trace_conditioned.csv")
+    saturated = trace["saturated"] == 1
+    assert saturated[:100].all()  # the 100 rad/s error saturates the output at once
+    held = np.flatnonzero(saturated)
+    held = held[held < np.argmin(saturated)]  # the first saturated stretch
+    # eq (12): I[k+1] = I[k] while saturated; telemetry quantises to 1e-4 N.m
+    assert np.all(np.diff(trace["integrator_nm"][held]) == 0)
+    winding = read_trace_csv(out / "trace_none.csv")["integrator_nm"]
+    assert winding.max() > 100  # none: the integrator winds up to hundreds of N.m
+
+
+def test_traces_have_unit_columns_and_a_row_per_tick(table2_compare):
+    _, out = table2_compare
+    header = (out / "trace_tracking.csv").read_text().splitlines()[0].split(",")
+    assert header == list(COLUMNS)
+    trace = read_trace_csv(out / "trace_tracking.csv")
+    assert len(trace["t_s"]) == 1201
+    np.testing.assert_allclose(np.diff(trace["t_s"]), 1e-4, rtol=1e-9)
+    assert np.nanmax(np.abs(trace["torque_ref_nm"])) <= 1.6 + 1e-5  # the controller's e_sat, quantised
+
+
+def test_frame_log_replays_with_can_player_and_decodes_with_cantools(table2_compare, tmp_path):
+    report, out = table2_compare
+    log = out / report["results"]["conditioned"]["files"]["frames"]
+    frames = list(can.LogReader(str(log)))
+    assert len(frames) == report["results"]["conditioned"]["timing"]["frames_logged"]
+    codec = BenchCodec()
+    ids = {f.arbitration_id for f in frames}
+    assert {codec.feedback.frame_id, codec.command.frame_id, codec.telemetry.frame_id,
+            codec.bench_control.frame_id, codec.speed_reference.frame_id, codec.plant_status.frame_id} <= ids
+    feedback = [f for f in frames if f.arbitration_id == codec.feedback.frame_id]
+    assert len(feedback) == 1201  # one per tick, ticks 0..1200
+
+    player = subprocess.run([sys.executable, "-m", "can.player", "-i", "virtual", "-c", "replay-test", str(log)],
+                            capture_output=True, text=True, timeout=120)
+    assert player.returncode == 0, player.stderr
+
+    candump = tmp_path / "frames.log"
+    convert = subprocess.run([sys.executable, "-m", "can.logconvert", str(log), str(candump)],
+                             capture_output=True, text=True, timeout=120)
+    assert convert.returncode == 0, convert.stderr
+    head = "\n".join(candump.read_text().splitlines()[:400])
+    decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC_PATH)],
+                             input=head, capture_output=True, text=True, timeout=120)
+    assert decoded.returncode == 0, decoded.stderr
+    assert "Feedback(" in decoded.stdout and "Command(" in decoded.stdout and "BenchControl(" in decoded.stdout
+
+
+def test_lockstep_runs_are_deterministic(tmp_path, scenario_variant):
+    path = scenario_variant("espina_table2_no_load", duration_s="0.06")
+    traces = []
+    for run in ("a", "b"):
+        out = tmp_path / run
+        run_scenario(load_scenario(path), ["tracking_gain"], out, BusOptions(), "auto", progress=quiet)
+        traces.append((out / "trace_tracking_gain.csv").read_bytes())
+    assert traces[0] == traces[1]
+
+
+class DyingControllerNode(ControllerNode):
+    """The reference controller that dies after answering ``lives`` feedback frames."""
+
+    lives = 25
+
+    def _answer(self, feedback):
+        if self.lives == 0:
+            raise RuntimeError("controller crashed")
+        self.lives -= 1
+        super()._answer(feedback)
+
+
+def _serve_in_thread(node: ControllerNode, stop: threading.Event) -> threading.Thread:
+    def serve():
+        try:
+            node.serve(exit_on_stop=True, stop=stop)
+        except RuntimeError:
+            pass
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_a_controller_that_dies_leaves_a_frame_log_and_an_incomplete_report(tmp_path, scenario_variant):
+    path = scenario_variant("espina_table2_no_load", duration_s="0.01", command_delay_periods="1\nanswer_timeout_s = 0.5")
+    scenario = load_scenario(path)
+    options = BusOptions(interface="virtual", channel="dying-controller")
+    codec = BenchCodec()
+    bus = open_bus(options, ControllerNode.frame_ids(codec))
+    try:
+        controller = SpeedLoopController.from_settings("conditioned", scenario.controller)
+        stop = threading.Event()
+        thread = _serve_in_thread(DyingControllerNode(bus, codec, controller, 3, scenario.control_period_s), stop)
+        report = run_scenario(scenario, ["conditioned"], tmp_path, options, "external", progress=quiet)
+        stop.set()
+        thread.join(timeout=10)
+    finally:
+        bus.shutdown()
+    result = report["results"]["conditioned"]
+    assert report["complete"] is False and result["complete"] is False
+    assert "no Command answering Feedback counter 25 (tick 25" in result["error"]
+    assert "last frames seen: " in result["error"]
+    assert len(read_trace_csv(tmp_path / "trace_conditioned.csv")["t_s"]) == 25  # ticks 0..24 answered
+    frames = list(can.LogReader(str(tmp_path / "frames_conditioned.blf")))
+    assert sum(f.arbitration_id == codec.command.frame_id for f in frames) == 26  # START ack + 25 answers
+    assert json.loads((tmp_path / "report.json").read_text())["complete"] is False
+
+
+def test_no_controller_on_the_bus_times_out_with_a_clear_error(tmp_path, scenario_variant):
+    path = scenario_variant("espina_table2_no_load", duration_s="0.01", command_delay_periods="1\nstartup_timeout_s = 0.3")
+    report = run_scenario(load_scenario(path), ["clamp"], tmp_path, BusOptions(), "external", progress=quiet)
+    error = report["results"]["clamp"]["error"]
+    assert error == ("no controller acknowledged BenchControl START within 0.3 s; "
+                     "no frame from the controller was seen")
+    assert (tmp_path / "frames_clamp.blf").stat().st_size > 0
+
+
+def test_a_controller_on_another_control_period_is_refused(tmp_path, scenario_variant):
+    path = scenario_variant("espina_table2_no_load", duration_s="0.01")
+    scenario = load_scenario(path)
+    options = BusOptions(interface="virtual", channel="wrong-period")
+    codec = BenchCodec()
+    bus = open_bus(options, ControllerNode.frame_ids(codec))
+    try:
+        controller = SpeedLoopController.from_settings("conditioned", scenario.controller)
+        node = ControllerNode(bus, codec, controller, 3, period_s=1e-3)
+        stop = threading.Event()
+        thread = _serve_in_thread(node, stop)
+        report = run_scenario(scenario, ["conditioned"], tmp_path, options, "external", progress=quiet)
+        stop.set()
+        thread.join(timeout=10)
+    finally:
+        bus.shutdown()
+    assert "answered START in state 2 instead of RUNNING" in report["results"]["conditioned"]["error"]
+    assert "100 us control period" in report["results"]["conditioned"]["error"]

@@ -1,0 +1,104 @@
+"""The ``hil`` command: a user's mistake gets one clear line and a non-zero exit, never a traceback."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+
+import can
+import pytest
+
+from conftest import ROOT, run_hil
+
+
+def _one_line_error(result) -> str:
+    assert result.returncode != 0
+    assert "Traceback" not in result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.startswith("hil")]
+    assert len(lines) == 1, result.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["run", "no_such_scenario", "--strategy", "clamp", "--out", "{tmp}"],
+         "no such scenario file (bundled scenarios: espina_table2_no_load"),
+        (["run", "espina_table2_no_load", "--strategy", "clamp", "--out", "{tmp}", "-i", "nonsense"],
+         "unknown CAN interface 'nonsense'"),
+        (["compare", "espina_table2_no_load", "--out", "{tmp}", "--controller", "external"],
+         "use 'hil run --controller external'"),
+        (["run", "espina_table2_no_load", "--strategy", "clamp", "--out", "{tmp}", "--controller", "process"],
+         "--controller process cannot reach a virtual bus"),
+    ],
+)
+def test_user_mistakes_get_one_line(tmp_path, args, expected):
+    result = run_hil(*[a.replace("{tmp}", str(tmp_path / "out")) for a in args])
+    assert result.returncode == 1
+    assert expected in _one_line_error(result)
+
+
+def test_unknown_strategy_is_a_usage_error(tmp_path):
+    result = run_hil("run", "espina_table2_no_load", "--strategy", "pid", "--out", str(tmp_path))
+    assert result.returncode == 2 and "invalid choice: 'pid'" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_bad_scenario_value_names_file_and_key(scenario_variant, tmp_path):
+    path = scenario_variant("espina_table2_no_load", ki_nm_per_rad="0")
+    result = run_hil("run", str(path), "--strategy", "clamp", "--out", str(tmp_path / "out"))
+    line = _one_line_error(result)
+    assert line == f"hil: error: {path}: [controller] ki_nm_per_rad: expected a number > 0, got 0"
+
+
+def test_run_writes_the_outputs_and_prints_the_table(scenario_variant, tmp_path):
+    path = scenario_variant("espina_table2_no_load", duration_s="0.07")
+    out = tmp_path / "out"
+    result = run_hil("run", str(path), "--strategy", "conditioned", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "t_r (ms)" in result.stdout and "(50.9)" in result.stdout
+    assert sorted(p.name for p in out.iterdir()) == [
+        "frames_conditioned.blf", "report.json", "report.md", "trace_conditioned.csv"]
+    assert json.loads((out / "report.json").read_text())["results"]["conditioned"]["complete"] is True
+
+
+def test_an_incomplete_run_exits_non_zero_and_says_so(scenario_variant, tmp_path):
+    path = scenario_variant("espina_table2_no_load", duration_s="0.01", command_delay_periods="1\nstartup_timeout_s = 0.3")
+    out = tmp_path / "out"
+    result = run_hil("run", str(path), "--strategy", "clamp", "--controller", "external", "--out", str(out))
+    assert result.returncode == 3
+    assert "INCOMPLETE: no controller acknowledged BenchControl START within 0.3 s" in result.stderr
+    assert json.loads((out / "report.json").read_text())["complete"] is False
+    assert (out / "frames_clamp.blf").exists()
+
+
+def test_an_interrupted_run_keeps_its_frame_log_and_a_report_marked_incomplete(tmp_path):
+    out = tmp_path / "out"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "harness.cli", "compare", "espina_table2_no_load", "--out", str(out)],
+        stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    try:
+        for line in process.stderr:  # wait for the event, not for a time
+            if line.startswith("espina_table2_no_load / clamp: running"):
+                break
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=120)
+    finally:
+        process.kill()
+        process.wait()
+    assert process.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["complete"] is False
+    assert report["results"]["none"]["complete"] is True
+    assert report["results"]["clamp"]["error"] == "interrupted by the user"
+    assert list(report["results"]) == ["none", "clamp"]  # compare stops at the interrupted strategy
+    frames = list(can.LogReader(str(out / "frames_clamp.blf")))
+    assert frames[0].arbitration_id in (0x0F0, 0x010)  # the handshake's SpeedReference or BenchControl
+    feedback = sum(f.arbitration_id == 0x100 for f in frames)
+    ticks = len((out / "trace_clamp.csv").read_text().splitlines()) - 1
+    assert ticks < 3001 and feedback in (ticks, ticks + 1)  # stopped early, every tick's frame logged

@@ -1,0 +1,75 @@
+"""The controller in its own process over python-can's udp_multicast, inside a
+private network namespace (scripts/netns-run): loopback only, nothing leaves
+this machine. The same scenario must score exactly as over the virtual bus."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from harness.bench import run_scenario
+from harness.bus import BusOptions
+from harness.scenario import load_scenario
+
+from conftest import NETNS_RUN, ROOT, netns_available, run_hil
+
+pytestmark = pytest.mark.multiprocess
+
+METRIC_KEYS = ("rise_time_s", "peak_time_s", "overshoot", "overshoot_pct", "settling_time_s",
+               "steady_state_error", "iae", "peak_value", "final_value", "peak_torque_nm",
+               "torque_limited_time_s", "saturated_time_s", "peak_integrator_nm")
+
+
+@pytest.fixture(scope="module")
+def namespace():
+    reason = netns_available()
+    if reason is not None:
+        pytest.fail(f"cannot make a private network namespace for udp_multicast: {reason}")
+
+
+def _metrics(report: dict, strategy: str) -> dict:
+    return {key: report["results"][strategy][key] for key in METRIC_KEYS}
+
+
+def _virtual_report(path, out, strategy):
+    report = run_scenario(load_scenario(path), [strategy], out, BusOptions(), "auto", progress=lambda _: None)
+    return json.loads(json.dumps(report))  # the same float round trip as report.json
+
+
+@pytest.mark.parametrize("strategy", ["conditioned", "none"])
+def test_bench_managed_controller_process_scores_like_the_virtual_bus(namespace, tmp_path, scenario_variant,
+                                                                        strategy):
+    path = scenario_variant("espina_table2_no_load", duration_s="0.08")
+    virtual = _virtual_report(path, tmp_path / "virtual", strategy)
+    out = tmp_path / "udp"
+    result = run_hil("run", str(path), "--strategy", strategy, "-i", "udp_multicast", "--out", str(out),
+                     wrapper=[str(NETNS_RUN)])
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["bus"]["interface"] == "udp_multicast" and report["controller"] == "process"
+    assert _metrics(report, strategy) == _metrics(virtual, strategy)
+    assert (out / f"trace_{strategy}.csv").read_bytes() == (tmp_path / "virtual" / f"trace_{strategy}.csv").read_bytes()
+
+
+def test_hil_controller_as_an_external_process(namespace, tmp_path, scenario_variant):
+    """``hil controller`` started by hand, the bench told ``--controller external``; stopped by pid."""
+    path = scenario_variant("espina_table2_no_load", duration_s="0.05")
+    virtual = _virtual_report(path, tmp_path / "virtual", "tracking")
+    out = tmp_path / "external"
+    python = ROOT / ".venv" / "bin" / "python"
+    script = (
+        'PYTHONPATH="$0" "$1" -m harness.cli controller --strategy tracking --scenario "$2" '
+        '-i udp_multicast > "$3/controller.log" 2>&1 & pid=$!; '
+        'PYTHONPATH="$0" "$1" -m harness.cli run "$2" --strategy tracking --controller external '
+        '-i udp_multicast --out "$3"; rc=$?; kill "$pid"; wait "$pid"; exit "$rc"'
+    )
+    out.mkdir()
+    import subprocess
+    import sys
+    result = subprocess.run([str(NETNS_RUN), "sh", "-c", script, str(ROOT), sys.executable if not python.exists()
+                             else str(python), str(path), str(out)], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["controller"] == "external"
+    assert _metrics(report, "tracking") == _metrics(virtual, "tracking")

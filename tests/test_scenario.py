@@ -1,0 +1,85 @@
+"""Scenario files: the bundled ones load; bad ones fail with one line naming file, key and what is allowed."""
+
+from __future__ import annotations
+
+import pytest
+
+from harness.errors import ScenarioError
+from harness.scenario import Profile, load_scenario
+
+from conftest import SCENARIOS
+
+
+@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.toml")), ids=lambda p: p.stem)
+def test_bundled_scenarios_load(path):
+    scenario = load_scenario(path)
+    assert scenario.name == path.stem
+    assert scenario.periods * scenario.control_period_s == pytest.approx(scenario.duration_s)
+
+
+def test_bundled_scenario_by_name_and_paper_values():
+    scenario = load_scenario("espina_table2_no_load")
+    assert scenario.control_period_s == 1e-4
+    assert scenario.controller.gains.kp_nm_s_per_rad == 0.393
+    assert scenario.controller.gains.ki_nm_per_rad == 123.0
+    assert scenario.step_start_rad_s == 0.0 and scenario.step_target_rad_s == 100.0
+    assert scenario.paper_results["conditioned"]["rise_time_ms"] == 50.9   # Table II
+    assert load_scenario("espina_table3_full_load").load.initial == 0.64  # Table III: rated torque
+
+
+@pytest.mark.parametrize(
+    ("replacements", "message"),
+    [
+        ({"kp_nm_s_per_rad": "-1"}, r"\[controller\] kp_nm_s_per_rad: expected a number > 0, got -1"),
+        ({"kp_nm_s_per_rad": '"fast"'}, r"\[controller\] kp_nm_s_per_rad: expected a number > 0, got 'fast'"),
+        ({"command_delay_periods": "1.5"}, r"command_delay_periods: expected an integer from 0 to 100"),
+        ({"prefilter": "1"}, r"\[controller\] prefilter: expected true or false, got 1"),
+        ({"control_period_s": "0"}, r"control_period_s: expected a number >= 1e-06 and <= 1"),
+        ({"duration_s": "0.00015"}, r"duration_s: must be a whole number \(>= 2\) of control periods"),
+        ({"rise_time_limits": "[0.9, 0.1]"}, r"rise_time_limits: expected a pair \[low, high\]"),
+        ({"final_value": '"mean"'}, r"final_value: expected one of target, last_sample, got 'mean'"),
+        ({"preset": '"nope"'}, r"\[plant\]: unknown plant preset 'nope'; allowed: espina_table1"),
+        ({"tracking_gain": "2"}, r"tracking_gain: expected a number > 0 and <= 1, got 2"),
+        ({"initial_rad_s": "0.0\nbogus_key = 1"}, r"\[reference\] bogus_key: unknown key; allowed: initial_rad_s"),
+        ({"steps": '[{ time_s = 0.0, speed_rad_s = 100.0 }, { time_s = 0.0, speed_rad_s = 50.0 }]'},
+         r"\[reference\] steps\[1\] time_s: step times must increase"),
+        ({"steps": '[{ time_s = 0.0, speed = 100.0 }]'}, r"steps\[0\]: expected \{ time_s = \.\.\., speed_rad_s"),
+        ({"preset": '"espina_table1"\n[plant.motor]\ninertia_kg_m2 = -1'},
+         r"\[plant\]: PmsmParameters.inertia_kg_m2 must be a finite number > 0"),
+        ({"preset": '"espina_table1"\n[plant.motor]\nmass_kg = 1'}, r"unknown key motor.mass_kg; allowed: "),
+    ],
+)
+def test_invalid_scenarios_fail_with_one_line(scenario_variant, replacements, message):
+    path = scenario_variant("espina_table2_no_load", **replacements)
+    with pytest.raises(ScenarioError, match=message) as info:
+        load_scenario(path)
+    text = str(info.value)
+    assert text.startswith(str(path)) and "\n" not in text
+
+
+def test_missing_required_key_and_table(scenario_variant, tmp_path):
+    path = scenario_variant("espina_table2_no_load", name='"x"\nname_typo = 1')
+    with pytest.raises(ScenarioError, match=r"\[scenario\] name_typo: unknown key; allowed: name, description"):
+        load_scenario(path)
+    path = scenario_variant("espina_table2_no_load", ki_nm_per_rad="123.0")
+    path.write_text(path.read_text().replace("ki_nm_per_rad = 123.0\n", ""))
+    with pytest.raises(ScenarioError, match=r"\[controller\] ki_nm_per_rad: missing \(required\)"):
+        load_scenario(path)
+    bare = tmp_path / "bare.toml"
+    bare.write_text('[scenario]\nname = "bare"\nduration_s = 1.0\ncontrol_period_s = 0.001\n')
+    with pytest.raises(ScenarioError, match=r"\[controller\]: missing \(required table\)"):
+        load_scenario(bare)
+
+
+def test_unreadable_inputs(tmp_path):
+    with pytest.raises(ScenarioError, match="no such scenario file .*bundled scenarios: espina_table2_no_load"):
+        load_scenario(tmp_path / "absent.toml")
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[scenario\nname = 1")
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load_scenario(broken)
+
+
+def test_profile_steps_apply_from_the_first_tick_at_or_after_their_time():
+    profile = Profile(initial=1.0, steps=((0.0003, 2.0), (0.00055, 3.0)))
+    assert profile.at_ticks(1e-4, 8).tolist() == [1.0, 1.0, 1.0, 2.0, 2.0, 2.0, 3.0, 3.0]
