@@ -99,7 +99,6 @@ class LockstepRunner:
             columns["vd_v"][k] = plant.vd_v
             columns["vq_v"][k] = plant.vq_v
             columns["torque_nm"][k] = plant.torque_nm
-            columns["voltage_limited"][k] = plant.voltage_limited
             self.trace.length = k + 1
             if k == ticks - 1:
                 break
@@ -116,8 +115,10 @@ class LockstepRunner:
             columns["iq_ref_a"][k] = plant.iq_ref_a
             columns["load_torque_nm"][k] = load[k]
             columns["torque_limited"][k] = plant.torque_limited
+            columns["voltage_limited"][k] = plant.voltage_limited_s > 0
 
-            new_status = (PLANT_FAULT if self.fault else PLANT_RUNNING, plant.torque_limited, plant.voltage_limited)
+            new_status = (PLANT_FAULT if self.fault else PLANT_RUNNING, plant.torque_limited,
+                          plant.voltage_limited_s > 0)
             if new_status != status or k % status_every == 0:
                 status = new_status
                 self._send_status(plant, counter, *new_status)

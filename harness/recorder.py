@@ -17,8 +17,8 @@ import can
 import numpy as np
 
 #: Trace columns, in file order. Sample k is the state at tick k; the
-#: ``*_ref_*``, ``torque_limited`` and ``load_torque_nm`` columns describe the
-#: period [k, k+1) that starts there (NaN at the last tick).
+#: ``*_ref_*``, ``torque_limited``, ``voltage_limited`` and ``load_torque_nm``
+#: columns describe the period [k, k+1) that starts there (NaN at the last tick).
 COLUMNS = (
     "t_s",
     "speed_ref_rad_s",

@@ -55,6 +55,7 @@ def score_trace(scenario: Scenario, columns: Mapping[str, np.ndarray]) -> dict[s
     scores.update(
         peak_torque_nm=peak_abs(columns["torque_nm"]),
         torque_limited_time_s=time_where(t_s[in_window], columns["torque_limited"][in_window] == 1),
+        voltage_limited_time_s=time_where(t_s[in_window], columns["voltage_limited"][in_window] == 1),
         saturated_time_s=(time_where(t_s[in_window], saturated[in_window] == 1)
                           if not np.isnan(saturated).all() else math.nan),
         peak_integrator_nm=peak_abs(columns["integrator_nm"][~np.isnan(columns["integrator_nm"])])

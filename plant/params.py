@@ -53,6 +53,8 @@ class PmsmParameters:
     rated_speed_rad_s: float = 3000 * 2 * math.pi / 60
 
     def __post_init__(self) -> None:
+        if isinstance(self.pole_pairs, bool) or not isinstance(self.pole_pairs, int):
+            raise ValueError(f"PmsmParameters.pole_pairs must be an integer, got {self.pole_pairs!r}")
         _require_positive(
             self, "stator_resistance_ohm", "d_inductance_h", "q_inductance_h", "magnet_flux_wb",
             "pole_pairs", "inertia_kg_m2", "rated_torque_nm", "rated_speed_rad_s",
@@ -90,10 +92,11 @@ class ConverterParameters:
     Espina et al. (Introduction) give the 86 % ratio but not the input voltage
     of their set-up. The default 120 V line-to-line rms input is the smallest
     round value at which the converter reaches the motor's 100 V rating
-    (0.866 * 120 V = 104 V); it leaves the 100 rad/s scenarios unsaturated in
-    voltage (they need about 40 V), so the speed loop's torque limit is the only
-    active limit there, as in Tables II and III. Lower it to reproduce the
-    voltage windup of Fig. 6.
+    (0.866 * 120 V = 104 V). The 100 rad/s scenarios need about 40 V in steady
+    acceleration, so apart from the first ~50 us of a full torque step (the
+    current PI's proportional path asks Kp * 5.8 A = 93 V) the speed loop's
+    torque limit is the only active limit there, as in Tables II and III.
+    Lower it to reproduce the voltage windup of Fig. 6.
     """
 
     input_line_voltage_rms_v: float = 120.0

@@ -37,17 +37,19 @@ class EnergyLedger:
     copper_loss_j: float
     friction_j: float
     load_work_j: float
-    magnetic_stored_j: float
-    kinetic_stored_j: float
+    magnetic_change_j: float
+    kinetic_change_j: float
 
 
 class PmsmDrive:
     """Fixed-step emulation of power stage + PMSM + the drive's current loop.
 
     Read the outputs after :meth:`step`: ``speed_rad_s``, ``angle_rad``
-    (mechanical), ``id_a``, ``iq_a``, ``iq_ref_a``, ``vd_v``, ``vq_v``,
-    ``torque_nm`` (electrical, eq (3)), ``torque_limited`` and
-    ``voltage_limited``.
+    (mechanical), ``id_a``, ``iq_a``, ``vd_v``, ``vq_v`` and
+    ``voltage_limited`` (the converter at its limit now), ``torque_nm``
+    (electrical, eq (3)); and over the last step: ``iq_ref_a``,
+    ``torque_limited`` and ``voltage_limited_s`` (time the converter spent at
+    its limit, counted per sub-step).
     """
 
     def __init__(self, params: DriveParameters) -> None:
@@ -78,6 +80,8 @@ class PmsmDrive:
         self._xq = 0.0
         self.iq_ref_a = 0.0
         self.torque_limited = False
+        self.voltage_limited_s = 0.0
+        self._kinetic_at_reset_j = 0.5 * self.params.motor.inertia_kg_m2 * self.speed_rad_s**2
         self._energy = [0.0, 0.0, 0.0, 0.0]
         self._update_outputs()
 
@@ -87,18 +91,21 @@ class PmsmDrive:
         return 1.5 * self._p * (self._flux * self.iq_a + (self._ld - self._lq) * self.id_a * self.iq_a)
 
     def energy(self) -> EnergyLedger:
+        """Energies since the last reset (currents are zero at reset)."""
         converter_out, copper, friction, load = self._energy
         return EnergyLedger(
             converter_out_j=converter_out,
             copper_loss_j=copper,
             friction_j=friction,
             load_work_j=load,
-            magnetic_stored_j=0.75 * (self._ld * self.id_a**2 + self._lq * self.iq_a**2),
-            kinetic_stored_j=0.5 * self.params.motor.inertia_kg_m2 * self.speed_rad_s**2,
+            magnetic_change_j=0.75 * (self._ld * self.id_a**2 + self._lq * self.iq_a**2),
+            kinetic_change_j=0.5 * self.params.motor.inertia_kg_m2 * self.speed_rad_s**2 - self._kinetic_at_reset_j,
         )
 
     def step(self, torque_ref_nm: float, load_torque_nm: float, duration_s: float) -> None:
         """Advance ``duration_s`` with the torque reference and load held constant."""
+        if not duration_s > 0:
+            raise ValueError(f"duration_s must be > 0, got {duration_s!r}")
         iq_ref = torque_ref_nm / self._kt
         self.torque_limited = abs(iq_ref) > self._iq_limit
         if self.torque_limited:
@@ -109,16 +116,20 @@ class PmsmDrive:
         f = self._derivatives
         s = (self.id_a, self.iq_a, self._xd, self._xq, self.speed_rad_s, self.angle_rad)
         energy = self._energy
+        limited_s = 0.0
         for _ in range(substeps):
-            k1, p1 = f(s, iq_ref, load_torque_nm)
-            k2, p2 = f(_axpy(s, 0.5 * h, k1), iq_ref, load_torque_nm)
-            k3, p3 = f(_axpy(s, 0.5 * h, k2), iq_ref, load_torque_nm)
-            k4, p4 = f(_axpy(s, h, k3), iq_ref, load_torque_nm)
+            k1, p1, limited = f(s, iq_ref, load_torque_nm)
+            k2, p2, _ = f(_axpy(s, 0.5 * h, k1), iq_ref, load_torque_nm)
+            k3, p3, _ = f(_axpy(s, 0.5 * h, k2), iq_ref, load_torque_nm)
+            k4, p4, _ = f(_axpy(s, h, k3), iq_ref, load_torque_nm)
+            if limited:
+                limited_s += h
             w6 = h / 6.0
             s = tuple(x + w6 * (a + 2.0 * b + 2.0 * c + d) for x, a, b, c, d in zip(s, k1, k2, k3, k4))
             for i in range(4):
                 energy[i] += w6 * (p1[i] + 2.0 * p2[i] + 2.0 * p3[i] + p4[i])
         self.id_a, self.iq_a, self._xd, self._xq, self.speed_rad_s, self.angle_rad = s
+        self.voltage_limited_s = limited_s
         self._update_outputs()
 
     def _voltage(self, id_a: float, iq_a: float, xd: float, xq: float, iq_ref: float) -> tuple[float, float, bool]:
@@ -150,7 +161,7 @@ class PmsmDrive:
             self._b * w * w,
             load_nm * w,
         )
-        return (did, diq, dxd, dxq, dw, w), powers
+        return (did, diq, dxd, dxq, dw, w), powers, limited
 
     def _update_outputs(self) -> None:
         self.vd_v, self.vq_v, self.voltage_limited = self._voltage(

@@ -148,32 +148,34 @@ class DyingControllerNode(ControllerNode):
         super()._answer(feedback)
 
 
-def _serve_in_thread(node: ControllerNode, stop: threading.Event) -> threading.Thread:
+def run_against_external_node(node_class, scenario, out, period_s=None):
+    """Run ``scenario`` (conditioned) against ``node_class`` served in a thread on its own virtual channel."""
+    options = BusOptions(interface="virtual", channel=f"external-{node_class.__name__}")
+    codec = BenchCodec()
+    bus = open_bus(options, ControllerNode.frame_ids(codec))
+    controller = SpeedLoopController.from_settings("conditioned", scenario.controller)
+    node = node_class(bus, codec, controller, 3, period_s or scenario.control_period_s)
+    stop = threading.Event()
+
     def serve():
         try:
             node.serve(exit_on_stop=True, stop=stop)
-        except RuntimeError:
+        except RuntimeError:  # DyingControllerNode's crash
             pass
+
     thread = threading.Thread(target=serve, daemon=True)
     thread.start()
-    return thread
+    try:
+        return run_scenario(scenario, ["conditioned"], out, options, "external", progress=quiet), codec
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+        bus.shutdown()
 
 
 def test_a_controller_that_dies_leaves_a_frame_log_and_an_incomplete_report(tmp_path, scenario_variant):
     path = scenario_variant("espina_table2_no_load", duration_s="0.01", command_delay_periods="1\nanswer_timeout_s = 0.5")
-    scenario = load_scenario(path)
-    options = BusOptions(interface="virtual", channel="dying-controller")
-    codec = BenchCodec()
-    bus = open_bus(options, ControllerNode.frame_ids(codec))
-    try:
-        controller = SpeedLoopController.from_settings("conditioned", scenario.controller)
-        stop = threading.Event()
-        thread = _serve_in_thread(DyingControllerNode(bus, codec, controller, 3, scenario.control_period_s), stop)
-        report = run_scenario(scenario, ["conditioned"], tmp_path, options, "external", progress=quiet)
-        stop.set()
-        thread.join(timeout=10)
-    finally:
-        bus.shutdown()
+    report, codec = run_against_external_node(DyingControllerNode, load_scenario(path), tmp_path)
     result = report["results"]["conditioned"]
     assert report["complete"] is False and result["complete"] is False
     assert "no Command answering Feedback counter 25 (tick 25" in result["error"]
@@ -194,20 +196,7 @@ def test_no_controller_on_the_bus_times_out_with_a_clear_error(tmp_path, scenari
 
 
 def test_a_controller_on_another_control_period_is_refused(tmp_path, scenario_variant):
-    path = scenario_variant("espina_table2_no_load", duration_s="0.01")
-    scenario = load_scenario(path)
-    options = BusOptions(interface="virtual", channel="wrong-period")
-    codec = BenchCodec()
-    bus = open_bus(options, ControllerNode.frame_ids(codec))
-    try:
-        controller = SpeedLoopController.from_settings("conditioned", scenario.controller)
-        node = ControllerNode(bus, codec, controller, 3, period_s=1e-3)
-        stop = threading.Event()
-        thread = _serve_in_thread(node, stop)
-        report = run_scenario(scenario, ["conditioned"], tmp_path, options, "external", progress=quiet)
-        stop.set()
-        thread.join(timeout=10)
-    finally:
-        bus.shutdown()
-    assert "answered START in state 2 instead of RUNNING" in report["results"]["conditioned"]["error"]
-    assert "100 us control period" in report["results"]["conditioned"]["error"]
+    scenario = load_scenario(scenario_variant("espina_table2_no_load", duration_s="0.01"))
+    report, _ = run_against_external_node(ControllerNode, scenario, tmp_path, period_s=1e-3)
+    error = report["results"]["conditioned"]["error"]
+    assert "answered START in state 2 instead of RUNNING" in error and "100 us control period" in error

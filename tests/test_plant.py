@@ -94,7 +94,7 @@ def test_closed_current_loop_step_matches_pi_rl_transfer_function(iq_ref_a, moto
     # takes over a smaller error); keep it well inside the converter limit.
     assert kp * abs(iq_ref_a) < 0.5 * p.converter.voltage_limit_v
 
-    n = 250  # 5 ms = 7.6 / (zeta wn): the transient is over
+    n = 250  # 5 ms = 5.4 decay times 1 / (zeta wn)
     t = np.arange(n + 1) * H_S
     iq = np.zeros(n + 1)
     id_ = np.zeros(n + 1)
@@ -112,7 +112,7 @@ def test_closed_current_loop_step_matches_pi_rl_transfer_function(iq_ref_a, moto
 
     # RK4 defect of the two modes |s| = wn per step, over n steps, on amplitude |iq*|
     # (observed error is ~10x below); back-EMF bound: lambda P w_max / (R + Kp) with
-    # w_max = Te t / J, a few 1e-19 A.
+    # w_max = Te t / J, below 1e-13 A.
     wn = natural_frequency_rad_s(p)
     w_max = abs(torque_ref_nm) * t[-1] / m.inertia_kg_m2
     atol = n * (H_S * wn) ** 5 / 120 * abs(iq_ref_a) + m.magnet_flux_wb * m.pole_pairs * w_max / (r + kp)
@@ -163,7 +163,7 @@ def test_voltage_limited_q_axis_is_a_pure_rl_step(line_v, lq_h):
     assert np.max(np.abs(vd)) <= kp * id_bound + 1e-300
 
 
-@pytest.mark.parametrize("saturated_time_constants", [1.0, 2.0])
+@pytest.mark.parametrize("saturated_time_constants", [0.5, 1.0])
 def test_conditioned_integration_resumes_from_the_held_integrator(saturated_time_constants):
     # Saturate the q axis as above for t1, then command iq* = iq(t1): with conditioned
     # integration xq held at 0 the whole time, so the PI resumes unsaturated from the
@@ -212,8 +212,10 @@ def test_steady_speed_is_torque_over_friction(torque_nm, friction_nm_s):
     t_end = 16 * tau_s
     d.step(torque_nm, 0.0, t_end)
     w_ss = torque_nm / friction_nm_s
-    # Remaining exp(-t/tau), with the start delayed by the current loop's rise (< 1 ms);
-    # at t_end the current loop's own transient exp(-zeta wn t) < 1e-100 is gone.
+    # Remaining exp(-(t - t_d)/tau): the current loop delays the torque by its first moment
+    # t_d = -d/ds ln[(Kp s + Ki) / (L s^2 + (R + Kp) s + Ki)] at s = 0 = R / Ki = 0.12 ms,
+    # allowed 1 ms; its own transient exp(-zeta wn t_end) < 1e-100 is gone. (Without the
+    # current loop's effective inertia or delay this bound would be exceeded.)
     atol = abs(w_ss) * math.exp(-(t_end - 1e-3) / tau_s)
     assert d.speed_rad_s == pytest.approx(w_ss, rel=0, abs=atol)
     assert not d.voltage_limited and not d.torque_limited
@@ -239,7 +241,12 @@ def test_torque_at_zero_id_is_kt_times_iq(torque_nm):
     iq_ref = torque_nm / kt
     atol_a = abs(iq_ref) * (20 * math.exp(-sigma * t_end) + n * (H_S * natural_frequency_rad_s(p)) ** 5 / 120)
     assert d.iq_a == pytest.approx(iq_ref, rel=0, abs=atol_a)
-    assert abs(d.id_a) < 1e-12
+    # id: the d loop's response to the coupling Lq P w iq, w <= |T| t / J, |iq| <= 1.2 |iq*|
+    # (the step response of eq (5)'s loop overshoots by 15.7 %)
+    coupling_v = m.q_inductance_h * m.pole_pairs * abs(torque_nm) * t_end / m.inertia_kg_m2 * 1.2 * abs(iq_ref)
+    l1_norm = admittance_l1_norm(m.d_inductance_h, m.stator_resistance_ohm + p.current_loop.kp_v_per_a,
+                                 p.current_loop.ki_v_per_a_s)
+    assert abs(d.id_a) <= l1_norm * coupling_v
     assert d.torque_nm == pytest.approx(torque_nm, rel=0, abs=kt * atol_a + 1e-12)
 
 
@@ -321,8 +328,8 @@ def test_angle_integrates_mechanical_speed():
     d.reset(speed_rad_s=123.0)
     assert d.angle_rad == 0.0
     d.step(0.0, 0.0, 0.05)
-    # speed stays 123 rad/s within Te t / J < 1e-18; RK4 integrates a constant exactly;
-    # rounding over 2500 sub-steps of an angle of ~6 rad.
+    # zero torque reference and currents, no friction: the speed stays exactly 123 rad/s
+    # and RK4 integrates a constant exactly; rounding over 2500 sub-steps of an angle of ~6 rad.
     assert d.angle_rad == pytest.approx(123.0 * 0.05, rel=0, abs=10 * 2500 * EPS * 6.15)
 
 
@@ -344,14 +351,14 @@ def _energy_residual(params: DriveParameters) -> tuple[float, float, int, float]
             max_speed = max(max_speed, abs(d.speed_rad_s))
     e = d.energy()
     residual = e.converter_out_j - (e.copper_loss_j + e.friction_j + e.load_work_j
-                                    + e.magnetic_stored_j + e.kinetic_stored_j)
+                                    + e.magnetic_change_j + e.kinetic_change_j)
     return residual, e.converter_out_j, limited, max_speed
 
 
 @pytest.mark.parametrize("substep_s", [20e-6, 10e-6])
 def test_energy_balance_over_torque_load_and_voltage_limited_run(substep_s):
-    # 40 V line rms: V_max = 28.3 V is reached near 130 rad/s, so a long stretch is
-    # voltage limited (and the integrators held).
+    # 40 V line rms: V_max = 28.3 V; at full torque |(vd, vq)| = |(-Lq P w iq, R iq + lambda P w)|
+    # reaches it near 60 rad/s, so a long stretch is voltage limited (integrators held).
     params = DriveParameters.from_mapping({
         "converter": {"input_line_voltage_rms_v": 40.0}, "integration": {"max_substep_s": substep_s}})
     residual, converter_j, limited, max_speed = _energy_residual(params)
@@ -365,7 +372,6 @@ def test_energy_balance_over_torque_load_and_voltage_limited_run(substep_s):
     assert abs(residual) <= tolerance
 
 
-@pytest.mark.xfail(strict=True, reason="bug: kinetic_stored_j is absolute, not its change since reset(speed)")
 def test_energy_balance_after_reset_at_speed():
     # EnergyLedger: "Energies since the last reset"; module docstring: converter out =
     # copper + change of magnetic + friction + load + change of kinetic energy. After
@@ -376,7 +382,7 @@ def test_energy_balance_after_reset_at_speed():
         d.step(0.3, 0.1, 1e-4)
     e = d.energy()
     residual = e.converter_out_j - (e.copper_loss_j + e.friction_j + e.load_work_j
-                                    + e.magnetic_stored_j + e.kinetic_stored_j)
+                                    + e.magnetic_change_j + e.kinetic_change_j)
     # same RK4 bound as above (|s| <= wn + P * 200 rad/s), of the largest ledger entry
     s_max = natural_frequency_rad_s(d.params) + 4 * 200.0
     scale = max(abs(x) for x in (e.converter_out_j, e.copper_loss_j, e.friction_j, e.load_work_j))
@@ -594,3 +600,16 @@ def test_invalid_preset_file_error_names_the_file_and_key(tmp_path, monkeypatch)
     with pytest.raises(ValueError, match=r"bad\.toml: .*inertia_kg_m2 must be a finite number > 0") as info:
         load_preset("bad")
     assert isinstance(info.value.__cause__, ValueError)
+
+
+def test_voltage_limited_time_counts_the_sub_steps_at_the_limit():
+    # A full-torque step from rest: the q PI's proportional path asks
+    # Kp * 5.797 A = 93.1 V > 84.85 V until iq has risen by (93.1 - 84.85) / Kp
+    # = 0.51 A, which at di/dt ~ V_max / Lq = 9.9e3 A/s takes ~52 us: the
+    # converter is at its limit for the first two or three 20 us sub-steps.
+    d = drive()
+    d.step(5.0, 0.0, 1e-4)
+    assert d.voltage_limited_s in (pytest.approx(40e-6), pytest.approx(60e-6))
+    assert not d.voltage_limited  # off the limit again by the end of the period
+    d.step(5.0, 0.0, 1e-4)
+    assert d.voltage_limited_s == 0.0
