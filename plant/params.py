@@ -131,12 +131,14 @@ class IntegrationSettings:
 
     The fastest dynamics are the closed current loop, |s| = sqrt(Ki/L) =
     1.53e3 rad/s (eq (5) with Lq), and the dq cross-coupling at rated speed,
-    omega_e = P * 314 rad/s = 1.26e3 rad/s. With h = 20 us, h*|s| <= 0.06:
+    omega_e = P * 314 rad/s = 1.26e3 rad/s. With h = 50 us, h*|s| <= 0.077:
     far inside RK4's stability region (|h s| < 2.78 on both axes) and a local
-    error of order (h|s|)^5 / 120 ~ 1e-8 of the state per step.
+    error of order (h|s|)^5 / 120 ~ 2e-8 of the state per step. Measured on
+    Table II's step against h = 20 us: every score within 2 us and 0.004 rad/s
+    (h = 100 us: 24 us and 0.05 rad/s).
     """
 
-    max_substep_s: float = 20e-6
+    max_substep_s: float = 50e-6
 
     def __post_init__(self) -> None:
         _require_positive(self, "max_substep_s")

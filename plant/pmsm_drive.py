@@ -66,6 +66,12 @@ class PmsmDrive:
         self._kp = params.current_loop.kp_v_per_a
         self._ki = params.current_loop.ki_v_per_a_s
         self._v_max = params.converter.voltage_limit_v
+        self._v_max_sq = self._v_max**2
+        self._inv_ld = 1.0 / self._ld
+        self._inv_lq = 1.0 / self._lq
+        self._torque_factor = 1.5 * self._p
+        self._saliency_h = self._ld - self._lq
+        self._copper_factor = 1.5 * self._r
         self._iq_limit = params.iq_limit_a
         self._max_substep_s = params.integration.max_substep_s
         self.reset()
@@ -113,22 +119,35 @@ class PmsmDrive:
         self.iq_ref_a = iq_ref
         substeps = max(1, math.ceil(duration_s / self._max_substep_s - 1e-9))
         h = duration_s / substeps
+        half, sixth = 0.5 * h, h / 6.0
         f = self._derivatives
-        s = (self.id_a, self.iq_a, self._xd, self._xq, self.speed_rad_s, self.angle_rad)
-        energy = self._energy
+        i_d, i_q, xd, xq, w, angle = self.id_a, self.iq_a, self._xd, self._xq, self.speed_rad_s, self.angle_rad
+        e_out, e_cu, e_fr, e_ld = self._energy
         limited_s = 0.0
+        # Classic RK4, unrolled over the five dynamic states (and the angle,
+        # d(angle)/dt = w): this loop is the plant's whole cost.
         for _ in range(substeps):
-            k1, p1, limited = f(s, iq_ref, load_torque_nm)
-            k2, p2, _ = f(_axpy(s, 0.5 * h, k1), iq_ref, load_torque_nm)
-            k3, p3, _ = f(_axpy(s, 0.5 * h, k2), iq_ref, load_torque_nm)
-            k4, p4, _ = f(_axpy(s, h, k3), iq_ref, load_torque_nm)
+            a1, b1, c1, d1, w1, po1, pc1, pf1, pl1, limited = f(i_d, i_q, xd, xq, w, iq_ref, load_torque_nm)
+            a2, b2, c2, d2, w2, po2, pc2, pf2, pl2, _ = f(
+                i_d + half * a1, i_q + half * b1, xd + half * c1, xq + half * d1, w + half * w1, iq_ref, load_torque_nm)
+            a3, b3, c3, d3, w3, po3, pc3, pf3, pl3, _ = f(
+                i_d + half * a2, i_q + half * b2, xd + half * c2, xq + half * d2, w + half * w2, iq_ref, load_torque_nm)
+            a4, b4, c4, d4, w4, po4, pc4, pf4, pl4, _ = f(
+                i_d + h * a3, i_q + h * b3, xd + h * c3, xq + h * d3, w + h * w3, iq_ref, load_torque_nm)
             if limited:
                 limited_s += h
-            w6 = h / 6.0
-            s = tuple(x + w6 * (a + 2.0 * b + 2.0 * c + d) for x, a, b, c, d in zip(s, k1, k2, k3, k4))
-            for i in range(4):
-                energy[i] += w6 * (p1[i] + 2.0 * p2[i] + 2.0 * p3[i] + p4[i])
-        self.id_a, self.iq_a, self._xd, self._xq, self.speed_rad_s, self.angle_rad = s
+            angle += h * w + h * sixth * (w1 + w2 + w3)
+            i_d += sixth * (a1 + 2.0 * (a2 + a3) + a4)
+            i_q += sixth * (b1 + 2.0 * (b2 + b3) + b4)
+            xd += sixth * (c1 + 2.0 * (c2 + c3) + c4)
+            xq += sixth * (d1 + 2.0 * (d2 + d3) + d4)
+            w += sixth * (w1 + 2.0 * (w2 + w3) + w4)
+            e_out += sixth * (po1 + 2.0 * (po2 + po3) + po4)
+            e_cu += sixth * (pc1 + 2.0 * (pc2 + pc3) + pc4)
+            e_fr += sixth * (pf1 + 2.0 * (pf2 + pf3) + pf4)
+            e_ld += sixth * (pl1 + 2.0 * (pl2 + pl3) + pl4)
+        self.id_a, self.iq_a, self._xd, self._xq, self.speed_rad_s, self.angle_rad = i_d, i_q, xd, xq, w, angle
+        self._energy = [e_out, e_cu, e_fr, e_ld]
         self.voltage_limited_s = limited_s
         self._update_outputs()
 
@@ -142,26 +161,32 @@ class PmsmDrive:
             return vd * scale, vq * scale, True
         return vd, vq, False
 
-    def _derivatives(self, s: tuple[float, ...], iq_ref: float, load_nm: float):
-        id_a, iq_a, xd, xq, w, _angle = s
-        vd, vq, limited = self._voltage(id_a, iq_a, xd, xq, iq_ref)
-        if limited:
+    def _derivatives(self, id_a: float, iq_a: float, xd: float, xq: float, w: float, iq_ref: float,
+                     load_nm: float) -> tuple[float, ...]:
+        """d/dt of (id, iq, xd, xq, w), the four powers of the energy ledger, and the limit flag."""
+        ed = -id_a
+        eq = iq_ref - iq_a
+        vd = self._kp * ed + xd
+        vq = self._kp * eq + xq
+        magnitude_sq = vd * vd + vq * vq
+        if magnitude_sq > self._v_max_sq:  # converter limit: scale the vector, hold the integrators
+            scale = self._v_max / math.sqrt(magnitude_sq)
+            vd *= scale
+            vq *= scale
             dxd = dxq = 0.0
+            limited = True
         else:
-            dxd = self._ki * (0.0 - id_a)
-            dxq = self._ki * (iq_ref - iq_a)
+            dxd = self._ki * ed
+            dxq = self._ki * eq
+            limited = False
         we = self._p * w
-        did = (vd - self._r * id_a + self._lq * we * iq_a) / self._ld                      # eq (1)
-        diq = (vq - self._r * iq_a - self._ld * we * id_a - self._flux * we) / self._lq    # eq (2)
-        te = 1.5 * self._p * (self._flux * iq_a + (self._ld - self._lq) * id_a * iq_a)     # eq (3)
-        dw = (te - self._b * w - load_nm) * self._inv_j                                    # eq (6)
-        powers = (
-            1.5 * (vd * id_a + vq * iq_a),
-            1.5 * self._r * (id_a * id_a + iq_a * iq_a),
-            self._b * w * w,
-            load_nm * w,
-        )
-        return (did, diq, dxd, dxq, dw, w), powers, limited
+        did = (vd - self._r * id_a + self._lq * we * iq_a) * self._inv_ld                   # eq (1)
+        diq = (vq - self._r * iq_a - self._ld * we * id_a - self._flux * we) * self._inv_lq  # eq (2)
+        te = self._torque_factor * (self._flux * iq_a + self._saliency_h * id_a * iq_a)     # eq (3)
+        dw = (te - self._b * w - load_nm) * self._inv_j                                     # eq (6)
+        return (did, diq, dxd, dxq, dw,
+                1.5 * (vd * id_a + vq * iq_a), self._copper_factor * (id_a * id_a + iq_a * iq_a),
+                self._b * w * w, load_nm * w, limited)
 
     def _update_outputs(self) -> None:
         self.vd_v, self.vq_v, self.voltage_limited = self._voltage(
@@ -171,7 +196,3 @@ class PmsmDrive:
     @property
     def voltage_limit_v(self) -> float:
         return self._v_max
-
-
-def _axpy(x: tuple[float, ...], a: float, y: tuple[float, ...]) -> tuple[float, ...]:
-    return tuple(xi + a * yi for xi, yi in zip(x, y))

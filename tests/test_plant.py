@@ -30,13 +30,13 @@ import pytest
 from scipy import signal
 
 from plant import presets
-from plant.params import DriveParameters
+from plant.params import DriveParameters, IntegrationSettings
 from plant.pmsm_drive import PmsmDrive
 from plant.presets import load_preset
 
 EPS = np.finfo(float).eps
 NO_SPEED_J_KG_M2 = 1e9
-H_S = 20e-6  # default RK4 sub-step; one step() call of H_S is exactly one sub-step
+H_S = IntegrationSettings().max_substep_s  # default RK4 sub-step; one step() call of H_S is one sub-step
 
 
 def drive(**sections: dict) -> PmsmDrive:
@@ -541,7 +541,7 @@ def test_espina_preset_has_table1_values_and_the_documented_decisions():
     assert p.limits.overspeed_rad_s == pytest.approx(1.2 * 3000 * 2 * math.pi / 60, abs=0.5)
     assert (p.current_loop.kp_v_per_a, p.current_loop.ki_v_per_a_s) == (16.06, 20200.0)  # eq (5)
     assert p.converter.input_line_voltage_rms_v == 120.0
-    assert p.integration.max_substep_s == 20e-6
+    assert p.integration.max_substep_s == 50e-6
     # the preset and the dataclass defaults agree (to the preset's printed digits)
     d = DriveParameters()
     assert replace(p, motor=replace(m, rated_speed_rad_s=d.motor.rated_speed_rad_s),
@@ -604,12 +604,13 @@ def test_invalid_preset_file_error_names_the_file_and_key(tmp_path, monkeypatch)
 
 def test_voltage_limited_time_counts_the_sub_steps_at_the_limit():
     # A full-torque step from rest: the q PI's proportional path asks
-    # Kp * 5.797 A = 93.1 V > 84.85 V until iq has risen by (93.1 - 84.85) / Kp
-    # = 0.51 A, which at di/dt ~ V_max / Lq = 9.9e3 A/s takes ~52 us: the
-    # converter is at its limit for the first two or three 20 us sub-steps.
-    d = drive()
+    # Kp * 5.797 A = 93.1 V > V_max = 84.85 V (integrators held) until iq has
+    # risen by (93.1 - 84.85) / Kp = 0.514 A; at di/dt = V_max / Lq = 9.87e3 A/s
+    # (R i and the back-EMF negligible this early) that takes 52 us: with 10 us
+    # sub-steps the six starting at 0, 10, ..., 50 us are at the limit.
+    d = drive(integration={"max_substep_s": 10e-6})
     d.step(5.0, 0.0, 1e-4)
-    assert d.voltage_limited_s in (pytest.approx(40e-6), pytest.approx(60e-6))
+    assert d.voltage_limited_s == pytest.approx(60e-6)
     assert not d.voltage_limited  # off the limit again by the end of the period
     d.step(5.0, 0.0, 1e-4)
     assert d.voltage_limited_s == 0.0
