@@ -1,7 +1,8 @@
 """One scenario, one or more strategies: bus, controller, plant, recorder, report.
 
-Whatever happens to a run (a timeout, a dead controller, Ctrl-C), its frame
-log is closed, its trace is written and the report marks it incomplete.
+Whatever happens to a run (a timeout, a dead controller, a bus error, Ctrl-C),
+its frame log is closed, its trace is written and the report marks it
+incomplete; the strategies already run keep their results.
 """
 
 from __future__ import annotations
@@ -9,39 +10,47 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
+
 from harness.bus import BusOptions, open_bus
 from harness.codec import BenchCodec
 from harness.errors import HilError, RunInterrupted
 from harness.launch import managed_controller, resolve_mode
 from harness.lockstep import LockstepRunner
+from harness.plant_side import PlantSide
+from harness.realtime import SPIN_S, RealtimeRunner
 from harness.recorder import FrameLog, Trace
 from harness.report import StrategyRun, build_report, comparison_table, score_trace, write_reports
 from harness.scenario import Scenario
 
+MODES = ("lockstep", "realtime")
+EXTERNAL = "external"  # the result label of a controller the bench did not start
+
+
+def _runner(mode: str, controller_mode: str, *args, **kwargs) -> PlantSide:
+    if mode == "lockstep":
+        return LockstepRunner(*args, **kwargs)
+    return RealtimeRunner(*args, spin_s=0.0 if controller_mode == "thread" else SPIN_S, **kwargs)
+
 
 def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusOptions, controller_mode: str,
-                 codec: BenchCodec, progress=print) -> tuple[StrategyRun, bool]:
+                 codec: BenchCodec, mode: str = "lockstep", progress=print) -> tuple[StrategyRun, bool]:
     """Run one strategy; returns its result and whether the user interrupted it."""
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
     trace = Trace(scenario.periods + 1)
     error: str | None = None
     interrupted = False
-    runner: LockstepRunner | None = None
-    wall_s = float("nan")
+    runner: PlantSide | None = None
     frame_log = FrameLog(out_dir / files["frames"])
     try:
-        controller = managed_controller(controller_mode, scenario, strategy, options, codec, controller_log)
-        bus = open_bus(options, LockstepRunner.frame_ids(codec))
+        bus = open_bus(options, PlantSide.frame_ids(codec))
         try:
-            with controller:
-                runner = LockstepRunner(scenario, bus, codec, frame_log, trace, liveness=controller.check,
-                                        on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
-                started = time.perf_counter()
-                try:
-                    runner.run()
-                finally:
-                    wall_s = time.perf_counter() - started
+            with managed_controller(controller_mode, scenario, strategy, options, codec, controller_log) as controller:
+                runner = _runner(mode, controller_mode, scenario, bus, codec, frame_log, trace,
+                                 liveness=controller.check, bitrate_bit_s=options.bitrate,
+                                 on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
+                runner.run()
         finally:
             bus.shutdown()
     except HilError as err:
@@ -54,36 +63,56 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
         trace.write_csv(out_dir / files["trace"])
     if controller_log.exists():
         files["controller_log"] = controller_log.name
-    complete = error is None and trace.length == scenario.periods + 1
+    timing: dict[str, object] = {"mode": mode, "periods": 0}
+    if runner is not None:
+        timing = runner.timing.summary(max(trace.length - 1, 0), runner.missing_commands(), options.bitrate)
+        if mode == "realtime":
+            files["timing"] = f"timing_{strategy}.csv"
+            _write_timing_csv(out_dir / files["timing"], runner, trace.length)
+    timing["frames_logged"] = frame_log.frames
+    fault = runner.fault if runner is not None else None
     run = StrategyRun(
-        strategy=strategy, complete=complete, error=error, fault=runner.fault if runner else None,
-        metrics=score_trace(scenario, trace.valid()), files=files,
-        timing={"periods": max(trace.length - 1, 0), "wall_s": wall_s, "frames_logged": frame_log.frames},
+        strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
+        fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
+        metrics=score_trace(scenario, trace.valid()), files=files, timing=timing,
     )
     return run, interrupted
 
 
+def _write_timing_csv(path: Path, runner: PlantSide, length: int) -> None:
+    ticks = np.arange(length)
+    data = np.column_stack([ticks, ticks * runner.period_s, runner.timing.lateness_s[:length],
+                            runner.timing.latency_s[:length]])
+    np.savetxt(path, data, delimiter=",", header="tick,t_s,tick_lateness_s,loop_latency_s", comments="",
+               fmt=["%d", "%.17g", "%.9g", "%.9g"])
+
+
 def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, options: BusOptions,
-                 controller_mode: str, progress=print) -> dict:
+                 controller_mode: str, mode: str = "lockstep", progress=print) -> dict:
     """Run every strategy in turn and write report.json and report.md into ``out_dir``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if mode not in MODES:
+        raise HilError(f"unknown mode {mode!r}; allowed: {', '.join(MODES)}")
     options = options.resolved()
     controller_mode = resolve_mode(controller_mode, options)
+    out_dir.mkdir(parents=True, exist_ok=True)
     codec = BenchCodec()
     runs: list[StrategyRun] = []
     interrupted = False
     for strategy in strategies:
-        run, interrupted = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec, progress)
+        started = time.perf_counter()
+        run, interrupted = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec, mode, progress)
         runs.append(run)
         status = "ok" if run.complete else f"INCOMPLETE: {run.error}"
-        progress(f"{scenario.name} / {strategy}: {status}")
+        if run.fault:
+            status += f"; PLANT FAULT: {run.fault}"
+        progress(f"{scenario.name} / {strategy}: {status} ({time.perf_counter() - started:.1f} s)")
         if interrupted:
             break
-    report = build_report(scenario, runs, mode="lockstep", bus=options.describe(), controller=controller_mode)
+    report = build_report(scenario, runs, mode=mode, bus=options.describe(), controller=controller_mode)
     write_reports(report, out_dir)
     if interrupted:
         raise RunInterrupted(f"interrupted; partial results in {out_dir}")
     return report
 
 
-__all__ = ["comparison_table", "run_scenario", "run_strategy"]
+__all__ = ["EXTERNAL", "MODES", "comparison_table", "run_scenario", "run_strategy"]

@@ -41,6 +41,9 @@ class BusOptions:
         except can.CanInterfaceNotImplementedError as err:
             if "interface" in given:
                 raise BusError(f"unknown CAN interface {self.interface!r}: {err}") from err
+            if "channel" in given:
+                raise BusError(f"channel {self.channel!r} needs an interface: give -i/--interface "
+                               "(socketcan, udp_multicast, pcan, ...) or set one in python-can's configuration")
             config = {"interface": "virtual"}
         interface = config["interface"]
         channel = config.get("channel")

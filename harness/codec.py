@@ -61,6 +61,13 @@ class BenchCodec:
                 return int(value)
         raise KeyError(f"{message}.{signal} has no choice {name!r}; allowed: {', '.join(map(str, choices.values()))}")
 
+    def cycle_time_s(self, message: str) -> float:
+        """The message's GenMsgCycleTime, in seconds."""
+        cycle_ms = self.database.get_message_by_name(message).cycle_time
+        if not cycle_ms:
+            raise KeyError(f"{message} has no cycle time in the DBC")
+        return cycle_ms / 1000.0
+
     def describe(self, msg: can.Message) -> str:
         """One-line human description of a frame, for error messages."""
         try:

@@ -22,7 +22,8 @@ from harness.errors import ControllerError, HilError
 from harness.scenario import Scenario
 
 CONTROLLER_MODES = ("auto", "thread", "process", "external")
-STOP_GRACE_S = 5.0
+STOP_GRACE_S = 5.0    # for a controller to exit after the bench's STOP, then SIGTERM, then SIGKILL
+FAILED_GRACE_S = 0.5  # the same after a failed run
 
 
 class ExternalController:
@@ -44,21 +45,26 @@ class ThreadController:
     description = "thread"
 
     def __init__(self, scenario: Scenario, strategy: str, options: BusOptions, codec: BenchCodec) -> None:
-        controller = SpeedLoopController.from_settings(strategy, scenario.controller)
-        self._bus = open_bus(options, ControllerNode.frame_ids(codec))
-        self._node = ControllerNode(self._bus, codec, controller, STRATEGIES[strategy].telemetry_id,
-                                    scenario.control_period_s)
+        self._controller = SpeedLoopController.from_settings(strategy, scenario.controller)
+        self._strategy = strategy
+        self._scenario = scenario
+        self._options = options
+        self._codec = codec
         self._stop = threading.Event()
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._serve, name=f"controller-{strategy}", daemon=True)
+        self._bus = None
 
     def _serve(self) -> None:
         try:
-            self._node.serve(exit_on_stop=True, stop=self._stop)
+            node = ControllerNode(self._bus, self._codec, self._controller, STRATEGIES[self._strategy].telemetry_id,
+                                  self._scenario.control_period_s)
+            node.serve(exit_on_stop=True, stop=self._stop)
         except Exception as err:  # reported to the bench by check()
             self._error = err
 
     def __enter__(self) -> ThreadController:
+        self._bus = open_bus(self._options, ControllerNode.frame_ids(self._codec))
         self._thread.start()
         return self
 
@@ -89,12 +95,12 @@ class ProcessController:
                                              stderr=subprocess.STDOUT)
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: type | None, *exc: object) -> None:
         process = self._process
         if process is None:
             return
-        try:
-            process.wait(timeout=STOP_GRACE_S)
+        try:  # the bench sent STOP; after a failure the child may not be listening any more
+            process.wait(timeout=STOP_GRACE_S if exc_type is None else FAILED_GRACE_S)
         except subprocess.TimeoutExpired:
             process.terminate()
             try:

@@ -16,14 +16,18 @@ from pathlib import Path
 import can
 import numpy as np
 
-#: Trace columns, in file order. Sample k is the state at tick k; the
-#: ``*_ref_*``, ``torque_limited``, ``voltage_limited`` and ``load_torque_nm``
-#: columns describe the period [k, k+1) that starts there (NaN at the last tick).
+#: Trace columns, in file order. Sample k is the state at tick k, with the
+#: controller's answer to it: ``torque_command_nm`` and the telemetry columns.
+#: ``torque_applied_nm`` (the command in force, ``command_delay_periods``
+#: older), ``iq_ref_a``, ``torque_limited``, ``voltage_limited_s`` (time at the
+#: converter limit) and ``load_torque_nm`` describe the period [k, k+1) that
+#: starts there (NaN at the last tick).
 COLUMNS = (
     "t_s",
     "speed_ref_rad_s",
     "speed_rad_s",
-    "torque_ref_nm",
+    "torque_command_nm",
+    "torque_applied_nm",
     "iq_ref_a",
     "iq_a",
     "id_a",
@@ -33,7 +37,7 @@ COLUMNS = (
     "torque_nm",
     "load_torque_nm",
     "torque_limited",
-    "voltage_limited",
+    "voltage_limited_s",
     "integrator_nm",
     "unsaturated_output_nm",
     "saturated",
@@ -72,7 +76,8 @@ class FrameLog:
     """Every frame the bench sent or received, through python-can's writer.
 
     Sent frames are stamped with the wall clock when sent; received frames
-    keep the interface's timestamp. The bench runs one bus, logged as the
+    keep the interface's timestamp, raised if needed to keep the log in time
+    order (a frame processed after one the bench sent cannot precede it). The bench runs one bus, logged as the
     writer's default channel: BLF channels are small integers, and python-can
     names channels with strings (``virtual``'s ``hil-...``, a multicast group).
     """
@@ -81,15 +86,17 @@ class FrameLog:
         self.path = path
         self._writer = can.Logger(str(path))
         self.frames = 0
+        self._last_s = 0.0
 
     def sent(self, msg: can.Message) -> None:
-        msg.timestamp = time.time()
+        msg.timestamp = self._last_s = max(time.time(), self._last_s)
         msg.is_rx = False
         msg.channel = None
         self._writer.on_message_received(msg)
         self.frames += 1
 
     def received(self, msg: can.Message) -> None:
+        msg.timestamp = self._last_s = max(msg.timestamp, self._last_s)
         msg.channel = None
         self._writer.on_message_received(msg)
         self.frames += 1

@@ -35,31 +35,45 @@ class StrategyRun:
     complete: bool
     error: str | None
     fault: str | None
+    fault_t_s: float | None
     metrics: dict[str, float]
     files: dict[str, str]
     timing: dict[str, float] = field(default_factory=dict)
 
 
+#: Every strategy's result has all of these keys (null when a score cannot be had), and their units.
+METRIC_UNITS = {
+    "rise_time_s": "s", "peak_time_s": "s", "peak_value": "rad/s", "overshoot": "rad/s", "overshoot_pct": "%",
+    "settling_time_s": "s", "steady_state_error": "rad/s", "iae": "rad", "final_value": "rad/s",
+    "start_value": "rad/s", "peak_torque_nm": "N.m", "torque_limited_time_s": "s",
+    "voltage_limited_time_s": "s", "saturated_time_s": "s", "peak_integrator_nm": "N.m",
+}
+
+
 def score_trace(scenario: Scenario, columns: Mapping[str, np.ndarray]) -> dict[str, float]:
-    """The run's scores from its trace (Tables II/III plus what a bench reports)."""
+    """The run's scores from its trace (Tables II/III plus what a bench reports); NaN where undefined."""
+    scores = dict.fromkeys(METRIC_UNITS, math.nan)
     t_s = columns["t_s"]
-    if len(t_s) < 2:
-        return {}
-    scores = score_step(
+    in_window = t_s >= scenario.step_time_s
+    if in_window.sum() < 2:
+        return scores
+    scores.update(score_step(
         t_s, columns["speed_rad_s"], step_time_s=scenario.step_time_s, start_value=scenario.step_start_rad_s,
         target_value=scenario.step_target_rad_s, reference=columns["speed_ref_rad_s"], settings=scenario.scoring,
         final_value=scenario.step_target_rad_s if scenario.final_value_is_target else None,
-    ).as_dict()
-    in_window = t_s >= scenario.step_time_s
-    saturated = columns["saturated"]
+    ).as_dict())
+
+    def peak_of(column: np.ndarray) -> float:
+        finite = column[np.isfinite(column)]
+        return peak_abs(finite) if finite.size else math.nan
+
+    saturated = columns["saturated"][in_window]
     scores.update(
-        peak_torque_nm=peak_abs(columns["torque_nm"]),
+        peak_torque_nm=peak_of(columns["torque_nm"]),
         torque_limited_time_s=time_where(t_s[in_window], columns["torque_limited"][in_window] == 1),
-        voltage_limited_time_s=time_where(t_s[in_window], columns["voltage_limited"][in_window] == 1),
-        saturated_time_s=(time_where(t_s[in_window], saturated[in_window] == 1)
-                          if not np.isnan(saturated).all() else math.nan),
-        peak_integrator_nm=peak_abs(columns["integrator_nm"][~np.isnan(columns["integrator_nm"])])
-        if not np.isnan(columns["integrator_nm"]).all() else math.nan,
+        voltage_limited_time_s=float(np.nansum(columns["voltage_limited_s"][in_window])),
+        saturated_time_s=math.nan if np.isnan(saturated).all() else time_where(t_s[in_window], saturated == 1),
+        peak_integrator_nm=peak_of(columns["integrator_nm"]),
     )
     return scores
 
@@ -101,9 +115,10 @@ def build_report(scenario: Scenario, runs: list[StrategyRun], *, mode: str, bus:
             "file": scenario.raw,
         },
         "versions": versions(),
+        "units": METRIC_UNITS,
         "results": {
             r.strategy: {**r.metrics, "complete": r.complete, "error": r.error, "fault": r.fault,
-                         "files": r.files, "timing": r.timing}
+                         "fault_t_s": r.fault_t_s, "files": r.files, "timing": r.timing}
             for r in runs
         },
         "paper": {"table": scenario.paper_table, "results": scenario.paper_results},
@@ -129,6 +144,30 @@ def comparison_table(report: Mapping[str, Any], markdown: bool = False) -> str:
         return "\n".join(lines)
     widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
     return "\n".join("  ".join(str(c).rjust(w) for c, w in zip(r, widths)) for r in [header, *rows])
+
+
+def _num(value: float | None, spec: str, scale: float = 1.0) -> str:
+    return "-" if value is None else format(value * scale, spec)
+
+
+def _timing_lines(timing: Mapping[str, Any]) -> list[str]:
+    def ms(stats: Mapping[str, Any]) -> str:
+        return ", ".join(f"{k} {_num(v, '.3f', 1e3)}" for k, v in stats.items()) + " ms"
+
+    if "wall_s" not in timing:  # the run never got as far as its loop
+        return [f"- timing ({timing['mode']}): no period run"]
+    lines = [f"- timing ({timing['mode']}): {timing['periods']} periods in {_num(timing['wall_s'], '.3f')} s wall"]
+    if timing["mode"] == "realtime":
+        lines.append(f"- tick lateness: {ms(timing['tick_lateness_s'])}; overruns {timing['overruns']}")
+    lines.append(f"- loop latency (feedback -> command): {ms(timing['loop_latency_s'])}")
+    if timing["mode"] == "realtime":
+        lines.append(f"- commands late {timing['late_commands']}, missing {timing['missing_commands']}, "
+                     f"duplicate {timing['duplicate_commands']}, out of order {timing['out_of_order_commands']}")
+    assumed = " (assumed)" if timing["bitrate_assumed"] else ""
+    lines.append(f"- bus: {_num(timing['frames_per_s'], '.0f')} frames/s, "
+                 f"{_num(timing['bits_per_s'], '.0f', 1e-3)} kbit/s with worst-case stuffing = "
+                 f"{_num(timing['bus_load_pct'], '.0f')} % of {timing['bitrate_bit_s'] / 1e3:g} kbit/s{assumed}")
+    return lines
 
 
 def write_reports(report: Mapping[str, Any], out_dir: Path) -> None:
@@ -159,10 +198,12 @@ def write_reports(report: Mapping[str, Any], out_dir: Path) -> None:
         if result["error"]:
             lines.append(f"- error: {result['error']}")
         if result["fault"]:
-            lines.append(f"- plant fault: {result['fault']}")
+            lines.append(f"- **plant fault**: {result['fault']}")
         for key, value in result.items():
-            if key not in ("complete", "error", "fault", "files", "timing"):
-                lines.append(f"- {key}: {value if value is None else f'{value:.6g}'}")
+            if key in METRIC_UNITS:
+                shown = "-" if value is None else f"{value:.6g} {METRIC_UNITS[key]}"
+                lines.append(f"- {key}: {shown}")
+        lines += _timing_lines(result["timing"])
         lines.append("- files: " + ", ".join(f"`{f}`" for f in result["files"].values()))
         lines.append("")
     (out_dir / "report.md").write_text("\n".join(lines))

@@ -83,17 +83,18 @@ SCHEMA: dict[str, dict[str, _Key]] = {
         "description": _Key(_text),
         "source": _Key(_text),
         "duration_s": _Key(_number(0, 3600, low_open=True), required=True),
-        "control_period_s": _Key(_number(1e-6, 1.0), required=True),
+        # BenchControl.ControlPeriod carries whole microseconds in 16 bits
+        "control_period_s": _Key(_number(1e-6, 65535e-6), required=True),
         "command_delay_periods": _Key(_integer(0, 100)),
         "answer_timeout_s": _Key(POSITIVE),
         "startup_timeout_s": _Key(POSITIVE),
+        "watchdog_periods": _Key(_integer(1, 100000)),
         "initial_speed_rad_s": _Key(_number()),
     },
     "plant": {"preset": _Key(_text)},
     "reference": {
         "initial_rad_s": _Key(_number()),
         "steps": _Key(lambda v: None),  # checked by _profile
-        "send_period_s": _Key(POSITIVE),
     },
     "load": {"initial_nm": _Key(_number()), "steps": _Key(lambda v: None)},
     "controller": {
@@ -147,11 +148,11 @@ class Scenario:
     command_delay_periods: int
     answer_timeout_s: float
     startup_timeout_s: float
+    watchdog_periods: int
     initial_speed_rad_s: float
     plant_preset: str
     plant: DriveParameters
     reference: Profile
-    reference_send_period_s: float
     load: Profile
     controller: SpeedControllerSettings
     step_time_s: float
@@ -246,6 +247,8 @@ class _Parser:
         head = self.table("scenario")
         duration_s = float(head["duration_s"])
         period_s = float(head["control_period_s"])
+        if abs(period_s * 1e6 - round(period_s * 1e6)) > 1e-6:
+            raise self.fail("[scenario] control_period_s", f"must be a whole number of microseconds, got {period_s!r}")
         periods = duration_s / period_s
         if abs(periods - round(periods)) > 1e-6 * periods or round(periods) < 2:
             raise self.fail("[scenario] duration_s", f"must be a whole number (>= 2) of control periods "
@@ -280,9 +283,9 @@ class _Parser:
             command_delay_periods=head.get("command_delay_periods", 1),
             answer_timeout_s=float(head.get("answer_timeout_s", 5.0)),
             startup_timeout_s=float(head.get("startup_timeout_s", 30.0)),
+            watchdog_periods=head.get("watchdog_periods", 10),
             initial_speed_rad_s=float(head.get("initial_speed_rad_s", 0.0)),
             plant_preset=preset, plant=plant, reference=reference,
-            reference_send_period_s=float(self.raw.get("reference", {}).get("send_period_s", 0.01)),
             load=load, controller=controller, step_time_s=step_time_s, step_start_rad_s=start,
             step_target_rad_s=target, scoring=scoring,
             final_value_is_target=scoring_table.get("final_value", "target") == "target", paper_table=paper_table, paper_results=paper_results,
@@ -301,7 +304,7 @@ class _Parser:
                 dead_zone_limit_nm=table.get("dead_zone_limit_nm"),
                 dead_zone_gain=table.get("dead_zone_gain"),
                 tracking_time_constant_s=table.get("tracking_time_constant_s"),
-                tracking_gain=float(table.get("tracking_gain", 0.5)),
+                **({"tracking_gain": float(table["tracking_gain"])} if "tracking_gain" in table else {}),
             )
         except ValueError as err:
             raise self.fail("[controller]", str(err)) from err

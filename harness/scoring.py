@@ -19,7 +19,7 @@ overshoot          signal unit      M_p: the paper's M_p is this absolute
 overshoot_pct      %                overshoot / abs(final - start) * 100
 settling_time_s    s                t_s(0.5 %): ``settling_band=0.005`` on the
                                     ``"final_value"`` basis (the default)
-steady_state_error signal unit      target - final value
+steady_state_error signal unit      target - last sample (whatever the final value)
 iae                signal unit * s  integral of abs(reference - y) dt
 =================  ===============  ==========================================
 
@@ -134,7 +134,7 @@ class StepScores:
                                          band for good (t_s); 0 if no scored
                                          sample is outside the band; nan if the
                                          last sample is outside it
-    steady_state_error  signal unit      target_value - final_value
+    steady_state_error  signal unit      target_value - the last sample
     iae                 signal unit * s  integral of abs(reference - y) dt from
                                          the first scored sample (trapezoidal)
     final_value         signal unit      value the step settles to
@@ -234,7 +234,7 @@ def score_step(
             overshoot=nan,
             overshoot_pct=nan,
             settling_time_s=nan,
-            steady_state_error=target_value - y_final,
+            steady_state_error=target_value - float(y_step[-1]),
             iae=iae,
             final_value=y_final,
             start_value=start_value,
@@ -259,7 +259,7 @@ def score_step(
         overshoot=overshoot,
         overshoot_pct=100.0 * overshoot / abs(step),
         settling_time_s=_settling_instant(t, y_step, y_final, band, step_time_s) - step_time_s,
-        steady_state_error=target_value - y_final,
+        steady_state_error=target_value - float(y_step[-1]),
         iae=iae,
         final_value=y_final,
         start_value=start_value,

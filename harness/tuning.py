@@ -46,3 +46,32 @@ def second_order_from_pi(kp: float, ki: float, storage: float, loss: float) -> S
         raise ValueError("kp, ki and storage must be > 0 and loss >= 0")
     wn = math.sqrt(ki / storage)
     return SecondOrder(zeta=(loss + kp) / (2 * storage * wn), wn_rad_s=wn)
+
+
+def pi_for_delayed_loop(zeta: float, storage: float, loss: float, delay_s: float,
+                        third_pole_ratio: float = 1.0) -> tuple[float, float, float]:
+    """(Kp, Ki, wn) for a sampled loop whose command arrives ``delay_s`` late.
+
+    The delay is modelled as a first-order lag ``1 / (delay_s s + 1)`` in series
+    with ``1 / (storage s + loss)``. For a sampled speed loop with d periods of
+    command delay, ``delay_s = (d + 1/2) Ts``: the delay plus the zero-order
+    hold's half period. The characteristic polynomial
+
+        ``storage delay s^3 + (storage + loss delay) s^2 + (loss + Kp) s + Ki``
+
+    is matched to ``storage delay (s + a wn)(s^2 + 2 zeta wn s + wn^2)`` with
+    ``a = third_pole_ratio``. The s^2 coefficient fixes the bandwidth,
+    ``wn = (1/delay + loss/storage) / (a + 2 zeta)``, so the faster the loop
+    samples, the faster it may be tuned. Espina et al.'s continuous design
+    (wn = 392 rad/s, eq (7)) is only reachable for delay_s < 1/(2.414 * 392) =
+    1.06 ms; at 1 kHz with one period of delay (1.5 ms) this gives
+    wn = 276 rad/s, Kp = 0.221, Ki = 25.3 for Table I's motor.
+    """
+    if not (zeta > 0 and storage > 0 and loss >= 0 and delay_s > 0 and third_pole_ratio > 0):
+        raise ValueError("zeta, storage, delay_s and third_pole_ratio must be > 0 and loss >= 0")
+    wn = (1.0 / delay_s + loss / storage) / (third_pole_ratio + 2.0 * zeta)
+    scale = storage * delay_s
+    kp = scale * wn**2 * (1.0 + 2.0 * zeta * third_pole_ratio) - loss
+    if kp <= 0:
+        raise ValueError(f"the plant's own damping exceeds the requested one (Kp = {kp:.4g})")
+    return kp, scale * third_pole_ratio * wn**3, wn

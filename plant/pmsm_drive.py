@@ -113,8 +113,10 @@ class PmsmDrive:
         if not duration_s > 0:
             raise ValueError(f"duration_s must be > 0, got {duration_s!r}")
         iq_ref = torque_ref_nm / self._kt
-        self.torque_limited = abs(iq_ref) > self._iq_limit
-        if self.torque_limited:
+        # At the limit counts as limited: a controller whose own saturation is
+        # the drive's limit sends exactly the limit (to the TorqueRef LSB).
+        self.torque_limited = abs(iq_ref) >= self._iq_limit * (1.0 - 1e-6)
+        if abs(iq_ref) > self._iq_limit:
             iq_ref = math.copysign(self._iq_limit, iq_ref)
         self.iq_ref_a = iq_ref
         substeps = max(1, math.ceil(duration_s / self._max_substep_s - 1e-9))

@@ -80,7 +80,8 @@ def test_telemetry_over_the_bus_shows_the_conditioned_integrator_held(table2_com
     _, out = table2_compare
     trace = read_trace_csv(out / "trace_conditioned.csv")
     saturated = trace["saturated"] == 1
-    assert saturated[:100].all()  # the 100 rad/s error saturates the output at once
+    # From tick 1 on the pre-filtered error (eq (10), tau = Kp/Ki = 3.2 ms) saturates the output
+    assert not saturated[0] and saturated[1:100].all()
     held = np.flatnonzero(saturated)
     held = held[held < np.argmin(saturated)]  # the first saturated stretch
     # eq (12): I[k+1] = I[k] while saturated; telemetry quantises to 1e-4 N.m
@@ -96,7 +97,10 @@ def test_traces_have_unit_columns_and_a_row_per_tick(table2_compare):
     trace = read_trace_csv(out / "trace_tracking.csv")
     assert len(trace["t_s"]) == 1201
     np.testing.assert_allclose(np.diff(trace["t_s"]), 1e-4, rtol=1e-9)
-    assert np.nanmax(np.abs(trace["torque_ref_nm"])) <= 1.6 + 1e-5  # the controller's e_sat, quantised
+    assert np.nanmax(np.abs(trace["torque_command_nm"])) <= 1.6 + 1e-5  # the controller's e_sat, quantised
+    # one period of command delay: the command answering tick k is applied over [k+1, k+2)
+    assert trace["torque_applied_nm"][0] == 0.0
+    np.testing.assert_array_equal(trace["torque_applied_nm"][1:-1], trace["torque_command_nm"][:-2])
 
 
 def test_frame_log_replays_with_can_player_and_decodes_with_cantools(table2_compare, tmp_path):

@@ -33,6 +33,11 @@ def _one_line_error(result) -> str:
          "use 'hil run --controller external'"),
         (["run", "espina_table2_no_load", "--strategy", "clamp", "--out", "{tmp}", "--controller", "process"],
          "--controller process cannot reach a virtual bus"),
+        (["run", "espina_table2_no_load", "--out", "{tmp}", "--controller", "external"],
+         "an external controller cannot reach a virtual bus"),
+        (["run", "espina_table2_no_load", "--out", "{tmp}"], "--strategy is required unless --controller external"),
+        (["run", "espina_table2_no_load", "--strategy", "clamp", "--out", "{tmp}", "-c", "vcan0"],
+         "channel 'vcan0' needs an interface"),
     ],
 )
 def test_user_mistakes_get_one_line(tmp_path, args, expected):
@@ -62,16 +67,6 @@ def test_run_writes_the_outputs_and_prints_the_table(scenario_variant, tmp_path)
     assert sorted(p.name for p in out.iterdir()) == [
         "frames_conditioned.blf", "report.json", "report.md", "trace_conditioned.csv"]
     assert json.loads((out / "report.json").read_text())["results"]["conditioned"]["complete"] is True
-
-
-def test_an_incomplete_run_exits_non_zero_and_says_so(scenario_variant, tmp_path):
-    path = scenario_variant("espina_table2_no_load", duration_s="0.01", command_delay_periods="1\nstartup_timeout_s = 0.3")
-    out = tmp_path / "out"
-    result = run_hil("run", str(path), "--strategy", "clamp", "--controller", "external", "--out", str(out))
-    assert result.returncode == 3
-    assert "INCOMPLETE: no controller acknowledged BenchControl START within 0.3 s" in result.stderr
-    assert json.loads((out / "report.json").read_text())["complete"] is False
-    assert (out / "frames_clamp.blf").exists()
 
 
 def test_an_interrupted_run_keeps_its_frame_log_and_a_report_marked_incomplete(tmp_path):

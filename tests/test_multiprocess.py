@@ -73,3 +73,17 @@ def test_hil_controller_as_an_external_process(namespace, tmp_path, scenario_var
     report = json.loads((out / "report.json").read_text())
     assert report["controller"] == "external"
     assert _metrics(report, "tracking") == _metrics(virtual, "tracking")
+
+
+def test_an_incomplete_run_exits_non_zero_and_says_so(namespace, tmp_path, scenario_variant):
+    """Nobody answers: the run ends in one line, exit 3, a report marked incomplete and its frame log."""
+    path = scenario_variant("espina_table2_no_load", duration_s="0.01", command_delay_periods="1\nstartup_timeout_s = 0.3")
+    out = tmp_path / "out"
+    result = run_hil("run", str(path), "--controller", "external", "-i", "udp_multicast", "--out", str(out),
+                     wrapper=[str(NETNS_RUN)])
+    assert result.returncode == 3, result.stderr
+    assert "external: INCOMPLETE: no controller acknowledged BenchControl START within 0.3 s" in result.stderr
+    assert "Traceback" not in result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["complete"] is False and list(report["results"]) == ["external"]
+    assert (out / "frames_external.blf").exists()

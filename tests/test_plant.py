@@ -409,7 +409,9 @@ def test_iq_limit_realises_the_torque_limit():
 
 
 @pytest.mark.parametrize("torque_ref_nm, limited", [
-    (5.0, True), (-5.0, True), (1.6 * (1 + 1e-9), True), (1.6, False), (-1.0, False), (0.0, False),
+    # exactly at the limit counts as limited (a controller saturating at e_sat = the limit)
+    (5.0, True), (-5.0, True), (1.6 * (1 + 1e-9), True), (1.6, True), (-1.6, True),
+    (1.6 - 1e-5, False), (-1.0, False), (0.0, False),
 ])
 def test_torque_reference_is_clamped_at_the_limit(torque_ref_nm, limited):
     d = drive()

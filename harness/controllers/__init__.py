@@ -39,7 +39,7 @@ class SpeedControllerSettings:
     dead_zone_limit_nm: float | None = None
     dead_zone_gain: float | None = None
     tracking_time_constant_s: float | None = None
-    tracking_gain: float = 0.5
+    tracking_gain: float = TrackingWithGain.DEFAULT_GAIN
 
 
 def build_strategy(name: str, settings: SpeedControllerSettings) -> AntiWindupPI:

@@ -130,8 +130,9 @@ class TrackingWithGain(Tracking):
 
     name = "tracking_gain"
     telemetry_id = 5
+    DEFAULT_GAIN = 0.5
 
-    def __init__(self, gains: PiGains, output_limit: float, period_s: float, gain: float = 0.5,
+    def __init__(self, gains: PiGains, output_limit: float, period_s: float, gain: float = DEFAULT_GAIN,
                  tracking_time_constant_s: float | None = None) -> None:
         if not 0 < gain <= 1:  # also refuses nan
             raise ValueError(f"tracking gain G must be in (0, 1] (eq (14)), got {gain!r}")

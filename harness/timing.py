@@ -1,0 +1,86 @@
+"""What the clock and the bus did during a run: the bench's timing report.
+
+* tick lateness: how late each tick started after its absolute deadline
+  (realtime only); an overrun is a tick that started after the *next*
+  deadline, i.e. a lost period;
+* loop latency: from sending ``Feedback`` k to receiving the ``Command``
+  that echoes k (both modes; in lockstep it is the round trip);
+* command accounting (realtime): late (arrived after the tick at which it was
+  due), missing (never arrived), duplicate, out of order;
+* bus load: frames and bits per second of scenario time, with worst-case bit
+  stuffing for classic CAN with 11-bit ids, ``55 + 10 n`` bits for n data
+  bytes including the 3-bit interframe space (Davis et al., "Controller Area
+  Network (CAN) schedulability analysis", 2007, eq (4) with the interframe
+  space), against the configured bitrate (1 Mbit/s assumed if none).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+NOMINAL_BITRATE_BIT_S = 1_000_000
+
+
+def classic_frame_bits(dlc: int) -> int:
+    """Worst-case length of a classic 11-bit-id frame with ``dlc`` bytes, interframe space included."""
+    return 55 + 10 * dlc
+
+
+def _percentiles(values: np.ndarray) -> dict[str, float]:
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+    p50, p99 = np.percentile(values, [50, 99])
+    return {"p50": float(p50), "p99": float(p99), "max": float(values.max())}
+
+
+@dataclass
+class TimingRecorder:
+    """Per-tick timing of one run; ``summary()`` is the report's ``timing`` object."""
+
+    ticks: int
+    period_s: float
+    mode: str
+    lateness_s: np.ndarray = field(init=False)
+    latency_s: np.ndarray = field(init=False)
+    overruns: int = 0
+    late_commands: int = 0
+    duplicate_commands: int = 0
+    out_of_order_commands: int = 0
+    frames: int = 0
+    bits: int = 0
+    wall_s: float = math.nan
+
+    def __post_init__(self) -> None:
+        self.lateness_s = np.full(self.ticks, np.nan)
+        self.latency_s = np.full(self.ticks, np.nan)
+
+    def count_frame(self, dlc: int) -> None:
+        self.frames += 1
+        self.bits += classic_frame_bits(dlc)
+
+    def summary(self, periods: int, missing_commands: int, bitrate_bit_s: int | None) -> dict[str, object]:
+        simulated_s = periods * self.period_s
+        frames_per_s = self.frames / simulated_s if simulated_s else math.nan
+        bits_per_s = self.bits / simulated_s if simulated_s else math.nan
+        bitrate = bitrate_bit_s or NOMINAL_BITRATE_BIT_S
+        return {
+            "mode": self.mode,
+            "periods": periods,
+            "wall_s": self.wall_s,
+            "tick_lateness_s": _percentiles(self.lateness_s),
+            "overruns": self.overruns,
+            "loop_latency_s": _percentiles(self.latency_s),
+            "late_commands": self.late_commands,
+            "missing_commands": missing_commands,
+            "duplicate_commands": self.duplicate_commands,
+            "out_of_order_commands": self.out_of_order_commands,
+            "frames_per_s": frames_per_s,
+            "bits_per_s": bits_per_s,
+            "bus_load_pct": 100.0 * bits_per_s / bitrate,
+            "bitrate_bit_s": bitrate,
+            "bitrate_assumed": bitrate_bit_s is None,
+        }
