@@ -43,6 +43,19 @@ def _parser() -> argparse.ArgumentParser:
                             "external = someone else's controller (hil controller, firmware, an ECU)")
     scenario_command("plant", "run only the plant emulator, in realtime, for an external controller (an ECU)")
 
+    tune = sub.add_parser("tune", help="PI gains by root locus in closed form (harness.tuning)",
+                          description="PI gains for the speed or current loop: continuous (--wn) as Espina et al. "
+                                      "eqs (5) and (7), or for a sampled loop with command delay (--period)")
+    tune.add_argument("--loop", choices=("speed", "current"), default="speed")
+    tune.add_argument("--preset", default="espina_table1", help="plant preset (plant/presets/NAME.toml)")
+    tune.add_argument("--zeta", type=float, default=0.707, help="damping ratio (0.707)")
+    target = tune.add_mutually_exclusive_group(required=True)
+    target.add_argument("--wn", type=float, help="natural frequency in rad/s, continuous design")
+    target.add_argument("--period", type=float, help="control period in s, design for its delay")
+    tune.add_argument("--delay-periods", type=int, default=1, help="command delay in periods (1)")
+    tune.add_argument("--friction", type=float, help="viscous friction in N.m.s instead of the preset's "
+                                                     "(0.05 reproduces the paper's eq (7))")
+
     ctl = sub.add_parser("controller", help="serve a reference speed controller on a CAN bus",
                          description="serve a reference speed controller on a CAN bus until stopped")
     ctl.add_argument("--strategy", required=True, choices=list(STRATEGIES))
@@ -113,10 +126,44 @@ def _controller(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tune(args: argparse.Namespace) -> int:
+    from harness import tuning
+    from plant.presets import load_preset
+
+    try:
+        params = load_preset(args.preset)
+    except ValueError as err:
+        raise HilError(str(err)) from err
+    motor = params.motor
+    if args.loop == "speed":
+        storage, loss, unit = motor.inertia_kg_m2, motor.viscous_friction_nm_s, ("N.m.s/rad", "N.m/rad")
+        if args.friction is not None:
+            loss = args.friction
+    else:
+        storage, loss, unit = motor.q_inductance_h, motor.stator_resistance_ohm, ("V/A", "V/(A.s)")
+    try:
+        if args.wn is not None:
+            kp, ki = tuning.pi_from_second_order(args.zeta, args.wn, storage, loss)
+            wn, how = args.wn, "continuous"
+        else:
+            if not (args.period > 0 and args.delay_periods >= 0):
+                raise ValueError("--period must be > 0 and --delay-periods >= 0")
+            delay_s = (args.delay_periods + 0.5) * args.period
+            kp, ki, wn = tuning.pi_for_delayed_loop(args.zeta, storage, loss, delay_s)
+            how = f"{args.period * 1e3:g} ms period, {args.delay_periods} period(s) of delay ({delay_s * 1e3:g} ms)"
+    except ValueError as err:
+        raise HilError(str(err)) from err
+    print(f"{args.loop} loop of {args.preset} ({how}): zeta {args.zeta:g}, wn {wn:.1f} rad/s")
+    print(f"Kp = {kp:.6g} {unit[0]}")
+    print(f"Ki = {ki:.6g} {unit[1]}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    commands = {"controller": _controller, "tune": _tune}
     try:
-        return _controller(args) if args.command == "controller" else _run(args)
+        return commands.get(args.command, _run)(args)
     except RunInterrupted as err:
         print(f"hil: {err}", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -204,3 +204,22 @@ def test_a_controller_on_another_control_period_is_refused(tmp_path, scenario_va
     report, _ = run_against_external_node(ControllerNode, scenario, tmp_path, period_s=1e-3)
     error = report["results"]["conditioned"]["error"]
     assert "answered START in state 2 instead of RUNNING" in error and "100 us control period" in error
+
+
+def test_realtime_in_process_applies_what_came_in_time(tmp_path, scenario_variant):
+    """Realtime with the controller in a thread: complete, timed, and every answer that
+    came in time applied one period after its feedback (the lockstep delay)."""
+    path = scenario_variant("espina_table2_1khz", duration_s="0.05")
+    report = run_scenario(load_scenario(path), ["conditioned"], tmp_path, BusOptions(), "auto", mode="realtime",
+                          progress=quiet)
+    result = report["results"]["conditioned"]
+    assert report["mode"] == "realtime" and result["complete"]
+    timing = result["timing"]
+    assert timing["periods"] == 50 and timing["tick_lateness_s"]["p50"] is not None
+    trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
+    answered = ~np.isnan(trace["torque_command_nm"][:-2])
+    assert answered.sum() == 49 - timing["missing_commands"]
+    held = trace["torque_applied_nm"][1:-1][answered] != trace["torque_command_nm"][:-2][answered]
+    assert held.sum() <= timing["late_commands"]
+    timing_csv = np.genfromtxt(tmp_path / "timing_conditioned.csv", delimiter=",", names=True)
+    assert timing_csv.dtype.names == ("tick", "t_s", "tick_lateness_s", "loop_latency_s")
