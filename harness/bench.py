@@ -48,7 +48,7 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
         try:
             with managed_controller(controller_mode, scenario, strategy, options, codec, controller_log) as controller:
                 runner = _runner(mode, controller_mode, scenario, bus, codec, frame_log, trace,
-                                 liveness=controller.check, bitrate_bit_s=options.bitrate,
+                                 liveness=controller.check, pump=controller.pump, bitrate_bit_s=options.bitrate,
                                  on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
                 runner.run()
         finally:
@@ -93,7 +93,7 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, optio
     if mode not in MODES:
         raise HilError(f"unknown mode {mode!r}; allowed: {', '.join(MODES)}")
     options = options.resolved()
-    controller_mode = resolve_mode(controller_mode, options)
+    controller_mode = resolve_mode(controller_mode, options, mode)
     out_dir.mkdir(parents=True, exist_ok=True)
     codec = BenchCodec()
     runs: list[StrategyRun] = []

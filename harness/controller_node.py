@@ -56,6 +56,9 @@ class ControllerNode:
         self._reset = value("BenchControl", "BenchCommand", "RESET")
         self._start = value("BenchControl", "BenchCommand", "START")
         self._stop = value("BenchControl", "BenchCommand", "STOP")
+        self._feedback_id = codec.feedback.frame_id
+        self._reference_id = codec.speed_reference.frame_id
+        self._control_id = codec.bench_control.frame_id
         self.state = self._idle
         self.speed_ref_rad_s = 0.0
         self.answered = 0
@@ -66,21 +69,27 @@ class ControllerNode:
         return [codec.bench_control.frame_id, codec.speed_reference.frame_id, codec.feedback.frame_id]
 
     def serve(self, exit_on_stop: bool = True, stop: threading.Event | None = None) -> None:
-        feedback_id = self.codec.feedback.frame_id
-        reference_id = self.codec.speed_reference.frame_id
-        control_id = self.codec.bench_control.frame_id
+        """Block on the bus and answer, until STOP (if ``exit_on_stop``) or ``stop`` is set."""
         while stop is None or not stop.is_set():
             msg = self.bus.recv(timeout=POLL_S)
-            if msg is None:
-                continue
-            frame_id = msg.arbitration_id
-            if frame_id == feedback_id:
-                self._answer(self.codec.feedback.decode(msg))
-            elif frame_id == reference_id:
-                self.speed_ref_rad_s = self.codec.speed_reference.decode(msg)["SpeedRef"]
-            elif frame_id == control_id:
-                if self._bench_control(self.codec.bench_control.decode(msg)) == self._stop and exit_on_stop:
-                    return
+            if msg is not None and self.handle(msg) == self._stop and exit_on_stop:
+                return
+
+    def pump(self) -> None:
+        """Answer every frame already waiting, without blocking (the bench's inline scheduling)."""
+        while (msg := self.bus.recv(timeout=0)) is not None:
+            self.handle(msg)
+
+    def handle(self, msg: can.Message) -> int | None:
+        """Act on one frame; returns the BenchCommand for BenchControl frames."""
+        frame_id = msg.arbitration_id
+        if frame_id == self._feedback_id:
+            self._answer(self.codec.feedback.decode(msg))
+        elif frame_id == self._reference_id:
+            self.speed_ref_rad_s = self.codec.speed_reference.decode(msg)["SpeedRef"]
+        elif frame_id == self._control_id:
+            return self._bench_control(self.codec.bench_control.decode(msg))
+        return None
 
     def _answer(self, feedback: dict[str, float]) -> None:
         counter = feedback["Counter"]

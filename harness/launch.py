@@ -1,7 +1,11 @@
 """Starting and stopping the reference controller the bench runs against.
 
-* ``thread``: a :class:`ControllerNode` in a thread of this process, on its own
-  python-can bus object (the ``virtual`` default);
+* ``inline``: a :class:`ControllerNode` on its own python-can bus object in
+  this process, run in the bench's own thread: the bench pumps it after every
+  frame it sends. The same frames through the same ``virtual`` bus as a
+  thread, without thread switches: the lockstep default on ``virtual``;
+* ``thread``: the node in a thread of this process (the realtime default on
+  ``virtual``: a realtime controller must run beside the plant's clock);
 * ``process``: ``hil controller`` as a child process on the same bus options
   (any other interface); stopped by pid;
 * ``external``: nothing is started: someone else's controller is on the bus.
@@ -21,15 +25,13 @@ from harness.controllers import STRATEGIES, SpeedLoopController
 from harness.errors import ControllerError, HilError
 from harness.scenario import Scenario
 
-CONTROLLER_MODES = ("auto", "thread", "process", "external")
+CONTROLLER_MODES = ("auto", "inline", "thread", "process", "external")
 STOP_GRACE_S = 5.0    # for a controller to exit after the bench's STOP, then SIGTERM, then SIGKILL
 FAILED_GRACE_S = 0.5  # the same after a failed run
 
 
 class ExternalController:
     """Nothing to start or stop; liveness is the lockstep timeout's business."""
-
-    description = "external"
 
     def __enter__(self) -> ExternalController:
         return self
@@ -40,10 +42,30 @@ class ExternalController:
     def check(self) -> None:
         pass
 
+    def pump(self) -> None:
+        pass
 
-class ThreadController:
-    description = "thread"
 
+class InlineController(ExternalController):
+    def __init__(self, scenario: Scenario, strategy: str, options: BusOptions, codec: BenchCodec) -> None:
+        self._controller = SpeedLoopController.from_settings(strategy, scenario.controller)
+        self._args = (codec, STRATEGIES[strategy].telemetry_id, scenario.control_period_s)
+        self._options = options
+        self._node: ControllerNode | None = None
+
+    def __enter__(self) -> InlineController:
+        bus = open_bus(self._options, ControllerNode.frame_ids(self._args[0]))
+        self._node = ControllerNode(bus, self._args[0], self._controller, *self._args[1:])
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._node.bus.shutdown()
+
+    def pump(self) -> None:
+        self._node.pump()
+
+
+class ThreadController(ExternalController):
     def __init__(self, scenario: Scenario, strategy: str, options: BusOptions, codec: BenchCodec) -> None:
         self._controller = SpeedLoopController.from_settings(strategy, scenario.controller)
         self._strategy = strategy
@@ -80,9 +102,7 @@ class ThreadController:
             raise ControllerError("the controller thread stopped before the run ended")
 
 
-class ProcessController:
-    description = "process"
-
+class ProcessController(ExternalController):
     def __init__(self, scenario: Scenario, strategy: str, options: BusOptions, log_path: Path) -> None:
         self.command = [sys.executable, "-m", "harness.cli", "controller", "--strategy", strategy,
                         "--scenario", str(scenario.path), "--exit-on-stop", *options.cli_args()]
@@ -117,14 +137,16 @@ class ProcessController:
                                   f"{self._process.returncode}: {last} (log: {self.log_path})")
 
 
-def resolve_mode(mode: str, options: BusOptions) -> str:
+def resolve_mode(mode: str, options: BusOptions, timing: str = "lockstep") -> str:
     """``auto`` made concrete for these (resolved) bus options; HilError if they cannot work together."""
     if mode not in CONTROLLER_MODES:
         raise HilError(f"unknown controller mode {mode!r}; allowed: {', '.join(CONTROLLER_MODES)}")
     if mode == "auto":
-        return "thread" if options.interface == "virtual" else "process"
-    if mode == "thread" and options.interface != "virtual":
-        raise HilError("--controller thread needs the virtual interface (a thread shares this process's bus)")
+        if options.interface != "virtual":
+            return "process"
+        return "inline" if timing == "lockstep" else "thread"
+    if mode in ("inline", "thread") and options.interface != "virtual":
+        raise HilError(f"--controller {mode} needs the virtual interface (it shares this process's bus)")
     if mode == "process" and options.interface == "virtual":
         raise HilError("--controller process cannot reach a virtual bus, which lives inside one process; "
                        "use udp_multicast or socketcan")
@@ -136,6 +158,8 @@ def managed_controller(mode: str, scenario: Scenario, strategy: str, options: Bu
     """The context manager that runs the controller of one strategy's run (``mode`` from resolve_mode)."""
     if mode == "external":
         return ExternalController()
+    if mode == "inline":
+        return InlineController(scenario, strategy, options, codec)
     if mode == "thread":
         return ThreadController(scenario, strategy, options, codec)
     return ProcessController(scenario, strategy, options, log_path)

@@ -42,13 +42,18 @@ class Fault:
 
 
 class PlantSide:
-    """Frames in and out for one run; subclasses implement :meth:`run` with their clock."""
+    """Frames in and out for one run; subclasses implement :meth:`run` with their clock.
+
+    ``liveness`` raises if the controller is known to be dead; ``pump`` runs
+    an inline controller after each frame sent; ``on_start`` is called once
+    the controller has acknowledged START.
+    """
 
     mode = ""
 
     def __init__(self, scenario: Scenario, bus: can.BusABC, codec: BenchCodec, frame_log: FrameLog, trace: Trace,
                  liveness: Callable[[], None] = lambda: None, on_start: Callable[[], None] = lambda: None,
-                 bitrate_bit_s: int | None = None) -> None:
+                 pump: Callable[[], None] = lambda: None, bitrate_bit_s: int | None = None) -> None:
         self.scenario = scenario
         self.bus = bus
         self.codec = codec
@@ -56,6 +61,7 @@ class PlantSide:
         self.trace = trace
         self.liveness = liveness
         self.on_start = on_start
+        self.pump = pump
         self.bitrate_bit_s = bitrate_bit_s
         self.period_s = scenario.control_period_s
         self.ticks = scenario.periods + 1
@@ -109,6 +115,7 @@ class PlantSide:
             raise BusError(f"cannot send {self.codec.describe(msg)}: {err}") from err
         self.frame_log.sent(msg)
         self.timing.count_frame(msg.dlc)
+        self.pump()
 
     def send_reference(self, speed_ref_rad_s: float) -> None:
         self.send(self.codec.speed_reference.encode({"SpeedRef": speed_ref_rad_s,

@@ -131,17 +131,27 @@ class IntegrationSettings:
 
     The fastest dynamics are the closed current loop, |s| = sqrt(Ki/L) =
     1.53e3 rad/s (eq (5) with Lq), and the dq cross-coupling at rated speed,
-    omega_e = P * 314 rad/s = 1.26e3 rad/s. With h = 50 us, h*|s| <= 0.077:
-    far inside RK4's stability region (|h s| < 2.78 on both axes) and a local
-    error of order (h|s|)^5 / 120 ~ 2e-8 of the state per step. Measured on
-    Table II's step against h = 20 us: every score within 2 us and 0.004 rad/s
-    (h = 100 us: 24 us and 0.05 rad/s).
+    omega_e = P * 314 rad/s = 1.26e3 rad/s. With h = 100 us, h*|s| <= 0.15:
+    inside RK4's stability region (|h s| < 2.78 on both axes) with a local
+    error of order (h|s|)^5 / 120 ~ 7e-7 of the state per step.
+
+    The converter's voltage limit and the current PIs' conditioned
+    integration make the right-hand side non-smooth, where RK4 drops to first
+    order. A sub-step whose four stages disagree on the limit is redone in
+    ``kink_refinement`` steps of h / kink_refinement (10 us by default).
+    Measured against uniform 10 us steps on Tables II and III at 10 kHz and
+    Table II at 1 kHz, every strategy: rise, peak and settling times within
+    1.2 us, overshoot within 3e-6 rad/s (benchmarks/plant_accuracy.py). Without
+    the refinement the same comparison is off by up to 24 us and 0.04 rad/s.
     """
 
-    max_substep_s: float = 50e-6
+    max_substep_s: float = 100e-6
+    kink_refinement: int = 10
 
     def __post_init__(self) -> None:
-        _require_positive(self, "max_substep_s")
+        _require_positive(self, "max_substep_s", "kink_refinement")
+        if isinstance(self.kink_refinement, bool) or not isinstance(self.kink_refinement, int):
+            raise ValueError(f"IntegrationSettings.kink_refinement must be an integer, got {self.kink_refinement!r}")
 
 
 @dataclass(frozen=True)
@@ -183,7 +193,7 @@ class DriveParameters:
                     raise ValueError(f"unknown key {section}.{key}; allowed: {', '.join(sorted(allowed))}")
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
                     raise ValueError(f"{section}.{key} must be a number, got {value!r}")
-                if allowed[key].type == "int" and not isinstance(value, int):
+                if allowed[key].type == "int" and not isinstance(value, int):  # the only int fields: counts
                     raise ValueError(f"{section}.{key} must be an integer, got {value!r}")
             updates[section] = replace(component, **table)
         return replace(base, **updates)

@@ -74,6 +74,7 @@ class PmsmDrive:
         self._copper_factor = 1.5 * self._r
         self._iq_limit = params.iq_limit_a
         self._max_substep_s = params.integration.max_substep_s
+        self._kink_refinement = params.integration.kink_refinement
         self.reset()
 
     def reset(self, speed_rad_s: float = 0.0) -> None:
@@ -121,37 +122,54 @@ class PmsmDrive:
         self.iq_ref_a = iq_ref
         substeps = max(1, math.ceil(duration_s / self._max_substep_s - 1e-9))
         h = duration_s / substeps
-        half, sixth = 0.5 * h, h / 6.0
-        f = self._derivatives
-        i_d, i_q, xd, xq, w, angle = self.id_a, self.iq_a, self._xd, self._xq, self.speed_rad_s, self.angle_rad
-        e_out, e_cu, e_fr, e_ld = self._energy
+        fine_h = h / self._kink_refinement
+        rk4 = self._rk4
+        state = (self.id_a, self.iq_a, self._xd, self._xq, self.speed_rad_s, self.angle_rad, *self._energy)
         limited_s = 0.0
-        # Classic RK4, unrolled over the five dynamic states (and the angle,
-        # d(angle)/dt = w): this loop is the plant's whole cost.
         for _ in range(substeps):
-            a1, b1, c1, d1, w1, po1, pc1, pf1, pl1, limited = f(i_d, i_q, xd, xq, w, iq_ref, load_torque_nm)
-            a2, b2, c2, d2, w2, po2, pc2, pf2, pl2, _ = f(
-                i_d + half * a1, i_q + half * b1, xd + half * c1, xq + half * d1, w + half * w1, iq_ref, load_torque_nm)
-            a3, b3, c3, d3, w3, po3, pc3, pf3, pl3, _ = f(
-                i_d + half * a2, i_q + half * b2, xd + half * c2, xq + half * d2, w + half * w2, iq_ref, load_torque_nm)
-            a4, b4, c4, d4, w4, po4, pc4, pf4, pl4, _ = f(
-                i_d + h * a3, i_q + h * b3, xd + h * c3, xq + h * d3, w + h * w3, iq_ref, load_torque_nm)
-            if limited:
-                limited_s += h
-            angle += h * w + h * sixth * (w1 + w2 + w3)
-            i_d += sixth * (a1 + 2.0 * (a2 + a3) + a4)
-            i_q += sixth * (b1 + 2.0 * (b2 + b3) + b4)
-            xd += sixth * (c1 + 2.0 * (c2 + c3) + c4)
-            xq += sixth * (d1 + 2.0 * (d2 + d3) + d4)
-            w += sixth * (w1 + 2.0 * (w2 + w3) + w4)
-            e_out += sixth * (po1 + 2.0 * (po2 + po3) + po4)
-            e_cu += sixth * (pc1 + 2.0 * (pc2 + pc3) + pc4)
-            e_fr += sixth * (pf1 + 2.0 * (pf2 + pf3) + pf4)
-            e_ld += sixth * (pl1 + 2.0 * (pl2 + pl3) + pl4)
-        self.id_a, self.iq_a, self._xd, self._xq, self.speed_rad_s, self.angle_rad = i_d, i_q, xd, xq, w, angle
-        self._energy = [e_out, e_cu, e_fr, e_ld]
+            stepped, limited_at_start, kink = rk4(state, h, iq_ref, load_torque_nm)
+            if kink:  # the voltage limit engages or releases inside this sub-step: redo it finely
+                for _ in range(self._kink_refinement):
+                    state, limited_at_start, _ = rk4(state, fine_h, iq_ref, load_torque_nm)
+                    limited_s += fine_h if limited_at_start else 0.0
+            else:
+                state = stepped
+                limited_s += h if limited_at_start else 0.0
+        self.id_a, self.iq_a, self._xd, self._xq, self.speed_rad_s, self.angle_rad = state[:6]
+        self._energy = list(state[6:])
         self.voltage_limited_s = limited_s
         self._update_outputs()
+
+    def _rk4(self, state: tuple[float, ...], h: float, iq_ref: float, load_nm: float):
+        """One classic RK4 step, unrolled: (new state, limited at the start, limit crossed within).
+
+        State: id, iq, xd, xq, w, angle (d/dt = w), then the four energies.
+        This is the plant's whole cost.
+        """
+        i_d, i_q, xd, xq, w, angle, e_out, e_cu, e_fr, e_ld = state
+        f = self._derivatives
+        half, sixth = 0.5 * h, h / 6.0
+        a1, b1, c1, d1, w1, po1, pc1, pf1, pl1, lim1 = f(i_d, i_q, xd, xq, w, iq_ref, load_nm)
+        a2, b2, c2, d2, w2, po2, pc2, pf2, pl2, lim2 = f(
+            i_d + half * a1, i_q + half * b1, xd + half * c1, xq + half * d1, w + half * w1, iq_ref, load_nm)
+        a3, b3, c3, d3, w3, po3, pc3, pf3, pl3, lim3 = f(
+            i_d + half * a2, i_q + half * b2, xd + half * c2, xq + half * d2, w + half * w2, iq_ref, load_nm)
+        a4, b4, c4, d4, w4, po4, pc4, pf4, pl4, lim4 = f(
+            i_d + h * a3, i_q + h * b3, xd + h * c3, xq + h * d3, w + h * w3, iq_ref, load_nm)
+        return (
+            (i_d + sixth * (a1 + 2.0 * (a2 + a3) + a4),
+             i_q + sixth * (b1 + 2.0 * (b2 + b3) + b4),
+             xd + sixth * (c1 + 2.0 * (c2 + c3) + c4),
+             xq + sixth * (d1 + 2.0 * (d2 + d3) + d4),
+             w + sixth * (w1 + 2.0 * (w2 + w3) + w4),
+             angle + h * w + h * sixth * (w1 + w2 + w3),
+             e_out + sixth * (po1 + 2.0 * (po2 + po3) + po4),
+             e_cu + sixth * (pc1 + 2.0 * (pc2 + pc3) + pc4),
+             e_fr + sixth * (pf1 + 2.0 * (pf2 + pf3) + pf4),
+             e_ld + sixth * (pl1 + 2.0 * (pl2 + pl3) + pl4)),
+            lim1,
+            not (lim1 == lim2 == lim3 == lim4),
+        )
 
     def _voltage(self, id_a: float, iq_a: float, xd: float, xq: float, iq_ref: float) -> tuple[float, float, bool]:
         """Current-PI output after the converter's vector limit: (vd, vq, limited)."""

@@ -543,7 +543,7 @@ def test_espina_preset_has_table1_values_and_the_documented_decisions():
     assert p.limits.overspeed_rad_s == pytest.approx(1.2 * 3000 * 2 * math.pi / 60, abs=0.5)
     assert (p.current_loop.kp_v_per_a, p.current_loop.ki_v_per_a_s) == (16.06, 20200.0)  # eq (5)
     assert p.converter.input_line_voltage_rms_v == 120.0
-    assert p.integration.max_substep_s == 50e-6
+    assert p.integration.max_substep_s == 100e-6 and p.integration.kink_refinement == 10
     # the preset and the dataclass defaults agree (to the preset's printed digits)
     d = DriveParameters()
     assert replace(p, motor=replace(m, rated_speed_rad_s=d.motor.rated_speed_rad_s),
@@ -604,15 +604,22 @@ def test_invalid_preset_file_error_names_the_file_and_key(tmp_path, monkeypatch)
     assert isinstance(info.value.__cause__, ValueError)
 
 
-def test_voltage_limited_time_counts_the_sub_steps_at_the_limit():
+@pytest.mark.parametrize(("substep_s", "refinement"), [(10e-6, 1), (10e-6, 10), (100e-6, 10)])
+def test_voltage_limited_time_resolves_the_release_of_the_limit(substep_s, refinement):
     # A full-torque step from rest: the q PI's proportional path asks
-    # Kp * 5.797 A = 93.1 V > V_max = 84.85 V (integrators held) until iq has
-    # risen by (93.1 - 84.85) / Kp = 0.514 A; at di/dt = V_max / Lq = 9.87e3 A/s
-    # (R i and the back-EMF negligible this early) that takes 52 us: with 10 us
-    # sub-steps the six starting at 0, 10, ..., 50 us are at the limit.
-    d = drive(integration={"max_substep_s": 10e-6})
+    # Kp * 5.797 A = 93.1 V > V_max = 84.85 V (integrators held, vd = 0, no
+    # back-EMF at rest) until iq = 5.797 - V_max / Kp = 0.5134 A. With
+    # vq = V_max, iq(t) = (V_max / R)(1 - exp(-t R / Lq)), so the limit
+    # releases at t = -(Lq / R) ln(1 - 0.5134 R / V_max) = 52.4 us. The time
+    # counted is a whole number of the finest steps used around the release.
+    kp, r, lq = 16.06, 2.5, 8.6e-3
+    v_max = DriveParameters().converter.voltage_limit_v
+    iq_release = 1.6 / (1.5 * 4 * 0.046) - v_max / kp
+    release_s = -(lq / r) * math.log(1 - iq_release * r / v_max)
+    d = drive(integration={"max_substep_s": substep_s, "kink_refinement": refinement})
     d.step(5.0, 0.0, 1e-4)
-    assert d.voltage_limited_s == pytest.approx(60e-6)
+    finest_s = substep_s / refinement
+    assert release_s <= d.voltage_limited_s <= release_s + finest_s
     assert not d.voltage_limited  # off the limit again by the end of the period
     d.step(5.0, 0.0, 1e-4)
     assert d.voltage_limited_s == 0.0
