@@ -26,7 +26,7 @@ def _one_line_error(result) -> str:
     ("args", "expected"),
     [
         (["run", "no_such_scenario", "--strategy", "clamp", "--out", "{tmp}"],
-         "no such scenario file (bundled scenarios: espina_table2_no_load"),
+         "no such scenario file (bundled scenarios: espina_table2_1khz, espina_table2_no_load"),
         (["run", "espina_table2_no_load", "--strategy", "clamp", "--out", "{tmp}", "-i", "nonsense"],
          "unknown CAN interface 'nonsense'"),
         (["compare", "espina_table2_no_load", "--out", "{tmp}", "--controller", "external"],

@@ -73,7 +73,7 @@ def test_missing_required_key_and_table(scenario_variant, tmp_path):
 
 
 def test_unreadable_inputs(tmp_path):
-    with pytest.raises(ScenarioError, match="no such scenario file .*bundled scenarios: espina_table2_no_load"):
+    with pytest.raises(ScenarioError, match="no such scenario file .*bundled scenarios: espina_table2_1khz, espina_table2_no"):
         load_scenario(tmp_path / "absent.toml")
     broken = tmp_path / "broken.toml"
     broken.write_text("[scenario\nname = 1")
