@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 import statistics
 import subprocess
 import sys
@@ -13,17 +15,32 @@ NETNS_RUN = ROOT / "scripts" / "netns-run"
 HIL = ROOT / ".venv" / "bin" / "hil"
 
 
+#: hil's exit codes after which report.json holds a run worth reporting: ok, incomplete, plant fault.
+REPORTED_EXITS = (0, 3, 4)
+
+
 def hil_in_netns(args: list[str], out_dir: Path, timeout_s: float) -> dict:
     """``scripts/netns-run .venv/bin/hil ARGS --out OUT_DIR``; returns its report.json.
 
     The private network namespace keeps udp_multicast on loopback: nothing leaves the machine.
+    An incomplete or faulted run still returns its report (its ``complete``, ``error`` and
+    ``fault`` say what happened); any other failure ends the benchmark with hil's output.
     """
     command = [str(NETNS_RUN), str(HIL), *args, "--out", str(out_dir)]
-    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
+    # Its own process group, so that a timeout stops hil and the controller process it started.
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               start_new_session=True)
+    try:
+        output, _ = process.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGTERM)
+        output, _ = process.communicate(timeout=10)
+        sys.stderr.write(output)
+        raise SystemExit(f"benchmark: {' '.join(command)} still running after {timeout_s:g} s; stopped") from None
     report_path = out_dir / "report.json"
-    if done.returncode != 0 or not report_path.is_file():
-        sys.stderr.write(done.stdout + done.stderr)
-        raise SystemExit(f"benchmark: {' '.join(command)} exited with {done.returncode}")
+    if process.returncode not in REPORTED_EXITS or not report_path.is_file():
+        sys.stderr.write(output)
+        raise SystemExit(f"benchmark: {' '.join(command)} exited with {process.returncode}")
     return json.loads(report_path.read_text())
 
 

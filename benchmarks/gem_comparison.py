@@ -20,6 +20,10 @@ import sys
 import time
 
 SETUP = "benchmarks/setup-gem-env"
+SOLVERS = {
+    "dopri5": "integrates each tau with scipy.integrate.ode's adaptive dopri5 (its default for 'Cont-CC-PMSM-v0')",
+    "euler": "takes one explicit Euler step per tau (its EulerSolver)",
+}
 SIMULATED_S = 1.0
 OUR_TORQUE_NM = 0.1      # constant torque reference for our plant: ~125 rad/s after 1 s
 GEM_UQ = 0.25            # constant normalised dq action (0, 0.25) for GEM: ~21 V on q, ~118 rad/s after 1 s
@@ -27,8 +31,8 @@ V_LIMIT_V = 84.85        # our converter's |v_dq| limit (plant.params.ConverterP
 
 DIFFERENCES = """\
 What differs between the two models:
-- solver: GEM integrates with {solver} over each tau (scipy.integrate.ode; its default for
-  'Cont-CC-PMSM-v0'); ours is fixed-step RK4 with sub-steps of at most {substep_us:g} us ({substeps} per tau).
+- solver: GEM {solver};
+  ours is fixed-step RK4 with sub-steps of at most {substep_us:g} us ({substeps} per tau).
 - control input: GEM's action is the converter's voltage (here a constant dq action through its
   DqToAbcActionProcessor into the averaged B6 bridge, abc <-> dq each step); ours is a torque
   reference into the drive's own continuous-time dq current PIs and the converter's vector limit,
@@ -36,7 +40,9 @@ What differs between the two models:
 - step: GEM's env.step also normalises the state, checks its current constraint, draws a reference
   and computes a reward; 'GEM system' times env.unwrapped.physical_system.simulate alone.
 - load: GEM's PolynomialStaticLoad with b = 5e-5 N.m.s (and j_load = 1e-12 kg m^2, it cannot be 0);
-  ours: the same friction, no load. Neither trajectory is the other's: compare cost, not traces."""
+  ours: the same friction, no load. Neither trajectory is the other's: compare cost, not traces.
+- at tau = 1 ms GEM holds the converter's abc voltages over a step in which the rotor turns by
+  about p * omega * tau = 0.5 rad (electrical), so its dq voltage and its speed at 1 s differ from tau = 100 us."""
 
 
 def gem_env(tau_s: float, solver: str):
@@ -100,7 +106,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeat", type=int, default=3, help="interleaved repetitions (3)")
     parser.add_argument("--tau", type=float, action="append", help="step in s (default: 1e-4 and 1e-3)")
-    parser.add_argument("--solver", choices=("dopri5", "euler"), default="dopri5",
+    parser.add_argument("--solver", choices=tuple(SOLVERS), default="dopri5",
                         help="GEM's ODE solver: its default scipy dopri5, or its EulerSolver (one step per tau)")
     args = parser.parse_args()
     try:
@@ -135,7 +141,7 @@ def main() -> None:
             print(f"{tau_s * 1e6:4g}us {model:11} {median:8.3f} [{min(walls):6.3f}, {max(walls):6.3f}] "
                   f"{median / ours:7.2f} {samples[-1][1]:9.1f} rad/s")
     substep_s = params.integration.max_substep_s
-    print(DIFFERENCES.format(solver=args.solver, substep_us=substep_s * 1e6,
+    print(DIFFERENCES.format(solver=SOLVERS[args.solver], substep_us=substep_s * 1e6,
                              substeps=", ".join(str(max(1, math.ceil(t / substep_s - 1e-9)))
                                                 for t in args.tau or [1e-4, 1e-3])))
 

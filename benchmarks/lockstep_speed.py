@@ -58,10 +58,11 @@ def main() -> None:
                 for kind, measure in kinds.items():
                     out_dir = base / f"{scenario}-{kind.replace(' ', '_')}-{rep}"
                     report = measure(scenario, out_dir)
-                    timing = report["results"][STRATEGY]["timing"]
-                    if not report["complete"]:
+                    result = report["results"][STRATEGY]
+                    timing = result["timing"]
+                    if not report["complete"] or result["fault"]:
                         raise SystemExit(f"benchmark: {scenario} {kind} did not complete: "
-                                         f"{report['results'][STRATEGY]['error']}")
+                                         f"{result['error'] or result['fault']}")
                     samples[scenario, kind].append(
                         (timing["periods"], timing["wall_s"], report["scenario"]["control_period_s"]))
                     print(f"  run {rep + 1}/{args.repeat} {scenario} {kind}: {timing['periods']} periods in "

@@ -65,7 +65,7 @@ def main() -> None:
     print(f"  bus: {t['frames_per_s']:.0f} frames/s, {t['bits_per_s'] / 1e3:.0f} kbit/s = {t['bus_load_pct']:.1f} % "
           f"of {t['bitrate_bit_s'] / 1e3:g} kbit/s{' (assumed)' if t['bitrate_assumed'] else ''}")
     if result["error"] or result["fault"]:
-        print(f"  error: {result['error']}; fault: {result['fault']}")
+        print(f"  RUN NOT CLEAN: error: {result['error']}; plant fault: {result['fault']}")
 
 
 if __name__ == "__main__":

@@ -3,8 +3,14 @@
 The DBC is the single source of truth for ids, layouts and scaling; nothing
 here repeats a layout. Physical values are clipped to each signal's range
 before encoding (the DBC's database comment says so), so an out-of-range value
-saturates on the wire instead of wrapping. Encoding skips cantools' strict
-range check (about 2 us instead of 5 us a frame): the clip already guarantees it.
+saturates on the wire instead of wrapping.
+
+These frames sit on the control path, so a message whose signals are all
+little-endian (all of ours) is packed as one 64-bit integer laid out from
+cantools' own signal definitions (start bit, length, sign, scale, offset),
+with cantools' rounding: about 1 us a frame instead of 3. Anything else (a
+big-endian or multiplexed signal) goes through cantools' ``encode``/``decode``.
+tests/test_codec.py checks the two bit for bit on every message of the DBC.
 """
 
 from __future__ import annotations
@@ -21,23 +27,48 @@ DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "hil_bench.dbc"
 class _Frame:
     """One DBC message: its id and a clipping encoder/decoder."""
 
-    __slots__ = ("message", "frame_id", "_bounds")
+    __slots__ = ("message", "frame_id", "length", "_bounds", "_layout")
 
     def __init__(self, message: cantools.database.Message) -> None:
         self.message = message
         self.frame_id = message.frame_id
+        self.length = message.length
         self._bounds = tuple((s.name, s.minimum, s.maximum) for s in message.signals)
+        packable = not message.is_multiplexed() and all(
+            s.byte_order == "little_endian" and not s.is_float for s in message.signals)
+        self._layout = tuple(
+            (s.name, s.start, (1 << s.length) - 1, s.length if s.is_signed else 0, s.scale, s.offset,
+             s.minimum, s.maximum)
+            for s in message.signals
+        ) if packable else None
 
     def encode(self, values: Mapping[str, float]) -> can.Message:
-        clipped = {}
-        for name, low, high in self._bounds:
-            value = values[name]
-            clipped[name] = low if value < low else high if value > high else value
-        data = self.message.encode(clipped, scaling=True, strict=False)
+        if self._layout is None:
+            clipped = {}
+            for name, low, high in self._bounds:
+                value = values[name]
+                clipped[name] = low if value < low else high if value > high else value
+            data = self.message.encode(clipped, scaling=True, strict=False)
+        else:
+            word = 0
+            for name, start, mask, _signed, scale, offset, low, high in self._layout:
+                value = values[name]
+                value = low if value < low else high if value > high else value
+                word |= (round((value - offset) / scale) & mask) << start
+            data = word.to_bytes(self.length, "little")
         return can.Message(arbitration_id=self.frame_id, data=data, is_extended_id=False)
 
     def decode(self, msg: can.Message) -> dict[str, float]:
-        return self.message.decode(msg.data, decode_choices=False, scaling=True)
+        if self._layout is None:
+            return self.message.decode(msg.data, decode_choices=False, scaling=True)
+        word = int.from_bytes(msg.data, "little")
+        decoded = {}
+        for name, start, mask, signed_length, scale, offset, _low, _high in self._layout:
+            raw = (word >> start) & mask
+            if signed_length and raw >> (signed_length - 1):
+                raw -= 1 << signed_length
+            decoded[name] = raw * scale + offset
+        return decoded
 
 
 class BenchCodec:
