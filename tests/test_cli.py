@@ -69,16 +69,17 @@ def test_run_writes_the_outputs_and_prints_the_table(scenario_variant, tmp_path)
     assert json.loads((out / "report.json").read_text())["results"]["conditioned"]["complete"] is True
 
 
-def test_an_interrupted_run_keeps_its_frame_log_and_a_report_marked_incomplete(tmp_path):
+def test_an_interrupted_run_keeps_its_frame_log_and_a_report_marked_incomplete(tmp_path, scenario_variant):
+    path = scenario_variant("espina_table2_no_load", duration_s="3.0")  # 30000 ticks: the signal lands mid-run
     out = tmp_path / "out"
     process = subprocess.Popen(
-        [sys.executable, "-m", "harness.cli", "compare", "espina_table2_no_load", "--out", str(out)],
+        [sys.executable, "-m", "harness.cli", "compare", str(path), "--out", str(out)],
         stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, cwd=ROOT,
         env={**os.environ, "PYTHONPATH": str(ROOT)},
     )
     try:
         for line in process.stderr:  # wait for the event, not for a time
-            if line.startswith("espina_table2_no_load / clamp: running"):
+            if line.startswith("espina_table2_no_load / none: running"):
                 break
         process.send_signal(signal.SIGINT)
         _, stderr = process.communicate(timeout=120)
@@ -89,11 +90,10 @@ def test_an_interrupted_run_keeps_its_frame_log_and_a_report_marked_incomplete(t
     assert "Traceback" not in stderr
     report = json.loads((out / "report.json").read_text())
     assert report["complete"] is False
-    assert report["results"]["none"]["complete"] is True
-    assert report["results"]["clamp"]["error"] == "interrupted by the user"
-    assert list(report["results"]) == ["none", "clamp"]  # compare stops at the interrupted strategy
-    frames = list(can.LogReader(str(out / "frames_clamp.blf")))
+    assert report["results"]["none"]["error"] == "interrupted by the user"
+    assert list(report["results"]) == ["none"]  # compare stops at the interrupted strategy
+    frames = list(can.LogReader(str(out / "frames_none.blf")))
     assert frames[0].arbitration_id in (0x0F0, 0x010)  # the handshake's SpeedReference or BenchControl
     feedback = sum(f.arbitration_id == 0x100 for f in frames)
-    ticks = len((out / "trace_clamp.csv").read_text().splitlines()) - 1
-    assert ticks < 3001 and feedback in (ticks, ticks + 1)  # stopped early, every tick's frame logged
+    ticks = len((out / "trace_none.csv").read_text().splitlines()) - 1
+    assert ticks < 30001 and feedback in (ticks, ticks + 1)  # stopped early, every tick's frame logged
