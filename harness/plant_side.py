@@ -108,7 +108,9 @@ class PlantSide:
 
     # -- frames out ---------------------------------------------------------
 
-    def send(self, msg: can.Message) -> None:
+    def send(self, msg: can.Message) -> float:
+        """Send and log a frame; returns its send time (wall clock, taken before the send)."""
+        sent_s = msg.timestamp = time.time()  # before: an answer can arrive before send() returns
         try:
             self.bus.send(msg)
         except can.CanError as err:
@@ -116,6 +118,7 @@ class PlantSide:
         self.frame_log.sent(msg)
         self.timing.count_frame(msg.dlc)
         self.pump()
+        return sent_s
 
     def send_reference(self, speed_ref_rad_s: float) -> None:
         self.send(self.codec.speed_reference.encode({"SpeedRef": speed_ref_rad_s,
@@ -137,8 +140,7 @@ class PlantSide:
         msg = self.codec.feedback.encode({"Speed": plant.speed_rad_s, "Iq": plant.iq_a, "Id": plant.id_a,
                                           "Counter": k & 0xFF})
         self.tick = k
-        self.send(msg)
-        self.feedback_sent_s[k] = msg.timestamp
+        self.feedback_sent_s[k] = self.send(msg)
 
     def send_status(self, k: int, final: bool = False) -> None:
         """PlantStatus on change, every DBC cycle, and once at the end."""

@@ -10,7 +10,6 @@ can.logconvert`` for ``cantools decode``.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import can
@@ -75,9 +74,9 @@ def read_trace_csv(path: Path) -> dict[str, np.ndarray]:
 class FrameLog:
     """Every frame the bench sent or received, through python-can's writer.
 
-    Sent frames are stamped with the wall clock when sent; received frames
-    keep the interface's timestamp, raised if needed to keep the log in time
-    order (a frame processed after one the bench sent cannot precede it). The bench runs one bus, logged as the
+    Sent frames keep the wall-clock stamp the bench gave them as it sent them;
+    received frames keep the interface's timestamp; either is raised if needed
+    to keep the log in time order. The bench runs one bus, logged as the
     writer's default channel: BLF channels are small integers, and python-can
     names channels with strings (``virtual``'s ``hil-...``, a multicast group).
     """
@@ -89,7 +88,7 @@ class FrameLog:
         self._last_s = 0.0
 
     def sent(self, msg: can.Message) -> None:
-        msg.timestamp = self._last_s = max(time.time(), self._last_s)
+        msg.timestamp = self._last_s = max(msg.timestamp, self._last_s)
         msg.is_rx = False
         msg.channel = None
         self._writer.on_message_received(msg)

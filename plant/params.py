@@ -142,7 +142,7 @@ class IntegrationSettings:
     Measured against uniform 10 us steps on Tables II and III at 10 kHz and
     Table II at 1 kHz, every strategy: rise, peak and settling times within
     1.2 us, overshoot within 3e-6 rad/s (benchmarks/plant_accuracy.py). Without
-    the refinement the same comparison is off by up to 24 us and 0.04 rad/s.
+    the refinement the same comparison is off by up to 33 us and 0.045 rad/s.
     """
 
     max_substep_s: float = 100e-6
