@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.affinity import pinned, plan_cpus
 from harness.bus import BusOptions, open_bus
 from harness.codec import BenchCodec
 from harness.errors import HilError, RunInterrupted
@@ -42,15 +43,18 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     error: str | None = None
     interrupted = False
     runner: PlantSide | None = None
+    cpus = plan_cpus() if mode == "realtime" else None
     frame_log = FrameLog(out_dir / files["frames"])
     try:
         bus = open_bus(options, PlantSide.frame_ids(codec))
         try:
-            with managed_controller(controller_mode, scenario, strategy, options, codec, controller_log) as controller:
+            with managed_controller(controller_mode, scenario, strategy, options, codec, controller_log,
+                                    cpus.controller if cpus else None) as controller:
                 runner = _runner(mode, controller_mode, scenario, bus, codec, frame_log, trace,
                                  liveness=controller.check, pump=controller.pump, bitrate_bit_s=options.bitrate,
                                  on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
-                runner.run()
+                with pinned(cpus.plant if cpus else None):
+                    runner.run()
         finally:
             bus.shutdown()
     except HilError as err:
@@ -70,6 +74,8 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
             files["timing"] = f"timing_{strategy}.csv"
             _write_timing_csv(out_dir / files["timing"], runner, trace.length)
     timing["frames_logged"] = frame_log.frames
+    if cpus:
+        timing["cpus"] = cpus.describe()
     fault = runner.fault if runner is not None else None
     run = StrategyRun(
         strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,

@@ -8,6 +8,7 @@ bus, the reference controller in a thread).
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 from pathlib import Path
 
@@ -120,6 +121,8 @@ def _controller(args: argparse.Namespace) -> int:
                               silent_after_periods=args.silent_after)
         print(f"hil controller: {args.strategy} on {options.interface}:{options.channel}, "
               f"period {node.period_us} us", file=sys.stderr, flush=True)
+        gc.collect()
+        gc.freeze()  # a full collection over the imported modules would stall an answer by milliseconds
         node.serve(exit_on_stop=args.exit_on_stop)
     finally:
         bus.shutdown()

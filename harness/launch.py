@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import threading
@@ -103,16 +104,20 @@ class ThreadController(ExternalController):
 
 
 class ProcessController(ExternalController):
-    def __init__(self, scenario: Scenario, strategy: str, options: BusOptions, log_path: Path) -> None:
+    def __init__(self, scenario: Scenario, strategy: str, options: BusOptions, log_path: Path,
+                 cpus: frozenset[int] | None = None) -> None:
         self.command = [sys.executable, "-m", "harness.cli", "controller", "--strategy", strategy,
                         "--scenario", str(scenario.path), "--exit-on-stop", *options.cli_args()]
         self.log_path = log_path
+        self.cpus = cpus
         self._process: subprocess.Popen | None = None
 
     def __enter__(self) -> ProcessController:
         with self.log_path.open("wb") as log:
             self._process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=log,
                                              stderr=subprocess.STDOUT)
+        if self.cpus:
+            os.sched_setaffinity(self._process.pid, self.cpus)
         return self
 
     def __exit__(self, exc_type: type | None, *exc: object) -> None:
@@ -154,12 +159,15 @@ def resolve_mode(mode: str, options: BusOptions, timing: str = "lockstep") -> st
 
 
 def managed_controller(mode: str, scenario: Scenario, strategy: str, options: BusOptions, codec: BenchCodec,
-                       log_path: Path):
-    """The context manager that runs the controller of one strategy's run (``mode`` from resolve_mode)."""
+                       log_path: Path, cpus: frozenset[int] | None = None):
+    """The context manager that runs the controller of one strategy's run (``mode`` from resolve_mode).
+
+    ``cpus``: where a controller process may run (realtime runs keep the plant's CPU for the plant).
+    """
     if mode == "external":
         return ExternalController()
     if mode == "inline":
         return InlineController(scenario, strategy, options, codec)
     if mode == "thread":
         return ThreadController(scenario, strategy, options, codec)
-    return ProcessController(scenario, strategy, options, log_path)
+    return ProcessController(scenario, strategy, options, log_path, cpus)

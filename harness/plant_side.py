@@ -133,14 +133,17 @@ class PlantSide:
         return sequence
 
     def send_feedback(self, k: int) -> None:
-        """Feedback k (the state at tick k), and the reference first when it is due."""
-        if k % self._reference_every == 0 or self.reference[k] != self.reference[k - 1]:
+        """Feedback k (the state at tick k); a changed reference goes before it, a periodic resend after."""
+        changed = k == 0 or self.reference[k] != self.reference[k - 1]
+        if changed:
             self.send_reference(self.reference[k])
         plant = self.plant
         msg = self.codec.feedback.encode({"Speed": plant.speed_rad_s, "Iq": plant.iq_a, "Id": plant.id_a,
                                           "Counter": k & 0xFF})
         self.tick = k
         self.feedback_sent_s[k] = self.send(msg)
+        if not changed and k % self._reference_every == 0:
+            self.send_reference(self.reference[k])
 
     def send_status(self, k: int, final: bool = False) -> None:
         """PlantStatus on change, every DBC cycle, and once at the end."""

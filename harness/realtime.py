@@ -17,6 +17,7 @@ run, reports PlantFault CONTROLLER_TIMEOUT, and the report says when and why.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 
@@ -50,6 +51,8 @@ class RealtimeRunner(PlantSide):
         lateness = self.timing.lateness_s
         clock = time.monotonic
         applied_nm = 0.0
+        gc.collect()
+        gc.freeze()  # what exists now is never scanned again: a full collection costs ms otherwise
         start = clock() + START_LEAD_S
         started = time.perf_counter()
         try:
@@ -75,6 +78,7 @@ class RealtimeRunner(PlantSide):
                 self.advance(k, applied_nm)
         finally:
             self.timing.wall_s = time.perf_counter() - started
+            gc.unfreeze()
             self.stop()
 
     def missing_commands(self) -> int:

@@ -74,6 +74,13 @@ def read_trace_csv(path: Path) -> dict[str, np.ndarray]:
 class FrameLog:
     """Every frame the bench sent or received, through python-can's writer.
 
+    BLF compresses each container with zlib when it fills, on the control
+    path: 1.2-1.7 ms for python-can's default 128 KiB container, which makes
+    a realtime tick late about once a second. The log uses 16 KiB containers:
+    about 0.2 ms a flush. (A writer thread would take the flushes off the
+    path, but in CPython a second thread holding the GIL stalls the loop
+    worse.)
+
     Sent frames keep the wall-clock stamp the bench gave them as it sent them;
     received frames keep the interface's timestamp; either is raised if needed
     to keep the log in time order. The bench runs one bus, logged as the
@@ -81,9 +88,12 @@ class FrameLog:
     names channels with strings (``virtual``'s ``hil-...``, a multicast group).
     """
 
+    BLF_CONTAINER_BYTES = 16 * 1024
+
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._writer = can.Logger(str(path))
+        options = {"max_container_size": self.BLF_CONTAINER_BYTES} if path.suffix.lower() == ".blf" else {}
+        self._writer = can.Logger(str(path), **options)
         self.frames = 0
         self._last_s = 0.0
 
