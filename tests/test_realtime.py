@@ -8,6 +8,7 @@ were applied, what tripped), never on wall-clock thresholds.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -25,7 +26,7 @@ pytestmark = pytest.mark.multiprocess
 
 TIMING_KEYS = {"mode", "periods", "wall_s", "tick_lateness_s", "overruns", "loop_latency_s", "late_commands",
                "missing_commands", "duplicate_commands", "out_of_order_commands", "frames_per_s", "bits_per_s",
-               "bus_load_pct", "bitrate_bit_s", "bitrate_assumed", "frames_logged", "cpus"}
+               "bus_load_pct", "bitrate_bit_s", "bitrate_assumed", "frames_logged"}
 
 
 @pytest.fixture(scope="module")
@@ -62,9 +63,10 @@ def test_realtime_agrees_with_lockstep_at_1khz(namespace, tmp_path):
     report = json.loads((out / "report.json").read_text())
     realtime = report["results"]["conditioned"]
     assert report["mode"] == "realtime" and realtime["complete"] and realtime["fault"] is None
-    assert set(realtime["timing"]) == TIMING_KEYS
+    assert set(realtime["timing"]) - {"cpus"} == TIMING_KEYS
     assert realtime["timing"]["periods"] == 300
-    assert realtime["timing"]["cpus"]["plant"] != realtime["timing"]["cpus"]["controller"]  # 2 CPUs here
+    if len(os.sched_getaffinity(0)) > 1:  # the plant's loop gets a CPU of its own
+        assert set(realtime["timing"]["cpus"]["plant"]).isdisjoint(realtime["timing"]["cpus"]["controller"])
     assert realtime["overshoot"] == pytest.approx(lockstep["overshoot"], abs=0.5)
     assert realtime["rise_time_s"] == pytest.approx(lockstep["rise_time_s"], abs=2 * scenario.control_period_s)
     # Every command that came in time was applied one period later, exactly as in lockstep.
