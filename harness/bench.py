@@ -19,7 +19,7 @@ from harness.errors import HilError, RunInterrupted
 from harness.launch import managed_controller, resolve_mode
 from harness.lockstep import LockstepRunner
 from harness.plant_side import PlantSide
-from harness.realtime import SPIN_S, RealtimeRunner
+from harness.realtime import RealtimeRunner
 from harness.recorder import FrameLog, Trace
 from harness.report import StrategyRun, build_report, comparison_table, score_trace, write_reports
 from harness.scenario import Scenario
@@ -28,10 +28,10 @@ MODES = ("lockstep", "realtime")
 EXTERNAL = "external"  # the result label of a controller the bench did not start
 
 
-def _runner(mode: str, controller_mode: str, *args, **kwargs) -> PlantSide:
+def _runner(mode: str, busy_poll: bool, *args, **kwargs) -> PlantSide:
     if mode == "lockstep":
         return LockstepRunner(*args, **kwargs)
-    return RealtimeRunner(*args, spin_s=0.0 if controller_mode == "thread" else SPIN_S, **kwargs)
+    return RealtimeRunner(*args, busy_poll=busy_poll, **kwargs)
 
 
 def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusOptions, controller_mode: str,
@@ -50,7 +50,8 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
         try:
             with managed_controller(controller_mode, scenario, strategy, options, codec, controller_log,
                                     cpus.controller if cpus else None) as controller:
-                runner = _runner(mode, controller_mode, scenario, bus, codec, frame_log, trace,
+                busy_poll = cpus is not None and controller_mode != "thread"
+                runner = _runner(mode, busy_poll, scenario, bus, codec, frame_log, trace,
                                  liveness=controller.check, pump=controller.pump, bitrate_bit_s=options.bitrate,
                                  on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
                 with pinned(cpus.plant if cpus else None):
@@ -76,6 +77,7 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     timing["frames_logged"] = frame_log.frames
     if cpus:
         timing["cpus"] = cpus.describe()
+        timing["busy_poll"] = controller_mode != "thread"
     fault = runner.fault if runner is not None else None
     run = StrategyRun(
         strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,

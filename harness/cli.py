@@ -62,6 +62,8 @@ def _parser() -> argparse.ArgumentParser:
     ctl.add_argument("--strategy", required=True, choices=list(STRATEGIES))
     ctl.add_argument("--scenario", required=True, help="scenario whose [controller] gains and period to use")
     ctl.add_argument("--exit-on-stop", action="store_true", help="exit after the bench's STOP (one run)")
+    ctl.add_argument("--busy-poll", action="store_true",
+                     help="poll the bus without sleeping (realtime, on a CPU of its own)")
     faults = ctl.add_argument_group("fault injection (to test a bench's timing reports)")
     faults.add_argument("--answer-lag", type=int, default=0, metavar="PERIODS",
                         help="hold each answer until this many later feedback frames have arrived")
@@ -123,7 +125,7 @@ def _controller(args: argparse.Namespace) -> int:
               f"period {node.period_us} us", file=sys.stderr, flush=True)
         gc.collect()
         gc.freeze()  # a full collection over the imported modules would stall an answer by milliseconds
-        node.serve(exit_on_stop=args.exit_on_stop)
+        node.serve(exit_on_stop=args.exit_on_stop, busy_poll=args.busy_poll)
     finally:
         bus.shutdown()
     return 0

@@ -68,10 +68,15 @@ class ControllerNode:
     def frame_ids(codec: BenchCodec) -> list[int]:
         return [codec.bench_control.frame_id, codec.speed_reference.frame_id, codec.feedback.frame_id]
 
-    def serve(self, exit_on_stop: bool = True, stop: threading.Event | None = None) -> None:
-        """Block on the bus and answer, until STOP (if ``exit_on_stop``) or ``stop`` is set."""
+    def serve(self, exit_on_stop: bool = True, stop: threading.Event | None = None, busy_poll: bool = False) -> None:
+        """Answer until STOP (if ``exit_on_stop``) or ``stop`` is set.
+
+        ``busy_poll`` never sleeps in the bus's receive (for a CPU of its own:
+        a blocked process wakes up late on a busy or virtualised machine).
+        """
+        timeout_s = 0.0 if busy_poll else POLL_S
         while stop is None or not stop.is_set():
-            msg = self.bus.recv(timeout=POLL_S)
+            msg = self.bus.recv(timeout=timeout_s)
             if msg is not None and self.handle(msg) == self._stop and exit_on_stop:
                 return
 

@@ -8,6 +8,14 @@ delay lockstep models), or holds the last applied command if that answer has
 not come. A controller that answers every feedback within the period is
 applied exactly as in lockstep, so the two modes give the same trace.
 
+Between ticks the loop either blocks in the bus's receive or, with
+``busy_poll`` on a CPU of its own (``harness.affinity``), polls it without
+ever sleeping, as a realtime target does: a blocked process wakes up late by
+up to milliseconds on a busy or virtualised machine. On this 2-core build
+machine busy polling took the 1 kHz run's p99 tick lateness from about 1 ms
+to 70 us (benchmarks/README.md). It is off when the controller is a thread of
+this process, which a polling loop would starve of the GIL.
+
 The bench measures what a bench measures (``harness.timing``): tick
 lateness and overruns, loop latency, late, missing, duplicate and
 out-of-order commands. The watchdog: once no ``Command`` has arrived for
@@ -27,18 +35,14 @@ from harness.errors import ControllerError
 from harness.plant_side import PlantSide
 
 START_LEAD_S = 0.005  # first deadline after the handshake
-#: Wait for the last SPIN_S before a deadline by polling instead of blocking:
-#: a blocking wait can oversleep by ~0.1 ms. Zero when the controller is a
-#: thread of this process, which a polling loop would starve of the GIL.
-SPIN_S = 2e-4
 
 
 class RealtimeRunner(PlantSide):
     mode = "realtime"
 
-    def __init__(self, *args, spin_s: float = SPIN_S, **kwargs) -> None:
+    def __init__(self, *args, busy_poll: bool = False, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        self.spin_s = spin_s
+        self.busy_poll = busy_poll
         self._decided = -1       # the newest tick whose applied command has been chosen
         self._newest = -1        # the newest tick answered so far
         self._last_heard = 0     # the tick during which the last Command arrived
@@ -58,8 +62,7 @@ class RealtimeRunner(PlantSide):
         try:
             for k in range(self.ticks):
                 deadline = start + k * self.period_s
-                self._serve_until(deadline - self.spin_s, blocking=True)
-                self._serve_until(deadline, blocking=False)
+                self._serve_until(deadline, blocking=not self.busy_poll)
                 late_s = clock() - deadline
                 lateness[k] = late_s
                 if late_s >= self.period_s:

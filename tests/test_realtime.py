@@ -63,7 +63,7 @@ def test_realtime_agrees_with_lockstep_at_1khz(namespace, tmp_path):
     report = json.loads((out / "report.json").read_text())
     realtime = report["results"]["conditioned"]
     assert report["mode"] == "realtime" and realtime["complete"] and realtime["fault"] is None
-    assert set(realtime["timing"]) - {"cpus"} == TIMING_KEYS
+    assert set(realtime["timing"]) - {"cpus", "busy_poll"} == TIMING_KEYS
     assert realtime["timing"]["periods"] == 300
     if len(os.sched_getaffinity(0)) > 1:  # the plant's loop gets a CPU of its own
         assert set(realtime["timing"]["cpus"]["plant"]).isdisjoint(realtime["timing"]["cpus"]["controller"])
