@@ -3,7 +3,7 @@
 For each scenario, with the ``conditioned`` strategy:
 
 * in process: ``harness.bench.run_scenario`` over python-can's ``virtual`` bus,
-  the reference controller in a thread;
+  the reference controller inline (in the bench's own thread, pumped after each frame);
 * across processes: ``scripts/netns-run .venv/bin/hil run ... -i udp_multicast``,
   the controller in its own process, in a private network namespace.
 

@@ -20,12 +20,11 @@ class CpuPlan:
     plant: frozenset[int]
     controller: frozenset[int]
 
-    def describe(self) -> dict[str, list[int]]:
-        return {"plant": sorted(self.plant), "controller": sorted(self.controller)}
-
 
 def plan_cpus() -> CpuPlan | None:
-    """Split the CPUs this process may use; None if there is only one."""
+    """Split the CPUs this process may use; None if there is only one, or no affinity (not Linux)."""
+    if not hasattr(os, "sched_getaffinity"):
+        return None
     cpus = sorted(os.sched_getaffinity(0))
     if len(cpus) < 2:
         return None

@@ -1,13 +1,14 @@
 """One scenario, one or more strategies: bus, controller, plant, recorder, report.
 
-Whatever happens to a run (a timeout, a dead controller, a bus error, Ctrl-C),
-its frame log is closed, its trace is written and the report marks it
+Whatever happens to a run (a timeout, a dead controller, a bus error, Ctrl-C,
+a bug), its frame log is closed, its trace is written and the report marks it
 incomplete; the strategies already run keep their results.
 """
 
 from __future__ import annotations
 
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
@@ -52,7 +53,7 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
                                     cpus.controller if cpus else None) as controller:
                 busy_poll = cpus is not None and controller_mode != "thread"
                 runner = _runner(mode, busy_poll, scenario, bus, codec, frame_log, trace,
-                                 liveness=controller.check, pump=controller.pump, bitrate_bit_s=options.bitrate,
+                                 liveness=controller.check, pump=controller.pump,
                                  on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
                 with pinned(cpus.plant if cpus else None):
                     runner.run()
@@ -63,6 +64,10 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     except KeyboardInterrupt:
         error = "interrupted by the user"
         interrupted = True
+    except Exception as err:  # a bug or an unexpected library error: keep the data, say what it was
+        error = f"unexpected {type(err).__name__}: {err}"
+        (out_dir / f"error_{strategy}.txt").write_text(traceback.format_exc())
+        files["error"] = f"error_{strategy}.txt"
     finally:
         frame_log.close()
         trace.write_csv(out_dir / files["trace"])
@@ -76,7 +81,8 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
             _write_timing_csv(out_dir / files["timing"], runner, trace.length)
     timing["frames_logged"] = frame_log.frames
     if cpus:
-        timing["cpus"] = cpus.describe()
+        timing["cpus"] = {"plant": sorted(cpus.plant),
+                          "controller": sorted(cpus.controller) if controller_mode == "process" else None}
         timing["busy_poll"] = controller_mode != "thread"
     fault = runner.fault if runner is not None else None
     run = StrategyRun(
@@ -102,22 +108,26 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, optio
         raise HilError(f"unknown mode {mode!r}; allowed: {', '.join(MODES)}")
     options = options.resolved()
     controller_mode = resolve_mode(controller_mode, options, mode)
+    open_bus(options).shutdown()  # a bus that cannot be opened is one error, not one per strategy
     out_dir.mkdir(parents=True, exist_ok=True)
     codec = BenchCodec()
     runs: list[StrategyRun] = []
     interrupted = False
-    for strategy in strategies:
-        started = time.perf_counter()
-        run, interrupted = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec, mode, progress)
-        runs.append(run)
-        status = "ok" if run.complete else f"INCOMPLETE: {run.error}"
-        if run.fault:
-            status += f"; PLANT FAULT: {run.fault}"
-        progress(f"{scenario.name} / {strategy}: {status} ({time.perf_counter() - started:.1f} s)")
-        if interrupted:
-            break
-    report = build_report(scenario, runs, mode=mode, bus=options.describe(), controller=controller_mode)
-    write_reports(report, out_dir)
+    try:
+        for strategy in strategies:
+            started = time.perf_counter()
+            run, interrupted = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec, mode,
+                                            progress)
+            runs.append(run)
+            status = "ok" if run.complete else f"INCOMPLETE: {run.error}"
+            if run.fault:
+                status += f"; PLANT FAULT: {run.fault}"
+            progress(f"{scenario.name} / {strategy}: {status} ({time.perf_counter() - started:.1f} s)")
+            if interrupted:
+                break
+    finally:
+        report = build_report(scenario, runs, mode=mode, bus=options.describe(), controller=controller_mode)
+        write_reports(report, out_dir)
     if interrupted:
         raise RunInterrupted(f"interrupted; partial results in {out_dir}")
     return report

@@ -1,8 +1,8 @@
-"""The ``hil`` command: run, compare, plant, controller.
+"""The ``hil`` command: run, compare, plant, controller, tune.
 
 Bus options mirror python-can's tools (``-i``, ``-c``, ``-b``, ``--fd``); the
 default needs no root, no kernel CAN and no network (python-can's ``virtual``
-bus, the reference controller in a thread).
+bus, the reference controller in this process).
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--mode", choices=MODES, default="lockstep",
                        help="lockstep (deterministic, as fast as the bus allows) or realtime (on the wall clock)")
         p.add_argument("--controller", default="auto", choices=CONTROLLER_MODES,
-                       help="who answers on the bus: auto = a thread on virtual, a child process otherwise; "
+                       help="who answers on the bus: auto = in this process on virtual (inline in lockstep, a thread "
+                            "in realtime), a child process otherwise; "
                             "external = someone else's controller (hil controller, firmware, an ECU)")
     scenario_command("plant", "run only the plant emulator, in realtime, for an external controller (an ECU)")
 
@@ -60,7 +61,8 @@ def _parser() -> argparse.ArgumentParser:
     ctl = sub.add_parser("controller", help="serve a reference speed controller on a CAN bus",
                          description="serve a reference speed controller on a CAN bus until stopped")
     ctl.add_argument("--strategy", required=True, choices=list(STRATEGIES))
-    ctl.add_argument("--scenario", required=True, help="scenario whose [controller] gains and period to use")
+    ctl.add_argument("--scenario", default="espina_table2_no_load",
+                     help="scenario whose [controller] gains and period to use (espina_table2_no_load)")
     ctl.add_argument("--exit-on-stop", action="store_true", help="exit after the bench's STOP (one run)")
     ctl.add_argument("--busy-poll", action="store_true",
                      help="poll the bus without sleeping (realtime, on a CPU of its own)")

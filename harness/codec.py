@@ -21,6 +21,8 @@ from pathlib import Path
 import can
 import cantools
 
+from harness.errors import FrameError
+
 DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "hil_bench.dbc"
 
 
@@ -59,6 +61,9 @@ class _Frame:
         return can.Message(arbitration_id=self.frame_id, data=data, is_extended_id=False)
 
     def decode(self, msg: can.Message) -> dict[str, float]:
+        if msg.is_remote_frame or len(msg.data) != self.length:
+            raise FrameError(f"{self.message.name} (0x{self.frame_id:03X}) needs {self.length} data bytes, "
+                             f"got {'a remote frame' if msg.is_remote_frame else len(msg.data)}")
         if self._layout is None:
             return self.message.decode(msg.data, decode_choices=False, scaling=True)
         word = int.from_bytes(msg.data, "little")

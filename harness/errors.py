@@ -18,6 +18,10 @@ class BusError(HilError):
     """A CAN bus could not be opened or used."""
 
 
+class FrameError(HilError):
+    """A frame that does not fit its DBC message (wrong length, remote frame)."""
+
+
 class LockstepTimeout(HilError):
     """The controller did not answer a feedback frame in time (lists what was seen)."""
 

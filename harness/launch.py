@@ -117,7 +117,10 @@ class ProcessController(ExternalController):
             self._process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=log,
                                              stderr=subprocess.STDOUT)
         if self.cpus:
-            os.sched_setaffinity(self._process.pid, self.cpus)
+            try:
+                os.sched_setaffinity(self._process.pid, self.cpus)
+            except OSError:  # the child already exited: check() will say why
+                pass
         return self
 
     def __exit__(self, exc_type: type | None, *exc: object) -> None:

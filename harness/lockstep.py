@@ -14,7 +14,7 @@ from __future__ import annotations
 import time
 from collections import deque
 
-from harness.errors import ControllerError, LockstepTimeout
+from harness.errors import LockstepTimeout
 from harness.plant_side import POLL_S, PlantSide
 
 
@@ -52,11 +52,8 @@ class LockstepRunner(PlantSide):
             received_s, command = answer
             if command["CounterEcho"] != counter:
                 continue
-            if command["ControllerState"] != self.controller_running:
-                raise ControllerError(f"the controller answered tick {k} in state "
-                                      f"{int(command['ControllerState'])} instead of RUNNING")
-            self.timing.latency_s[k] = received_s - self.feedback_sent_s[k]
-            self.commands_received += 1
+            self.check_running(k, command)
+            self.record_latency(k, received_s)
             return command["TorqueRef"]
         raise LockstepTimeout(
             f"no Command answering Feedback counter {counter} (tick {k}, t = {k * self.period_s * 1e3:.1f} ms) "

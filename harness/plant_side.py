@@ -22,13 +22,14 @@ from dataclasses import dataclass
 import can
 
 from harness.codec import BenchCodec
-from harness.errors import BusError, ControllerError, LockstepTimeout
+from harness.errors import BusError, ControllerError, FrameError, LockstepTimeout
 from harness.recorder import FrameLog, Trace
 from harness.scenario import Scenario
 from harness.timing import TimingRecorder
 from plant.pmsm_drive import PmsmDrive
 
 POLL_S = 0.25  # a blocked wait looks at the controller's liveness, and START is repeated, this often
+RECENT_FRAMES = 6  # frames quoted by a timeout error
 
 
 @dataclass(frozen=True)
@@ -53,7 +54,7 @@ class PlantSide:
 
     def __init__(self, scenario: Scenario, bus: can.BusABC, codec: BenchCodec, frame_log: FrameLog, trace: Trace,
                  liveness: Callable[[], None] = lambda: None, on_start: Callable[[], None] = lambda: None,
-                 pump: Callable[[], None] = lambda: None, bitrate_bit_s: int | None = None) -> None:
+                 pump: Callable[[], None] = lambda: None) -> None:
         self.scenario = scenario
         self.bus = bus
         self.codec = codec
@@ -62,7 +63,6 @@ class PlantSide:
         self.liveness = liveness
         self.on_start = on_start
         self.pump = pump
-        self.bitrate_bit_s = bitrate_bit_s
         self.period_s = scenario.control_period_s
         self.ticks = scenario.periods + 1
         self.plant = PmsmDrive(scenario.plant)
@@ -71,10 +71,9 @@ class PlantSide:
         self.load = scenario.load.at_ticks(self.period_s, self.ticks)
         self.timing = TimingRecorder(self.ticks, self.period_s, self.mode)
         self.fault: Fault | None = None
-        self.tick = 0                      # the newest tick whose Feedback went out
-        self.feedback_sent_s: list[float] = [math.nan] * self.ticks   # time.time() stamps
-        self.commands_received = 0
-        self._recent: deque[can.Message] = deque(maxlen=6)
+        self.tick = -1                     # the newest tick whose Feedback went out
+        self.feedback_sent_s: list[float] = [math.nan] * self.ticks   # perf_counter stamps
+        self._recent: deque[can.Message] = deque(maxlen=RECENT_FRAMES)
         self._sequence = 0
         self._reference_sequence = 0
         self._status: tuple | None = None
@@ -109,15 +108,24 @@ class PlantSide:
     # -- frames out ---------------------------------------------------------
 
     def send(self, msg: can.Message) -> float:
-        """Send and log a frame; returns its send time (wall clock, taken before the send)."""
-        sent_s = msg.timestamp = time.time()  # before: an answer can arrive before send() returns
+        """Send and log a frame; returns its send time (perf_counter, taken before the send).
+
+        Loop latencies are measured on this process's own clock, never against
+        an interface's timestamps (a device clock may drift from ours); the
+        frame log gets the wall clock.
+        """
+        msg.timestamp = time.time()
+        sent_s = time.perf_counter()  # before: an answer can arrive before send() returns
         try:
             self.bus.send(msg)
         except can.CanError as err:
             raise BusError(f"cannot send {self.codec.describe(msg)}: {err}") from err
         self.frame_log.sent(msg)
         self.timing.count_frame(msg.dlc)
-        self.pump()
+        try:
+            self.pump()
+        except (can.CanError, ValueError) as err:
+            raise ControllerError(f"the inline controller failed: {err!r}") from err
         return sent_s
 
     def send_reference(self, speed_ref_rad_s: float) -> None:
@@ -163,14 +171,14 @@ class PlantSide:
         """STOP to the controller and a final status; best effort (the run may be failing)."""
         try:
             self.send_bench_control(self._stop)
-            self.send_status(self.tick, final=True)
-        except BusError:
+            self.send_status(max(self.tick, 0), final=True)
+        except (BusError, ControllerError):
             pass
 
     # -- frames in ----------------------------------------------------------
 
     def receive(self, timeout_s: float) -> tuple[float, dict[str, float]] | None:
-        """The next Command (its receive timestamp and decoded signals), or None after ``timeout_s``.
+        """The next Command (when it was received, perf_counter, and its signals), or None after ``timeout_s``.
 
         Telemetry met on the way is filed in the trace.
         """
@@ -182,18 +190,32 @@ class PlantSide:
                 raise BusError(f"cannot receive: {err}") from err
             if msg is None:
                 return None
-            received_s = msg.timestamp
+            received_s = time.perf_counter()
             self.frame_log.received(msg)
             self.timing.count_frame(msg.dlc)
             self._recent.append(msg)
             if msg.arbitration_id == self._command_id:
-                return received_s, self.codec.command.decode(msg)
+                return received_s, self._decode(self.codec.command, msg)
             if msg.arbitration_id == self._telemetry_id:
-                telemetry = self.codec.telemetry.decode(msg)
+                telemetry = self._decode(self.codec.telemetry, msg)
                 tick = self.tick_of(telemetry["CounterEcho"])
                 if tick >= 0:
                     self.trace.file_telemetry(tick, telemetry["Integrator"], telemetry["UnsaturatedOutput"],
                                               telemetry["Saturated"])
+
+    def _decode(self, frame, msg: can.Message) -> dict[str, float]:
+        try:
+            return frame.decode(msg)
+        except FrameError as err:
+            raise ControllerError(f"malformed frame from the controller: {err}") from err
+
+    def check_running(self, tick: int, command: dict[str, float]) -> None:
+        if command["ControllerState"] != self.controller_running:
+            raise ControllerError(f"the controller answered tick {tick} in state "
+                                  f"{int(command['ControllerState'])} instead of RUNNING")
+
+    def record_latency(self, tick: int, received_s: float) -> None:
+        self.timing.latency_s[tick] = received_s - self.feedback_sent_s[tick]
 
     def tick_of(self, counter: float) -> int:
         """The newest tick whose 8-bit counter is ``counter`` (-1 if before the run)."""

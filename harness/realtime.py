@@ -1,11 +1,12 @@
 """Realtime timing: the plant ticks on the wall clock, as a real drive does.
 
-Ticks fall on absolute deadlines ``start + k * Ts`` of the monotonic clock, so
-lateness never accumulates into drift. Between ticks the bench serves the bus;
-at each tick it sends ``Feedback`` k at once and then applies, over [k, k+1),
-the command that answered tick k - d (d = ``command_delay_periods``, the same
-delay lockstep models), or holds the last applied command if that answer has
-not come. A controller that answers every feedback within the period is
+Ticks fall on absolute deadlines ``start + k * Ts`` of a monotonic clock
+(``perf_counter``), so lateness never accumulates into drift. Between ticks
+the bench serves the bus; at each tick it sends ``Feedback`` k at once and
+then applies, over [k, k+1), the command that answered tick k - d (d =
+``command_delay_periods``, the same delay lockstep models), or, if that
+answer has not come, the newest answer to an earlier tick (the newest command
+held). A controller that answers every feedback within the period is
 applied exactly as in lockstep, so the two modes give the same trace.
 
 Between ticks the loop either blocks in the bus's receive or, with
@@ -13,11 +14,12 @@ Between ticks the loop either blocks in the bus's receive or, with
 ever sleeping, as a realtime target does: a blocked process wakes up late by
 up to milliseconds on a busy or virtualised machine. On this 2-core build
 machine busy polling took the 1 kHz run's p99 tick lateness from about 1 ms
-to 70 us (benchmarks/README.md). It is off when the controller is a thread of
+to 9-184 us (benchmarks/README.md). It is off when the controller is a thread of
 this process, which a polling loop would starve of the GIL.
 
 The bench measures what a bench measures (``harness.timing``): tick
-lateness and overruns, loop latency, late, missing, duplicate and
+lateness and overruns (a period whose work ended after the next deadline),
+loop latency, late, missing, duplicate and
 out-of-order commands. The watchdog: once no ``Command`` has arrived for
 ``watchdog_periods`` periods the plant applies zero torque for the rest of the
 run, reports PlantFault CONTROLLER_TIMEOUT, and the report says when and why.
@@ -31,8 +33,8 @@ import time
 
 import numpy as np
 
-from harness.errors import ControllerError
-from harness.plant_side import PlantSide
+from harness.errors import ScenarioError
+from harness.plant_side import POLL_S, PlantSide
 
 START_LEAD_S = 0.005  # first deadline after the handshake
 
@@ -48,39 +50,47 @@ class RealtimeRunner(PlantSide):
         self._last_heard = 0     # the tick during which the last Command arrived
 
     def run(self) -> None:
-        self.handshake()
         delay = self.scenario.command_delay_periods
+        if delay < 1:
+            raise ScenarioError(f"{self.scenario.path}: [scenario] command_delay_periods: realtime needs >= 1 (the "
+                                "command answering tick k cannot arrive before the plant steps past k), got 0")
+        self.handshake()
         watchdog = self.scenario.watchdog_periods
         commands = self.trace.columns["torque_command_nm"]
         lateness = self.timing.lateness_s
-        clock = time.monotonic
-        applied_nm = 0.0
+        clock = time.perf_counter
+        applied_nm, applied_tick = 0.0, -1
         gc.collect()
         gc.freeze()  # what exists now is never scanned again: a full collection costs ms otherwise
         start = clock() + START_LEAD_S
-        started = time.perf_counter()
+        next_liveness = start + POLL_S
         try:
             for k in range(self.ticks):
                 deadline = start + k * self.period_s
                 self._serve_until(deadline, blocking=not self.busy_poll)
-                late_s = clock() - deadline
-                lateness[k] = late_s
-                if late_s >= self.period_s:
-                    self.timing.overruns += 1
+                lateness[k] = clock() - deadline
                 self.send_feedback(k)
                 self.record_tick(k)
                 if k == self.ticks - 1:
                     break
                 self._serve_until(0.0, blocking=False)  # what came in while we sent
-                due = k - delay
                 self._decided = k
-                if due >= 0 and not math.isnan(commands[due]):
-                    applied_nm = commands[due]
+                # The newest answer to a tick <= k - d (a late one too); else hold what is applied.
+                for tick in range(k - delay, max(applied_tick, k - delay - 0xFF), -1):
+                    if not math.isnan(commands[tick]):
+                        applied_nm, applied_tick = commands[tick], tick
+                        break
+                if clock() >= next_liveness:
+                    self.liveness()
+                    next_liveness = clock() + POLL_S
                 if self.fault is None and k - self._last_heard > watchdog:
+                    self.liveness()  # a dead controller process is an error, not a timeout
                     self.trip("CONTROLLER_TIMEOUT", k, f"controller timeout: no Command for {watchdog} periods")
                 self.advance(k, applied_nm)
+                if clock() > deadline + self.period_s:
+                    self.timing.overruns += 1  # the period's work ended after the next deadline
         finally:
-            self.timing.wall_s = time.perf_counter() - started
+            self.timing.wall_s = clock() - start
             gc.unfreeze()
             self.stop()
 
@@ -90,9 +100,9 @@ class RealtimeRunner(PlantSide):
         return int(np.isnan(self.trace.columns["torque_command_nm"][:due]).sum())
 
     def _serve_until(self, until: float, blocking: bool) -> None:
-        """Handle frames until the monotonic time ``until``: block in recv, or poll."""
+        """Handle frames until ``until`` (perf_counter): block in recv, or poll."""
         while True:
-            remaining = until - time.monotonic()
+            remaining = until - time.perf_counter()
             if remaining <= 0 and blocking:
                 return
             answer = self.receive(max(remaining, 0.0) if blocking else 0.0)
@@ -105,9 +115,7 @@ class RealtimeRunner(PlantSide):
         tick = self.tick_of(command["CounterEcho"])
         if tick < 0:
             return
-        if command["ControllerState"] != self.controller_running:
-            raise ControllerError(f"the controller answered tick {tick} in state "
-                                  f"{int(command['ControllerState'])} instead of RUNNING")
+        self.check_running(tick, command)
         self._last_heard = self.tick
         commands = self.trace.columns["torque_command_nm"]
         if not math.isnan(commands[tick]):
@@ -119,5 +127,4 @@ class RealtimeRunner(PlantSide):
         if tick + self.scenario.command_delay_periods <= self._decided:
             self.timing.late_commands += 1
         commands[tick] = command["TorqueRef"]
-        self.timing.latency_s[tick] = received_s - self.feedback_sent_s[tick]
-        self.commands_received += 1
+        self.record_latency(tick, received_s)

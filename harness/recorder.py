@@ -50,13 +50,11 @@ class Trace:
     def __init__(self, ticks: int) -> None:
         self.columns = {name: np.full(ticks, np.nan) for name in COLUMNS}
         self.length = 0
-        self.telemetry_seen = 0
 
     def file_telemetry(self, tick: int, integrator_nm: float, unsaturated_nm: float, saturated: float) -> None:
         self.columns["integrator_nm"][tick] = integrator_nm
         self.columns["unsaturated_output_nm"][tick] = unsaturated_nm
         self.columns["saturated"][tick] = saturated
-        self.telemetry_seen += 1
 
     def valid(self) -> dict[str, np.ndarray]:
         return {name: column[: self.length] for name, column in self.columns.items()}
@@ -112,9 +110,3 @@ class FrameLog:
 
     def close(self) -> None:
         self._writer.stop()
-
-    def __enter__(self) -> FrameLog:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

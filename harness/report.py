@@ -187,8 +187,8 @@ def write_reports(report: Mapping[str, Any], out_dir: Path) -> None:
         "",
         comparison_table(report, markdown=True),
         "",
-        "M_p is the absolute overshoot in rad/s; t_r runs from the step to the first crossing of the "
-        "upper rise limit; t_s is the last exit from the settling band.",
+        "M_p is the absolute overshoot in rad/s; t_r runs between the crossings of the scenario's rise "
+        "limits (from the step itself when the lower limit is 0); t_s is the last exit from the settling band.",
         "",
         "## All scores",
         "",

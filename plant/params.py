@@ -16,10 +16,13 @@ inertia_kg_m2              kg m^2     Table I, J = 0.8e-3
 viscous_friction_nm_s      N m s      5e-5; Table I's 0.05 is a misprint (design.md)
 rated_torque_nm            N m        Table I, 0.64
 rated_speed_rad_s          rad/s      Table I, 3000 r.p.m.
-current_kp_v_per_a         V/A        eq (5), Kp = 16.06
-current_ki_v_per_a_s       V/(A s)    eq (5), Ki = 20200
+kp_v_per_a                 V/A        eq (5), Kp = 16.06 (current_loop)
+ki_v_per_a_s               V/(A s)    eq (5), Ki = 20200 (current_loop)
 torque_limit_nm            N m        1.6 = 2.5 x rated (Fig. 5, design.md)
+overspeed_rad_s            rad/s      1.2 x rated speed: the bench trips
 input_line_voltage_rms_v   V          120; not in the paper, see ConverterParameters
+max_substep_s              s          100 us RK4 sub-step (IntegrationSettings)
+kink_refinement            -          10 finer steps where the voltage limit toggles
 =========================  =========  ===========================================
 """
 

@@ -3,9 +3,11 @@ variants written to tmp_path, and a runner of the ``hil`` command."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -37,14 +39,52 @@ def scenario_variant(tmp_path):
     return make
 
 
-def run_hil(*args: str, timeout_s: float = 300, wrapper: list[str] | None = None) -> subprocess.CompletedProcess:
-    """Run ``python -m harness.cli ARGS`` in a child process and return its result.
+def run_process(command: list[str], timeout_s: float = 300) -> subprocess.CompletedProcess:
+    """Run ``command`` in a process group of its own; on timeout the whole group is killed.
 
-    ``subprocess.run`` kills the child by pid if the timeout expires.
+    (The bench's controller processes are grandchildren: killing the child alone would leave them.)
     """
-    command = [*(wrapper or []), sys.executable, "-m", "harness.cli", *args]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run(command, capture_output=True, text=True, timeout=timeout_s, env=env, cwd=ROOT)
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                               cwd=ROOT, start_new_session=True)
+    try:
+        stdout, stderr = process.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.communicate()
+        raise
+    return subprocess.CompletedProcess(command, process.returncode, stdout, stderr)
+
+
+def run_hil(*args: str, timeout_s: float = 300, wrapper: list[str] | None = None) -> subprocess.CompletedProcess:
+    """Run ``python -m harness.cli ARGS`` (inside ``wrapper``, e.g. scripts/netns-run) and return its result."""
+    return run_process([*(wrapper or []), sys.executable, "-m", "harness.cli", *args], timeout_s)
+
+
+#: sh -c SCRIPT ROOT PYTHON SCENARIO OUT "CONTROLLER OPTIONS" HIL-ARGS...
+EXTERNAL_CONTROLLER_SCRIPT = (
+    'root="$0" python="$1" scenario="$2" out="$3" options="$4"; shift 4; '
+    'PYTHONPATH="$root" "$python" -m harness.cli controller --scenario "$scenario" -i udp_multicast $options '
+    '> "$out/controller.log" 2>&1 & pid=$!; '
+    'PYTHONPATH="$root" "$python" -m harness.cli "$@" -i udp_multicast; rc=$?; kill "$pid"; wait "$pid"; exit "$rc"'
+)
+
+
+def run_against_hil_controller(out: Path, scenario: Path, controller_args: list[str], hil_args: list[str]):
+    """In one network namespace: ``hil controller ARGS`` in the background, then ``hil HIL_ARGS``; the
+    controller is stopped by pid. Returns the result and the report."""
+    out.mkdir()
+    result = run_process([str(NETNS_RUN), "sh", "-c", EXTERNAL_CONTROLLER_SCRIPT, str(ROOT), sys.executable,
+                          str(scenario), str(out), " ".join(controller_args), *hil_args])
+    return result, json.loads((out / "report.json").read_text())
+
+
+@pytest.fixture(scope="session")
+def namespace():
+    """A private network namespace with loopback multicast can be made (else the test fails, never skips)."""
+    reason = netns_available()
+    if reason is not None:
+        pytest.fail(f"cannot make a private network namespace for udp_multicast: {reason}")
 
 
 def netns_available() -> str | None:

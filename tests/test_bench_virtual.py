@@ -1,5 +1,6 @@
 """The bench end to end in one process: plant and runner here, the reference
-controller in a thread, every frame through python-can's virtual bus."""
+controller inline (lockstep) or in a thread (realtime), every frame through
+python-can's virtual bus."""
 
 from __future__ import annotations
 
@@ -217,9 +218,24 @@ def test_realtime_in_process_applies_what_came_in_time(tmp_path, scenario_varian
     timing = result["timing"]
     assert timing["periods"] == 50 and timing["tick_lateness_s"]["p50"] is not None
     trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
-    answered = ~np.isnan(trace["torque_command_nm"][:-2])
-    assert answered.sum() == 49 - timing["missing_commands"]
-    held = trace["torque_applied_nm"][1:-1][answered] != trace["torque_command_nm"][:-2][answered]
-    assert held.sum() <= timing["late_commands"]
+    commands, applied = trace["torque_command_nm"], trace["torque_applied_nm"]
+    # Each period applies the answer to the tick before, or (late) the newest earlier answer.
+    on_time = np.count_nonzero(applied[1:-1] == commands[:-2])
+    assert on_time >= 49 - timing["late_commands"] - timing["missing_commands"]
+    for k in range(1, 50):
+        assert applied[k] == 0.0 or applied[k] in commands[:k]
     timing_csv = np.genfromtxt(tmp_path / "timing_conditioned.csv", delimiter=",", names=True)
     assert timing_csv.dtype.names == ("tick", "t_s", "tick_lateness_s", "loop_latency_s")
+
+
+def test_overspeed_trips_the_plant_to_zero_torque(tmp_path, scenario_variant):
+    """[plant.limits] overspeed_rad_s below the step: the plant trips, applies zero torque, the report says when."""
+    path = scenario_variant("espina_table2_no_load", duration_s="0.05",
+                            preset='"espina_table1"\n[plant.limits]\noverspeed_rad_s = 50.0')
+    report = run_scenario(load_scenario(path), ["conditioned"], tmp_path, BusOptions(), "auto", progress=quiet)
+    result = report["results"]["conditioned"]
+    assert result["complete"] is True and result["fault"].startswith("overspeed: ")
+    trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
+    trip = round(result["fault_t_s"] / 1e-4)
+    assert trace["speed_rad_s"][trip] > 50.0 >= trace["speed_rad_s"][trip - 1]  # the first tick beyond the limit
+    assert (trace["torque_applied_nm"][trip:-1] == 0).all() and trace["torque_applied_nm"][trip - 1] > 0

@@ -11,6 +11,8 @@ import sys
 import can
 import pytest
 
+from harness.scenario import load_scenario
+
 from conftest import ROOT, run_hil
 
 
@@ -97,3 +99,15 @@ def test_an_interrupted_run_keeps_its_frame_log_and_a_report_marked_incomplete(t
     feedback = sum(f.arbitration_id == 0x100 for f in frames)
     ticks = len((out / "trace_none.csv").read_text().splitlines()) - 1
     assert ticks < 30001 and feedback in (ticks, ticks + 1)  # stopped early, every tick's frame logged
+
+
+def test_tune_prints_the_papers_gains_and_the_1khz_retune():
+    paper = run_hil("tune", "--wn", "392", "--friction", "0.05")
+    assert paper.returncode == 0 and "Kp = 0.39343 N.m.s/rad" in paper.stdout and "Ki = 122.931 N.m/rad" in paper.stdout
+    retuned = run_hil("tune", "--period", "1e-3", "--delay-periods", "1")
+    assert "wn 276.2 rad/s" in retuned.stdout and "Kp = 0.220925" in retuned.stdout and "Ki = 25.2824" in retuned.stdout
+    scenario = load_scenario("espina_table2_1khz")  # the scenario carries these gains, to four digits
+    assert scenario.controller.gains.kp_nm_s_per_rad == pytest.approx(0.220925, abs=5e-5)
+    assert scenario.controller.gains.ki_nm_per_rad == pytest.approx(25.2824, abs=5e-3)
+    impossible = run_hil("tune", "--wn", "10", "--zeta", "0.1", "--friction", "0.05")
+    assert impossible.returncode == 1 and "the plant alone is more damped" in _one_line_error(impossible)

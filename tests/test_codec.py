@@ -9,10 +9,14 @@ import can
 import pytest
 
 from harness.codec import BenchCodec
+from harness.errors import FrameError
 
-CODEC = BenchCodec()
-FRAMES = {name: getattr(CODEC, name) for name in
-          ("bench_control", "plant_status", "speed_reference", "feedback", "command", "telemetry")}
+FRAME_NAMES = ("bench_control", "plant_status", "speed_reference", "feedback", "command", "telemetry")
+
+
+@pytest.fixture(scope="module")
+def codec():
+    return BenchCodec()
 
 
 def _values(frame, rng: random.Random, spread: float = 1.0) -> dict[str, float]:
@@ -27,9 +31,9 @@ def _values(frame, rng: random.Random, spread: float = 1.0) -> dict[str, float]:
     return values
 
 
-@pytest.mark.parametrize("name", FRAMES)
-def test_every_message_is_packed_fast_and_bit_identical_to_cantools(name):
-    frame = FRAMES[name]
+@pytest.mark.parametrize("name", FRAME_NAMES)
+def test_every_message_is_packed_fast_and_bit_identical_to_cantools(codec, name):
+    frame = getattr(codec, name)
     assert frame._layout is not None  # all our signals are little-endian: the fast path
     rng = random.Random(name)
     cases = [_values(frame, rng) for _ in range(300)]
@@ -43,10 +47,18 @@ def test_every_message_is_packed_fast_and_bit_identical_to_cantools(name):
         assert frame.decode(msg) == frame.message.decode(msg.data, decode_choices=False, scaling=True)
 
 
-def test_cycle_times_and_choices_come_from_the_dbc():
-    assert CODEC.cycle_time_s("PlantStatus") == 0.01 and CODEC.cycle_time_s("SpeedReference") == 0.01
-    assert CODEC.choice("BenchControl", "BenchCommand", "START") == 2
+def test_cycle_times_and_choices_come_from_the_dbc(codec):
+    assert codec.cycle_time_s("PlantStatus") == 0.01 and codec.cycle_time_s("SpeedReference") == 0.01
+    assert codec.choice("BenchControl", "BenchCommand", "START") == 2
     with pytest.raises(KeyError, match="has no choice 'GO'; allowed: NONE, RESET, START, STOP"):
-        CODEC.choice("BenchControl", "BenchCommand", "GO")
+        codec.choice("BenchControl", "BenchCommand", "GO")
     with pytest.raises(KeyError, match="BenchControl has no cycle time"):
-        CODEC.cycle_time_s("BenchControl")
+        codec.cycle_time_s("BenchControl")
+
+
+@pytest.mark.parametrize(("data", "remote", "what"), [(b"\x01\x02", False, "got 2"), (b"", True, "got a remote frame")])
+def test_a_frame_of_the_wrong_shape_is_refused(codec, data, remote, what):
+    msg = can.Message(arbitration_id=0x101, data=data, is_remote_frame=remote, dlc=0 if remote else len(data),
+                      is_extended_id=False)
+    with pytest.raises(FrameError, match=rf"Command \(0x101\) needs 8 data bytes, {what}"):
+        codec.command.decode(msg)

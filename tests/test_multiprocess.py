@@ -12,20 +12,13 @@ from harness.bench import run_scenario
 from harness.bus import BusOptions
 from harness.scenario import load_scenario
 
-from conftest import NETNS_RUN, ROOT, netns_available, run_hil
+from conftest import NETNS_RUN, run_against_hil_controller, run_hil
 
 pytestmark = pytest.mark.multiprocess
 
 METRIC_KEYS = ("rise_time_s", "peak_time_s", "overshoot", "overshoot_pct", "settling_time_s",
                "steady_state_error", "iae", "peak_value", "final_value", "peak_torque_nm",
                "torque_limited_time_s", "saturated_time_s", "peak_integrator_nm")
-
-
-@pytest.fixture(scope="module")
-def namespace():
-    reason = netns_available()
-    if reason is not None:
-        pytest.fail(f"cannot make a private network namespace for udp_multicast: {reason}")
 
 
 def _metrics(report: dict, strategy: str) -> dict:
@@ -57,20 +50,10 @@ def test_hil_controller_as_an_external_process(namespace, tmp_path, scenario_var
     path = scenario_variant("espina_table2_no_load", duration_s="0.05")
     virtual = _virtual_report(path, tmp_path / "virtual", "tracking")
     out = tmp_path / "external"
-    python = ROOT / ".venv" / "bin" / "python"
-    script = (
-        'PYTHONPATH="$0" "$1" -m harness.cli controller --strategy tracking --scenario "$2" '
-        '-i udp_multicast > "$3/controller.log" 2>&1 & pid=$!; '
-        'PYTHONPATH="$0" "$1" -m harness.cli run "$2" --strategy tracking --controller external '
-        '-i udp_multicast --out "$3"; rc=$?; kill "$pid"; wait "$pid"; exit "$rc"'
-    )
-    out.mkdir()
-    import subprocess
-    import sys
-    result = subprocess.run([str(NETNS_RUN), "sh", "-c", script, str(ROOT), sys.executable if not python.exists()
-                             else str(python), str(path), str(out)], capture_output=True, text=True, timeout=300)
+    result, report = run_against_hil_controller(
+        out, path, ["--strategy", "tracking"],
+        ["run", str(path), "--strategy", "tracking", "--controller", "external", "--out", str(out)])
     assert result.returncode == 0, result.stderr
-    report = json.loads((out / "report.json").read_text())
     assert report["controller"] == "external"
     assert _metrics(report, "tracking") == _metrics(virtual, "tracking")
 

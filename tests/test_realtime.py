@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -20,35 +18,13 @@ from harness.bus import BusOptions
 from harness.recorder import read_trace_csv
 from harness.scenario import load_scenario
 
-from conftest import NETNS_RUN, ROOT, netns_available, run_hil
+from conftest import NETNS_RUN, run_against_hil_controller, run_hil
 
 pytestmark = pytest.mark.multiprocess
 
 TIMING_KEYS = {"mode", "periods", "wall_s", "tick_lateness_s", "overruns", "loop_latency_s", "late_commands",
                "missing_commands", "duplicate_commands", "out_of_order_commands", "frames_per_s", "bits_per_s",
                "bus_load_pct", "bitrate_bit_s", "bitrate_assumed", "frames_logged"}
-
-
-@pytest.fixture(scope="module")
-def namespace():
-    reason = netns_available()
-    if reason is not None:
-        pytest.fail(f"cannot make a private network namespace for udp_multicast: {reason}")
-
-
-def _against_external_controller(out, scenario, controller_args, *run_args):
-    """``hil controller ARGS`` in the background, ``hil run --controller external``, the controller stopped by pid."""
-    out.mkdir()
-    script = (
-        'PYTHONPATH="$0" "$1" -m harness.cli controller --scenario "$2" -i udp_multicast $4 '
-        '> "$3/controller.log" 2>&1 & pid=$!; '
-        'PYTHONPATH="$0" "$1" -m harness.cli run "$2" --mode realtime --controller external -i udp_multicast '
-        '--out "$3" $5; rc=$?; kill "$pid"; wait "$pid"; exit "$rc"'
-    )
-    result = subprocess.run([str(NETNS_RUN), "sh", "-c", script, str(ROOT), sys.executable, str(scenario), str(out),
-                             " ".join(controller_args), " ".join(run_args)],
-                            capture_output=True, text=True, timeout=300)
-    return result, json.loads((out / "report.json").read_text())
 
 
 def test_realtime_agrees_with_lockstep_at_1khz(namespace, tmp_path):
@@ -78,32 +54,43 @@ def test_realtime_agrees_with_lockstep_at_1khz(namespace, tmp_path):
 
 
 def test_a_slow_controller_is_reported_late(namespace, tmp_path, scenario_variant):
-    """Each answer held back two feedback frames: it always arrives after the tick it was due at."""
+    """Each answer held back two feedback frames: it always arrives after the tick it was due at,
+    and the plant applies the newest answer it has, two or three periods old."""
     path = scenario_variant("espina_table2_1khz", duration_s="0.1")
-    result, report = _against_external_controller(tmp_path / "slow", path,
-                                                  ["--strategy", "conditioned", "--answer-lag", "2"])
+    out = tmp_path / "slow"
+    result, report = run_against_hil_controller(
+        out, path, ["--strategy", "conditioned", "--answer-lag", "2"],
+        ["run", str(path), "--mode", "realtime", "--controller", "external", "--out", str(out)])
     assert result.returncode == 0, result.stderr
-    timing = report["results"]["external"]["timing"]
+    outcome = report["results"]["external"]
+    timing = outcome["timing"]
     due = 100 - 1  # commands answering ticks 0..98 are applied at ticks 1..99
     assert timing["late_commands"] >= due - 2  # the last answers may come after the run
     assert timing["late_commands"] + timing["missing_commands"] == due
-    assert timing["loop_latency_s"]["p50"] > load_scenario(path).control_period_s
-    assert report["results"]["external"]["fault"] is None  # late is not silent: no watchdog trip
+    assert outcome["fault"] is None  # late is not silent: no watchdog trip
+    trace = read_trace_csv(out / "trace_external.csv")
+    commands, applied = trace["torque_command_nm"], trace["torque_applied_nm"]
+    for k in range(10, 98):
+        assert applied[k] in (commands[k - 2], commands[k - 3])
+    assert outcome["peak_value"] > 90  # the motor still follows, three periods behind
 
 
 def test_a_silent_controller_trips_the_watchdog(namespace, tmp_path, scenario_variant):
+    """``hil plant`` (realtime, external controller) against a controller that falls silent after 50 answers."""
     path = scenario_variant("espina_table2_1khz", duration_s="0.2", command_delay_periods="1\nwatchdog_periods = 10")
-    result, report = _against_external_controller(tmp_path / "silent", path,
-                                                  ["--strategy", "conditioned", "--silent-after", "50"])
+    out = tmp_path / "silent"
+    result, report = run_against_hil_controller(out, path, ["--strategy", "conditioned", "--silent-after", "50"],
+                                                ["plant", str(path), "--out", str(out)])
     assert result.returncode == 4, result.stderr  # the plant faulted
     assert "the plant faulted" in result.stderr
     outcome = report["results"]["external"]
-    assert outcome["complete"] is True
+    assert report["mode"] == "realtime" and outcome["complete"] is True
     assert outcome["fault"].startswith("controller timeout: no Command for 10 periods at t = ")
-    trace = read_trace_csv(tmp_path / "silent" / "trace_external.csv")
+    trace = read_trace_csv(out / "trace_external.csv")
     commands = trace["torque_command_nm"]
     assert np.isnan(commands[50:]).all() and not np.isnan(commands[:50]).any()  # it answered 50 feedbacks
     fault_tick = round(outcome["fault_t_s"] / 1e-3)
-    assert 50 + 10 <= fault_tick  # not before 10 silent periods
+    # The answer to tick 49 arrives during tick 49 or 50; the watchdog trips 11 ticks later.
+    assert fault_tick in (60, 61)
     assert (trace["torque_applied_nm"][fault_tick:-1] == 0).all()
     assert outcome["timing"]["missing_commands"] == 200 - 1 - 50

@@ -26,9 +26,10 @@ STRATEGIES: MappingProxyType[str, type[AntiWindupPI]] = MappingProxyType(
 class SpeedControllerSettings:
     """What a reference controller needs; a scenario's [controller] table.
 
-    Defaults: Espina et al. eq (7) gains, e_sat = the 1.6 N.m torque limit
-    (design.md), the pre-filter of eq (10) on. Strategy parameters left None
-    take the strategy's own default (documented on each class).
+    The gains (eq (7) in the paper scenarios), e_sat (the drive's torque
+    limit, 1.6 N.m) and the period come from the scenario. The pre-filter of
+    eq (10) is on by default; strategy parameters left None take the
+    strategy's own default (documented on each class).
     """
 
     gains: PiGains
