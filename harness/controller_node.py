@@ -22,6 +22,7 @@ feedback frames (a dead one).
 
 from __future__ import annotations
 
+import copy
 import sys
 import threading
 from collections import deque
@@ -130,6 +131,7 @@ class ControllerNode:
             if command == self._start:
                 if frame["ControlPeriod"] == self.period_us:
                     self.state = self._running
+                    self._warm_up()
                 else:
                     self.state = self._fault
                     print(f"hil controller: refusing START: the bench runs a {int(frame['ControlPeriod'])} us "
@@ -139,6 +141,16 @@ class ControllerNode:
             self.state = self._idle
         self.bus.send(self._command(0.0, frame["Sequence"]))
         return command
+
+    def _warm_up(self) -> None:
+        """Run the answer path once on copies: the first real answer must not pay for cold code
+        (measured: the first realtime answer came 1.1 ms late, the next ones in 0.5 ms)."""
+        spare = copy.deepcopy(self.controller)
+        probe = self.codec.feedback.encode({"Speed": 0.0, "Iq": 0.0, "Id": 0.0, "Counter": 0})
+        out = spare.update(self.speed_ref_rad_s, self.codec.feedback.decode(probe)["Speed"])
+        self.codec.telemetry.encode({"Integrator": out.integrator, "UnsaturatedOutput": out.unsaturated_output,
+                                     "Saturated": int(out.saturated), "Strategy": self.strategy_id, "CounterEcho": 0})
+        self._command(out.output, 0)
 
     def _command(self, torque_nm: float, counter: float) -> can.Message:
         return self.codec.command.encode({"TorqueRef": torque_nm, "ControllerState": self.state,
