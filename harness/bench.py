@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 import traceback
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ from harness.realtime import RealtimeRunner
 from harness.recorder import FrameLog, Trace
 from harness.report import StrategyRun, build_report, comparison_table, score_trace, write_reports
 from harness.scenario import Scenario
+from harness.viewer import RerunLog, ViewerOptions
 
 MODES = ("lockstep", "realtime")
 EXTERNAL = "external"  # the result label of a controller the bench did not start
@@ -36,7 +38,8 @@ def _runner(mode: str, busy_poll: bool, *args, **kwargs) -> PlantSide:
 
 
 def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusOptions, controller_mode: str,
-                 codec: BenchCodec, mode: str = "lockstep", progress=print) -> tuple[StrategyRun, bool]:
+                 codec: BenchCodec, mode: str = "lockstep", progress=print,
+                 rerun_log: RerunLog | None = None) -> tuple[StrategyRun, bool]:
     """Run one strategy; returns its result and whether the user interrupted it."""
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
@@ -55,7 +58,11 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
                 runner = _runner(mode, busy_poll, scenario, bus, codec, frame_log, trace,
                                  liveness=controller.check, pump=controller.pump,
                                  on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
-                with pinned(cpus.plant if cpus else None):
+                realtime = mode == "realtime"
+                streaming = (rerun_log.streamer(strategy, trace, 0xFF + 1 if realtime else 1,
+                                                runner.timing.lateness_s if realtime else None)
+                             if rerun_log else nullcontext())
+                with pinned(cpus.plant if cpus else None), streaming:
                     runner.run()
         finally:
             bus.shutdown()
@@ -90,6 +97,9 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
         fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
         metrics=score_trace(scenario, trace.valid()), files=files, timing=timing,
     )
+    if rerun_log is not None and runner is not None:
+        rerun_log.log_run_end(strategy, trace, run.metrics,
+                              runner.timing.lateness_s if mode == "realtime" else None, runner.timing.latency_s)
     return run, interrupted
 
 
@@ -102,8 +112,12 @@ def _write_timing_csv(path: Path, runner: PlantSide, length: int) -> None:
 
 
 def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, options: BusOptions,
-                 controller_mode: str, mode: str = "lockstep", progress=print) -> dict:
-    """Run every strategy in turn and write report.json and report.md into ``out_dir``."""
+                 controller_mode: str, mode: str = "lockstep", progress=print,
+                 viewer: ViewerOptions = ViewerOptions()) -> dict:
+    """Run every strategy in turn and write report.json and report.md into ``out_dir``.
+
+    ``viewer`` says where the rerun recording goes (nowhere by default).
+    """
     if mode not in MODES:
         raise HilError(f"unknown mode {mode!r}; allowed: {', '.join(MODES)}")
     options = options.resolved()
@@ -113,11 +127,12 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, optio
     codec = BenchCodec()
     runs: list[StrategyRun] = []
     interrupted = False
+    rerun_log = RerunLog(viewer, scenario, strategies, warn=progress) if viewer.enabled else None
     try:
         for strategy in strategies:
             started = time.perf_counter()
             run, interrupted = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec, mode,
-                                            progress)
+                                            progress, rerun_log)
             runs.append(run)
             status = "ok" if run.complete else f"INCOMPLETE: {run.error}"
             if run.fault:
@@ -126,6 +141,8 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, optio
             if interrupted:
                 break
     finally:
+        if rerun_log is not None:
+            rerun_log.close()
         report = build_report(scenario, runs, mode=mode, bus=options.describe(), controller=controller_mode)
         write_reports(report, out_dir)
     if interrupted:

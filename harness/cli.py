@@ -17,6 +17,7 @@ from harness.bus import BusOptions, add_bus_arguments, open_bus
 from harness.controllers import STRATEGIES
 from harness.errors import HilError, RunInterrupted
 from harness.launch import CONTROLLER_MODES
+from harness.viewer import ViewerOptions
 
 EXIT_FAILED, EXIT_INCOMPLETE, EXIT_FAULT, EXIT_INTERRUPTED = 1, 3, 4, 130
 
@@ -32,6 +33,15 @@ def _parser() -> argparse.ArgumentParser:
         add_bus_arguments(p)
         return p
 
+    def viewer_arguments(p: argparse.ArgumentParser) -> None:
+        group = p.add_argument_group("rerun viewer")
+        group.add_argument("--view", action="store_true", help="spawn the rerun viewer and stream to it")
+        group.add_argument("--connect", metavar="URL", help="stream to a running viewer (rerun+http://HOST:PORT/proxy)")
+        group.add_argument("--rrd", type=Path, metavar="FILE", help="save the recording here (default OUT/trace.rrd)")
+        group.add_argument("--no-rrd", action="store_true", help="save no recording")
+        group.add_argument("--serve-web", nargs="?", const="127.0.0.1", metavar="ADDRESS",
+                           help="serve the web viewer (on 127.0.0.1 unless an address is given)")
+
     run = scenario_command("run", "run one strategy against a scenario")
     run.add_argument("--strategy", choices=list(STRATEGIES),
                      help="the reference controller to start (required unless --controller external)")
@@ -43,7 +53,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="who answers on the bus: auto = in this process on virtual (inline in lockstep, a thread "
                             "in realtime), a child process otherwise; "
                             "external = someone else's controller (hil controller, firmware, an ECU)")
-    scenario_command("plant", "run only the plant emulator, in realtime, for an external controller (an ECU)")
+    plant = scenario_command("plant", "run only the plant emulator, in realtime, for an external controller (an ECU)")
+    for p in (run, compare, plant):
+        viewer_arguments(p)
 
     tune = sub.add_parser("tune", help="PI gains by root locus in closed form (harness.tuning)",
                           description="PI gains for the speed or current loop: continuous (--wn) as Espina et al. "
@@ -94,8 +106,10 @@ def _run(args: argparse.Namespace) -> int:
         strategies = [args.strategy]
     else:
         strategies = list(STRATEGIES)
+    viewer = ViewerOptions(rrd_path=None if args.no_rrd else (args.rrd or args.out / "trace.rrd"),
+                           spawn=args.view, connect_url=args.connect, serve_web_bind=args.serve_web)
     report = run_scenario(scenario, strategies, args.out, options, args.controller, args.mode,
-                          progress=lambda line: print(line, file=sys.stderr, flush=True))
+                          progress=lambda line: print(line, file=sys.stderr, flush=True), viewer=viewer)
     print(f"{scenario.paper_table or scenario.name}: {scenario.description} ({args.mode}; ours, paper in brackets)")
     print(comparison_table(report))
     print(f"report: {args.out / 'report.md'}")

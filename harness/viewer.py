@@ -1,0 +1,290 @@
+"""Live traces in rerun: what a run logs, where it goes, and how it is laid out.
+
+Every strategy's run is logged under ``/<strategy>/...``, with entity paths
+that read like the block diagram (``/conditioned/plant/speed``,
+``/conditioned/controller/integrator``, ``/conditioned/bus/latency``). Time is
+the ``scenario_time`` timeline in int64 nanoseconds (tick k at k times the
+control period, exactly); realtime runs add a ``wall_time`` timeline (when each
+tick really ran, since the first deadline).
+
+Logging is kept off the control path: the loop only fills the trace arrays
+it fills anyway; a streamer thread sends the rows that are final with one
+``rr.send_columns`` per series every ``FLUSH_S`` (a few tens of ms), and the
+rest when the run ends. Rerun itself (file, viewer, gRPC) runs in its own
+native threads.
+
+Sinks: an .rrd file (``--rrd``, ``DIR/trace.rrd`` by default), a spawned
+viewer (``--view``), an already running viewer (``--connect URL``), and a web
+viewer served by the ``rerun`` binary on loopback (``--serve-web [ADDRESS]``).
+A viewer that cannot start (no display, no binary) is one warning; the run and
+its .rrd go on.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+import sys
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from harness.recorder import Trace
+from harness.scenario import Scenario
+
+SCENARIO_TIMELINE = "scenario_time"
+WALL_TIMELINE = "wall_time"
+FLUSH_S = 0.05
+WEB_VIEWER_PORT = 9090
+GRPC_PORT = 9876
+
+
+@dataclass(frozen=True)
+class Series:
+    """One logged signal: its entity path under the strategy, the trace column, its label and unit."""
+
+    path: str
+    column: str
+    label: str
+    unit: str
+
+
+#: What is logged from the trace, grouped as the default blueprint stacks them.
+VIEWS: dict[str, tuple[Series, ...]] = {
+    "speed (rad/s)": (
+        Series("reference/speed", "speed_ref_rad_s", "reference", "rad/s"),
+        Series("plant/speed", "speed_rad_s", "speed", "rad/s"),
+    ),
+    "torque (N.m)": (
+        Series("controller/torque_command", "torque_command_nm", "command", "N.m"),
+        Series("plant/torque_applied", "torque_applied_nm", "applied", "N.m"),
+        Series("plant/torque", "torque_nm", "electrical", "N.m"),
+        Series("plant/load_torque", "load_torque_nm", "load", "N.m"),
+    ),
+    "currents (A)": (
+        Series("plant/iq_ref", "iq_ref_a", "iq reference", "A"),
+        Series("plant/iq", "iq_a", "iq", "A"),
+        Series("plant/id", "id_a", "id", "A"),
+    ),
+    "voltages (V)": (
+        Series("plant/vd", "vd_v", "vd", "V"),
+        Series("plant/vq", "vq_v", "vq", "V"),
+        Series("plant/voltage_limit", "voltage_limit_v", "limit", "V"),
+    ),
+    "speed PI (N.m)": (
+        Series("controller/integrator", "integrator_nm", "integrator", "N.m"),
+        Series("controller/unsaturated_output", "unsaturated_output_nm", "unsaturated output", "N.m"),
+    ),
+    "saturated": (Series("controller/saturated", "saturated", "saturated", ""),),
+}
+TRACE_SERIES: tuple[Series, ...] = tuple(s for group in VIEWS.values() for s in group)
+#: Logged once a run ends: its limits, its bus timing and its scores.
+TORQUE_LIMIT = "plant/torque_limit"
+TIMING_SERIES = (("bus/latency", "loop latency (s)"), ("bus/tick_lateness", "tick lateness (s)"))
+SCORE_MARKERS = ("scores/rise", "scores/peak", "scores/settling")
+SETTLING_BAND = ("scores/settling_band/upper", "scores/settling_band/lower")
+
+
+@dataclass(frozen=True)
+class ViewerOptions:
+    rrd_path: Path | None = None
+    spawn: bool = False
+    connect_url: str | None = None
+    serve_web_bind: str | None = None
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.rrd_path or self.spawn or self.connect_url or self.serve_web_bind)
+
+
+def _ns(seconds: np.ndarray) -> np.ndarray:
+    return np.round(np.asarray(seconds) * 1e9).astype("int64").astype("timedelta64[ns]")
+
+
+def blueprint(strategies: list[str]) -> rrb.Blueprint:
+    """One strategy: the VIEWS stacked. Several: one view per signal, every strategy overlaid."""
+    link = rrb.archetypes.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal)
+    if len(strategies) == 1:
+        (strategy,) = strategies
+        extra = {"speed (rad/s)": [f"/{strategy}/{p}" for p in (*SCORE_MARKERS, *SETTLING_BAND)],
+                 "torque (N.m)": [f"/{strategy}/{TORQUE_LIMIT}"],
+                 "bus (s)": [f"/{strategy}/{p}" for p, _ in TIMING_SERIES]}
+        views = [rrb.TimeSeriesView(name=name, axis_x=link,
+                                    contents=[f"/{strategy}/{s.path}" for s in series] + extra.get(name, []))
+                 for name, series in VIEWS.items()]
+        views.append(rrb.TimeSeriesView(name="bus (s)", axis_x=link, contents=extra["bus (s)"]))
+    else:
+        views = [rrb.TimeSeriesView(name=f"{s.label} ({s.unit})" if s.unit else s.label, axis_x=link,
+                                    contents=[f"/{strategy}/{s.path}" for strategy in strategies])
+                 for s in TRACE_SERIES]
+    return rrb.Blueprint(rrb.Vertical(*views), collapse_panels=True)
+
+
+class RerunLog:
+    """The rerun recording of one ``hil run``/``compare``/``plant``: sinks, styling, streamers."""
+
+    def __init__(self, options: ViewerOptions, scenario: Scenario, strategies: list[str], warn=print) -> None:
+        self.scenario = scenario
+        self.period_s = scenario.control_period_s
+        self.warn = warn
+        self.recording = rr.RecordingStream("hil-bench", recording_id=None)
+        self.recording.send_recording_name(scenario.name)
+        self._web_server: subprocess.Popen | None = None
+        self._blueprint = blueprint(strategies)
+        sinks: list = []
+        if options.rrd_path:
+            options.rrd_path.parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(options.rrd_path)))
+        url = options.connect_url
+        if options.serve_web_bind:
+            url = self._serve_web(options.serve_web_bind) or url
+        if options.spawn:
+            try:
+                rr.spawn(connect=False, port=GRPC_PORT, recording=self.recording)
+                url = url or f"rerun+http://127.0.0.1:{GRPC_PORT}/proxy"
+            except (OSError, RuntimeError) as err:
+                warn(f"hil: warning: the rerun viewer could not start ({err}); the run goes on without it")
+        if url:
+            sinks.append(rr.GrpcSink(url))
+        self.recording.set_sinks(*sinks, default_blueprint=self._blueprint)
+        self.recording.send_blueprint(self._blueprint)
+        for strategy in strategies:
+            self._log_styles(strategy)
+
+    def _serve_web(self, bind: str) -> str | None:
+        """Start the ``rerun`` binary's web viewer on ``bind`` (loopback by default); its gRPC URL."""
+        executable = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+        command = [executable, "--serve-web", "--bind", bind, "--port", str(GRPC_PORT),
+                   "--web-viewer-port", str(WEB_VIEWER_PORT)]
+        try:
+            self._web_server = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                                stderr=subprocess.DEVNULL)
+        except OSError as err:
+            self.warn(f"hil: warning: cannot start the rerun web viewer ({err}); the run goes on without it")
+            return None
+        self.warn(f"hil: web viewer on http://{bind}:{WEB_VIEWER_PORT} (pid {self._web_server.pid})")
+        return f"rerun+http://{bind}:{GRPC_PORT}/proxy"
+
+    def _log_styles(self, strategy: str) -> None:
+        log = self.recording.log
+        for series in TRACE_SERIES:
+            log(f"/{strategy}/{series.path}", rr.SeriesLines(names=f"{strategy}: {series.label}"), static=True)
+        log(f"/{strategy}/{TORQUE_LIMIT}", rr.SeriesLines(names=f"{strategy}: torque limit"), static=True)
+        for path, label in TIMING_SERIES:
+            log(f"/{strategy}/{path}", rr.SeriesPoints(names=f"{strategy}: {label}", marker_sizes=1.0), static=True)
+        for path in SCORE_MARKERS:
+            log(f"/{strategy}/{path}", rr.SeriesPoints(names=f"{strategy}: {path.split('/')[-1]}",
+                                                       markers="diamond", marker_sizes=6.0), static=True)
+        for path in SETTLING_BAND:
+            log(f"/{strategy}/{path}", rr.SeriesLines(names=f"{strategy}: settling band", widths=0.5), static=True)
+
+    def streamer(self, strategy: str, trace: Trace, lag_rows: int, lateness_s: np.ndarray | None) -> TraceStreamer:
+        return TraceStreamer(self.recording, strategy, trace, self.period_s, lag_rows, lateness_s)
+
+    def log_run_end(self, strategy: str, trace: Trace, metrics: dict, lateness_s: np.ndarray | None,
+                    latency_s: np.ndarray | None) -> None:
+        """What is known once a run ends: the torque limit, the bus timing, the scores."""
+        if trace.length == 0:
+            return
+        sc = self.scenario
+        t_s = trace.columns["t_s"][: trace.length]
+        self._send(f"/{strategy}/{TORQUE_LIMIT}", np.array([t_s[0], t_s[-1]]),
+                   np.full(2, sc.controller.torque_limit_nm))
+        wall = None
+        if lateness_s is not None:
+            wall = t_s + np.nan_to_num(lateness_s[: trace.length])
+        for (path, _), values in zip(TIMING_SERIES, (latency_s, lateness_s)):
+            if values is not None:
+                self._send(f"/{strategy}/{path}", t_s, values[: trace.length], wall)
+        markers = {"scores/rise": ("rise_time_s", sc.step_start_rad_s + sc.scoring.rise_time_limits[1]
+                                   * (metrics.get("final_value", math.nan) - sc.step_start_rad_s)),
+                   "scores/peak": ("peak_time_s", metrics.get("peak_value", math.nan)),
+                   "scores/settling": ("settling_time_s", metrics.get("final_value", math.nan))}
+        for path, (key, value) in markers.items():
+            instant = metrics.get(key, math.nan)
+            if math.isfinite(instant) and math.isfinite(value):
+                self._send(f"/{strategy}/{path}", np.array([sc.step_time_s + instant]), np.array([value]))
+        final = metrics.get("final_value", math.nan)
+        if math.isfinite(final):
+            basis = abs(final if sc.scoring.settling_band_basis == "final_value" else final - sc.step_start_rad_s)
+            band = sc.scoring.settling_band * basis
+            window = np.array([sc.step_time_s, t_s[-1]])
+            self._send(f"/{strategy}/{SETTLING_BAND[0]}", window, np.full(2, final + band))
+            self._send(f"/{strategy}/{SETTLING_BAND[1]}", window, np.full(2, final - band))
+
+    def _send(self, path: str, t_s: np.ndarray, values: np.ndarray, wall_s: np.ndarray | None = None) -> None:
+        keep = np.isfinite(values)
+        if not keep.any():
+            return
+        indexes = [rr.TimeColumn(SCENARIO_TIMELINE, duration=_ns(t_s[keep]))]
+        if wall_s is not None:
+            indexes.append(rr.TimeColumn(WALL_TIMELINE, duration=_ns(wall_s[keep])))
+        self.recording.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values[keep]))
+
+    def close(self) -> None:
+        self.recording.flush()
+        self.recording.disconnect()  # writes the .rrd's footer
+        if self._web_server is not None:
+            self.warn(f"hil: the web viewer (pid {self._web_server.pid}) keeps serving; stop it with "
+                      f"kill {self._web_server.pid}")
+
+
+class TraceStreamer:
+    """Sends a run's final trace rows to rerun from a thread of its own, every FLUSH_S.
+
+    Row k is final once ``lag_rows`` more rows exist (1 in lockstep, where the
+    period's telemetry and command are in before the next tick; in realtime a
+    late command can still fill its row, so the lag covers the 8-bit counter's
+    reach). Whatever is left is sent on exit. With ``lateness_s`` (realtime)
+    each row also gets its ``wall_time``: when its tick really ran.
+    """
+
+    def __init__(self, recording: rr.RecordingStream, strategy: str, trace: Trace, period_s: float,
+                 lag_rows: int, lateness_s: np.ndarray | None = None) -> None:
+        self.recording = recording
+        self.strategy = strategy
+        self.trace = trace
+        self.period_ns = round(period_s * 1e9)
+        self.lag_rows = lag_rows
+        self.lateness_s = lateness_s
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"rerun-{strategy}", daemon=True)
+
+    def __enter__(self) -> TraceStreamer:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._send_rows(self.trace.length)
+
+    def _run(self) -> None:
+        while not self._stop.wait(FLUSH_S):
+            self._send_rows(self.trace.length - self.lag_rows)
+
+    def _send_rows(self, end: int) -> None:
+        start = self.sent
+        if end <= start:
+            return
+        ticks = np.arange(start, end, dtype=np.int64)
+        times = (ticks * self.period_ns).astype("timedelta64[ns]")
+        wall = None
+        if self.lateness_s is not None:
+            wall = times + _ns(np.nan_to_num(self.lateness_s[start:end]))
+        for series in TRACE_SERIES:
+            values = self.trace.columns[series.column][start:end]
+            keep = np.isfinite(values)
+            if keep.any():
+                indexes = [rr.TimeColumn(SCENARIO_TIMELINE, duration=times[keep])]
+                if wall is not None:
+                    indexes.append(rr.TimeColumn(WALL_TIMELINE, duration=wall[keep]))
+                self.recording.send_columns(f"/{self.strategy}/{series.path}", indexes=indexes,
+                                            columns=rr.Scalars.columns(scalars=values[keep]))
+        self.sent = end
