@@ -67,7 +67,7 @@ def test_run_writes_the_outputs_and_prints_the_table(scenario_variant, tmp_path)
     assert result.returncode == 0, result.stderr
     assert "t_r (ms)" in result.stdout and "(50.9)" in result.stdout
     assert sorted(p.name for p in out.iterdir()) == [
-        "frames_conditioned.blf", "report.json", "report.md", "trace_conditioned.csv"]
+        "frames_conditioned.blf", "report.json", "report.md", "trace.rrd", "trace_conditioned.csv"]
     assert json.loads((out / "report.json").read_text())["results"]["conditioned"]["complete"] is True
 
 
