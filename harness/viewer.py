@@ -25,7 +25,6 @@ from __future__ import annotations
 import math
 import shutil
 import subprocess
-import sys
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -102,27 +101,47 @@ class ViewerOptions:
         return bool(self.rrd_path or self.spawn or self.connect_url or self.serve_web_bind)
 
 
+def rerun_binary() -> str:
+    """The viewer binary itself (not the ``rerun`` console script, whose pid is not the server's)."""
+    try:
+        import rerun_cli
+    except ImportError:
+        return shutil.which("rerun") or "rerun"
+    return str(Path(rerun_cli.__file__).parent / "rerun")
+
+
 def _ns(seconds: np.ndarray) -> np.ndarray:
     return np.round(np.asarray(seconds) * 1e9).astype("int64").astype("timedelta64[ns]")
 
 
+#: Row shares of the compare blueprint's views (the rest get 1): the step response first and largest.
+COMPARE_SHARES = {"plant/speed": 5, "controller/torque_command": 2, "controller/integrator": 2}
+
+
 def blueprint(strategies: list[str]) -> rrb.Blueprint:
-    """One strategy: the VIEWS stacked. Several: one view per signal, every strategy overlaid."""
+    """One strategy: the VIEWS stacked. Several: one view per signal, every strategy overlaid.
+
+    Time axes are linked; only the first view carries a legend (the series are
+    named after their strategy, which hovering shows everywhere).
+    """
     link = rrb.archetypes.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal)
+    hidden = rrb.archetypes.PlotLegend(visible=False)
     if len(strategies) == 1:
         (strategy,) = strategies
         extra = {"speed (rad/s)": [f"/{strategy}/{p}" for p in (*SCORE_MARKERS, *SETTLING_BAND)],
-                 "torque (N.m)": [f"/{strategy}/{TORQUE_LIMIT}"],
-                 "bus (s)": [f"/{strategy}/{p}" for p, _ in TIMING_SERIES]}
-        views = [rrb.TimeSeriesView(name=name, axis_x=link,
-                                    contents=[f"/{strategy}/{s.path}" for s in series] + extra.get(name, []))
-                 for name, series in VIEWS.items()]
-        views.append(rrb.TimeSeriesView(name="bus (s)", axis_x=link, contents=extra["bus (s)"]))
+                 "torque (N.m)": [f"/{strategy}/{TORQUE_LIMIT}"]}
+        groups = [(name, [f"/{strategy}/{s.path}" for s in series] + extra.get(name, []))
+                  for name, series in VIEWS.items()]
+        groups.append(("bus (s)", [f"/{strategy}/{p}" for p, _ in TIMING_SERIES]))
+        shares = [3] + [1] * (len(groups) - 1)
     else:
-        views = [rrb.TimeSeriesView(name=f"{s.label} ({s.unit})" if s.unit else s.label, axis_x=link,
-                                    contents=[f"/{strategy}/{s.path}" for strategy in strategies])
-                 for s in TRACE_SERIES]
-    return rrb.Blueprint(rrb.Vertical(*views), collapse_panels=True)
+        ordered = sorted(TRACE_SERIES, key=lambda s: -COMPARE_SHARES.get(s.path, 1))
+        groups = [(f"{s.label} ({s.unit})" if s.unit else s.label,
+                   [f"/{strategy}/{s.path}" for strategy in strategies]) for s in ordered]
+        shares = [COMPARE_SHARES.get(s.path, 1) for s in ordered]
+    views = [rrb.TimeSeriesView(name=name, contents=contents, axis_x=link, plot_legend=None if i == 0 else hidden)
+             for i, (name, contents) in enumerate(groups)]
+    return rrb.Blueprint(rrb.Vertical(*views, row_shares=shares), collapse_panels=True)
 
 
 class RerunLog:
@@ -158,8 +177,7 @@ class RerunLog:
 
     def _serve_web(self, bind: str) -> str | None:
         """Start the ``rerun`` binary's web viewer on ``bind`` (loopback by default); its gRPC URL."""
-        executable = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-        command = [executable, "--serve-web", "--bind", bind, "--port", str(GRPC_PORT),
+        command = [rerun_binary(), "--serve-web", "--bind", bind, "--port", str(GRPC_PORT),
                    "--web-viewer-port", str(WEB_VIEWER_PORT)]
         try:
             self._web_server = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
