@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import time
 import traceback
-from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +42,7 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     """Run one strategy; returns its result and whether the user interrupted it."""
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
-    trace = Trace(scenario.periods + 1)
+    trace = Trace(scenario.periods + 1, shared=rerun_log is not None)
     error: str | None = None
     interrupted = False
     runner: PlantSide | None = None
@@ -58,11 +57,9 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
                 runner = _runner(mode, busy_poll, scenario, bus, codec, frame_log, trace,
                                  liveness=controller.check, pump=controller.pump,
                                  on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
-                realtime = mode == "realtime"
-                streaming = (rerun_log.streamer(strategy, trace, 0xFF + 1 if realtime else 1,
-                                                runner.timing.lateness_s if realtime else None)
-                             if rerun_log else nullcontext())
-                with pinned(cpus.plant if cpus else None), streaming:
+                if rerun_log is not None:
+                    rerun_log.streamer(strategy, trace, 0xFF + 1 if mode == "realtime" else 1)
+                with pinned(cpus.plant if cpus else None):
                     runner.run()
         finally:
             bus.shutdown()
@@ -142,7 +139,7 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, optio
                 break
     finally:
         if rerun_log is not None:
-            rerun_log.close()
+            rerun_log.close(interrupted)
         report = build_report(scenario, runs, mode=mode, bus=options.describe(), controller=controller_mode)
         write_reports(report, out_dir)
     if interrupted:

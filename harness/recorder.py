@@ -10,6 +10,7 @@ can.logconvert`` for ``cantools decode``.
 
 from __future__ import annotations
 
+from multiprocessing import shared_memory
 from pathlib import Path
 
 import can
@@ -20,7 +21,8 @@ import numpy as np
 #: ``torque_applied_nm`` (the command in force, ``command_delay_periods``
 #: older), ``iq_ref_a``, ``torque_limited``, ``voltage_limited_s`` (time at the
 #: converter limit) and ``load_torque_nm`` describe the period [k, k+1) that
-#: starts there (NaN at the last tick).
+#: starts there (NaN at the last tick). ``tick_lateness_s`` is how late tick k
+#: ran in realtime (NaN in lockstep).
 COLUMNS = (
     "t_s",
     "speed_ref_rad_s",
@@ -40,16 +42,57 @@ COLUMNS = (
     "integrator_nm",
     "unsaturated_output_nm",
     "saturated",
+    "tick_lateness_s",
 )
 TELEMETRY_COLUMNS = ("integrator_nm", "unsaturated_output_nm", "saturated")
 
 
 class Trace:
-    """Preallocated columns for ``ticks`` samples; ``length`` ticks are valid."""
+    """Preallocated columns for ``ticks`` samples; ``length`` ticks are valid.
 
-    def __init__(self, ticks: int) -> None:
-        self.columns = {name: np.full(ticks, np.nan) for name in COLUMNS}
-        self.length = 0
+    The columns (and ``length``) live in one float64 block: by default a plain
+    array, or a ``multiprocessing.shared_memory`` block that another process
+    (the rerun streamer) reads while the loop fills it, with no lock and no
+    copy on the loop's side. A row is final once the loop has moved past it.
+    """
+
+    def __init__(self, ticks: int, shared: bool = False) -> None:
+        self.ticks = ticks
+        self.shm = shared_memory.SharedMemory(create=True, size=8 * (len(COLUMNS) * ticks + 1)) if shared else None
+        block = np.ndarray((len(COLUMNS) * ticks + 1,), dtype=np.float64,
+                           buffer=self.shm.buf if self.shm else None)
+        block[:] = np.nan
+        block[-1] = 0
+        self._block = block
+        self.columns = {name: block[i * ticks:(i + 1) * ticks] for i, name in enumerate(COLUMNS)}
+
+    @classmethod
+    def attach(cls, name: str, ticks: int) -> Trace:
+        """The same trace in another process (read it, never write it)."""
+        trace = cls.__new__(cls)
+        trace.ticks = ticks
+        trace.shm = shared_memory.SharedMemory(name=name)
+        trace._block = np.ndarray((len(COLUMNS) * ticks + 1,), dtype=np.float64, buffer=trace.shm.buf)
+        trace.columns = {n: trace._block[i * ticks:(i + 1) * ticks] for i, n in enumerate(COLUMNS)}
+        return trace
+
+    @property
+    def length(self) -> int:
+        return int(self._block[-1])
+
+    @length.setter
+    def length(self, value: int) -> None:
+        self._block[-1] = value
+
+    def release(self, unlink: bool = False) -> None:
+        """Let go of the shared block (``unlink`` by its creator, once nobody reads it)."""
+        if self.shm is not None:
+            self.columns = {}
+            self._block = None
+            self.shm.close()
+            if unlink:
+                self.shm.unlink()
+            self.shm = None
 
     def file_telemetry(self, tick: int, integrator_nm: float, unsaturated_nm: float, saturated: float) -> None:
         self.columns["integrator_nm"][tick] = integrator_nm

@@ -7,11 +7,14 @@ the ``scenario_time`` timeline in int64 nanoseconds (tick k at k times the
 control period, exactly); realtime runs add a ``wall_time`` timeline (when each
 tick really ran, since the first deadline).
 
-Logging is kept off the control path: the loop only fills the trace arrays
-it fills anyway; a streamer thread sends the rows that are final with one
+Logging is kept off the control path, and out of the loop's process: the
+trace the loop fills anyway lives in shared memory, and a recorder *process*
+(spawned, so with a GIL of its own) sends the rows that are final with one
 ``rr.send_columns`` per series every ``FLUSH_S`` (a few tens of ms), and the
-rest when the run ends. Rerun itself (file, viewer, gRPC) runs in its own
-native threads.
+rest when the run ends. A streamer thread in the loop's process was tried
+first: its ~2 ms of GIL per flush made a 1 kHz realtime loop miss 500-1300
+deadlines in 5 s (benchmarks/streaming_cost.py). Realtime rows also carry
+a ``wall_time`` (tick time plus the tick's measured lateness).
 
 Sinks: an .rrd file (``--rrd``, ``DIR/trace.rrd`` by default), a spawned
 viewer (``--view``), an already running viewer (``--connect URL``), and a web
@@ -23,9 +26,11 @@ its .rrd go on.
 from __future__ import annotations
 
 import math
+import multiprocessing
+import queue
 import shutil
 import subprocess
-import threading
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -144,16 +149,14 @@ def blueprint(strategies: list[str]) -> rrb.Blueprint:
     return rrb.Blueprint(rrb.Vertical(*views, row_shares=shares), collapse_panels=True)
 
 
-class RerunLog:
-    """The rerun recording of one ``hil run``/``compare``/``plant``: sinks, styling, streamers."""
+class _Recording:
+    """The rerun recording itself, in the recorder process: sinks, styling, rows, end-of-run items."""
 
-    def __init__(self, options: ViewerOptions, scenario: Scenario, strategies: list[str], warn=print) -> None:
+    def __init__(self, options: ViewerOptions, scenario: Scenario, strategies: list[str]) -> None:
         self.scenario = scenario
-        self.period_s = scenario.control_period_s
-        self.warn = warn
-        self.recording = rr.RecordingStream("hil-bench", recording_id=None)
+        self.period_ns = round(scenario.control_period_s * 1e9)
+        self.recording = rr.RecordingStream("hil-bench")
         self.recording.send_recording_name(scenario.name)
-        self._web_server: subprocess.Popen | None = None
         self._blueprint = blueprint(strategies)
         sinks: list = []
         if options.rrd_path:
@@ -167,7 +170,7 @@ class RerunLog:
                 rr.spawn(connect=False, port=GRPC_PORT, recording=self.recording)
                 url = url or f"rerun+http://127.0.0.1:{GRPC_PORT}/proxy"
             except (OSError, RuntimeError) as err:
-                warn(f"hil: warning: the rerun viewer could not start ({err}); the run goes on without it")
+                _warn(f"hil: warning: the rerun viewer could not start ({err}); the run goes on without it")
         if url:
             sinks.append(rr.GrpcSink(url))
         self.recording.set_sinks(*sinks, default_blueprint=self._blueprint)
@@ -180,12 +183,13 @@ class RerunLog:
         command = [rerun_binary(), "--serve-web", "--bind", bind, "--port", str(GRPC_PORT),
                    "--web-viewer-port", str(WEB_VIEWER_PORT)]
         try:
-            self._web_server = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                                stderr=subprocess.DEVNULL)
+            server = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL, start_new_session=True)
         except OSError as err:
-            self.warn(f"hil: warning: cannot start the rerun web viewer ({err}); the run goes on without it")
+            _warn(f"hil: warning: cannot start the rerun web viewer ({err}); the run goes on without it")
             return None
-        self.warn(f"hil: web viewer on http://{bind}:{WEB_VIEWER_PORT} (pid {self._web_server.pid})")
+        _warn(f"hil: web viewer on http://{bind}:{WEB_VIEWER_PORT}; it keeps serving after the run: "
+              f"kill {server.pid}")
         return f"rerun+http://{bind}:{GRPC_PORT}/proxy"
 
     def _log_styles(self, strategy: str) -> None:
@@ -201,33 +205,45 @@ class RerunLog:
         for path in SETTLING_BAND:
             log(f"/{strategy}/{path}", rr.SeriesLines(names=f"{strategy}: settling band", widths=0.5), static=True)
 
-    def streamer(self, strategy: str, trace: Trace, lag_rows: int, lateness_s: np.ndarray | None) -> TraceStreamer:
-        return TraceStreamer(self.recording, strategy, trace, self.period_s, lag_rows, lateness_s)
+    def send_rows(self, strategy: str, trace: Trace, start: int, end: int) -> None:
+        """Rows [start, end) of every trace series, one ``send_columns`` each (with wall time in realtime)."""
+        if end <= start:
+            return
+        times = (np.arange(start, end, dtype=np.int64) * self.period_ns).astype("timedelta64[ns]")
+        lateness = trace.columns["tick_lateness_s"][start:end]
+        wall = times + _ns(lateness) if np.isfinite(lateness).all() else None
+        for series in TRACE_SERIES:
+            values = trace.columns[series.column][start:end]
+            keep = np.isfinite(values)
+            if keep.any():
+                indexes = [rr.TimeColumn(SCENARIO_TIMELINE, duration=times[keep])]
+                if wall is not None:
+                    indexes.append(rr.TimeColumn(WALL_TIMELINE, duration=wall[keep]))
+                self.recording.send_columns(f"/{strategy}/{series.path}", indexes=indexes,
+                                            columns=rr.Scalars.columns(scalars=values[keep]))
 
     def log_run_end(self, strategy: str, trace: Trace, metrics: dict, lateness_s: np.ndarray | None,
                     latency_s: np.ndarray | None) -> None:
         """What is known once a run ends: the torque limit, the bus timing, the scores."""
-        if trace.length == 0:
+        length = trace.length
+        if length == 0:
             return
         sc = self.scenario
-        t_s = trace.columns["t_s"][: trace.length]
-        self._send(f"/{strategy}/{TORQUE_LIMIT}", np.array([t_s[0], t_s[-1]]),
-                   np.full(2, sc.controller.torque_limit_nm))
-        wall = None
-        if lateness_s is not None:
-            wall = t_s + np.nan_to_num(lateness_s[: trace.length])
+        t_s = np.arange(length) * sc.control_period_s
+        self._send(f"/{strategy}/{TORQUE_LIMIT}", t_s[[0, -1]], np.full(2, sc.controller.torque_limit_nm))
+        wall = None if lateness_s is None else t_s + np.nan_to_num(lateness_s[:length])
         for (path, _), values in zip(TIMING_SERIES, (latency_s, lateness_s)):
             if values is not None:
-                self._send(f"/{strategy}/{path}", t_s, values[: trace.length], wall)
+                self._send(f"/{strategy}/{path}", t_s, values[:length], wall)
+        final = metrics.get("final_value", math.nan)
         markers = {"scores/rise": ("rise_time_s", sc.step_start_rad_s + sc.scoring.rise_time_limits[1]
-                                   * (metrics.get("final_value", math.nan) - sc.step_start_rad_s)),
+                                   * (final - sc.step_start_rad_s)),
                    "scores/peak": ("peak_time_s", metrics.get("peak_value", math.nan)),
-                   "scores/settling": ("settling_time_s", metrics.get("final_value", math.nan))}
+                   "scores/settling": ("settling_time_s", final)}
         for path, (key, value) in markers.items():
             instant = metrics.get(key, math.nan)
             if math.isfinite(instant) and math.isfinite(value):
                 self._send(f"/{strategy}/{path}", np.array([sc.step_time_s + instant]), np.array([value]))
-        final = metrics.get("final_value", math.nan)
         if math.isfinite(final):
             basis = abs(final if sc.scoring.settling_band_basis == "final_value" else final - sc.step_start_rad_s)
             band = sc.scoring.settling_band * basis
@@ -247,62 +263,91 @@ class RerunLog:
     def close(self) -> None:
         self.recording.flush()
         self.recording.disconnect()  # writes the .rrd's footer
-        if self._web_server is not None:
-            self.warn(f"hil: the web viewer (pid {self._web_server.pid}) keeps serving; stop it with "
-                      f"kill {self._web_server.pid}")
 
 
-class TraceStreamer:
-    """Sends a run's final trace rows to rerun from a thread of its own, every FLUSH_S.
+def _warn(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
 
-    Row k is final once ``lag_rows`` more rows exist (1 in lockstep, where the
-    period's telemetry and command are in before the next tick; in realtime a
-    late command can still fill its row, so the lag covers the 8-bit counter's
-    reach). Whatever is left is sent on exit. With ``lateness_s`` (realtime)
-    each row also gets its ``wall_time``: when its tick really ran.
+
+def _record(commands: multiprocessing.Queue, options: ViewerOptions, scenario_path: str,
+            strategies: list[str]) -> None:
+    """The recorder process: follow the shared traces it is told about until "close"."""
+    from harness.scenario import load_scenario
+
+    recording = _Recording(options, load_scenario(scenario_path), strategies)
+    streams: dict[str, list] = {}  # strategy: [trace, lag_rows, rows sent]
+    try:
+        while True:
+            try:
+                command = commands.get(timeout=FLUSH_S)
+            except queue.Empty:
+                command = None
+            if command is not None and command[0] == "close":
+                break
+            if command is not None and command[0] == "stream":
+                _, strategy, name, ticks, lag_rows = command
+                streams[strategy] = [Trace.attach(name, ticks), lag_rows, 0]
+            for strategy, state in streams.items():
+                trace, lag_rows, sent = state
+                end = trace.length - lag_rows
+                if end > sent:
+                    recording.send_rows(strategy, trace, sent, end)
+                    state[2] = end
+            if command is not None and command[0] == "end":
+                _, strategy, metrics, lateness_s, latency_s = command
+                if strategy in streams:
+                    trace, _, sent = streams.pop(strategy)
+                    recording.send_rows(strategy, trace, sent, trace.length)
+                    recording.log_run_end(strategy, trace, metrics, lateness_s, latency_s)
+                    trace.release()
+    finally:
+        for trace, _, _ in streams.values():
+            trace.release()
+        recording.close()
+
+
+class RerunLog:
+    """The loop's side of the recording: a recorder process, told what to follow.
+
+    ``streamer`` hands it a run's shared trace; ``log_run_end`` its scores and
+    timing; ``close`` waits for it to write everything, then frees the shared
+    memory.
     """
 
-    def __init__(self, recording: rr.RecordingStream, strategy: str, trace: Trace, period_s: float,
-                 lag_rows: int, lateness_s: np.ndarray | None = None) -> None:
-        self.recording = recording
-        self.strategy = strategy
-        self.trace = trace
-        self.period_ns = round(period_s * 1e9)
-        self.lag_rows = lag_rows
-        self.lateness_s = lateness_s
-        self.sent = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name=f"rerun-{strategy}", daemon=True)
+    CLOSE_TIMEOUT_S = 60.0        # to write out what is left of a long compare
+    INTERRUPTED_TIMEOUT_S = 5.0   # after Ctrl-C: the user wants out
 
-    def __enter__(self) -> TraceStreamer:
-        self._thread.start()
-        return self
+    def __init__(self, options: ViewerOptions, scenario: Scenario, strategies: list[str], warn=_warn) -> None:
+        context = multiprocessing.get_context("spawn")
+        self._commands = context.Queue()
+        self._process = context.Process(target=_record, args=(self._commands, options, str(scenario.path),
+                                                              strategies), name="hil-rerun", daemon=True)
+        self._process.start()
+        self._traces: list[Trace] = []
+        self.warn = warn
 
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join()
-        self._send_rows(self.trace.length)
+    def streamer(self, strategy: str, trace: Trace, lag_rows: int) -> None:
+        """Follow ``trace`` (made with ``shared=True``) live; rows older than ``lag_rows`` are final.
 
-    def _run(self) -> None:
-        while not self._stop.wait(FLUSH_S):
-            self._send_rows(self.trace.length - self.lag_rows)
+        In lockstep a row is final one tick later (the period's telemetry and
+        command come before the next feedback); in realtime a late command
+        can still fill its row, so the lag covers the 8-bit counter's reach.
+        """
+        self._traces.append(trace)
+        self._commands.put(("stream", strategy, trace.shm.name, trace.ticks, lag_rows))
 
-    def _send_rows(self, end: int) -> None:
-        start = self.sent
-        if end <= start:
-            return
-        ticks = np.arange(start, end, dtype=np.int64)
-        times = (ticks * self.period_ns).astype("timedelta64[ns]")
-        wall = None
-        if self.lateness_s is not None:
-            wall = times + _ns(np.nan_to_num(self.lateness_s[start:end]))
-        for series in TRACE_SERIES:
-            values = self.trace.columns[series.column][start:end]
-            keep = np.isfinite(values)
-            if keep.any():
-                indexes = [rr.TimeColumn(SCENARIO_TIMELINE, duration=times[keep])]
-                if wall is not None:
-                    indexes.append(rr.TimeColumn(WALL_TIMELINE, duration=wall[keep]))
-                self.recording.send_columns(f"/{self.strategy}/{series.path}", indexes=indexes,
-                                            columns=rr.Scalars.columns(scalars=values[keep]))
-        self.sent = end
+    def log_run_end(self, strategy: str, trace: Trace, metrics: dict, lateness_s: np.ndarray | None,
+                    latency_s: np.ndarray | None) -> None:
+        self._commands.put(("end", strategy, metrics,
+                            None if lateness_s is None else lateness_s[: trace.length].copy(),
+                            None if latency_s is None else latency_s[: trace.length].copy()))
+
+    def close(self, interrupted: bool = False) -> None:
+        self._commands.put(("close",))
+        self._process.join(self.INTERRUPTED_TIMEOUT_S if interrupted else self.CLOSE_TIMEOUT_S)
+        if self._process.is_alive():
+            self.warn("hil: warning: the rerun recorder did not finish; stopping it")
+            self._process.terminate()
+            self._process.join()
+        for trace in self._traces:
+            trace.release(unlink=True)
