@@ -59,7 +59,8 @@ def test_realtime_agrees_with_lockstep_at_1khz(namespace, tmp_path, scenario_var
 def test_a_slow_controller_is_reported_late(namespace, tmp_path, scenario_variant):
     """Each answer held back two feedback frames: it always arrives after the tick it was due at,
     and the plant applies the newest answer it has, two or three periods old."""
-    path = scenario_variant("espina_table2_1khz", duration_s="0.1")
+    path = scenario_variant("espina_table2_1khz", duration_s="0.1",
+                            command_delay_periods="1\nwatchdog_periods = 200")  # see the agreement test
     out = tmp_path / "slow"
     result, report = run_against_hil_controller(
         out, path, ["--strategy", "conditioned", "--answer-lag", "2"],
