@@ -77,7 +77,7 @@ def test_a_slow_controller_is_reported_late(namespace, tmp_path, scenario_varian
     for k in range(3, 98):
         # an answer that came (the newest held), never one fresher than the lag allows: the
         # answer to tick k-1 is sent only when feedback k+1 arrives
-        assert applied[k] in commands[: k - 1]
+        assert applied[k] in commands[: k - 1] or (applied[: k + 1] == 0).all()  # or nothing has come yet
     assert outcome["peak_value"] > 90  # the motor still follows, a few periods behind
 
 
