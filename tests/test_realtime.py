@@ -8,6 +8,7 @@ were applied, what tripped), never on wall-clock thresholds.
 from __future__ import annotations
 
 import json
+import math
 import os
 
 import numpy as np
@@ -69,11 +70,13 @@ def test_a_slow_controller_is_reported_late(namespace, tmp_path, scenario_varian
     outcome = report["results"]["external"]
     timing = outcome["timing"]
     due = 100 - 1  # commands answering ticks 0..98 are applied at ticks 1..99
-    assert timing["late_commands"] >= due - 2  # the last answers may come after the run
-    assert timing["late_commands"] + timing["missing_commands"] == due
     assert outcome["fault"] is None  # late is not silent: no watchdog trip
     trace = read_trace_csv(out / "trace_external.csv")
     commands, applied = trace["torque_command_nm"], trace["torque_applied_nm"]
+    # Every answer that came was late; the only ones missing are the last, still on their way at the end.
+    answered = ~np.isnan(commands[:due])
+    assert timing["late_commands"] == answered.sum() and timing["missing_commands"] == due - answered.sum()
+    assert answered[:50].all() and (np.diff(answered.astype(int)) <= 0).all()
     for k in range(3, 98):
         # an answer that came (the newest held), never one fresher than the lag allows: the
         # answer to tick k-1 is sent only when feedback k+1 arrives
@@ -96,7 +99,10 @@ def test_a_silent_controller_trips_the_watchdog(namespace, tmp_path, scenario_va
     commands = trace["torque_command_nm"]
     assert np.isnan(commands[50:]).all() and not np.isnan(commands[:50]).any()  # it answered 50 feedbacks
     fault_tick = round(outcome["fault_t_s"] / 1e-3)
-    # The answer to tick 49 arrives during tick 49 or 50; the watchdog trips 11 ticks later.
-    assert fault_tick in (60, 61)
+    # The answer to tick 49 arrives while the newest feedback is that of tick 49 + ceil(latency / Ts)
+    # (or one more): the watchdog trips 11 ticks after that.
+    latency_ticks = math.ceil(np.genfromtxt(out / "timing_external.csv", delimiter=",", names=True)
+                              ["loop_latency_s"][49] / 1e-3)
+    assert 49 + 11 <= fault_tick <= 49 + latency_ticks + 1 + 11
     assert (trace["torque_applied_nm"][fault_tick:-1] == 0).all()
     assert outcome["timing"]["missing_commands"] == 200 - 1 - 50
