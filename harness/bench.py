@@ -58,7 +58,7 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
                                  liveness=controller.check, pump=controller.pump,
                                  on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
                 if rerun_log is not None:
-                    rerun_log.streamer(strategy, trace, 0xFF + 1 if mode == "realtime" else 1)
+                    rerun_log.follow(strategy, trace, 0xFF + 1 if mode == "realtime" else 1)
                 with pinned(cpus.plant if cpus else None):
                     runner.run()
         finally:

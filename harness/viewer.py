@@ -309,7 +309,7 @@ def _record(commands: multiprocessing.Queue, options: ViewerOptions, scenario_pa
 class RerunLog:
     """The loop's side of the recording: a recorder process, told what to follow.
 
-    ``streamer`` hands it a run's shared trace; ``log_run_end`` its scores and
+    ``follow`` hands it a run's shared trace; ``log_run_end`` its scores and
     timing; ``close`` waits for it to write everything, then frees the shared
     memory.
     """
@@ -326,7 +326,7 @@ class RerunLog:
         self._traces: list[Trace] = []
         self.warn = warn
 
-    def streamer(self, strategy: str, trace: Trace, lag_rows: int) -> None:
+    def follow(self, strategy: str, trace: Trace, lag_rows: int) -> None:
         """Follow ``trace`` (made with ``shared=True``) live; rows older than ``lag_rows`` are final.
 
         In lockstep a row is final one tick later (the period's telemetry and
