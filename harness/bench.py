@@ -42,7 +42,7 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     """Run one strategy; returns its result and whether the user interrupted it."""
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
-    trace = Trace(scenario.periods + 1, shared=rerun_log is not None)
+    trace = rerun_log.new_trace(scenario.periods + 1) if rerun_log else Trace(scenario.periods + 1)
     error: str | None = None
     interrupted = False
     runner: PlantSide | None = None

@@ -326,14 +326,19 @@ class RerunLog:
         self._traces: list[Trace] = []
         self.warn = warn
 
+    def new_trace(self, ticks: int) -> Trace:
+        """A trace in shared memory that the recorder can follow; freed by :meth:`close`, whatever happens."""
+        trace = Trace(ticks, shared=True)
+        self._traces.append(trace)
+        return trace
+
     def follow(self, strategy: str, trace: Trace, lag_rows: int) -> None:
-        """Follow ``trace`` (made with ``shared=True``) live; rows older than ``lag_rows`` are final.
+        """Follow ``trace`` (from :meth:`new_trace`) live; rows older than ``lag_rows`` are final.
 
         In lockstep a row is final one tick later (the period's telemetry and
         command come before the next feedback); in realtime a late command
         can still fill its row, so the lag covers the 8-bit counter's reach.
         """
-        self._traces.append(trace)
         self._commands.put(("stream", strategy, trace.shm.name, trace.ticks, lag_rows))
 
     def log_run_end(self, strategy: str, trace: Trace, metrics: dict, lateness_s: np.ndarray | None,
