@@ -352,7 +352,9 @@ class RerunLog:
         self._process.join(self.INTERRUPTED_TIMEOUT_S if interrupted else self.CLOSE_TIMEOUT_S)
         if self._process.is_alive():
             self.warn("hil: warning: the rerun recorder did not finish; stopping it")
+            self._commands.cancel_join_thread()  # what it did not read must not hold our exit
             self._process.terminate()
             self._process.join()
+        self._commands.close()
         for trace in self._traces:
             trace.release(unlink=True)
