@@ -54,7 +54,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         scenario_file = Path(tmp) / "rt.toml"
         text = (ROOT / "scenarios" / "espina_table2_1khz.toml").read_text()
-        scenario_file.write_text(text.replace("duration_s = 0.3", f"duration_s = {args.duration}"))
+        if "duration_s = 0.3\n" not in text:
+            raise SystemExit("streaming_cost: scenarios/espina_table2_1khz.toml no longer has 'duration_s = 0.3'")
+        scenario_file.write_text(text.replace("duration_s = 0.3\n", f"duration_s = {args.duration}\n"))
         for i in range(args.repeat):
             for streaming in (False, True):
                 out = Path(tmp) / f"{i}-{streaming}"

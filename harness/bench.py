@@ -94,9 +94,8 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
         fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
         metrics=score_trace(scenario, trace.valid()), files=files, timing=timing,
     )
-    if rerun_log is not None and runner is not None:
-        rerun_log.log_run_end(strategy, trace, run.metrics,
-                              runner.timing.lateness_s if mode == "realtime" else None, runner.timing.latency_s)
+    if rerun_log is not None:
+        rerun_log.log_run_end(strategy, run.metrics)
     return run, interrupted
 
 
@@ -137,11 +136,16 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, optio
             progress(f"{scenario.name} / {strategy}: {status} ({time.perf_counter() - started:.1f} s)")
             if interrupted:
                 break
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
     finally:
-        if rerun_log is not None:
-            rerun_log.close(interrupted)
-        report = build_report(scenario, runs, mode=mode, bus=options.describe(), controller=controller_mode)
-        write_reports(report, out_dir)
+        try:
+            report = build_report(scenario, runs, mode=mode, bus=options.describe(), controller=controller_mode)
+            write_reports(report, out_dir)
+        finally:
+            if rerun_log is not None:
+                rerun_log.close(interrupted)
     if interrupted:
         raise RunInterrupted(f"interrupted; partial results in {out_dir}")
     return report

@@ -37,8 +37,9 @@ def _parser() -> argparse.ArgumentParser:
         group = p.add_argument_group("rerun viewer")
         group.add_argument("--view", action="store_true", help="spawn the rerun viewer and stream to it")
         group.add_argument("--connect", metavar="URL", help="stream to a running viewer (rerun+http://HOST:PORT/proxy)")
-        group.add_argument("--rrd", type=Path, metavar="FILE", help="save the recording here (default OUT/trace.rrd)")
-        group.add_argument("--no-rrd", action="store_true", help="save no recording")
+        files = group.add_mutually_exclusive_group()
+        files.add_argument("--rrd", type=Path, metavar="FILE", help="save the recording here (default OUT/trace.rrd)")
+        files.add_argument("--no-rrd", action="store_true", help="save no recording")
         group.add_argument("--serve-web", nargs="?", const="127.0.0.1", metavar="ADDRESS",
                            help="serve the web viewer (on 127.0.0.1 unless an address is given)")
 

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import gc
 import math
-import sys
 import time
 
 import numpy as np
@@ -38,9 +37,6 @@ from harness.errors import ScenarioError
 from harness.plant_side import POLL_S, PlantSide
 
 START_LEAD_S = 0.005  # first deadline after the handshake
-#: While the loop runs, another thread of this process (the rerun streamer) must
-#: hand the GIL back within this, not CPython's default 5 ms.
-GIL_SWITCH_S = 1e-4
 
 
 class RealtimeRunner(PlantSide):
@@ -67,8 +63,6 @@ class RealtimeRunner(PlantSide):
         applied_nm, applied_tick = 0.0, -1
         gc.collect()
         gc.freeze()  # what exists now is never scanned again: a full collection costs ms otherwise
-        switch_interval_s = sys.getswitchinterval()
-        sys.setswitchinterval(GIL_SWITCH_S)
         start = clock() + START_LEAD_S
         next_liveness = start + POLL_S
         try:
@@ -98,7 +92,6 @@ class RealtimeRunner(PlantSide):
                     self.timing.overruns += 1  # the period's work ended after the next deadline
         finally:
             self.timing.wall_s = clock() - start
-            sys.setswitchinterval(switch_interval_s)
             gc.unfreeze()
             self.stop()
 

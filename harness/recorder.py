@@ -21,8 +21,7 @@ import numpy as np
 #: ``torque_applied_nm`` (the command in force, ``command_delay_periods``
 #: older), ``iq_ref_a``, ``torque_limited``, ``voltage_limited_s`` (time at the
 #: converter limit) and ``load_torque_nm`` describe the period [k, k+1) that
-#: starts there (NaN at the last tick). ``tick_lateness_s`` is how late tick k
-#: ran in realtime (NaN in lockstep).
+#: starts there (NaN at the last tick).
 COLUMNS = (
     "t_s",
     "speed_ref_rad_s",
@@ -42,9 +41,13 @@ COLUMNS = (
     "integrator_nm",
     "unsaturated_output_nm",
     "saturated",
-    "tick_lateness_s",
 )
-TELEMETRY_COLUMNS = ("integrator_nm", "unsaturated_output_nm", "saturated")
+#: Measured on the wall clock, so kept out of the (deterministic) trace file:
+#: Feedback k to the Command echoing it, and how late tick k ran in realtime.
+#: They ride in the same block for the rerun recorder; realtime runs write
+#: them to ``timing_<strategy>.csv``.
+TIMING_COLUMNS = ("loop_latency_s", "tick_lateness_s")
+BLOCK_COLUMNS = COLUMNS + TIMING_COLUMNS
 
 
 class Trace:
@@ -52,19 +55,19 @@ class Trace:
 
     The columns (and ``length``) live in one float64 block: by default a plain
     array, or a ``multiprocessing.shared_memory`` block that another process
-    (the rerun streamer) reads while the loop fills it, with no lock and no
+    (the rerun recorder) reads while the loop fills it, with no lock and no
     copy on the loop's side. A row is final once the loop has moved past it.
     """
 
     def __init__(self, ticks: int, shared: bool = False) -> None:
         self.ticks = ticks
-        self.shm = shared_memory.SharedMemory(create=True, size=8 * (len(COLUMNS) * ticks + 1)) if shared else None
-        block = np.ndarray((len(COLUMNS) * ticks + 1,), dtype=np.float64,
+        self.shm = shared_memory.SharedMemory(create=True, size=8 * (len(BLOCK_COLUMNS) * ticks + 1)) if shared else None
+        block = np.ndarray((len(BLOCK_COLUMNS) * ticks + 1,), dtype=np.float64,
                            buffer=self.shm.buf if self.shm else None)
         block[:] = np.nan
         block[-1] = 0
         self._block = block
-        self.columns = {name: block[i * ticks:(i + 1) * ticks] for i, name in enumerate(COLUMNS)}
+        self.columns = {name: block[i * ticks:(i + 1) * ticks] for i, name in enumerate(BLOCK_COLUMNS)}
 
     @classmethod
     def attach(cls, name: str, ticks: int) -> Trace:
@@ -72,8 +75,8 @@ class Trace:
         trace = cls.__new__(cls)
         trace.ticks = ticks
         trace.shm = shared_memory.SharedMemory(name=name)
-        trace._block = np.ndarray((len(COLUMNS) * ticks + 1,), dtype=np.float64, buffer=trace.shm.buf)
-        trace.columns = {n: trace._block[i * ticks:(i + 1) * ticks] for i, n in enumerate(COLUMNS)}
+        trace._block = np.ndarray((len(BLOCK_COLUMNS) * ticks + 1,), dtype=np.float64, buffer=trace.shm.buf)
+        trace.columns = {n: trace._block[i * ticks:(i + 1) * ticks] for i, n in enumerate(BLOCK_COLUMNS)}
         return trace
 
     @property
@@ -89,7 +92,10 @@ class Trace:
         if self.shm is not None:
             self.columns = {}
             self._block = None
-            self.shm.close()
+            try:
+                self.shm.close()
+            except BufferError:  # a view of it is still alive somewhere: the mapping goes with the process
+                pass
             if unlink:
                 self.shm.unlink()
             self.shm = None

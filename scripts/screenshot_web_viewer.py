@@ -7,8 +7,9 @@ only; Debian's ``chromium`` (``apt-get install chromium``) opens the web viewer
 and is driven over the DevTools protocol on a pipe (``--remote-debugging-pipe``:
 JSON messages separated by NUL bytes on file descriptors 3 and 4), which needs
 no websocket library. The page needs about 25 s of real time before the data
-shows (``--wait``); ``--screenshot`` on the command line would fire too early.
-Both processes are stopped by pid at the end.
+shows, longer for a whole compare (``--wait``, 75 s); ``--screenshot`` on the
+command line would fire too early.
+Both are stopped at the end by process group.
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ import argparse
 import base64
 import json
 import os
+import select
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -28,8 +31,9 @@ from pathlib import Path
 
 from harness.viewer import rerun_binary
 
-GRPC_PORT = 9877
-WEB_PORT = 9091
+GRPC_PORT = 9878  # not the bench's own 9876/9877/9090, which a run may still be serving
+WEB_PORT = 9092
+READ_TIMEOUT_S = 60.0
 CHROMIUM_FLAGS = (
     "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -61,6 +65,9 @@ class DevTools:
 
     def _read(self) -> dict:
         while b"\0" not in self._buffer:
+            ready, _, _ = select.select([self._in], [], [], READ_TIMEOUT_S)
+            if not ready:
+                raise RuntimeError(f"chromium did not answer within {READ_TIMEOUT_S:g} s")
             chunk = self._in.read(1 << 16)
             if not chunk:
                 raise RuntimeError("chromium closed the debugging pipe")
@@ -82,19 +89,21 @@ def _wait_for_http(url: str, timeout_s: float) -> None:
 
 
 def _stop(process: subprocess.Popen) -> None:
-    process.terminate()
-    try:
-        process.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        process.wait()
+    """Stop a process started in a session of its own, and everything it started (by process group)."""
+    if process.poll() is None:
+        os.killpg(process.pid, signal.SIGTERM)
+        try:
+            process.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("recording", type=Path)
     parser.add_argument("png", type=Path)
-    parser.add_argument("--wait", type=float, default=30.0, help="seconds for the page to show the data (30)")
+    parser.add_argument("--wait", type=float, default=75.0, help="seconds for the page to show all the data (75)")
     parser.add_argument("--size", default="1600x1400", help="window size WIDTHxHEIGHT")
     args = parser.parse_args()
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -107,18 +116,20 @@ def main() -> None:
 
     server = subprocess.Popen([rerun, "--serve-web", "--bind", "127.0.0.1", "--port", str(GRPC_PORT),
                                "--web-viewer-port", str(WEB_PORT), str(args.recording)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     to_chrome_r, to_chrome_w = os.pipe()
     from_chrome_r, from_chrome_w = os.pipe()
     try:
         _wait_for_http(f"http://127.0.0.1:{WEB_PORT}/", timeout_s=30)
+        if server.poll() is not None:
+            raise SystemExit(f"screenshot: the rerun server exited ({server.returncode})")
         grpc = urllib.parse.quote(f"rerun+http://127.0.0.1:{GRPC_PORT}/proxy", safe="")
         url = f"http://127.0.0.1:{WEB_PORT}/?url={grpc}"
         with tempfile.TemporaryDirectory() as profile:
             browser = subprocess.Popen(
                 [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--window-size={width},{height}",
                  "about:blank"],
-                pass_fds=(3, 4), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                pass_fds=(3, 4), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
                 preexec_fn=lambda: (os.dup2(to_chrome_r, 3), os.dup2(from_chrome_w, 4)))
             os.close(to_chrome_r)
             os.close(from_chrome_w)

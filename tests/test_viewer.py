@@ -14,7 +14,8 @@ from harness.bench import run_scenario
 from harness.bus import BusOptions
 from harness.recorder import read_trace_csv
 from harness.scenario import load_scenario
-from harness.viewer import SCENARIO_TIMELINE, TRACE_SERIES, WALL_TIMELINE, ViewerOptions
+from harness.rerun_recording import SCENARIO_TIMELINE, TRACE_SERIES, WALL_TIMELINE
+from harness.viewer import ViewerOptions
 
 from conftest import run_process
 
@@ -58,6 +59,8 @@ def test_every_series_holds_the_trace_values_at_the_trace_instants(tmp_path, sce
         trace = read_trace_csv(tmp_path / f"trace_{strategy}.csv")
         ticks = np.round(trace["t_s"] / scenario.control_period_s).astype(np.int64)
         for logged in TRACE_SERIES:
+            if logged.column not in trace:  # the wall-clock timing columns: not in the trace file
+                continue
             column = trace[logged.column]
             keep = np.isfinite(column)
             times, values = series[f"/{strategy}/{logged.path}"]
@@ -68,7 +71,8 @@ def test_every_series_holds_the_trace_values_at_the_trace_instants(tmp_path, sce
         assert peak_t[0] == round(result["peak_time_s"] * 1e9) and peak_v[0] == result["peak_value"]
         upper = series[f"/{strategy}/scores/settling_band/upper"][1]
         assert upper[0] == pytest.approx(100.0 * 1.005)
-        assert len(series[f"/{strategy}/bus/latency"][0]) == len(ticks)
+        assert len(series[f"/{strategy}/bus/latency"][0]) == len(ticks)  # every tick's round trip
+        assert f"/{strategy}/bus/tick_lateness" not in series  # lockstep has no deadlines
 
 
 def test_realtime_adds_a_wall_time_timeline(tmp_path, scenario_variant):
