@@ -231,11 +231,14 @@ class _Recording:
             self.recording.disconnect()  # writes the .rrd's footer
 
 
-def record(commands: multiprocessing.Queue, options: ViewerOptions, scenario: Scenario,
+def record(commands: multiprocessing.Queue, ready, options: ViewerOptions, scenario: Scenario,
            strategies: list[str]) -> None:
     """The recorder process: follow the shared traces it is told about until "close" (or its parent dies)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    recording = _Recording(options, scenario, strategies)
+    try:
+        recording = _Recording(options, scenario, strategies)
+    finally:
+        ready.set()
     parent = multiprocessing.parent_process()
     streams: dict[str, list] = {}  # strategy: [trace, lag_rows, rows sent]
     try:

@@ -25,12 +25,14 @@ answer is one warning; the run and its .rrd go on.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import shutil
 import signal
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from harness.affinity import plan_cpus
 from harness.recorder import Trace
 from harness.scenario import Scenario
 
@@ -73,6 +75,7 @@ class RerunLog:
     for it to write everything, then frees the shared memory.
     """
 
+    START_TIMEOUT_S = 30.0
     CLOSE_TIMEOUT_S = 60.0        # to write out what is left of a long compare
     INTERRUPTED_TIMEOUT_S = 5.0   # after Ctrl-C: the user wants out
 
@@ -81,8 +84,9 @@ class RerunLog:
 
         context = multiprocessing.get_context("spawn")
         self._commands = context.Queue()
+        ready = context.Event()
         self._process = context.Process(target=rerun_recording.record,
-                                        args=(self._commands, options, scenario, strategies),
+                                        args=(self._commands, ready, options, scenario, strategies),
                                         name="hil-rerun", daemon=True)
         # A terminal's Ctrl-C reaches the whole process group: the recorder ignores it and finishes
         # what the bench tells it to (the setting is inherited across the spawn).
@@ -91,8 +95,14 @@ class RerunLog:
             self._process.start()
         finally:
             signal.signal(signal.SIGINT, previous)
+        cpus = plan_cpus()
+        if cpus:  # never on the CPU a realtime plant's loop will have to itself
+            os.sched_setaffinity(self._process.pid, cpus.controller)
         self._traces: list[Trace] = []
         self.warn = warn
+        # Its start-up (importing rerun, opening sinks: ~1-2 s of CPU) must not overlap a run.
+        if not ready.wait(self.START_TIMEOUT_S):
+            warn("hil: warning: the rerun recorder is slow to start; the runs go on")
 
     def new_trace(self, ticks: int) -> Trace:
         """A trace in shared memory that the recorder can follow; freed by :meth:`close`, whatever happens."""

@@ -37,7 +37,7 @@ def test_realtime_agrees_with_lockstep_at_1khz(namespace, tmp_path, scenario_var
     lockstep = run_scenario(scenario, ["conditioned"], tmp_path / "lockstep", BusOptions(), "auto",
                             progress=lambda _: None)["results"]["conditioned"]
     out = tmp_path / "realtime"
-    result = run_hil("run", str(path), "--strategy", "conditioned", "--mode", "realtime",
+    result = run_hil("run", str(path), "--strategy", "conditioned", "--mode", "realtime", "--no-rrd",
                      "-i", "udp_multicast", "--out", str(out), wrapper=[str(NETNS_RUN)])
     assert result.returncode == 0, result.stderr
     report = json.loads((out / "report.json").read_text())
@@ -65,7 +65,7 @@ def test_a_slow_controller_is_reported_late(namespace, tmp_path, scenario_varian
     out = tmp_path / "slow"
     result, report = run_against_hil_controller(
         out, path, ["--strategy", "conditioned", "--answer-lag", "2"],
-        ["run", str(path), "--mode", "realtime", "--controller", "external", "--out", str(out)])
+        ["run", str(path), "--mode", "realtime", "--controller", "external", "--no-rrd", "--out", str(out)])
     assert result.returncode == 0, result.stderr
     outcome = report["results"]["external"]
     timing = outcome["timing"]
@@ -89,7 +89,7 @@ def test_a_silent_controller_trips_the_watchdog(namespace, tmp_path, scenario_va
     path = scenario_variant("espina_table2_1khz", duration_s="0.2", command_delay_periods="1\nwatchdog_periods = 10")
     out = tmp_path / "silent"
     result, report = run_against_hil_controller(out, path, ["--strategy", "conditioned", "--silent-after", "50"],
-                                                ["plant", str(path), "--out", str(out)])
+                                                ["plant", str(path), "--no-rrd", "--out", str(out)])
     assert result.returncode == 4, result.stderr  # the plant faulted
     assert "the plant faulted" in result.stderr
     outcome = report["results"]["external"]
@@ -99,10 +99,14 @@ def test_a_silent_controller_trips_the_watchdog(namespace, tmp_path, scenario_va
     commands = trace["torque_command_nm"]
     assert np.isnan(commands[50:]).all() and not np.isnan(commands[:50]).any()  # it answered 50 feedbacks
     fault_tick = round(outcome["fault_t_s"] / 1e-3)
-    # The answer to tick 49 arrives while the newest feedback is that of tick 49 + ceil(latency / Ts)
-    # (or one more): the watchdog trips 11 ticks after that.
-    latency_ticks = math.ceil(np.genfromtxt(out / "timing_external.csv", delimiter=",", names=True)
-                              ["loop_latency_s"][49] / 1e-3)
-    assert 49 + 11 <= fault_tick <= 49 + latency_ticks + 1 + 11
+    # When each answer arrived, in ticks: the newest tick whose feedback had gone out by then
+    # (send time of tick k = k Ts + its lateness, from the bench's own records).
+    timing = np.genfromtxt(out / "timing_external.csv", delimiter=",", names=True)
+    sent_s = timing["t_s"] + timing["tick_lateness_s"]
+    answered = np.flatnonzero(~np.isnan(timing["loop_latency_s"]))
+    arrival_tick = np.searchsorted(sent_s, sent_s[answered] + timing["loop_latency_s"][answered], side="right") - 1
+    last_heard = arrival_tick[arrival_tick < fault_tick].max()
+    # the first tick more than 10 periods after the last Command (+-1: the estimate of when the bench saw it)
+    assert fault_tick - last_heard in (10, 11, 12)
     assert (trace["torque_applied_nm"][fault_tick:-1] == 0).all()
     assert outcome["timing"]["missing_commands"] == 200 - 1 - 50
