@@ -37,6 +37,10 @@ from harness.errors import ScenarioError
 from harness.plant_side import POLL_S, PlantSide
 
 START_LEAD_S = 0.005  # first deadline after the handshake
+#: Periods of feedback exchanged at the initial state before the run, then START again (which resets
+#: the controller): a cold controller process answers its first frames up to several periods late,
+#: which would show in the run as a step response delayed by those periods.
+WARM_UP_PERIODS = 100
 
 
 class RealtimeRunner(PlantSide):
@@ -56,6 +60,8 @@ class RealtimeRunner(PlantSide):
             raise ScenarioError(f"{self.scenario.path}: [scenario] command_delay_periods: realtime needs >= 1 (the "
                                 "command answering tick k cannot arrive before the plant steps past k), got 0")
         self.handshake()
+        self._warm_up()
+        self.handshake()  # START again: the controller forgets the warm-up; its answers are drained
         watchdog = self.scenario.watchdog_periods
         commands = self.trace.columns["torque_command_nm"]
         lateness = self.timing.lateness_s
@@ -94,6 +100,17 @@ class RealtimeRunner(PlantSide):
             self.timing.wall_s = clock() - start
             gc.unfreeze()
             self.stop()
+
+    def _warm_up(self) -> None:
+        """Exchange WARM_UP_PERIODS feedback frames of the initial state at the run's pace; answers discarded."""
+        plant = self.plant
+        start = time.perf_counter() + START_LEAD_S
+        for w in range(WARM_UP_PERIODS):
+            deadline = start + w * self.period_s
+            while (remaining := deadline - time.perf_counter()) > 0:
+                self.receive(remaining if not self.busy_poll else 0.0)
+            self.send(self.codec.feedback.encode({"Speed": plant.speed_rad_s, "Iq": plant.iq_a, "Id": plant.id_a,
+                                                  "Counter": w & 0xFF}))
 
     def missing_commands(self) -> int:
         """Answers that were due (applied at a tick before the last) and never came."""
