@@ -47,13 +47,13 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     interrupted = False
     runner: PlantSide | None = None
     cpus = plan_cpus() if mode == "realtime" else None
+    busy_poll = cpus is not None and controller_mode != "thread"
     frame_log = FrameLog(out_dir / files["frames"])
     try:
         bus = open_bus(options, PlantSide.frame_ids(codec))
         try:
             with managed_controller(controller_mode, scenario, strategy, options, codec, controller_log,
                                     cpus.controller if cpus else None) as controller:
-                busy_poll = cpus is not None and controller_mode != "thread"
                 runner = _runner(mode, busy_poll, scenario, bus, codec, frame_log, trace,
                                  liveness=controller.check, pump=controller.pump,
                                  on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
@@ -87,7 +87,7 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     if cpus:
         timing["cpus"] = {"plant": sorted(cpus.plant),
                           "controller": sorted(cpus.controller) if controller_mode == "process" else None}
-        timing["busy_poll"] = controller_mode != "thread"
+        timing["busy_poll"] = busy_poll
     fault = runner.fault if runner is not None else None
     run = StrategyRun(
         strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,

@@ -69,8 +69,8 @@ class PlantSide:
         self.plant.reset(scenario.initial_speed_rad_s)
         self.reference = scenario.reference.at_ticks(self.period_s, self.ticks)
         self.load = scenario.load.at_ticks(self.period_s, self.ticks)
-        self.timing = TimingRecorder(self.ticks, self.period_s, self.mode)
-        self.timing.latency_s = trace.columns["loop_latency_s"]  # the trace carries it (rerun's bus/latency)
+        self.timing = TimingRecorder(self.period_s, self.mode, lateness_s=trace.columns["tick_lateness_s"],
+                                     latency_s=trace.columns["loop_latency_s"])
         self.fault: Fault | None = None
         self.tick = -1                     # the newest tick whose Feedback went out
         self.feedback_sent_s: list[float] = [math.nan] * self.ticks   # perf_counter stamps

@@ -49,7 +49,6 @@ class RealtimeRunner(PlantSide):
     def __init__(self, *args, busy_poll: bool = False, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.busy_poll = busy_poll
-        self.timing.lateness_s = self.trace.columns["tick_lateness_s"]  # the trace carries it (wall_time in rerun)
         self._decided = -1       # the newest tick whose applied command has been chosen
         self._newest = -1        # the newest tick answered so far
         self._last_heard = 0     # the tick during which the last Command arrived

@@ -17,7 +17,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -39,13 +39,16 @@ def _percentiles(values: np.ndarray) -> dict[str, float]:
 
 @dataclass
 class TimingRecorder:
-    """Per-tick timing of one run; ``summary()`` is the report's ``timing`` object."""
+    """Per-tick timing of one run; ``summary()`` is the report's ``timing`` object.
 
-    ticks: int
+    ``lateness_s`` and ``latency_s`` are per-tick arrays the caller owns (the
+    trace's timing columns, which the rerun recorder also reads).
+    """
+
     period_s: float
     mode: str
-    lateness_s: np.ndarray = field(init=False)
-    latency_s: np.ndarray = field(init=False)
+    lateness_s: np.ndarray
+    latency_s: np.ndarray
     overruns: int = 0
     late_commands: int = 0
     duplicate_commands: int = 0
@@ -53,10 +56,6 @@ class TimingRecorder:
     frames: int = 0
     bits: int = 0
     wall_s: float = math.nan
-
-    def __post_init__(self) -> None:
-        self.lateness_s = np.full(self.ticks, np.nan)
-        self.latency_s = np.full(self.ticks, np.nan)
 
     def count_frame(self, dlc: int) -> None:
         self.frames += 1

@@ -175,9 +175,9 @@ class PmsmDrive:
         """Current-PI output after the converter's vector limit: (vd, vq, limited)."""
         vd = self._kp * (0.0 - id_a) + xd
         vq = self._kp * (iq_ref - iq_a) + xq
-        magnitude = math.hypot(vd, vq)
-        if magnitude > self._v_max:
-            scale = self._v_max / magnitude
+        magnitude_sq = vd * vd + vq * vq
+        if magnitude_sq > self._v_max_sq:  # the same test as _derivatives'
+            scale = self._v_max / math.sqrt(magnitude_sq)
             return vd * scale, vq * scale, True
         return vd, vq, False
 
