@@ -138,7 +138,6 @@ class _Recording:
             urls.append(self._start_viewer(["--bind", "127.0.0.1"], GRPC_PORT, "rerun viewer"))
         sinks += [rr.GrpcSink(url) for url in urls if url]
         self.recording.set_sinks(*sinks, default_blueprint=self._blueprint)
-        self.recording.send_blueprint(self._blueprint)
         for i, strategy in enumerate(strategies):
             self._log_styles(strategy, PALETTE[i % len(PALETTE)])
 
