@@ -88,6 +88,10 @@ class BenchCodec:
         self.feedback = _Frame(message("Feedback"))
         self.command = _Frame(message("Command"))
         self.telemetry = _Frame(message("ControllerTelemetry"))
+        self.phase_reference = _Frame(message("PhaseCurrentReference"))
+        self.phase_currents = _Frame(message("PhaseCurrents"))
+        self.phase_command = _Frame(message("PhaseVoltageCommand"))
+        self.phase_telemetry = _Frame(message("PhaseControllerTelemetry"))
 
     def choice(self, message: str, signal: str, name: str) -> int:
         """Raw value of an enum choice, e.g. ``choice("BenchControl", "BenchCommand", "START")``."""

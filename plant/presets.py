@@ -6,6 +6,7 @@ import tomllib
 from pathlib import Path
 
 from plant.params import DriveParameters
+from plant.rl_load import RlLoadParameters
 
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
 
@@ -28,5 +29,18 @@ def load_preset(name: str) -> DriveParameters:
         tables = tomllib.load(f)
     try:
         return DriveParameters.from_mapping(tables)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from err
+
+
+def load_rl_preset(name: str) -> RlLoadParameters:
+    """Load ``plant/presets/NAME.toml``, one ``[rl_load]`` table, into RlLoadParameters (ValueError if invalid)."""
+    path = preset_path(name)
+    with path.open("rb") as f:
+        tables = tomllib.load(f)
+    if set(tables) != {"rl_load"}:
+        raise ValueError(f"{path}: not an RL-load preset (expected one [rl_load] table)")
+    try:
+        return RlLoadParameters.from_mapping(tables["rl_load"])
     except ValueError as err:
         raise ValueError(f"{path}: {err}") from err

@@ -57,6 +57,37 @@ EXPECTED = {
         "Strategy": (52, 4, False, 1, ""),
         "CounterEcho": (56, 8, False, 1, ""),
     }),
+    # Phase-current control (Ghoshal & John, Section IV): three phases in a frame.
+    "PhaseCurrentReference": (0x0F1, "Bench", 1, "Cyclic", {
+        "IaRef": (0, 16, True, 0.001, "A"),
+        "IbRef": (16, 16, True, 0.001, "A"),
+        "IcRef": (32, 16, True, 0.001, "A"),
+        "Sequence": (56, 8, False, 1, ""),
+    }),
+    "PhaseCurrents": (0x110, "Plant", 1, "Cyclic", {
+        "Ia": (0, 16, True, 0.001, "A"),
+        "Ib": (16, 16, True, 0.001, "A"),
+        "Ic": (32, 16, True, 0.001, "A"),
+        "Counter": (56, 8, False, 1, ""),
+    }),
+    "PhaseVoltageCommand": (0x111, "Controller", 1, "Event", {
+        "Va": (0, 16, True, 0.01, "V"),
+        "Vb": (16, 16, True, 0.01, "V"),
+        "Vc": (32, 16, True, 0.01, "V"),
+        "ControllerState": (48, 4, False, 1, ""),
+        "CounterEcho": (56, 8, False, 1, ""),
+    }),
+    "PhaseControllerTelemetry": (0x181, "Controller", 1, "Event", {
+        "OutputA": (0, 16, True, 0.001, "V"),
+        "OutputB": (16, 16, True, 0.001, "V"),
+        "OutputC": (32, 16, True, 0.001, "V"),
+        "SaturatedA": (48, 1, False, 1, ""),
+        "SaturatedB": (49, 1, False, 1, ""),
+        "SaturatedC": (50, 1, False, 1, ""),
+        "Law": (51, 3, False, 1, ""),
+        "FixedPoint": (54, 1, False, 1, ""),
+        "CounterEcho": (56, 8, False, 1, ""),
+    }),
 }
 
 ENUMS = {
@@ -68,10 +99,13 @@ ENUMS = {
     ("ControllerTelemetry", "Strategy"): {0: "none", 1: "clamp", 2: "dead_zone",
                                           3: "conditioned", 4: "tracking",
                                           5: "tracking_gain", 15: "external"},
+    ("PhaseVoltageCommand", "ControllerState"): {0: "IDLE", 1: "RUNNING", 2: "FAULT"},
+    ("PhaseControllerTelemetry", "Law"): {0: "pi", 1: "pi_conditional", 2: "pi_tracking", 3: "pr",
+                                          4: "pr_method1", 5: "pr_method2", 7: "external"},
 }
 
 COUNTERS = {"Sequence", "Counter", "CounterEcho"}
-FLAGS = {"TorqueLimited", "VoltageLimited", "Saturated"}
+FLAGS = {"TorqueLimited", "VoltageLimited", "Saturated", "SaturatedA", "SaturatedB", "SaturatedC", "FixedPoint"}
 
 MESSAGES = list(EXPECTED)
 
@@ -118,7 +152,7 @@ def assert_decoded(message, sent, decoded):
         assert abs(got - want) <= sig.scale / 2 + 1e-9, (sig.name, want, got)
 
 
-def test_exactly_the_six_messages(db):
+def test_exactly_the_listed_messages(db):
     assert sorted((m.name, m.frame_id) for m in db.messages) == \
         sorted((name, spec[0]) for name, spec in EXPECTED.items())
     assert [n.name for n in db.nodes] == ["Bench", "Plant", "Controller"]
