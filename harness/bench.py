@@ -18,10 +18,14 @@ from harness.bus import BusOptions, open_bus
 from harness.codec import BenchCodec
 from harness.errors import HilError, RunInterrupted
 from harness.launch import managed_controller, resolve_mode
+from harness.controllers import STRATEGIES
+from harness.current_control import STRATEGIES as PHASE_STRATEGIES
 from harness.lockstep import LockstepRunner
-from harness.plant_side import PlantSide
+from harness.phase_side import PhaseCurrentSide, PhaseLockstepRunner
+from harness.phase_scoring import score_phase_trace
+from harness.plant_side import LoopSide, PlantSide
 from harness.realtime import RealtimeRunner
-from harness.recorder import FrameLog, Trace
+from harness.recorder import COLUMNS, PHASE_COLUMNS, FrameLog, Trace
 from harness.report import StrategyRun, build_report, comparison_table, score_trace, write_reports
 from harness.scenario import Scenario
 from harness.viewer import RerunLog, ViewerOptions
@@ -30,10 +34,25 @@ MODES = ("lockstep", "realtime")
 EXTERNAL = "external"  # the result label of a controller the bench did not start
 
 
-def _runner(mode: str, busy_poll: bool, *args, **kwargs) -> PlantSide:
+def _runner(scenario, mode: str, busy_poll: bool, *args, **kwargs) -> LoopSide:
+    if scenario.kind != "speed_loop":
+        return PhaseLockstepRunner(scenario, *args, **kwargs)
     if mode == "lockstep":
-        return LockstepRunner(*args, **kwargs)
-    return RealtimeRunner(*args, busy_poll=busy_poll, **kwargs)
+        return LockstepRunner(scenario, *args, **kwargs)
+    return RealtimeRunner(scenario, *args, busy_poll=busy_poll, **kwargs)
+
+
+def default_strategies(scenario) -> list[str]:
+    """What ``hil compare`` runs: every speed strategy, or the phase-current scenario's own list."""
+    return list(STRATEGIES) if scenario.kind == "speed_loop" else list(scenario.strategies)
+
+
+def check_strategies(scenario, strategies: list[str]) -> None:
+    """HilError (one line) if a strategy does not belong to the scenario's loop."""
+    allowed = STRATEGIES if scenario.kind == "speed_loop" else PHASE_STRATEGIES
+    for strategy in strategies:
+        if strategy not in allowed and strategy != EXTERNAL:
+            raise HilError(f"strategy {strategy!r} is not one of a {scenario.kind} scenario's: {', '.join(allowed)}")
 
 
 def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusOptions, controller_mode: str,
@@ -42,7 +61,8 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     """Run one strategy; returns its result and whether the user interrupted it."""
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
-    trace = rerun_log.new_trace(scenario.periods + 1) if rerun_log else Trace(scenario.periods + 1)
+    columns = COLUMNS if scenario.kind == "speed_loop" else PHASE_COLUMNS
+    trace = rerun_log.new_trace(scenario.periods + 1) if rerun_log else Trace(scenario.periods + 1, columns=columns)
     error: str | None = None
     interrupted = False
     runner: PlantSide | None = None
@@ -50,11 +70,11 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     busy_poll = cpus is not None and controller_mode != "thread"
     frame_log = FrameLog(out_dir / files["frames"])
     try:
-        bus = open_bus(options, PlantSide.frame_ids(codec))
+        bus = open_bus(options, (PlantSide if scenario.kind == "speed_loop" else PhaseCurrentSide).frame_ids(codec))
         try:
             with managed_controller(controller_mode, scenario, strategy, options, codec, controller_log,
                                     cpus.controller if cpus else None) as controller:
-                runner = _runner(mode, busy_poll, scenario, bus, codec, frame_log, trace,
+                runner = _runner(scenario, mode, busy_poll, bus, codec, frame_log, trace,
                                  liveness=controller.check, pump=controller.pump,
                                  on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
                 if rerun_log is not None:
@@ -92,14 +112,15 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     run = StrategyRun(
         strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
         fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
-        metrics=score_trace(scenario, trace.valid()), files=files, timing=timing,
+        metrics=score_trace(scenario, trace.valid()) if scenario.kind == "speed_loop"
+        else score_phase_trace(scenario, strategy, trace.valid()), files=files, timing=timing,
     )
     if rerun_log is not None:
         rerun_log.log_run_end(strategy, run.metrics)
     return run, interrupted
 
 
-def _write_timing_csv(path: Path, runner: PlantSide, length: int) -> None:
+def _write_timing_csv(path: Path, runner: LoopSide, length: int) -> None:
     ticks = np.arange(length)
     data = np.column_stack([ticks, ticks * runner.period_s, runner.timing.lateness_s[:length],
                             runner.timing.latency_s[:length]])
@@ -116,6 +137,9 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, optio
     """
     if mode not in MODES:
         raise HilError(f"unknown mode {mode!r}; allowed: {', '.join(MODES)}")
+    if mode != "lockstep" and scenario.kind != "speed_loop":
+        raise HilError(f"{scenario.name}: {scenario.kind} scenarios run in lockstep only")
+    check_strategies(scenario, strategies)
     options = options.resolved()
     controller_mode = resolve_mode(controller_mode, options, mode)
     open_bus(options).shutdown()  # a bus that cannot be opened is one error, not one per strategy
@@ -123,6 +147,9 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, optio
     codec = BenchCodec()
     runs: list[StrategyRun] = []
     interrupted = False
+    if viewer.enabled and scenario.kind != "speed_loop":
+        progress(f"{scenario.name}: no rerun recording: its views are built for the speed loop only")
+        viewer = ViewerOptions()
     rerun_log = RerunLog(viewer, scenario, strategies, warn=progress) if viewer.enabled else None
     try:
         for strategy in strategies:
@@ -151,4 +178,5 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, optio
     return report
 
 
-__all__ = ["EXTERNAL", "MODES", "comparison_table", "run_scenario", "run_strategy"]
+__all__ = ["EXTERNAL", "MODES", "check_strategies", "comparison_table", "default_strategies", "run_scenario",
+           "run_strategy"]

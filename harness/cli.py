@@ -12,13 +12,15 @@ import gc
 import sys
 from pathlib import Path
 
-from harness.bench import EXTERNAL, MODES, comparison_table, run_scenario
+from harness.bench import EXTERNAL, MODES, check_strategies, comparison_table, default_strategies, run_scenario
 from harness.bus import BusOptions, add_bus_arguments, open_bus
 from harness.controllers import STRATEGIES
+from harness.current_control import STRATEGIES as PHASE_STRATEGIES
 from harness.errors import HilError, RunInterrupted
 from harness.launch import CONTROLLER_MODES
 from harness.viewer import ViewerOptions
 
+ALL_STRATEGIES = [*STRATEGIES, *PHASE_STRATEGIES]  # the scenario's loop says which apply
 EXIT_FAILED, EXIT_INCOMPLETE, EXIT_FAULT, EXIT_INTERRUPTED = 1, 3, 4, 130
 
 
@@ -44,7 +46,7 @@ def _parser() -> argparse.ArgumentParser:
                            help="serve the web viewer (on 127.0.0.1 unless an address is given)")
 
     run = scenario_command("run", "run one strategy against a scenario")
-    run.add_argument("--strategy", choices=list(STRATEGIES),
+    run.add_argument("--strategy", choices=ALL_STRATEGIES,
                      help="the reference controller to start (required unless --controller external)")
     compare = scenario_command("compare", "run every strategy against a scenario and print the paper's table")
     for p in (run, compare):
@@ -73,7 +75,7 @@ def _parser() -> argparse.ArgumentParser:
 
     ctl = sub.add_parser("controller", help="serve a reference speed controller on a CAN bus",
                          description="serve a reference speed controller on a CAN bus until stopped")
-    ctl.add_argument("--strategy", required=True, choices=list(STRATEGIES))
+    ctl.add_argument("--strategy", required=True, choices=ALL_STRATEGIES)
     ctl.add_argument("--scenario", default="espina_table2_no_load",
                      help="scenario whose [controller] gains and period to use (espina_table2_no_load)")
     ctl.add_argument("--exit-on-stop", action="store_true", help="exit after the bench's STOP (one run)")
@@ -106,12 +108,15 @@ def _run(args: argparse.Namespace) -> int:
             raise HilError("--strategy is required unless --controller external")
         strategies = [args.strategy]
     else:
-        strategies = list(STRATEGIES)
+        strategies = default_strategies(scenario)
     viewer = ViewerOptions(rrd_path=None if args.no_rrd else (args.rrd or args.out / "trace.rrd"),
                            spawn=args.view, connect_url=args.connect, serve_web_bind=args.serve_web)
     report = run_scenario(scenario, strategies, args.out, options, args.controller, args.mode,
                           progress=lambda line: print(line, file=sys.stderr, flush=True), viewer=viewer)
-    print(f"{scenario.paper_table or scenario.name}: {scenario.description} ({args.mode}; ours, paper in brackets)")
+    if scenario.kind == "speed_loop":
+        print(f"{scenario.paper_table or scenario.name}: {scenario.description} ({args.mode}; ours, paper in brackets)")
+    else:
+        print(f"{scenario.paper_figure or scenario.name}: {scenario.description} ({args.mode}, phase a)")
     print(comparison_table(report))
     print(f"report: {args.out / 'report.md'}")
     if not report["complete"]:
@@ -125,19 +130,17 @@ def _run(args: argparse.Namespace) -> int:
 
 def _controller(args: argparse.Namespace) -> int:
     from harness.codec import BenchCodec
-    from harness.controller_node import ControllerNode
-    from harness.controllers import SpeedLoopController
+    from harness.launch import make_node, node_class
     from harness.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
+    check_strategies(scenario, [args.strategy])
     codec = BenchCodec()
     options = BusOptions.from_args(args).resolved()
-    controller = SpeedLoopController.from_settings(args.strategy, scenario.controller)
-    bus = open_bus(options, ControllerNode.frame_ids(codec))
+    bus = open_bus(options, node_class(scenario).frame_ids(codec))
     try:
-        node = ControllerNode(bus, codec, controller, STRATEGIES[args.strategy].telemetry_id,
-                              scenario.control_period_s, answer_lag_periods=args.answer_lag,
-                              silent_after_periods=args.silent_after)
+        node = make_node(bus, codec, scenario, args.strategy, answer_lag_periods=args.answer_lag,
+                         silent_after_periods=args.silent_after)
         print(f"hil controller: {args.strategy} on {options.interface}:{options.channel}, "
               f"period {node.period_us} us", file=sys.stderr, flush=True)
         gc.collect()

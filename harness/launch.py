@@ -21,8 +21,10 @@ from pathlib import Path
 
 from harness.bus import BusOptions, open_bus
 from harness.codec import BenchCodec
-from harness.controller_node import ControllerNode
+from harness.controller_node import ControllerNode, NodeBase
 from harness.controllers import STRATEGIES, SpeedLoopController
+from harness.current_control import PhaseCurrentController
+from harness.current_control.node import PhaseControllerNode
 from harness.errors import ControllerError, HilError
 from harness.scenario import Scenario
 
@@ -47,16 +49,32 @@ class ExternalController:
         pass
 
 
+def node_class(scenario) -> type[NodeBase]:
+    return ControllerNode if scenario.kind == "speed_loop" else PhaseControllerNode
+
+
+def make_node(bus, codec: BenchCodec, scenario, strategy: str, **options) -> NodeBase:
+    """The reference controller node of ``strategy`` for the scenario's loop, on ``bus``.
+
+    ``options`` are NodeBase's (the fault injections, the log).
+    """
+    if scenario.kind == "speed_loop":
+        controller = SpeedLoopController.from_settings(strategy, scenario.controller)
+        return ControllerNode(bus, codec, controller, STRATEGIES[strategy].telemetry_id, scenario.control_period_s,
+                              **options)
+    return PhaseControllerNode(bus, codec, PhaseCurrentController(strategy, scenario.controller), **options)
+
+
 class InlineController(ExternalController):
     def __init__(self, scenario: Scenario, strategy: str, options: BusOptions, codec: BenchCodec) -> None:
-        self._controller = SpeedLoopController.from_settings(strategy, scenario.controller)
-        self._args = (codec, STRATEGIES[strategy].telemetry_id, scenario.control_period_s)
+        self._args = (codec, scenario, strategy)
         self._options = options
-        self._node: ControllerNode | None = None
+        self._node: NodeBase | None = None
 
     def __enter__(self) -> InlineController:
-        bus = open_bus(self._options, ControllerNode.frame_ids(self._args[0]))
-        self._node = ControllerNode(bus, self._args[0], self._controller, *self._args[1:])
+        codec, scenario, _ = self._args
+        bus = open_bus(self._options, node_class(scenario).frame_ids(codec))
+        self._node = make_node(bus, *self._args)
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -68,7 +86,6 @@ class InlineController(ExternalController):
 
 class ThreadController(ExternalController):
     def __init__(self, scenario: Scenario, strategy: str, options: BusOptions, codec: BenchCodec) -> None:
-        self._controller = SpeedLoopController.from_settings(strategy, scenario.controller)
         self._strategy = strategy
         self._scenario = scenario
         self._options = options
@@ -80,14 +97,13 @@ class ThreadController(ExternalController):
 
     def _serve(self) -> None:
         try:
-            node = ControllerNode(self._bus, self._codec, self._controller, STRATEGIES[self._strategy].telemetry_id,
-                                  self._scenario.control_period_s)
+            node = make_node(self._bus, self._codec, self._scenario, self._strategy)
             node.serve(exit_on_stop=True, stop=self._stop)
         except Exception as err:  # reported to the bench by check()
             self._error = err
 
     def __enter__(self) -> ThreadController:
-        self._bus = open_bus(self._options, ControllerNode.frame_ids(self._codec))
+        self._bus = open_bus(self._options, node_class(self._scenario).frame_ids(self._codec))
         self._thread.start()
         return self
 

@@ -1,7 +1,7 @@
 """Lockstep timing (../shared/design.md): deterministic, as fast as the bus allows.
 
-Each tick k the plant sends ``Feedback`` k and waits for the ``Command`` that
-echoes its counter; only then does it advance one control period. The command
+Each tick k the plant sends its feedback frame (``Feedback`` k, or
+``PhaseCurrents`` k) and waits for the answer that echoes its counter; only then does it advance one control period. The command
 answering tick k is applied from tick k + d, d = ``command_delay_periods`` (1
 by default: what a real drive sees when the controller answers within the
 period and the drive applies the newest command at its next tick). No answer
@@ -18,29 +18,30 @@ from harness.errors import LockstepTimeout
 from harness.plant_side import POLL_S, PlantSide
 
 
-class LockstepRunner(PlantSide):
+class LockstepLoop:
+    """The lockstep clock, for any loop side (a mixin before a :class:`~harness.plant_side.LoopSide`)."""
+
     mode = "lockstep"
 
     def run(self) -> None:
         self.handshake()
-        pending = deque([0.0] * self.scenario.command_delay_periods)
-        command_column = self.trace.columns["torque_command_nm"]
+        pending = deque([self.idle_command] * self.scenario.command_delay_periods)
         started = time.perf_counter()
         try:
             for k in range(self.ticks):
                 self.send_feedback(k)
-                command_nm = self._await_command(k)
-                command_column[k] = command_nm
+                command = self.command_value(self._await_command(k))
+                self.record_command(k, command)
                 self.record_tick(k)
                 if k == self.ticks - 1:
                     break
-                pending.append(command_nm)
+                pending.append(command)
                 self.advance(k, pending.popleft())
         finally:
             self.timing.wall_s = time.perf_counter() - started
             self.stop()
 
-    def _await_command(self, k: int) -> float:
+    def _await_command(self, k: int) -> dict[str, float]:
         counter = k & 0xFF
         timeout_s = self.scenario.answer_timeout_s
         deadline = time.monotonic() + timeout_s
@@ -54,7 +55,11 @@ class LockstepRunner(PlantSide):
                 continue
             self.check_running(k, command)
             self.record_latency(k, received_s)
-            return command["TorqueRef"]
+            return command
         raise LockstepTimeout(
-            f"no Command answering Feedback counter {counter} (tick {k}, t = {k * self.period_s * 1e3:.1f} ms) "
+            f"no {self.answer_name} answering {self.feedback_name} counter {counter} (tick {k}, t = {k * self.period_s * 1e3:.1f} ms) "
             f"within {timeout_s:g} s{self.seen()}")
+
+
+class LockstepRunner(LockstepLoop, PlantSide):
+    """The speed loop in lockstep."""

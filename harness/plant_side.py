@@ -1,9 +1,12 @@
 """The plant emulator's side of the bus, shared by both timing modes.
 
-It owns the frames the bench sends (``SpeedReference``, ``BenchControl``,
-``Feedback``, ``PlantStatus``), the ones it receives (``Command``,
-``ControllerTelemetry``), the START handshake, the trace rows and the plant's
-faults. :mod:`harness.lockstep` and :mod:`harness.realtime` add the clock.
+:class:`LoopSide` owns what every loop shares: sending and logging frames,
+receiving the controller's answers, the START handshake and the loop's
+timing. :class:`PlantSide` is the speed loop's plant: the frames it sends
+(``SpeedReference``, ``Feedback``, ``PlantStatus``), the ones it receives
+(``Command``, ``ControllerTelemetry``), the trace rows and the plant's
+faults; ``harness.phase_side`` is the phase-current loop's.
+:mod:`harness.lockstep` and :mod:`harness.realtime` add the clock.
 
 The controller's side of the contract is in ``docs/protocol.md``: it
 acknowledges START with a ``Command`` echoing the BenchControl ``Sequence``,
@@ -42,19 +45,23 @@ class Fault:
     message: str
 
 
-class PlantSide:
-    """Frames in and out for one run; subclasses implement :meth:`run` with their clock.
+class LoopSide:
+    """Frames in and out for one run, whatever the loop; subclasses add the plant's frames and
+    :meth:`run` with their clock.
 
     ``liveness`` raises if the controller is known to be dead; ``pump`` runs
     an inline controller after each frame sent; ``on_start`` is called once
-    the controller has acknowledged START.
+    the controller has acknowledged START. ``answer`` is the frame that
+    acknowledges BenchControl and answers each tick (with ``ControllerState``
+    and ``CounterEcho`` signals); ``telemetry`` is the controller's optional
+    telemetry frame, filed by :meth:`file_telemetry`.
     """
 
     mode = ""
 
-    def __init__(self, scenario: Scenario, bus: can.BusABC, codec: BenchCodec, frame_log: FrameLog, trace: Trace,
-                 liveness: Callable[[], None] = lambda: None, on_start: Callable[[], None] = lambda: None,
-                 pump: Callable[[], None] = lambda: None) -> None:
+    def __init__(self, scenario, bus: can.BusABC, codec: BenchCodec, frame_log: FrameLog, trace: Trace,
+                 answer, telemetry, liveness: Callable[[], None] = lambda: None,
+                 on_start: Callable[[], None] = lambda: None, pump: Callable[[], None] = lambda: None) -> None:
         self.scenario = scenario
         self.bus = bus
         self.codec = codec
@@ -65,10 +72,6 @@ class PlantSide:
         self.pump = pump
         self.period_s = scenario.control_period_s
         self.ticks = scenario.periods + 1
-        self.plant = PmsmDrive(scenario.plant)
-        self.plant.reset(scenario.initial_speed_rad_s)
-        self.reference = scenario.reference.at_ticks(self.period_s, self.ticks)
-        self.load = scenario.load.at_ticks(self.period_s, self.ticks)
         self.timing = TimingRecorder(self.period_s, self.mode, lateness_s=trace.columns["tick_lateness_s"],
                                      latency_s=trace.columns["loop_latency_s"])
         self.fault: Fault | None = None
@@ -76,28 +79,16 @@ class PlantSide:
         self.feedback_sent_s: list[float] = [math.nan] * self.ticks   # perf_counter stamps
         self._recent: deque[can.Message] = deque(maxlen=RECENT_FRAMES)
         self._sequence = 0
-        self._reference_sequence = 0
-        self._status: tuple | None = None
+        self._answer = answer
+        self._telemetry = telemetry
+        self.answer_name = answer.message.name
+        self._command_id = answer.frame_id
+        self._telemetry_id = telemetry.frame_id
 
         value = codec.choice
-        self.controller_running = value("Command", "ControllerState", "RUNNING")
+        self.controller_running = value(answer.message.name, "ControllerState", "RUNNING")
         self._start = value("BenchControl", "BenchCommand", "START")
         self._stop = value("BenchControl", "BenchCommand", "STOP")
-        self._mode_running = value("PlantStatus", "PlantMode", "RUNNING")
-        self._mode_stopped = value("PlantStatus", "PlantMode", "STOPPED")
-        self._mode_fault = value("PlantStatus", "PlantMode", "FAULT")
-        self._fault_values = {name: value("PlantStatus", "PlantFault", name)
-                              for name in ("NONE", "CONTROLLER_TIMEOUT", "OVERSPEED")}
-        self._reference_every = max(1, round(codec.cycle_time_s("SpeedReference") / self.period_s))
-        self._status_every = max(1, round(codec.cycle_time_s("PlantStatus") / self.period_s))
-        self._command_id = codec.command.frame_id
-        self._telemetry_id = codec.telemetry.frame_id
-        self.trace.columns["voltage_limit_v"][:] = self.plant.voltage_limit_v
-
-    @staticmethod
-    def frame_ids(codec: BenchCodec) -> list[int]:
-        """What the bench's bus accepts (also drops udp_multicast's echo of its own frames)."""
-        return [codec.command.frame_id, codec.telemetry.frame_id]
 
     def run(self) -> None:
         raise NotImplementedError
@@ -105,6 +96,17 @@ class PlantSide:
     def missing_commands(self) -> int:
         """Due answers that never came (lockstep waits for every one)."""
         return 0
+
+    # -- what a loop adds ---------------------------------------------------
+
+    def send_initial_reference(self) -> None:
+        """The reference in force before the run, sent before each START."""
+
+    def send_status(self, k: int, final: bool = False) -> None:
+        """The plant's status frame, if the loop has one."""
+
+    def file_telemetry(self, telemetry: dict[str, float]) -> None:
+        """A telemetry frame, filed in the trace under the tick it echoes."""
 
     # -- frames out ---------------------------------------------------------
 
@@ -129,17 +131,148 @@ class PlantSide:
             raise ControllerError(f"the inline controller failed: {err!r}") from err
         return sent_s
 
-    def send_reference(self, speed_ref_rad_s: float) -> None:
-        self.send(self.codec.speed_reference.encode({"SpeedRef": speed_ref_rad_s,
-                                                     "Sequence": self._reference_sequence}))
-        self._reference_sequence = (self._reference_sequence + 1) & 0xFF
-
     def send_bench_control(self, command: int) -> int:
         sequence = self._sequence
         self.send(self.codec.bench_control.encode(
             {"BenchCommand": command, "ControlPeriod": self.scenario.control_period_us, "Sequence": sequence}))
         self._sequence = (self._sequence + 1) & 0xFF
         return sequence
+
+    def stop(self) -> None:
+        """STOP to the controller and a final status; best effort (the run may be failing)."""
+        try:
+            self.send_bench_control(self._stop)
+            self.send_status(max(self.tick, 0), final=True)
+        except (BusError, ControllerError):
+            pass
+
+    # -- frames in ----------------------------------------------------------
+
+    def receive(self, timeout_s: float) -> tuple[float, dict[str, float]] | None:
+        """The next answer frame (when it was received, perf_counter, and its signals), or None after ``timeout_s``.
+
+        Telemetry met on the way is filed in the trace.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                msg = self.bus.recv(timeout=max(0.0, deadline - time.monotonic()))
+            except can.CanError as err:
+                raise BusError(f"cannot receive: {err}") from err
+            if msg is None:
+                return None
+            received_s = time.perf_counter()
+            self.frame_log.received(msg)
+            self.timing.count_frame(msg.dlc)
+            self._recent.append(msg)
+            if msg.arbitration_id == self._command_id:
+                return received_s, self._decode(self._answer, msg)
+            if msg.arbitration_id == self._telemetry_id:
+                self.file_telemetry(self._decode(self._telemetry, msg))
+
+    def _decode(self, frame, msg: can.Message) -> dict[str, float]:
+        try:
+            return frame.decode(msg)
+        except FrameError as err:
+            raise ControllerError(f"malformed frame from the controller: {err}") from err
+
+    def check_running(self, tick: int, command: dict[str, float]) -> None:
+        if command["ControllerState"] != self.controller_running:
+            raise ControllerError(f"the controller answered tick {tick} in state "
+                                  f"{int(command['ControllerState'])} instead of RUNNING")
+
+    def record_latency(self, tick: int, received_s: float) -> None:
+        self.timing.latency_s[tick] = received_s - self.feedback_sent_s[tick]
+
+    def tick_of(self, counter: float) -> int:
+        """The newest tick whose 8-bit counter is ``counter`` (-1 if before the run)."""
+        return self.tick - ((self.tick - int(counter)) & 0xFF)
+
+    def handshake(self) -> None:
+        """Reference and START, repeated every POLL_S, until START is acknowledged RUNNING.
+
+        The reference goes first each time, so that the controller starts from
+        it even if it was still starting a moment ago.
+        """
+        timeout_s = self.scenario.startup_timeout_s
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.send_initial_reference()
+            sequence = self.send_bench_control(self._start)
+            until = min(deadline, time.monotonic() + POLL_S)
+            while (answer := self.receive(max(0.0, until - time.monotonic()))) is not None:
+                _, command = answer
+                if command["CounterEcho"] != sequence:
+                    continue
+                if command["ControllerState"] != self.controller_running:
+                    raise ControllerError(
+                        f"the controller answered START in state {int(command['ControllerState'])} instead of "
+                        f"RUNNING: does it run the scenario's {self.scenario.control_period_us} us control period?")
+                self.timing.frames = self.timing.bits = 0  # bus load counts the run, not the handshake
+                self.on_start()
+                return
+            self.liveness()
+        raise LockstepTimeout(f"no controller acknowledged BenchControl START within {timeout_s:g} s{self.seen()}")
+
+    def seen(self) -> str:
+        if not self._recent:
+            return "; no frame from the controller was seen"
+        return "; last frames seen: " + "; ".join(self.codec.describe(m) for m in self._recent)
+
+
+class PlantSide(LoopSide):
+    """The speed loop's plant: the PMSM drive of Espina et al. behind ``Feedback`` and ``Command``."""
+
+    def __init__(self, scenario: Scenario, bus: can.BusABC, codec: BenchCodec, frame_log: FrameLog, trace: Trace,
+                 liveness: Callable[[], None] = lambda: None, on_start: Callable[[], None] = lambda: None,
+                 pump: Callable[[], None] = lambda: None) -> None:
+        super().__init__(scenario, bus, codec, frame_log, trace, codec.command, codec.telemetry,
+                         liveness=liveness, on_start=on_start, pump=pump)
+        self.plant = PmsmDrive(scenario.plant)
+        self.plant.reset(scenario.initial_speed_rad_s)
+        self.reference = scenario.reference.at_ticks(self.period_s, self.ticks)
+        self.load = scenario.load.at_ticks(self.period_s, self.ticks)
+        self._reference_sequence = 0
+        self._status: tuple | None = None
+        value = codec.choice
+        self._mode_running = value("PlantStatus", "PlantMode", "RUNNING")
+        self._mode_stopped = value("PlantStatus", "PlantMode", "STOPPED")
+        self._mode_fault = value("PlantStatus", "PlantMode", "FAULT")
+        self._fault_values = {name: value("PlantStatus", "PlantFault", name)
+                              for name in ("NONE", "CONTROLLER_TIMEOUT", "OVERSPEED")}
+        self._reference_every = max(1, round(codec.cycle_time_s("SpeedReference") / self.period_s))
+        self._status_every = max(1, round(codec.cycle_time_s("PlantStatus") / self.period_s))
+        self.trace.columns["voltage_limit_v"][:] = self.plant.voltage_limit_v
+
+    @staticmethod
+    def frame_ids(codec: BenchCodec) -> list[int]:
+        """What the bench's bus accepts (also drops udp_multicast's echo of its own frames)."""
+        return [codec.command.frame_id, codec.telemetry.frame_id]
+
+    feedback_name = "Feedback"
+    idle_command = 0.0
+
+    def command_value(self, command: dict[str, float]) -> float:
+        return command["TorqueRef"]
+
+    def record_command(self, k: int, torque_nm: float) -> None:
+        self.trace.columns["torque_command_nm"][k] = torque_nm
+
+    def send_initial_reference(self) -> None:
+        """The scenario's value *before* its first step, so a step at t = 0 still goes through the
+        controller's pre-filter."""
+        self.send_reference(self.scenario.reference.initial)
+
+    def file_telemetry(self, telemetry: dict[str, float]) -> None:
+        tick = self.tick_of(telemetry["CounterEcho"])
+        if tick >= 0:
+            self.trace.file_telemetry(tick, telemetry["Integrator"], telemetry["UnsaturatedOutput"],
+                                      telemetry["Saturated"])
+
+    def send_reference(self, speed_ref_rad_s: float) -> None:
+        self.send(self.codec.speed_reference.encode({"SpeedRef": speed_ref_rad_s,
+                                                     "Sequence": self._reference_sequence}))
+        self._reference_sequence = (self._reference_sequence + 1) & 0xFF
 
     def send_feedback(self, k: int) -> None:
         """Feedback k (the state at tick k); a changed reference goes before it, a periodic resend after."""
@@ -167,93 +300,6 @@ class PlantSide:
             "TorqueLimited": int(status[1]), "VoltageLimited": int(status[2]),
             "TorqueLimit": self.scenario.plant.limits.torque_limit_nm, "Counter": k & 0xFF,
         }))
-
-    def stop(self) -> None:
-        """STOP to the controller and a final status; best effort (the run may be failing)."""
-        try:
-            self.send_bench_control(self._stop)
-            self.send_status(max(self.tick, 0), final=True)
-        except (BusError, ControllerError):
-            pass
-
-    # -- frames in ----------------------------------------------------------
-
-    def receive(self, timeout_s: float) -> tuple[float, dict[str, float]] | None:
-        """The next Command (when it was received, perf_counter, and its signals), or None after ``timeout_s``.
-
-        Telemetry met on the way is filed in the trace.
-        """
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                msg = self.bus.recv(timeout=max(0.0, deadline - time.monotonic()))
-            except can.CanError as err:
-                raise BusError(f"cannot receive: {err}") from err
-            if msg is None:
-                return None
-            received_s = time.perf_counter()
-            self.frame_log.received(msg)
-            self.timing.count_frame(msg.dlc)
-            self._recent.append(msg)
-            if msg.arbitration_id == self._command_id:
-                return received_s, self._decode(self.codec.command, msg)
-            if msg.arbitration_id == self._telemetry_id:
-                telemetry = self._decode(self.codec.telemetry, msg)
-                tick = self.tick_of(telemetry["CounterEcho"])
-                if tick >= 0:
-                    self.trace.file_telemetry(tick, telemetry["Integrator"], telemetry["UnsaturatedOutput"],
-                                              telemetry["Saturated"])
-
-    def _decode(self, frame, msg: can.Message) -> dict[str, float]:
-        try:
-            return frame.decode(msg)
-        except FrameError as err:
-            raise ControllerError(f"malformed frame from the controller: {err}") from err
-
-    def check_running(self, tick: int, command: dict[str, float]) -> None:
-        if command["ControllerState"] != self.controller_running:
-            raise ControllerError(f"the controller answered tick {tick} in state "
-                                  f"{int(command['ControllerState'])} instead of RUNNING")
-
-    def record_latency(self, tick: int, received_s: float) -> None:
-        self.timing.latency_s[tick] = received_s - self.feedback_sent_s[tick]
-
-    def tick_of(self, counter: float) -> int:
-        """The newest tick whose 8-bit counter is ``counter`` (-1 if before the run)."""
-        return self.tick - ((self.tick - int(counter)) & 0xFF)
-
-    def handshake(self) -> None:
-        """Reference and START, repeated every POLL_S, until START is acknowledged RUNNING.
-
-        The reference is the scenario's value *before* its first step, so a
-        step at t = 0 still goes through the controller's pre-filter; it goes
-        first each time so that the pre-filter starts from it even if the
-        controller was still starting a moment ago.
-        """
-        timeout_s = self.scenario.startup_timeout_s
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            self.send_reference(self.scenario.reference.initial)
-            sequence = self.send_bench_control(self._start)
-            until = min(deadline, time.monotonic() + POLL_S)
-            while (answer := self.receive(max(0.0, until - time.monotonic()))) is not None:
-                _, command = answer
-                if command["CounterEcho"] != sequence:
-                    continue
-                if command["ControllerState"] != self.controller_running:
-                    raise ControllerError(
-                        f"the controller answered START in state {int(command['ControllerState'])} instead of "
-                        f"RUNNING: does it run the scenario's {self.scenario.control_period_us} us control period?")
-                self.timing.frames = self.timing.bits = 0  # bus load counts the run, not the handshake
-                self.on_start()
-                return
-            self.liveness()
-        raise LockstepTimeout(f"no controller acknowledged BenchControl START within {timeout_s:g} s{self.seen()}")
-
-    def seen(self) -> str:
-        if not self._recent:
-            return "; no frame from the controller was seen"
-        return "; last frames seen: " + "; ".join(self.codec.describe(m) for m in self._recent)
 
     # -- the plant ----------------------------------------------------------
 

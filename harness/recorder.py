@@ -42,12 +42,24 @@ COLUMNS = (
     "unsaturated_output_nm",
     "saturated",
 )
+#: The phase-current loop's columns (Ghoshal & John), per phase a, b, c.
+#: ``i*_ref_a`` is the reference the bench sent (in open loop, the stimulus
+#: in amperes), ``i*_a`` the measured current (zero in open loop),
+#: ``e*_v`` the error in the controller's unit that those two frames give,
+#: ``v*_command_v`` the controller's answer, ``y*_v`` and ``saturated_*`` its
+#: telemetry (the output before saturation, in its own unit);
+#: ``v*_applied_v`` and ``voltage_limited_*`` (the bus clipped the command)
+#: describe the period [k, k+1).
+PHASE_COLUMNS = ("t_s",) + tuple(
+    f"{name}{phase}{unit}" for name, unit in (
+        ("i", "_ref_a"), ("i", "_a"), ("e", "_v"), ("v", "_command_v"), ("v", "_applied_v"), ("y", "_v"),
+    ) for phase in "abc"
+) + tuple(f"{flag}_{phase}" for flag in ("saturated", "voltage_limited") for phase in "abc")
 #: Measured on the wall clock, so kept out of the (deterministic) trace file:
 #: Feedback k to the Command echoing it, and how late tick k ran in realtime.
 #: They ride in the same block for the rerun recorder; realtime runs write
 #: them to ``timing_<strategy>.csv``.
 TIMING_COLUMNS = ("loop_latency_s", "tick_lateness_s")
-BLOCK_COLUMNS = COLUMNS + TIMING_COLUMNS
 
 
 class Trace:
@@ -59,24 +71,26 @@ class Trace:
     copy on the loop's side. A row is final once the loop has moved past it.
     """
 
-    def __init__(self, ticks: int, shared: bool = False) -> None:
+    def __init__(self, ticks: int, shared: bool = False, columns: tuple[str, ...] = COLUMNS) -> None:
+        size = len(columns + TIMING_COLUMNS) * ticks + 1
+        shm = shared_memory.SharedMemory(create=True, size=8 * size) if shared else None
+        self._map(ticks, shm, columns)
+        self._block[:] = np.nan
+        self._block[-1] = 0
+
+    def _map(self, ticks: int, shm: shared_memory.SharedMemory | None, columns: tuple[str, ...]) -> None:
         self.ticks = ticks
-        self.shm = shared_memory.SharedMemory(create=True, size=8 * (len(BLOCK_COLUMNS) * ticks + 1)) if shared else None
-        block = np.ndarray((len(BLOCK_COLUMNS) * ticks + 1,), dtype=np.float64,
-                           buffer=self.shm.buf if self.shm else None)
-        block[:] = np.nan
-        block[-1] = 0
-        self._block = block
-        self.columns = {name: block[i * ticks:(i + 1) * ticks] for i, name in enumerate(BLOCK_COLUMNS)}
+        self.shm = shm
+        self.data_columns = columns
+        names = columns + TIMING_COLUMNS
+        self._block = np.ndarray((len(names) * ticks + 1,), dtype=np.float64, buffer=shm.buf if shm else None)
+        self.columns = {n: self._block[i * ticks:(i + 1) * ticks] for i, n in enumerate(names)}
 
     @classmethod
-    def attach(cls, name: str, ticks: int) -> Trace:
+    def attach(cls, name: str, ticks: int, columns: tuple[str, ...] = COLUMNS) -> Trace:
         """The same trace in another process (read it, never write it)."""
         trace = cls.__new__(cls)
-        trace.ticks = ticks
-        trace.shm = shared_memory.SharedMemory(name=name)
-        trace._block = np.ndarray((len(BLOCK_COLUMNS) * ticks + 1,), dtype=np.float64, buffer=trace.shm.buf)
-        trace.columns = {n: trace._block[i * ticks:(i + 1) * ticks] for i, n in enumerate(BLOCK_COLUMNS)}
+        trace._map(ticks, shared_memory.SharedMemory(name=name), columns)
         return trace
 
     @property
@@ -109,8 +123,8 @@ class Trace:
         return {name: column[: self.length] for name, column in self.columns.items()}
 
     def write_csv(self, path: Path) -> None:
-        data = np.column_stack([self.columns[name][: self.length] for name in COLUMNS])
-        np.savetxt(path, data, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.17g")
+        data = np.column_stack([self.columns[name][: self.length] for name in self.data_columns])
+        np.savetxt(path, data, delimiter=",", header=",".join(self.data_columns), comments="", fmt="%.17g")
 
 
 def read_trace_csv(path: Path) -> dict[str, np.ndarray]:

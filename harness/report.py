@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from harness.phase_scoring import PHASE_METRIC_UNITS
 from harness.scenario import Scenario
 from harness.scoring import peak_abs, score_step, time_where
 
@@ -98,10 +99,36 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-def build_report(scenario: Scenario, runs: list[StrategyRun], *, mode: str, bus: Mapping[str, Any],
+#: The rows of a phase-current comparison: (label, report key, scale, format).
+PHASE_TABLE_ROWS = (
+    ("peak y (V)", "peak_output_v", 1.0, ".3f"),
+    ("final y (V)", "final_output_v", 1.0, ".3f"),
+    ("rollovers", "rollovers", 1.0, ".0f"),
+    ("1st rollover (ms)", "first_rollover_s", 1e3, ".1f"),
+    ("saturated (ms)", "saturated_time_s", 1e3, ".1f"),
+    ("sat. exit (ms)", "saturation_exit_s", 1e3, ".1f"),
+    ("sat. end (ms)", "saturation_end_s", 1e3, ".1f"),
+    ("y fundamental (V)", "output_fundamental_v", 1.0, ".3f"),
+    ("y THD (%)", "output_thd_pct", 1.0, ".2f"),
+    ("i amplitude (A)", "current_amplitude_a", 1.0, ".3f"),
+    ("amplitude err (%)", "amplitude_error_pct", 1.0, ".2f"),
+    ("phase err (deg)", "phase_error_deg", 1.0, ".2f"),
+    ("i THD (%)", "current_thd_pct", 1.0, ".2f"),
+)
+
+
+def _paper(scenario) -> dict[str, Any]:
+    if scenario.kind == "speed_loop":
+        return {"table": scenario.paper_table, "results": scenario.paper_results}
+    return {"figure": scenario.paper_figure, "shows": scenario.paper_shows}
+
+
+def build_report(scenario, runs: list[StrategyRun], *, mode: str, bus: Mapping[str, Any],
                  controller: str) -> dict[str, Any]:
+    """report.json's content; ``scenario`` is a speed-loop or a phase-current one."""
     return _json_safe({
         "schema_version": REPORT_SCHEMA_VERSION,
+        "kind": scenario.kind,
         "complete": bool(runs) and all(r.complete for r in runs),
         "mode": mode,
         "bus": dict(bus),
@@ -115,29 +142,35 @@ def build_report(scenario: Scenario, runs: list[StrategyRun], *, mode: str, bus:
             "file": scenario.raw,
         },
         "versions": versions(),
-        "units": METRIC_UNITS,
+        "units": METRIC_UNITS if scenario.kind == "speed_loop" else PHASE_METRIC_UNITS,
         "results": {
             r.strategy: {**r.metrics, "complete": r.complete, "error": r.error, "fault": r.fault,
                          "fault_t_s": r.fault_t_s, "files": r.files, "timing": r.timing}
             for r in runs
         },
-        "paper": {"table": scenario.paper_table, "results": scenario.paper_results},
+        "paper": _paper(scenario),
     })
 
 
-def _cell(value: Any, scale: float, paper: float | None) -> str:
-    ours = "-" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value * scale:.1f}"
+def _cell(value: Any, scale: float, paper: float | None, spec: str = ".1f") -> str:
+    ours = "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value * scale, spec)
     return ours if paper is None else f"{ours} ({paper:g})"
 
 
 def comparison_table(report: Mapping[str, Any], markdown: bool = False) -> str:
-    """Tables II/III's layout: a row per score, a column per strategy, the paper's value in brackets."""
+    """A row per score, a column per strategy. Speed loop: Tables II/III's layout, the paper's value in
+    brackets. Phase current: the rows of PHASE_TABLE_ROWS that any strategy has a value for."""
     results = report["results"]
-    paper = report["paper"]["results"]
     strategies = list(results)
     header = ["", *strategies]
-    rows = [[label, *(_cell(results[s].get(key), scale, paper.get(s, {}).get(paper_key)) for s in strategies)]
-            for label, key, scale, paper_key in TABLE_ROWS]
+    if report["kind"] == "speed_loop":
+        paper = report["paper"]["results"]
+        rows = [[label, *(_cell(results[s].get(key), scale, paper.get(s, {}).get(paper_key)) for s in strategies)]
+                for label, key, scale, paper_key in TABLE_ROWS]
+    else:
+        rows = [[label, *(_cell(results[s].get(key), scale, None, spec) for s in strategies)]
+                for label, key, scale, spec in PHASE_TABLE_ROWS
+                if any(results[s].get(key) is not None for s in strategies)]
     if markdown:
         lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         lines += ["| " + " | ".join(row) + " |" for row in rows]
@@ -170,6 +203,40 @@ def _timing_lines(timing: Mapping[str, Any]) -> list[str]:
     return lines
 
 
+def _summary_lines(report: Mapping[str, Any]) -> list[str]:
+    if report["kind"] == "speed_loop":
+        return [
+            f"## Step response, ours ({report['paper']['table'] or 'paper'} in brackets)",
+            "",
+            comparison_table(report, markdown=True),
+            "",
+            "M_p is the absolute overshoot in rad/s; t_r runs between the crossings of the scenario's rise "
+            "limits (from the step itself when the lower limit is 0); t_s is the last exit from the settling band.",
+            "",
+        ]
+    paper = report["paper"]
+    return [
+        f"## {paper['figure'] or 'Results'}",
+        "",
+        *([f"The paper shows: {paper['shows']}", ""] if paper["shows"] else []),
+        comparison_table(report, markdown=True),
+        "",
+        "Phase a; y is the controller's output before saturation, in its own unit (its telemetry). "
+        "Sat. exit: from the scenario's event until y leaves the saturation it was in; sat. end: until "
+        "its last saturated period ends.",
+        "",
+    ]
+
+
+def _frequency_response_lines(rows: list[Mapping[str, float]]) -> list[str]:
+    lines = ["", "| w (rad/s) | gain | phase (deg) | eq (10) gain | eq (10) phase | (11)-(13) gain | (11)-(13) phase |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['omega_rad_s']:g} | {r['gain']:.4g} | {r['phase_deg']:.2f} | {r['continuous_gain']:.4g} | "
+                     f"{r['continuous_phase_deg']:.2f} | {r['discrete_gain']:.4g} | {r['discrete_phase_deg']:.2f} |")
+    return lines + [""]
+
+
 def write_reports(report: Mapping[str, Any], out_dir: Path) -> None:
     (out_dir / "report.json").write_text(json.dumps(report, indent=2, sort_keys=False) + "\n")
     scenario = report["scenario"]
@@ -183,13 +250,7 @@ def write_reports(report: Mapping[str, Any], out_dir: Path) -> None:
         f"- bus: {report['bus']['interface']} {report['bus']['channel']}; controller: {report['controller']}",
         f"- complete: {'yes' if report['complete'] else '**no**'}",
         "",
-        f"## Step response, ours ({report['paper']['table'] or 'paper'} in brackets)",
-        "",
-        comparison_table(report, markdown=True),
-        "",
-        "M_p is the absolute overshoot in rad/s; t_r runs between the crossings of the scenario's rise "
-        "limits (from the step itself when the lower limit is 0); t_s is the last exit from the settling band.",
-        "",
+        *_summary_lines(report),
         "## All scores",
         "",
     ]
@@ -199,10 +260,13 @@ def write_reports(report: Mapping[str, Any], out_dir: Path) -> None:
             lines.append(f"- error: {result['error']}")
         if result["fault"]:
             lines.append(f"- **plant fault**: {result['fault']}")
+        units = report["units"]
         for key, value in result.items():
-            if key in METRIC_UNITS:
-                shown = "-" if value is None else f"{value:.6g} {METRIC_UNITS[key]}"
+            if key in units:
+                shown = "-" if value is None else f"{value:.6g} {units[key]}"
                 lines.append(f"- {key}: {shown}")
+        if "frequency_response" in result:
+            lines += _frequency_response_lines(result["frequency_response"])
         lines += _timing_lines(result["timing"])
         lines.append("- files: " + ", ".join(f"`{f}`" for f in result["files"].values()))
         lines.append("")

@@ -80,6 +80,7 @@ POSITIVE = _number(0, low_open=True)
 SCHEMA: dict[str, dict[str, _Key]] = {
     "scenario": {
         "name": _Key(_text, required=True),
+        "kind": _Key(_choice("speed_loop")),  # phase_current and open_loop: harness.phase_scenario
         "description": _Key(_text),
         "source": _Key(_text),
         "duration_s": _Key(_number(0, 3600, low_open=True), required=True),
@@ -164,6 +165,7 @@ class Scenario:
     paper_results: Mapping[str, Mapping[str, float]]
     sha256: str
     raw: Mapping[str, Any]
+    kind = "speed_loop"
 
     @property
     def periods(self) -> int:
@@ -189,10 +191,19 @@ def load_scenario(path: str | Path) -> Scenario:
         raw = tomllib.loads(data.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ScenarioError(f"{path}: not valid TOML: {err}") from err
+    head = raw.get("scenario")
+    kind = head.get("kind", "speed_loop") if isinstance(head, dict) else "speed_loop"
+    if kind in ("phase_current", "open_loop"):
+        from harness.phase_scenario import PhaseParser
+
+        return PhaseParser(path, raw, hashlib.sha256(data).hexdigest()).scenario()
     return _Parser(path, raw, hashlib.sha256(data).hexdigest()).scenario()
 
 
 class _Parser:
+    schema = SCHEMA
+    plant_sections = PLANT_SECTIONS
+
     def __init__(self, path: Path, raw: dict[str, Any], sha256: str) -> None:
         self.path, self.raw, self.sha256 = path, raw, sha256
 
@@ -203,12 +214,12 @@ class _Parser:
         table = self.raw.get(name, {})
         if not isinstance(table, dict):
             raise self.fail(f"[{name}]", "expected a table")
-        schema = SCHEMA[name]
+        schema = self.schema[name]
         for key, value in table.items():
-            if name == "plant" and key in PLANT_SECTIONS:
+            if name == "plant" and key in self.plant_sections:
                 continue
             if key not in schema:
-                extra = list(PLANT_SECTIONS) if name == "plant" else []
+                extra = list(self.plant_sections) if name == "plant" else []
                 raise self.fail(f"[{name}] {key}", f"unknown key; allowed: {', '.join(list(schema) + extra)}")
             expected = schema[key].check(value)
             if expected:
@@ -217,6 +228,25 @@ class _Parser:
             if spec.required and key not in table:
                 raise self.fail(f"[{name}] {key}", "missing (required)")
         return table
+
+    def head(self) -> tuple[dict[str, Any], float, float]:
+        """The [scenario] table, checked with the tables present; its duration and period."""
+        unknown = set(self.raw) - set(self.schema)
+        if unknown:
+            raise self.fail(f"[{sorted(unknown)[0]}]", f"unknown table; allowed: {', '.join(self.schema)}")
+        for name in REQUIRED_TABLES:
+            if name not in self.raw:
+                raise self.fail(f"[{name}]", "missing (required table)")
+        head = self.table("scenario")
+        duration_s = float(head["duration_s"])
+        period_s = float(head["control_period_s"])
+        if abs(period_s * 1e6 - round(period_s * 1e6)) > 1e-6:
+            raise self.fail("[scenario] control_period_s", f"must be a whole number of microseconds, got {period_s!r}")
+        periods = duration_s / period_s
+        if abs(periods - round(periods)) > 1e-6 * periods or round(periods) < 2:
+            raise self.fail("[scenario] duration_s", f"must be a whole number (>= 2) of control periods "
+                            f"({period_s:g} s), got {duration_s:g} s")
+        return head, duration_s, period_s
 
     def profile(self, name: str, initial_key: str, value_key: str, duration_s: float) -> Profile:
         table = self.table(name)
@@ -238,22 +268,7 @@ class _Parser:
         return Profile(float(table.get(initial_key, 0.0)), tuple(parsed))
 
     def scenario(self) -> Scenario:
-        unknown = set(self.raw) - set(SCHEMA)
-        if unknown:
-            raise self.fail(f"[{sorted(unknown)[0]}]", f"unknown table; allowed: {', '.join(SCHEMA)}")
-        for name in REQUIRED_TABLES:
-            if name not in self.raw:
-                raise self.fail(f"[{name}]", "missing (required table)")
-        head = self.table("scenario")
-        duration_s = float(head["duration_s"])
-        period_s = float(head["control_period_s"])
-        if abs(period_s * 1e6 - round(period_s * 1e6)) > 1e-6:
-            raise self.fail("[scenario] control_period_s", f"must be a whole number of microseconds, got {period_s!r}")
-        periods = duration_s / period_s
-        if abs(periods - round(periods)) > 1e-6 * periods or round(periods) < 2:
-            raise self.fail("[scenario] duration_s", f"must be a whole number (>= 2) of control periods "
-                            f"({period_s:g} s), got {duration_s:g} s")
-
+        head, duration_s, period_s = self.head()
         plant_table = self.table("plant")
         preset = plant_table.get("preset", "espina_table1")
         try:

@@ -146,11 +146,11 @@ class DyingControllerNode(ControllerNode):
 
     lives = 25
 
-    def _answer(self, feedback):
+    def _on_feedback(self, feedback):
         if self.lives == 0:
             raise RuntimeError("controller crashed")
         self.lives -= 1
-        super()._answer(feedback)
+        return super()._on_feedback(feedback)
 
 
 def run_against_external_node(node_class, scenario, out, period_s=None):

@@ -60,7 +60,7 @@ def test_invalid_scenarios_fail_with_one_line(scenario_variant, replacements, me
 
 def test_missing_required_key_and_table(scenario_variant, tmp_path):
     path = scenario_variant("espina_table2_no_load", name='"x"\nname_typo = 1')
-    with pytest.raises(ScenarioError, match=r"\[scenario\] name_typo: unknown key; allowed: name, description"):
+    with pytest.raises(ScenarioError, match=r"\[scenario\] name_typo: unknown key; allowed: name, kind, description"):
         load_scenario(path)
     path = scenario_variant("espina_table2_no_load", ki_nm_per_rad="123.0")
     path.write_text(path.read_text().replace("ki_nm_per_rad = 123.0\n", ""))

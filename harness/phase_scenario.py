@@ -1,0 +1,310 @@
+"""Phase-current scenarios (Ghoshal and John): ``kind = "phase_current"`` or ``"open_loop"``.
+
+* ``phase_current``: the controller closes the loop around the RL-load
+  inverter of Section IV (``plant/rl_load.py``); ``[reference]`` is the
+  balanced three-phase current reference.
+* ``open_loop``: there is no plant. The bench drives the controller with a
+  stimulus, the error ``e`` of the paper's Figs. 2-12 in the controller's own
+  unit (volts, 1 pu = 5 V): it sends the stimulus, converted to amperes, as
+  the current reference and zero measured currents, so the controller's
+  error is the stimulus.
+
+Validation is :mod:`harness.scenario`'s: every problem is one line naming the
+file, the key and what is allowed. ``scenarios/README.md`` lists the keys.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harness.current_control import STRATEGIES, PhaseControllerSettings, SignalScaling
+from harness.current_control.arithmetic import FixedPointFormat
+from harness.current_control.laws import LawGains
+from harness.errors import ScenarioError
+from harness.scenario import POSITIVE, Profile, _choice, _integer, _Key, _number, _Parser, _text
+from plant.presets import load_rl_preset
+from plant.rl_load import RlLoadParameters
+
+KINDS = ("phase_current", "open_loop")
+WAVEFORMS = ("constant", "sine", "stepped_sine")
+PHASE_SHIFTS_RAD = (0.0, -2 * math.pi / 3, 2 * math.pi / 3)  # a, b, c: a balanced set
+
+
+def _strategy_list(value: Any) -> str | None:
+    if isinstance(value, list) and value and all(v in STRATEGIES for v in value) and len(set(value)) == len(value):
+        return None
+    return "a non-empty list of distinct strategies from " + ", ".join(STRATEGIES)
+
+
+def _frequency_list(value: Any) -> str | None:
+    if isinstance(value, list) and value and all(_number(0, low_open=True)(v) is None for v in value):
+        return None
+    return "a non-empty list of frequencies > 0 (rad/s)"
+
+
+ANY = _Key(lambda v: None)  # checked where it is read
+SCHEMA: dict[str, dict[str, _Key]] = {
+    "scenario": {
+        "name": _Key(_text, required=True),
+        "kind": _Key(_choice(*KINDS), required=True),
+        "description": _Key(_text),
+        "source": _Key(_text),
+        "duration_s": _Key(_number(0, 3600, low_open=True), required=True),
+        "control_period_s": _Key(_number(1e-6, 65535e-6), required=True),
+        "command_delay_periods": _Key(_integer(0, 100)),
+        "answer_timeout_s": _Key(POSITIVE),
+        "startup_timeout_s": _Key(POSITIVE),
+        "strategies": _Key(_strategy_list, required=True),
+    },
+    "plant": {"preset": _Key(_text)},
+    "reference": {
+        "amplitude_rms_a": _Key(_number(0), required=True),
+        "omega_rad_s": _Key(POSITIVE),
+        "phase_rad": _Key(_number()),
+        "steps": ANY,
+    },
+    "stimulus": {
+        "waveform": _Key(_choice(*WAVEFORMS), required=True),
+        "error_v": _Key(_number()),
+        "amplitude_v": _Key(_number(0)),
+        "omega_rad_s": _Key(POSITIVE),
+        "omegas_rad_s": _Key(_frequency_list),
+        "dwell_s": _Key(POSITIVE),
+        "steps": ANY,
+    },
+    "controller": {
+        "kp": _Key(_number(0), required=True),
+        "ki_per_s": _Key(POSITIVE, required=True),
+        "output_limit_v": _Key(POSITIVE, required=True),
+        "resonant_rad_s": _Key(POSITIVE),
+        "k_lim": _Key(POSITIVE),
+        "current_base_a": _Key(POSITIVE),
+        "voltage_base_v": _Key(POSITIVE),
+        "fixed_point": ANY,
+    },
+    "scoring": {
+        "event_time_s": _Key(_number(0)),
+        "window_cycles": _Key(_integer(1, 10000)),
+        "harmonics": _Key(_integer(2, 200)),
+        "analysis_end_s": _Key(_number(0, low_open=True)),
+    },
+    "paper": {"figure": _Key(_text), "shows": _Key(_text)},
+}
+FIXED_POINT_KEYS = ("word_bits", "one_pu_code", "one_pu_v", "coefficient_fraction_bits")
+
+
+@dataclass(frozen=True)
+class Waveform:
+    """A balanced three-phase waveform (phase b lags a by 120 degrees, c leads it).
+
+    ``amplitude`` is piecewise constant (a :class:`~harness.scenario.Profile`).
+    ``sine``: amplitude * sin(omega t + phase), a peak amplitude.
+    ``constant``: the amplitude itself on every phase.
+    ``stepped_sine``: a sine at each of ``omegas_rad_s`` in turn, ``dwell_s``
+    each, the phase continuous at every change of frequency.
+    """
+
+    shape: str
+    amplitude: Profile
+    omega_rad_s: float = 0.0
+    phase_rad: float = 0.0
+    omegas_rad_s: tuple[float, ...] = ()
+    dwell_s: float = 0.0
+
+    @property
+    def omega_is_fixed(self) -> bool:
+        return self.shape == "sine"
+
+    def at_ticks(self, period_s: float, ticks: int) -> np.ndarray:
+        """Values at ticks 0..ticks-1, one column per phase."""
+        t_s = np.arange(ticks) * period_s
+        amplitude = self.amplitude.at_ticks(period_s, ticks)
+        if self.shape == "constant":
+            return np.repeat(amplitude[:, None], 3, axis=1)
+        angle = self.angle_rad(t_s)
+        return np.column_stack([amplitude * np.sin(angle + shift) for shift in PHASE_SHIFTS_RAD])
+
+    def angle_rad(self, t_s: np.ndarray) -> np.ndarray:
+        """Phase a's sine argument at ``t_s``."""
+        if self.shape == "sine":
+            return self.omega_rad_s * t_s + self.phase_rad
+        omega = self.omega_at(t_s)
+        segment = np.minimum((t_s // self.dwell_s).astype(int), len(self.omegas_rad_s) - 1)
+        starts = np.concatenate(([0.0], np.cumsum(np.asarray(self.omegas_rad_s[:-1]) * self.dwell_s)))
+        return starts[segment] + omega * (t_s - segment * self.dwell_s) + self.phase_rad
+
+    def omega_at(self, t_s: np.ndarray) -> np.ndarray:
+        segment = np.minimum((np.asarray(t_s) // self.dwell_s).astype(int), len(self.omegas_rad_s) - 1)
+        return np.asarray(self.omegas_rad_s)[segment]
+
+
+@dataclass(frozen=True)
+class PhaseScoring:
+    """What a phase-current run is scored on (``harness.phase_scoring``).
+
+    ``event_time_s``: the error reversal or reference change after which the
+    time to leave saturation is measured (none by default). The fundamental,
+    its phase and the THD are taken over the last ``window_cycles`` whole
+    cycles before ``analysis_end_s`` (the end of the run by default), with
+    harmonics up to ``harmonics``.
+    """
+
+    event_time_s: float | None = None
+    window_cycles: int = 5
+    harmonics: int = 40
+    analysis_end_s: float | None = None
+
+
+@dataclass(frozen=True)
+class PhaseScenario:
+    path: Path
+    name: str
+    kind: str
+    description: str
+    source: str
+    duration_s: float
+    control_period_s: float
+    command_delay_periods: int
+    answer_timeout_s: float
+    startup_timeout_s: float
+    strategies: tuple[str, ...]
+    plant_preset: str
+    load: RlLoadParameters | None           # None in open loop
+    waveform: Waveform                       # the reference (A) or the stimulus (V)
+    controller: PhaseControllerSettings
+    scoring: PhaseScoring
+    paper_figure: str
+    paper_shows: str
+    sha256: str
+    raw: Mapping[str, Any]
+    watchdog_periods = 10   # realtime only, which these scenarios do not run
+
+    @property
+    def periods(self) -> int:
+        return round(self.duration_s / self.control_period_s)
+
+    @property
+    def control_period_us(self) -> int:
+        return round(self.control_period_s * 1e6)
+
+    @property
+    def open_loop(self) -> bool:
+        return self.kind == "open_loop"
+
+    def references_a(self) -> np.ndarray:
+        """Each tick's current reference per phase (ticks x 3), in amperes, as the bench sends it."""
+        values = self.waveform.at_ticks(self.control_period_s, self.periods + 1)
+        if self.open_loop:
+            return self.controller.current_a(1.0) * values  # the stimulus is an error in volts
+        return values * math.sqrt(2)  # rms -> peak
+
+
+class PhaseParser(_Parser):
+    schema = SCHEMA
+    plant_sections = ("rl_load",)
+
+    def scenario(self) -> PhaseScenario:
+        head, duration_s, period_s = self.head()
+        kind = head["kind"]
+        load, preset = None, ""
+        if kind == "phase_current":
+            load, preset = self.plant()
+            waveform = self.reference(duration_s)
+            if "stimulus" in self.raw:
+                raise self.fail("[stimulus]", "only open_loop scenarios have a stimulus; this one has a [reference]")
+        else:
+            for name in ("plant", "reference"):
+                if name in self.raw:
+                    raise self.fail(f"[{name}]", "an open_loop scenario has no plant and no reference: "
+                                    "its [stimulus] drives the controller")
+            waveform = self.stimulus(duration_s)
+        controller = self.controller(period_s, load)
+        scoring = self.table("scoring")
+        paper = self.table("paper")
+        return PhaseScenario(
+            path=self.path, name=head["name"], kind=kind, description=head.get("description", ""),
+            source=head.get("source", ""), duration_s=duration_s, control_period_s=period_s,
+            command_delay_periods=head.get("command_delay_periods", 1),
+            answer_timeout_s=float(head.get("answer_timeout_s", 5.0)),
+            startup_timeout_s=float(head.get("startup_timeout_s", 30.0)),
+            strategies=tuple(head["strategies"]), plant_preset=preset, load=load, waveform=waveform,
+            controller=controller,
+            scoring=PhaseScoring(event_time_s=scoring.get("event_time_s"), window_cycles=scoring.get("window_cycles", 5),
+                                 harmonics=scoring.get("harmonics", 40), analysis_end_s=scoring.get("analysis_end_s")),
+            paper_figure=paper.get("figure", ""), paper_shows=paper.get("shows", ""),
+            sha256=self.sha256, raw=self.raw,
+        )
+
+    def plant(self) -> tuple[RlLoadParameters, str]:
+        table = self.table("plant")
+        preset = table.get("preset", "ghoshal_rl_load")
+        try:
+            return RlLoadParameters.from_mapping(table.get("rl_load", {}), base=load_rl_preset(preset)), preset
+        except (ValueError, TypeError) as err:
+            raise self.fail("[plant]", str(err)) from err
+
+    def reference(self, duration_s: float) -> Waveform:
+        if "reference" not in self.raw:
+            raise self.fail("[reference]", "missing (a phase_current scenario needs its current reference)")
+        table = self.table("reference")
+        return Waveform("sine", self.profile("reference", "amplitude_rms_a", "amplitude_rms_a", duration_s),
+                        omega_rad_s=float(table.get("omega_rad_s", 314.0)), phase_rad=float(table.get("phase_rad", 0.0)))
+
+    def stimulus(self, duration_s: float) -> Waveform:
+        if "stimulus" not in self.raw:
+            raise self.fail("[stimulus]", "missing (an open_loop scenario needs the stimulus that drives the controller)")
+        table = self.table("stimulus")
+        shape = table["waveform"]
+        needs = {"constant": ("error_v",), "sine": ("amplitude_v", "omega_rad_s"),
+                 "stepped_sine": ("amplitude_v", "omegas_rad_s", "dwell_s")}[shape]
+        for key in set(SCHEMA["stimulus"]) - {"waveform", "steps", *needs}:
+            if key in table:
+                raise self.fail(f"[stimulus] {key}", f"not used by waveform {shape!r}, which takes {', '.join(needs)}")
+        for key in needs:
+            if key not in table:
+                raise self.fail(f"[stimulus] {key}", f"missing (required by waveform {shape!r})")
+        if shape == "stepped_sine":
+            if "steps" in table:
+                raise self.fail("[stimulus] steps", "a stepped_sine has no amplitude steps")
+            omegas = tuple(float(w) for w in table["omegas_rad_s"])
+            expected_s = len(omegas) * table["dwell_s"]
+            if not math.isclose(expected_s, duration_s, rel_tol=1e-9):
+                raise self.fail("[scenario] duration_s", f"must be len(omegas_rad_s) x dwell_s = {expected_s:g} s "
+                                f"for this stepped_sine, got {duration_s:g} s")
+            return Waveform(shape, Profile(float(table["amplitude_v"]), ()), omegas_rad_s=omegas,
+                            dwell_s=float(table["dwell_s"]))
+        value_key = needs[0]
+        return Waveform(shape, self.profile("stimulus", value_key, value_key, duration_s),
+                        omega_rad_s=float(table.get("omega_rad_s", 0.0)))
+
+    def controller(self, period_s: float, load: RlLoadParameters | None) -> PhaseControllerSettings:
+        table = self.table("controller")
+        fixed = table.get("fixed_point", {})
+        where = "[controller.fixed_point]"
+        if not isinstance(fixed, dict):
+            raise self.fail(where, "expected a table")
+        for key in fixed:
+            if key not in FIXED_POINT_KEYS:
+                raise self.fail(f"{where} {key}", f"unknown key; allowed: {', '.join(FIXED_POINT_KEYS)}")
+        voltage_base_v = table.get("voltage_base_v", load.phase_voltage_limit_v if load else SignalScaling.voltage_base_v)
+        try:
+            return PhaseControllerSettings(
+                gains=LawGains(kp=float(table["kp"]), ki_per_s=float(table["ki_per_s"]),
+                               output_limit_v=float(table["output_limit_v"]),
+                               resonant_rad_s=float(table.get("resonant_rad_s", 314.0)),
+                               k_lim=float(table.get("k_lim", 1.0))),
+                period_s=period_s, fixed_point=FixedPointFormat(**fixed),
+                scaling=SignalScaling(current_base_a=float(table.get("current_base_a", SignalScaling.current_base_a)),
+                                      voltage_base_v=float(voltage_base_v)),
+            )
+        except ValueError as err:
+            raise self.fail("[controller]", str(err)) from err
+
+
+__all__ = ["KINDS", "PhaseScenario", "PhaseScoring", "Waveform", "ScenarioError"]

@@ -1,0 +1,114 @@
+"""The phase-current loop's side of the bus (Ghoshal & John, Section IV).
+
+Each tick k the bench sends ``PhaseCurrentReference`` (the instantaneous
+reference of each phase) and then ``PhaseCurrents`` k (the measured
+currents); the controller answers with ``PhaseControllerTelemetry`` (its
+outputs before saturation, optional) and ``PhaseVoltageCommand`` echoing the
+counter. The plant is the RL-load inverter of ``plant/rl_load.py``; in an
+open-loop scenario there is none: the reference carries the stimulus and the
+measured currents are zero, so the controller's error is the stimulus.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import can
+
+from harness.codec import BenchCodec
+from harness.lockstep import LockstepLoop
+from harness.phase_scenario import PhaseScenario
+from harness.plant_side import LoopSide
+from harness.recorder import FrameLog, Trace
+from plant.rl_load import RlInverterLoad
+
+PHASES = "abc"
+ZERO_VOLTS = (0.0, 0.0, 0.0)
+
+
+class PhaseCurrentSide(LoopSide):
+    def __init__(self, scenario: PhaseScenario, bus: can.BusABC, codec: BenchCodec, frame_log: FrameLog,
+                 trace: Trace, liveness: Callable[[], None] = lambda: None,
+                 on_start: Callable[[], None] = lambda: None, pump: Callable[[], None] = lambda: None) -> None:
+        super().__init__(scenario, bus, codec, frame_log, trace, codec.phase_command, codec.phase_telemetry,
+                         liveness=liveness, on_start=on_start, pump=pump)
+        self.load = None if scenario.open_loop else RlInverterLoad(scenario.load, self.period_s)
+        self.references_a = scenario.references_a()
+        self._reference_sequence = 0
+        columns = trace.columns
+        self._columns = {name: [columns[f"{name[0]}{p}{name[1:]}"] for p in PHASES] for name in (
+            "i_ref_a", "i_a", "e_v", "v_command_v", "v_applied_v", "y_v")}
+        self._columns["saturated"] = [columns[f"saturated_{p}"] for p in PHASES]
+        self._columns["voltage_limited"] = [columns[f"voltage_limited_{p}"] for p in PHASES]
+
+    feedback_name = "PhaseCurrents"
+    idle_command = ZERO_VOLTS
+
+    @staticmethod
+    def frame_ids(codec: BenchCodec) -> list[int]:
+        return [codec.phase_command.frame_id, codec.phase_telemetry.frame_id]
+
+    @property
+    def currents_a(self) -> tuple[float, float, float]:
+        return tuple(self.load.currents_a) if self.load else (0.0, 0.0, 0.0)
+
+    def send_initial_reference(self) -> None:
+        self._send_reference(0)
+
+    def _send_reference(self, k: int) -> can.Message:
+        ia, ib, ic = self.references_a[k]
+        msg = self.codec.phase_reference.encode({"IaRef": ia, "IbRef": ib, "IcRef": ic,
+                                                 "Sequence": self._reference_sequence})
+        self.send(msg)
+        self._reference_sequence = (self._reference_sequence + 1) & 0xFF
+        return msg
+
+    def send_feedback(self, k: int) -> None:
+        reference = self._send_reference(k)
+        ia, ib, ic = self.currents_a
+        currents = self.codec.phase_currents.encode({"Ia": ia, "Ib": ib, "Ic": ic, "Counter": k & 0xFF})
+        self.tick = k
+        self.feedback_sent_s[k] = self.send(currents)
+        self._sent = (reference, currents)
+
+    def command_value(self, command: dict[str, float]) -> tuple[float, float, float]:
+        return command["Va"], command["Vb"], command["Vc"]
+
+    def record_command(self, k: int, command_v: tuple[float, float, float]) -> None:
+        for column, value in zip(self._columns["v_command_v"], command_v):
+            column[k] = value
+
+    def file_telemetry(self, telemetry: dict[str, float]) -> None:
+        tick = self.tick_of(telemetry["CounterEcho"])
+        if tick < 0:
+            return
+        for n, phase in enumerate("ABC"):
+            self._columns["y_v"][n][tick] = telemetry[f"Output{phase}"]
+            self._columns["saturated"][n][tick] = telemetry[f"Saturated{phase}"]
+
+    def record_tick(self, k: int) -> None:
+        """What the controller was sent at tick k, as it decodes it (the frames' resolution)."""
+        columns = self._columns
+        self.trace.columns["t_s"][k] = k * self.period_s
+        decoded_ref = self.codec.phase_reference.decode(self._sent[0])
+        decoded_meas = self.codec.phase_currents.decode(self._sent[1])
+        settings = self.scenario.controller
+        for n, phase in enumerate("abc"):
+            reference_a, measured_a = decoded_ref[f"I{phase}Ref"], decoded_meas[f"I{phase}"]
+            columns["i_ref_a"][n][k] = self.references_a[k][n]
+            columns["i_a"][n][k] = self.currents_a[n]
+            columns["e_v"][n][k] = settings.error_v(reference_a - measured_a)
+        self.trace.length = k + 1
+
+    def advance(self, k: int, command_v: tuple[float, float, float]) -> None:
+        """Apply the phase voltages over [k, k+1) (nothing to apply in open loop)."""
+        if self.load is None:
+            return
+        self.load.step(command_v)
+        for n in range(3):
+            self._columns["v_applied_v"][n][k] = self.load.applied_v[n]
+            self._columns["voltage_limited"][n][k] = self.load.limited[n]
+
+
+class PhaseLockstepRunner(LockstepLoop, PhaseCurrentSide):
+    """The phase-current loop in lockstep."""
