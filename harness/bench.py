@@ -52,7 +52,7 @@ def check_strategies(scenario, strategies: list[str]) -> None:
     allowed = STRATEGIES if scenario.kind == "speed_loop" else PHASE_STRATEGIES
     for strategy in strategies:
         if strategy not in allowed and strategy != EXTERNAL:
-            raise HilError(f"strategy {strategy!r} is not one of a {scenario.kind} scenario's: {', '.join(allowed)}")
+            raise HilError(f"strategy {strategy!r} is not for {scenario.kind} scenarios; allowed: {', '.join(allowed)}")
 
 
 def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusOptions, controller_mode: str,
@@ -62,7 +62,7 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
     columns = COLUMNS if scenario.kind == "speed_loop" else PHASE_COLUMNS
-    trace = rerun_log.new_trace(scenario.periods + 1) if rerun_log else Trace(scenario.periods + 1, columns=columns)
+    trace = rerun_log.new_trace(scenario.periods + 1, columns) if rerun_log else Trace(scenario.periods + 1, columns=columns)
     error: str | None = None
     interrupted = False
     runner: PlantSide | None = None
@@ -147,9 +147,6 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, optio
     codec = BenchCodec()
     runs: list[StrategyRun] = []
     interrupted = False
-    if viewer.enabled and scenario.kind != "speed_loop":
-        progress(f"{scenario.name}: no rerun recording: its views are built for the speed loop only")
-        viewer = ViewerOptions()
     rerun_log = RerunLog(viewer, scenario, strategies, warn=progress) if viewer.enabled else None
     try:
         for strategy in strategies:

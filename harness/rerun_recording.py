@@ -3,7 +3,8 @@
 Everything that imports rerun lives here, so the loop's own process never
 loads it. The recorder follows the shared traces it is told about, sends each
 final row with one ``rr.send_columns`` per series every ``FLUSH_S``, and logs
-what a run knows at its end (torque limit, score markers, settling band).
+what a run knows at its end (torque limit, score markers, settling band; the
+output limits of a phase-current controller).
 """
 
 from __future__ import annotations
@@ -36,15 +37,20 @@ PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
 
 @dataclass(frozen=True)
 class Series:
-    """One logged signal: its entity path under the strategy, the trace column, its label and unit."""
+    """One logged signal: its entity path under the strategy, the trace column, its label and unit.
+
+    ``in_compare``: it gets a view of its own, every strategy overlaid, when several strategies run
+    (the phase-current loop compares phase a; b and c are in each single run's views).
+    """
 
     path: str
     column: str
     label: str
     unit: str
+    in_compare: bool = True
 
 
-#: What is logged from the trace, grouped as the default blueprint stacks them.
+#: What is logged from the speed loop's trace, grouped as the default blueprint stacks them.
 VIEWS: dict[str, tuple[Series, ...]] = {
     "speed (rad/s)": (
         Series("reference/speed", "speed_ref_rad_s", "reference", "rad/s"),
@@ -76,9 +82,37 @@ VIEWS: dict[str, tuple[Series, ...]] = {
         Series("bus/tick_lateness", "tick_lateness_s", "tick lateness", "s"),
     ),
 }
+BUS_SERIES = VIEWS["bus (s)"]
+
+
+def _per_phase(path: str, column: str, label: str, unit: str) -> tuple[Series, ...]:
+    """``path/a`` etc. from ``column`` with its phase letter at ``{}``."""
+    return tuple(Series(f"{path}/{p}", column.format(p), f"{label} {p}", unit, in_compare=p == "a") for p in "abc")
+
+
+#: The phase-current loop's views (Ghoshal & John): y is the controller's output before saturation.
+PHASE_VIEWS: dict[str, tuple[Series, ...]] = {
+    "controller output y (V)": _per_phase("controller/output", "y{}_v", "y", "V"),
+    "error e (V)": _per_phase("controller/error", "e{}_v", "e", "V"),
+    "phase voltage (V)": (*_per_phase("controller/voltage_command", "v{}_command_v", "command", "V"),
+                          *_per_phase("plant/voltage_applied", "v{}_applied_v", "applied", "V")),
+    "phase current (A)": (*_per_phase("reference/current", "i{}_ref_a", "reference", "A"),
+                          *_per_phase("plant/current", "i{}_a", "current", "A")),
+    "saturated": (*_per_phase("controller/saturated", "saturated_{}", "saturated", ""),
+                  *_per_phase("plant/voltage_limited", "voltage_limited_{}", "bus limit", "")),
+    "bus (s)": BUS_SERIES,
+}
 TRACE_SERIES: tuple[Series, ...] = tuple(s for group in VIEWS.values() for s in group)
-#: Logged once a run ends: the torque limit and the scores.
+PHASE_SERIES: tuple[Series, ...] = tuple(s for group in PHASE_VIEWS.values() for s in group)
+
+
+def views_for(kind: str) -> dict[str, tuple[Series, ...]]:
+    return VIEWS if kind == "speed_loop" else PHASE_VIEWS
+
+
+#: Logged once a run ends: the torque limit and the scores (speed loop), the output limits (phase current).
 TORQUE_LIMIT = "plant/torque_limit"
+OUTPUT_LIMITS = ("controller/output_limit/upper", "controller/output_limit/lower")
 SCORE_MARKERS = ("scores/rise", "scores/peak", "scores/settling")
 SETTLING_BAND = ("scores/settling_band/upper", "scores/settling_band/lower")
 
@@ -87,27 +121,32 @@ def _ns(seconds: np.ndarray) -> np.ndarray:
     return np.round(np.asarray(seconds) * 1e9).astype("int64").astype("timedelta64[ns]")
 
 
-#: Row shares of the compare blueprint's views (the rest get 1): the step response first and largest.
-COMPARE_SHARES = {"plant/speed": 5, "controller/torque_command": 2, "controller/integrator": 2}
+#: Row shares of the compare blueprint's views (the rest get 1): the step response (or the controller's
+#: output) first and largest.
+COMPARE_SHARES = {"plant/speed": 5, "controller/torque_command": 2, "controller/integrator": 2,
+                  "controller/output/a": 5, "controller/voltage_command/a": 2, "plant/current/a": 2}
 
 
-def blueprint(strategies: list[str]) -> rrb.Blueprint:
-    """One strategy: the VIEWS stacked. Several: one view per signal, every strategy overlaid.
+def blueprint(strategies: list[str], kind: str = "speed_loop") -> rrb.Blueprint:
+    """One strategy: the kind's views stacked. Several: one view per signal, every strategy overlaid.
 
     Time axes are linked; only the first view carries a legend (the series are
     named after their strategy, which hovering shows everywhere).
     """
     link = rrb.archetypes.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal)
     hidden = rrb.archetypes.PlotLegend(visible=False)
+    views = views_for(kind)
     if len(strategies) == 1:
         (strategy,) = strategies
         extra = {"speed (rad/s)": [f"/{strategy}/{p}" for p in (*SCORE_MARKERS, *SETTLING_BAND)],
-                 "torque (N.m)": [f"/{strategy}/{TORQUE_LIMIT}"]}
+                 "torque (N.m)": [f"/{strategy}/{TORQUE_LIMIT}"],
+                 "controller output y (V)": [f"/{strategy}/{p}" for p in OUTPUT_LIMITS]}
         groups = [(name, [f"/{strategy}/{s.path}" for s in series] + extra.get(name, []))
-                  for name, series in VIEWS.items()]
+                  for name, series in views.items()]
         shares = [3] + [1] * (len(groups) - 1)
     else:
-        ordered = sorted(TRACE_SERIES, key=lambda s: -COMPARE_SHARES.get(s.path, 1))
+        compared = [s for group in views.values() for s in group if s.in_compare]
+        ordered = sorted(compared, key=lambda s: -COMPARE_SHARES.get(s.path, 1))
         groups = [(f"{s.label} ({s.unit})" if s.unit else s.label,
                    [f"/{strategy}/{s.path}" for strategy in strategies]) for s in ordered]
         shares = [COMPARE_SHARES.get(s.path, 1) for s in ordered]
@@ -124,7 +163,8 @@ class _Recording:
         self.period_ns = round(scenario.control_period_s * 1e9)
         self.recording = rr.RecordingStream("hil-bench")
         self.recording.send_recording_name(scenario.name)
-        self._blueprint = blueprint(strategies)
+        self.series = tuple(s for group in views_for(scenario.kind).values() for s in group)
+        self._blueprint = blueprint(strategies, scenario.kind)
         sinks: list = []
         if options.rrd_path:
             options.rrd_path.parent.mkdir(parents=True, exist_ok=True)
@@ -164,9 +204,14 @@ class _Recording:
 
     def _log_styles(self, strategy: str, colour: tuple[int, int, int]) -> None:
         log = self.recording.log
-        for series in TRACE_SERIES:
+        for series in self.series:
             style = rr.SeriesPoints if series.path.startswith("bus/") else rr.SeriesLines
             log(f"/{strategy}/{series.path}", style(names=f"{strategy}: {series.label}", colors=colour), static=True)
+        if self.scenario.kind != "speed_loop":
+            for path in OUTPUT_LIMITS:
+                log(f"/{strategy}/{path}", rr.SeriesLines(names=f"{strategy}: output limit", colors=colour,
+                                                          widths=0.5), static=True)
+            return
         log(f"/{strategy}/{TORQUE_LIMIT}", rr.SeriesLines(names=f"{strategy}: torque limit", colors=colour),
             static=True)
         for path in SCORE_MARKERS:
@@ -183,7 +228,7 @@ class _Recording:
         times = (np.arange(start, end, dtype=np.int64) * self.period_ns).astype("timedelta64[ns]")
         lateness = trace.columns["tick_lateness_s"][start:end]
         wall = times + _ns(lateness) if np.isfinite(lateness).all() else None
-        for series in TRACE_SERIES:
+        for series in self.series:
             values = trace.columns[series.column][start:end]
             keep = np.isfinite(values)
             if keep.any():
@@ -200,6 +245,11 @@ class _Recording:
             return
         sc = self.scenario
         t_end_s = (length - 1) * sc.control_period_s
+        if sc.kind != "speed_loop":
+            limit_v = sc.controller.gains.output_limit_v
+            for path, value in zip(OUTPUT_LIMITS, (limit_v, -limit_v)):
+                self._send(f"/{strategy}/{path}", np.array([0.0, t_end_s]), np.full(2, value))
+            return
         self._send(f"/{strategy}/{TORQUE_LIMIT}", np.array([0.0, t_end_s]), np.full(2, sc.controller.torque_limit_nm))
         final = metrics.get("final_value", math.nan)
         markers = {"scores/rise": ("rise_time_s", sc.step_start_rad_s + sc.scoring.rise_time_limits[1]
@@ -249,8 +299,8 @@ def record(commands: multiprocessing.Queue, ready, options: ViewerOptions, scena
             if command is not None and command[0] == "close":
                 break
             if command is not None and command[0] == "stream":
-                _, strategy, name, ticks, lag_rows = command
-                streams[strategy] = [Trace.attach(name, ticks), lag_rows, 0]
+                _, strategy, name, ticks, columns, lag_rows = command
+                streams[strategy] = [Trace.attach(name, ticks, columns), lag_rows, 0]
             for strategy, state in streams.items():
                 trace, lag_rows, sent = state
                 end = trace.length - lag_rows

@@ -24,6 +24,7 @@ from plant.params import DriveParameters
 from plant.presets import load_preset
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
+KINDS = ("speed_loop", "phase_current", "open_loop")  # the last two: harness.phase_scenario
 
 # A check returns None when the value is fine, else what was expected.
 Check = Callable[[Any], str | None]
@@ -193,8 +194,10 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: not valid TOML: {err}") from err
     head = raw.get("scenario")
     kind = head.get("kind", "speed_loop") if isinstance(head, dict) else "speed_loop"
-    if kind in ("phase_current", "open_loop"):
-        from harness.phase_scenario import PhaseParser
+    if kind not in KINDS:
+        raise ScenarioError(f"{path}: [scenario] kind: expected one of {', '.join(KINDS)}, got {kind!r}")
+    if kind != "speed_loop":
+        from harness.phase_scenario import PhaseParser  # it builds on this module
 
         return PhaseParser(path, raw, hashlib.sha256(data).hexdigest()).scenario()
     return _Parser(path, raw, hashlib.sha256(data).hexdigest()).scenario()

@@ -2,7 +2,9 @@
 
 Every strategy's run is logged under ``/<strategy>/...``, with entity paths
 that read like the block diagram (``/conditioned/plant/speed``,
-``/conditioned/controller/integrator``, ``/conditioned/bus/latency``). Time is
+``/conditioned/controller/integrator``, ``/conditioned/bus/latency``; a
+phase-current run's ``/pr_fixed/controller/output/a``,
+``/pr_fixed/plant/current/b``). Time is
 the ``scenario_time`` timeline in int64 nanoseconds (tick k at k times the
 control period, exactly); realtime rows add a ``wall_time`` timeline (tick
 time plus the tick's measured lateness).
@@ -104,9 +106,9 @@ class RerunLog:
         if not ready.wait(self.START_TIMEOUT_S):
             warn("hil: warning: the rerun recorder is slow to start; the runs go on")
 
-    def new_trace(self, ticks: int) -> Trace:
+    def new_trace(self, ticks: int, columns: tuple[str, ...]) -> Trace:
         """A trace in shared memory that the recorder can follow; freed by :meth:`close`, whatever happens."""
-        trace = Trace(ticks, shared=True)
+        trace = Trace(ticks, shared=True, columns=columns)
         self._traces.append(trace)
         return trace
 
@@ -117,7 +119,7 @@ class RerunLog:
         command come before the next feedback); in realtime a late command
         can still fill its row, so the lag covers the 8-bit counter's reach.
         """
-        self._commands.put(("stream", strategy, trace.shm.name, trace.ticks, lag_rows))
+        self._commands.put(("stream", strategy, trace.shm.name, trace.ticks, trace.data_columns, lag_rows))
 
     def log_run_end(self, strategy: str, metrics: dict) -> None:
         self._commands.put(("end", strategy, metrics))

@@ -40,6 +40,14 @@ def _one_line_error(result) -> str:
         (["run", "espina_table2_no_load", "--out", "{tmp}"], "--strategy is required unless --controller external"),
         (["run", "espina_table2_no_load", "--strategy", "clamp", "--out", "{tmp}", "-c", "vcan0"],
          "channel 'vcan0' needs an interface"),
+        (["run", "ghoshal_fig2_pi_rollover", "--strategy", "clamp", "--out", "{tmp}"],
+         "strategy 'clamp' is not for open_loop scenarios; allowed: pi_float, pi_fixed"),
+        (["run", "espina_table2_no_load", "--strategy", "pr_fixed", "--out", "{tmp}"],
+         "strategy 'pr_fixed' is not for speed_loop scenarios; allowed: none, clamp"),
+        (["run", "ghoshal_fig13_current_tracking", "--strategy", "pr_fixed", "--mode", "realtime", "--out", "{tmp}"],
+         "ghoshal_fig13_current_tracking: phase_current scenarios run in lockstep only"),
+        (["controller", "--scenario", "ghoshal_fig2_pi_rollover", "--strategy", "tracking"],
+         "strategy 'tracking' is not for open_loop scenarios"),
     ],
 )
 def test_user_mistakes_get_one_line(tmp_path, args, expected):
@@ -99,6 +107,18 @@ def test_an_interrupted_run_keeps_its_frame_log_and_a_report_marked_incomplete(t
     feedback = sum(f.arbitration_id == 0x100 for f in frames)
     ticks = len((out / "trace_none.csv").read_text().splitlines()) - 1
     assert ticks < 30001 and feedback in (ticks, ticks + 1)  # stopped early, every tick's frame logged
+
+
+def test_run_of_a_figure_prints_its_table(scenario_variant, tmp_path):
+    path = scenario_variant("ghoshal_fig2_pi_rollover", duration_s="0.4")
+    out = tmp_path / "out"
+    result = run_hil("compare", str(path), "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("Fig. 2: PI with saturation") and "1st rollover (ms)" in result.stdout
+    assert "no rerun recording" not in result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert list(report["results"]) == ["pi_fixed", "pi_float"]          # the scenario's own strategies
+    assert report["results"]["pi_fixed"]["first_rollover_s"] == pytest.approx(0.3416)
 
 
 def test_tune_prints_the_papers_gains_and_the_1khz_retune():

@@ -70,3 +70,17 @@ def test_an_incomplete_run_exits_non_zero_and_says_so(namespace, tmp_path, scena
     report = json.loads((out / "report.json").read_text())
     assert report["complete"] is False and list(report["results"]) == ["external"]
     assert (out / "frames_external.blf").exists()
+
+
+def test_phase_current_controller_process_scores_like_the_virtual_bus(namespace, tmp_path, scenario_variant):
+    """Fig. 13's loop with ``hil controller`` (the 16-bit PR) in its own process: the same trace, byte for byte."""
+    path = scenario_variant("ghoshal_fig13_current_tracking", duration_s="0.05")
+    strategy = "pr_method2_fixed"
+    run_scenario(load_scenario(path), [strategy], tmp_path / "virtual", BusOptions(), "auto", progress=lambda _: None)
+    out = tmp_path / "udp"
+    result = run_hil("run", str(path), "--strategy", strategy, "-i", "udp_multicast", "--out", str(out),
+                     wrapper=[str(NETNS_RUN)])
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["controller"] == "process" and report["kind"] == "phase_current"
+    assert (out / f"trace_{strategy}.csv").read_bytes() == (tmp_path / "virtual" / f"trace_{strategy}.csv").read_bytes()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from harness.errors import ScenarioError
@@ -84,3 +85,50 @@ def test_unreadable_inputs(tmp_path):
 def test_profile_steps_apply_from_the_first_tick_at_or_after_their_time():
     profile = Profile(initial=1.0, steps=((0.0003, 2.0), (0.00055, 3.0)))
     assert profile.at_ticks(1e-4, 8).tolist() == [1.0, 1.0, 1.0, 2.0, 2.0, 2.0, 3.0, 3.0]
+
+
+@pytest.mark.parametrize(
+    ("bundled", "replacements", "message"),
+    [
+        ("ghoshal_fig2_pi_rollover", {"kind": '"closed_loop"'},
+         r"\[scenario\] kind: expected one of speed_loop, phase_current, open_loop, got 'closed_loop'"),
+        ("ghoshal_fig2_pi_rollover", {"strategies": '["pi_fixed", "clamp"]'},
+         r"\[scenario\] strategies: expected a non-empty list of distinct strategies from pi_float"),
+        ("ghoshal_fig2_pi_rollover", {"waveform": '"sine"'},
+         r"\[stimulus\] error_v: not used by waveform 'sine', which takes amplitude_v, omega_rad_s"),
+        ("ghoshal_fig2_pi_rollover", {"word_bits": "12"},
+         r"\[controller\]: fixed_point.one_pu_code 0x3fff does not fit a signed 12-bit word"),
+        ("ghoshal_fig2_pi_rollover", {"one_pu_v": "5.0\nguard_bits = 2"},
+         r"\[controller.fixed_point\] guard_bits: unknown key; allowed: word_bits, one_pu_code"),
+        ("ghoshal_fig2_pi_rollover", {"output_limit_v": "0"}, r"\[controller\] output_limit_v: expected a number > 0"),
+        ("ghoshal_fig7_pr_frequency_response", {"dwell_s": "0.3"},
+         r"\[scenario\] duration_s: must be len\(omegas_rad_s\) x dwell_s = 3.6 s for this stepped_sine, got 4.8 s"),
+        ("ghoshal_fig13_current_tracking", {"preset": '"espina_table1"'}, r"\[plant\]: .*not an RL-load preset"),
+        ("ghoshal_fig13_current_tracking", {"preset": '"ghoshal_rl_load"\n[plant.rl_load]\ninductance_h = -1'},
+         r"\[plant\]: rl_load.inductance_h must be a finite number > 0, got -1"),
+        ("ghoshal_fig13_current_tracking", {"amplitude_rms_a": "4.0\n[stimulus]\nwaveform = \"constant\""},
+         r"\[stimulus\]: only open_loop scenarios have a stimulus"),
+        ("ghoshal_fig13_current_tracking", {"kind": '"open_loop"'},
+         r"\[plant\]: an open_loop scenario has no plant and no reference"),
+    ],
+)
+def test_invalid_phase_scenarios_fail_with_one_line(scenario_variant, bundled, replacements, message):
+    path = scenario_variant(bundled, **replacements)
+    with pytest.raises(ScenarioError, match=message) as info:
+        load_scenario(path)
+    text = str(info.value)
+    assert text.startswith(str(path)) and "\n" not in text
+
+
+def test_phase_scenarios_carry_the_papers_numbers():
+    fig13 = load_scenario("ghoshal_fig13_current_tracking")
+    assert (fig13.load.dc_bus_v, fig13.load.resistance_ohm, fig13.load.inductance_h) == (600.0, 35.0, 0.084)
+    gains = fig13.controller.gains
+    assert (gains.kp, gains.ki_per_s, gains.k_lim, gains.output_limit_v) == (1.0, 1000.0, 10.0, 5.0)
+    assert fig13.controller.scaling.voltage_base_v == 300.0          # Vdc / 2 by default
+    references = fig13.references_a()
+    assert np.abs(references[:, 0]).max() == pytest.approx(4.0 * np.sqrt(2), rel=1e-4)   # 4 A rms
+    np.testing.assert_allclose(references.sum(axis=1), 0.0, atol=1e-9)                      # a balanced set
+    fig2 = load_scenario("ghoshal_fig2_pi_rollover")
+    assert fig2.open_loop and fig2.controller.fixed_point.one_pu_code == 0x3FFF
+    assert fig2.controller.error_v(fig2.references_a()[0, 0]) == pytest.approx(1.25)      # e = 1.25

@@ -14,7 +14,7 @@ from harness.bench import run_scenario
 from harness.bus import BusOptions
 from harness.recorder import read_trace_csv
 from harness.scenario import load_scenario
-from harness.rerun_recording import SCENARIO_TIMELINE, TRACE_SERIES, WALL_TIMELINE
+from harness.rerun_recording import OUTPUT_LIMITS, PHASE_SERIES, SCENARIO_TIMELINE, TRACE_SERIES, WALL_TIMELINE
 from harness.viewer import ViewerOptions
 
 from conftest import run_process
@@ -73,6 +73,30 @@ def test_every_series_holds_the_trace_values_at_the_trace_instants(tmp_path, sce
         assert upper[0] == pytest.approx(100.0 * 1.005)
         assert len(series[f"/{strategy}/bus/latency"][0]) == len(ticks)  # every tick's round trip
         assert f"/{strategy}/bus/tick_lateness" not in series  # lockstep has no deadlines
+
+
+def test_a_phase_current_run_logs_every_phase_signal(tmp_path, scenario_variant):
+    """Fig. 13's loop: each phase's current, error, output y, commands and flags, at the trace's instants."""
+    scenario = load_scenario(scenario_variant("ghoshal_fig13_current_tracking", duration_s="0.02"))
+    rrd = tmp_path / "trace.rrd"
+    run_scenario(scenario, ["pr_method2_fixed", "pr_fixed"], tmp_path, BusOptions(), "auto", progress=lambda _: None,
+                 viewer=ViewerOptions(rrd_path=rrd))
+    series, _, reader = read_series(rrd)
+    assert reader.blueprints()
+    for strategy in ("pr_method2_fixed", "pr_fixed"):
+        trace = read_trace_csv(tmp_path / f"trace_{strategy}.csv")
+        ticks = np.round(trace["t_s"] / scenario.control_period_s).astype(np.int64)
+        for logged in PHASE_SERIES:
+            if logged.column not in trace:
+                continue
+            column = trace[logged.column]
+            keep = np.isfinite(column)
+            times, values = series[f"/{strategy}/{logged.path}"]
+            np.testing.assert_array_equal(times, ticks[keep] * 100_000)
+            np.testing.assert_array_equal(values, column[keep])
+        upper, lower = (series[f"/{strategy}/{path}"][1] for path in OUTPUT_LIMITS)
+        assert list(upper) == [5.0, 5.0] and list(lower) == [-5.0, -5.0]
+    assert "/pr_fixed/controller/output/c" in series and "/pr_fixed/plant/torque_limit" not in series
 
 
 def test_realtime_adds_a_wall_time_timeline(tmp_path, scenario_variant):

@@ -1,0 +1,183 @@
+"""Ghoshal & John's scenarios end to end in one process: the runner, the RL load (or the stimulus)
+and the reference phase controllers inline, every frame through python-can's virtual bus.
+
+The independent references: the laws themselves run without a bus (the
+frames may only quantise: 1 mA, 1 mV, 10 mV), the integer arithmetic of the
+16-bit word (where it must roll over), the exact z-domain response of the
+realisation (11)-(13), and the closed-loop phasor of a proportional
+controller on the zero-order-held RL load with one period of delay.
+"""
+
+from __future__ import annotations
+
+import cmath
+import json
+import math
+
+import can
+import numpy as np
+import pytest
+
+from harness.bench import run_scenario
+from harness.bus import BusOptions
+from harness.codec import BenchCodec
+from harness.current_control import PhaseCurrentController
+from harness.current_control.arithmetic import FixedPoint
+from harness.phase_scoring import PHASE_METRIC_UNITS
+from harness.recorder import PHASE_COLUMNS, read_trace_csv
+from harness.scenario import load_scenario
+
+from conftest import SCENARIOS
+
+pytestmark = pytest.mark.bus
+
+GHOSHAL = sorted(p.stem for p in SCENARIOS.glob("ghoshal_*.toml"))
+TELEMETRY_V = 0.001        # PhaseControllerTelemetry resolution
+COMMAND_V = 0.01           # PhaseVoltageCommand resolution
+
+
+def quiet(_line: str) -> None:
+    pass
+
+
+def run(path, out, strategies=None):
+    scenario = load_scenario(path)
+    report = run_scenario(scenario, strategies or list(scenario.strategies), out, BusOptions(), "auto",
+                          progress=quiet)
+    return scenario, json.loads(json.dumps(report))
+
+
+def test_every_figure_has_a_scenario():
+    assert GHOSHAL == ["ghoshal_fig10_pr_method1", "ghoshal_fig12_pr_method2", "ghoshal_fig13_current_tracking",
+                       "ghoshal_fig2_pi_rollover", "ghoshal_fig4_pi_conditional", "ghoshal_fig6_pi_tracking",
+                       "ghoshal_fig7_pr_frequency_response", "ghoshal_pi_error_reversal", "ghoshal_pr_windup"]
+    for name in GHOSHAL:
+        scenario = load_scenario(name)
+        text = scenario.path.read_text()
+        assert scenario.kind in ("open_loop", "phase_current")
+        if scenario.open_loop:
+            assert "Open loop: no plant" in text     # the scenario file says so
+
+
+@pytest.fixture(scope="module")
+def fig2(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fig2")
+    scenario, report = run("ghoshal_fig2_pi_rollover", out)
+    return scenario, report, out
+
+
+def test_fig2_rolls_over_at_the_sample_the_word_predicts(fig2):
+    scenario, report, out = fig2
+    fixed = report["results"]["pi_fixed"]
+    a = FixedPoint(scenario.controller.fixed_point)
+    gains, period_s = scenario.controller.gains, scenario.control_period_s
+    e_code = a.from_volts(1.25)
+    proportional = (a.coefficient(gains.kp) * e_code) >> 16
+    increment = (a.coefficient(gains.ki_per_s * period_s) * e_code) >> 16
+    wrap_tick = (a.format.max_code - proportional) // increment + 1
+    assert fixed["first_rollover_s"] == pytest.approx(wrap_tick * period_s, abs=1e-12)
+    assert fixed["rollovers"] == 1 and report["results"]["pi_float"]["rollovers"] == 0
+    assert fixed["peak_output_v"] == pytest.approx(a.format.max_code * a.format.lsb_v, abs=TELEMETRY_V)
+    assert report["kind"] == "open_loop" and set(PHASE_METRIC_UNITS) <= set(fixed)
+    assert "## Fig. 2" in (out / "report.md").read_text()
+
+
+def test_fig2_trace_is_the_law_itself_through_the_frames(fig2):
+    """What the bench recorded is the law run without a bus, to the frames' resolution."""
+    scenario, _, out = fig2
+    trace = read_trace_csv(out / "trace_pi_fixed.csv")
+    assert list(trace) == list(PHASE_COLUMNS)
+    controller = PhaseCurrentController("pi_fixed", scenario.controller)
+    direct = [controller.update((2.5, 2.5, 2.5), (0.0, 0.0, 0.0)) for _ in range(len(trace["t_s"]))]
+    np.testing.assert_allclose(trace["ea_v"], 1.25, rtol=0, atol=1e-12)   # 2.5 A of reference = 1.25 V of error
+    np.testing.assert_allclose(trace["ya_v"], [o[0][0].unsaturated_v for o in direct], rtol=0, atol=TELEMETRY_V / 2)
+    np.testing.assert_allclose(trace["va_command_v"], [o[1][0] for o in direct], rtol=0, atol=COMMAND_V / 2)
+    frames = list(can.LogReader(str(out / "frames_pi_fixed.blf")))
+    codec = BenchCodec()
+    # START's acknowledgement and one answer a tick
+    assert sum(f.arbitration_id == codec.phase_command.frame_id for f in frames) == len(trace["t_s"]) + 1
+
+
+def test_lockstep_phase_runs_are_deterministic(tmp_path, scenario_variant):
+    path = scenario_variant("ghoshal_fig12_pr_method2", duration_s="0.05")
+    traces = []
+    for name in ("one", "two"):
+        run(path, tmp_path / name, ["pr_method2_fixed"])
+        traces.append((tmp_path / name / "trace_pr_method2_fixed.csv").read_bytes())
+    assert traces[0] == traces[1]
+
+
+def test_fig7_measured_response_is_the_realisation_s(tmp_path, scenario_variant):
+    """Each tone's gain and phase, fitted from the bench's trace, are the exact response of (11)-(13)
+    (unit-tested against eq (10) in test_current_control); the frames' 1 mA and 1 mV quantise e and y."""
+    path = scenario_variant("ghoshal_fig7_pr_frequency_response", duration_s="1.2", dwell_s="0.1")
+    _, report = run(path, tmp_path, ["pr_float", "pr_fixed"])
+    for strategy, gain_rel, phase_deg in (("pr_float", 0.005, 0.2), ("pr_fixed", 0.02, 0.5)):
+        rows = report["results"][strategy]["frequency_response"]
+        assert len(rows) == 12
+        for row in rows:
+            assert row["gain"] == pytest.approx(row["discrete_gain"], rel=gain_rel), (strategy, row)
+            assert row["phase_deg"] == pytest.approx(row["discrete_phase_deg"], abs=phase_deg), (strategy, row)
+
+
+def _p_loop_current_phasor(scenario, kp_volts_per_volt: float, omega: float) -> complex:
+    """I / I_ref of a proportional controller on the held RL load with one period of command delay:
+    z I = a I + (1 - a)/R V z^-1, V = K (I_ref - I), K = Kp * (V per pu) / (A per pu)."""
+    load, settings, period_s = scenario.load, scenario.controller, scenario.control_period_s
+    k_ohm = kp_volts_per_volt * settings.scaling.voltage_base_v / settings.scaling.current_base_a
+    a = math.exp(-period_s / load.time_constant_s)
+    z = cmath.exp(1j * omega * period_s)
+    g = k_ohm * (1 - a) / load.resistance_ohm / (z * (z - a))
+    return g / (1 + g)
+
+
+def test_fig13_tracks_4_a_rms_with_zero_steady_state_error(tmp_path):
+    scenario, report = run("ghoshal_fig13_current_tracking", tmp_path, ["pr_method2_fixed", "pr_method2_float"])
+    load = scenario.load
+    needed_v = 4.0 * math.sqrt(2) * abs(load.impedance_ohm(314.0))        # 248 V of the bus's 300 V
+    for strategy in ("pr_method2_fixed", "pr_method2_float"):
+        result = report["results"][strategy]
+        assert result["reference_amplitude_a"] == pytest.approx(4.0 * math.sqrt(2), rel=1e-4)
+        assert abs(result["amplitude_error_pct"]) < 0.1 and abs(result["phase_error_deg"]) < 0.1
+        assert result["current_thd_pct"] < 0.5 and result["saturated_time_s"] == 0
+        # y's fundamental is the voltage that drives 4 A rms through Z, in the controller's unit
+        # (within the hold's half-period lag, wT/2 = 0.9 deg, and its sinc)
+        assert result["output_fundamental_v"] == pytest.approx(needed_v / 60.0, rel=0.01)
+
+
+def test_windup_method1_leaves_the_proportional_loop_and_method2_recovers(tmp_path):
+    scenario, report = run("ghoshal_pr_windup", tmp_path)
+    results = report["results"]
+    # the plain PR winds up: in 16 bits it rolls over, in float it stays saturated after the drop
+    assert results["pr_fixed"]["rollovers"] > 0 and results["pr_float"]["rollovers"] == 0
+    assert results["pr_float"]["saturation_end_s"] > 0.05
+    assert results["pr_method2_fixed"]["saturation_end_s"] < results["pr_float"]["saturation_end_s"]
+    for strategy in ("pr_fixed", "pr_float", "pr_method2_fixed"):      # all track the 3 A rms in the end
+        assert abs(results[strategy]["amplitude_error_pct"]) < 0.5
+    # Method 1 withdrew its resonant part: a P loop, whose phasor is known in closed form
+    ratio = _p_loop_current_phasor(scenario, scenario.controller.gains.kp, 314.0)
+    method1 = results["pr_method1_fixed"]
+    assert method1["current_amplitude_a"] / method1["reference_amplitude_a"] == pytest.approx(abs(ratio), rel=0.005)
+    assert method1["phase_error_deg"] == pytest.approx(math.degrees(cmath.phase(ratio)), abs=0.3)
+    assert method1["peak_output_v"] <= scenario.controller.gains.output_limit_v + TELEMETRY_V
+
+
+def test_pi_reversal_leaves_saturation_when_the_closed_form_says(tmp_path):
+    """Float PI: x = Ki E t_r at the reversal; y = x - Kp E - Ki E t falls to Y_max after
+    (Ki E t_r - Kp E - Y_max) / (Ki E), rounded up to the next sample."""
+    scenario, report = run("ghoshal_pi_error_reversal", tmp_path)
+    gains, period_s, e = scenario.controller.gains, scenario.control_period_s, 1.25
+    reversal_s = scenario.scoring.event_time_s
+    exit_s = (gains.ki_per_s * e * reversal_s - gains.kp * e - gains.output_limit_v) / (gains.ki_per_s * e)
+    results = report["results"]
+    assert results["pi_float"]["saturation_exit_s"] == pytest.approx(math.ceil(exit_s / period_s) * period_s,
+                                                                      abs=period_s)
+    for strategy in ("pi_conditional_fixed", "pi_tracking_fixed"):
+        assert results[strategy]["saturation_exit_s"] == 0.0
+    assert results["pi_fixed"]["rollovers"] >= 1            # rolled over before the reversal came
+
+
+def test_fig6_tracking_settles_at_eq9(tmp_path):
+    _, report = run("ghoshal_fig6_pi_tracking", tmp_path, ["pi_tracking_float"])
+    assert report["results"]["pi_tracking_float"]["final_output_v"] == pytest.approx(5.0 + 1.25 / 1.0,
+                                                                                     abs=TELEMETRY_V)
