@@ -1,6 +1,7 @@
 """Lockstep speed: control periods (feedback -> command round trips) per wall second.
 
-For each scenario, with the ``conditioned`` strategy:
+For each scenario, with the ``conditioned`` strategy (a phase-current
+scenario: its first strategy):
 
 * in process: ``harness.bench.run_scenario`` over python-can's ``virtual`` bus,
   the reference controller inline (in the bench's own thread, pumped after each frame);
@@ -27,18 +28,25 @@ STRATEGY = "conditioned"
 TARGETS = {"in process": 20_000, "across processes": 10_000}  # periods per wall second (the issue)
 
 
+def strategy_of(scenario_name: str) -> str:
+    from harness.scenario import load_scenario
+
+    scenario = load_scenario(scenario_name)
+    return STRATEGY if scenario.kind == "speed_loop" else scenario.strategies[0]
+
+
 def in_process(scenario_name: str, out_dir: Path) -> dict:
     from harness.bench import run_scenario
     from harness.bus import BusOptions
     from harness.scenario import load_scenario
 
-    return run_scenario(load_scenario(scenario_name), [STRATEGY], out_dir, BusOptions(), "auto",
+    return run_scenario(load_scenario(scenario_name), [strategy_of(scenario_name)], out_dir, BusOptions(), "auto",
                         progress=lambda line: None)
 
 
 def across_processes(scenario_name: str, out_dir: Path) -> dict:
-    return hil_in_netns(["run", scenario_name, "--strategy", STRATEGY, "-i", "udp_multicast"], out_dir,
-                        timeout_s=600)
+    return hil_in_netns(["run", scenario_name, "--strategy", strategy_of(scenario_name), "-i", "udp_multicast"],
+                        out_dir, timeout_s=600)
 
 
 def main() -> None:
@@ -58,7 +66,7 @@ def main() -> None:
                 for kind, measure in kinds.items():
                     out_dir = base / f"{scenario}-{kind.replace(' ', '_')}-{rep}"
                     report = measure(scenario, out_dir)
-                    result = report["results"][STRATEGY]
+                    result = report["results"][strategy_of(scenario)]
                     timing = result["timing"]
                     if not report["complete"] or result["fault"]:
                         raise SystemExit(f"benchmark: {scenario} {kind} did not complete: "
@@ -68,15 +76,16 @@ def main() -> None:
                     print(f"  run {rep + 1}/{args.repeat} {scenario} {kind}: {timing['periods']} periods in "
                           f"{timing['wall_s']:.3f} s", flush=True)
 
-    print(f"\nlockstep, strategy {STRATEGY}, {args.repeat} runs each: median [min, max]")
-    print(f"{'scenario':22} {'path':16} {'periods/s':>24} {'sim s / wall s':>20}  target (periods/s)")
+    print(f"\nlockstep, strategy {STRATEGY} (phase current: the scenario's first), {args.repeat} runs each: "
+          "median [min, max]")
+    print(f"{'scenario':32} {'path':16} {'periods/s':>24} {'sim s / wall s':>20}  target (periods/s)")
     for (scenario, kind), runs in samples.items():
         rates = [periods / wall_s for periods, wall_s, _ in runs]
         sim = [periods * period_s / wall_s for periods, wall_s, period_s in runs]
         med, lo, hi = spread(rates)
         smed, slo, shi = spread(sim)
         target = TARGETS[kind]
-        print(f"{scenario:22} {kind:16} {med:7.0f} [{lo:6.0f}, {hi:6.0f}] {smed:5.2f} [{slo:5.2f}, {shi:5.2f}]"
+        print(f"{scenario:32} {kind:16} {med:7.0f} [{lo:6.0f}, {hi:6.0f}] {smed:5.2f} [{slo:5.2f}, {shi:5.2f}]"
               f"  >= {target:,}: {verdict(med >= target)}")
 
 

@@ -107,7 +107,14 @@ PHASE_SERIES: tuple[Series, ...] = tuple(s for group in PHASE_VIEWS.values() for
 
 
 def views_for(kind: str) -> dict[str, tuple[Series, ...]]:
-    return VIEWS if kind == "speed_loop" else PHASE_VIEWS
+    """The views of a scenario kind; open loop has no plant, and its stimulus is the error view."""
+    if kind == "speed_loop":
+        return VIEWS
+    if kind == "phase_current":
+        return PHASE_VIEWS
+    kept = {name: tuple(s for s in group if not s.path.startswith(("plant/", "reference/")))
+            for name, group in PHASE_VIEWS.items()}
+    return {name: group for name, group in kept.items() if group}
 
 
 #: Logged once a run ends: the torque limit and the scores (speed loop), the output limits (phase current).
