@@ -62,10 +62,11 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
     columns = COLUMNS if scenario.kind == "speed_loop" else PHASE_COLUMNS
-    trace = rerun_log.new_trace(scenario.periods + 1, columns) if rerun_log else Trace(scenario.periods + 1, columns=columns)
+    ticks = scenario.periods + 1
+    trace = rerun_log.new_trace(ticks, columns) if rerun_log else Trace(ticks, columns=columns)
     error: str | None = None
     interrupted = False
-    runner: PlantSide | None = None
+    runner: LoopSide | None = None
     cpus = plan_cpus() if mode == "realtime" else None
     busy_poll = cpus is not None and controller_mode != "thread"
     frame_log = FrameLog(out_dir / files["frames"])
@@ -113,7 +114,8 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
         strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
         fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
         metrics=score_trace(scenario, trace.valid()) if scenario.kind == "speed_loop"
-        else score_phase_trace(scenario, strategy, trace.valid()), files=files, timing=timing,
+        else score_phase_trace(scenario, strategy, trace.valid(), codec.phase_telemetry.bounds("OutputA")[1]),
+        files=files, timing=timing,
     )
     if rerun_log is not None:
         rerun_log.log_run_end(strategy, run.metrics)

@@ -25,7 +25,7 @@ EXIT_FAILED, EXIT_INCOMPLETE, EXIT_FAULT, EXIT_INTERRUPTED = 1, 3, 4, 130
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hil", description="HIL bench for PMSM speed controllers over CAN")
+    parser = argparse.ArgumentParser(prog="hil", description="HIL bench for motor-drive controllers over CAN")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def scenario_command(name: str, help_text: str) -> argparse.ArgumentParser:
@@ -73,8 +73,9 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--friction", type=float, help="viscous friction in N.m.s instead of the preset's "
                                                      "(0.05 reproduces the paper's eq (7))")
 
-    ctl = sub.add_parser("controller", help="serve a reference speed controller on a CAN bus",
-                         description="serve a reference speed controller on a CAN bus until stopped")
+    ctl = sub.add_parser("controller", help="serve a reference controller (speed or phase current) on a CAN bus",
+                         description="serve a reference controller on a CAN bus until stopped: the scenario's "
+                                     "loop says which (a speed PI, or three phase-current PI/PR controllers)")
     ctl.add_argument("--strategy", required=True, choices=ALL_STRATEGIES)
     ctl.add_argument("--scenario", default="espina_table2_no_load",
                      help="scenario whose [controller] gains and period to use (espina_table2_no_load)")

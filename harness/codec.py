@@ -44,6 +44,13 @@ class _Frame:
             for s in message.signals
         ) if packable else None
 
+    def bounds(self, signal: str) -> tuple[float, float]:
+        """The signal's physical (minimum, maximum): what the frame carries without clipping."""
+        for name, low, high in self._bounds:
+            if name == signal:
+                return low, high
+        raise KeyError(f"{self.message.name} has no signal {signal!r}")
+
     def encode(self, values: Mapping[str, float]) -> can.Message:
         if self._layout is None:
             clipped = {}

@@ -2,9 +2,8 @@
 
 :class:`NodeBase` is what every node does with the bench's ``BenchControl``
 and the fault injections; :class:`ControllerNode` is the speed loop's node,
-``harness.current_control.node`` the phase-current loop's. The speed node
-
-knows the bench only through the DBC's frames (``docs/protocol.md``):
+``harness.current_control.node`` the phase-current loop's. A node knows the
+bench only through the DBC's frames (``docs/protocol.md``); the speed node's:
 
 * ``SpeedReference``: the newest reference is kept;
 * ``Feedback``: one controller sample, answered with ``ControllerTelemetry``

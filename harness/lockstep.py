@@ -1,10 +1,11 @@
 """Lockstep timing (../shared/design.md): deterministic, as fast as the bus allows.
 
 Each tick k the plant sends its feedback frame (``Feedback`` k, or
-``PhaseCurrents`` k) and waits for the answer that echoes its counter; only then does it advance one control period. The command
-answering tick k is applied from tick k + d, d = ``command_delay_periods`` (1
-by default: what a real drive sees when the controller answers within the
-period and the drive applies the newest command at its next tick). No answer
+``PhaseCurrents`` k) and waits for the answer that echoes its counter; only
+then does it advance one control period. The command answering tick k is
+applied from tick k + d, d = ``command_delay_periods`` (1 by default: what a
+real drive sees when the controller answers within the period and the drive
+applies the newest command at its next tick). No answer
 within ``answer_timeout_s`` ends the run with an error listing the last frames
 seen.
 """
@@ -57,7 +58,8 @@ class LockstepLoop:
             self.record_latency(k, received_s)
             return command
         raise LockstepTimeout(
-            f"no {self.answer_name} answering {self.feedback_name} counter {counter} (tick {k}, t = {k * self.period_s * 1e3:.1f} ms) "
+            f"no {self.answer_name} answering {self.feedback_name} counter {counter} "
+            f"(tick {k}, t = {k * self.period_s * 1e3:.1f} ms) "
             f"within {timeout_s:g} s{self.seen()}")
 
 

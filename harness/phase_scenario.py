@@ -23,17 +23,19 @@ from typing import Any
 
 import numpy as np
 
-from harness.current_control import STRATEGIES, PhaseControllerSettings, SignalScaling
+from harness.codec import BenchCodec
+from harness.current_control import STRATEGIES, PhaseControllerSettings, PhaseCurrentController, SignalScaling
 from harness.current_control.arithmetic import FixedPointFormat
 from harness.current_control.laws import LawGains
 from harness.errors import ScenarioError
-from harness.scenario import POSITIVE, Profile, _choice, _integer, _Key, _number, _Parser, _text
+from harness.scenario import POSITIVE, Profile, choice, integer, Key, number, TableParser, text
 from plant.presets import load_rl_preset
 from plant.rl_load import RlLoadParameters
 
 KINDS = ("phase_current", "open_loop")
 WAVEFORMS = ("constant", "sine", "stepped_sine")
 PHASE_SHIFTS_RAD = (0.0, -2 * math.pi / 3, 2 * math.pi / 3)  # a, b, c: a balanced set
+REFERENCE_OMEGA_RAD_S = 314.0  # Section IV and Figs. 7-13: w = 314 rad/s
 
 
 def _strategy_list(value: Any) -> str | None:
@@ -43,58 +45,58 @@ def _strategy_list(value: Any) -> str | None:
 
 
 def _frequency_list(value: Any) -> str | None:
-    if isinstance(value, list) and value and all(_number(0, low_open=True)(v) is None for v in value):
+    if isinstance(value, list) and value and all(number(0, low_open=True)(v) is None for v in value):
         return None
     return "a non-empty list of frequencies > 0 (rad/s)"
 
 
-ANY = _Key(lambda v: None)  # checked where it is read
-SCHEMA: dict[str, dict[str, _Key]] = {
+ANY = Key(lambda v: None)  # checked where it is read
+SCHEMA: dict[str, dict[str, Key]] = {
     "scenario": {
-        "name": _Key(_text, required=True),
-        "kind": _Key(_choice(*KINDS), required=True),
-        "description": _Key(_text),
-        "source": _Key(_text),
-        "duration_s": _Key(_number(0, 3600, low_open=True), required=True),
-        "control_period_s": _Key(_number(1e-6, 65535e-6), required=True),
-        "command_delay_periods": _Key(_integer(0, 100)),
-        "answer_timeout_s": _Key(POSITIVE),
-        "startup_timeout_s": _Key(POSITIVE),
-        "strategies": _Key(_strategy_list, required=True),
+        "name": Key(text, required=True),
+        "kind": Key(choice(*KINDS), required=True),
+        "description": Key(text),
+        "source": Key(text),
+        "duration_s": Key(number(0, 3600, low_open=True), required=True),
+        "control_period_s": Key(number(1e-6, 65535e-6), required=True),
+        "command_delay_periods": Key(integer(0, 100)),
+        "answer_timeout_s": Key(POSITIVE),
+        "startup_timeout_s": Key(POSITIVE),
+        "strategies": Key(_strategy_list, required=True),
     },
-    "plant": {"preset": _Key(_text)},
+    "plant": {"preset": Key(text)},
     "reference": {
-        "amplitude_rms_a": _Key(_number(0), required=True),
-        "omega_rad_s": _Key(POSITIVE),
-        "phase_rad": _Key(_number()),
+        "amplitude_rms_a": Key(number(0), required=True),
+        "omega_rad_s": Key(POSITIVE),
+        "phase_rad": Key(number()),
         "steps": ANY,
     },
     "stimulus": {
-        "waveform": _Key(_choice(*WAVEFORMS), required=True),
-        "error_v": _Key(_number()),
-        "amplitude_v": _Key(_number(0)),
-        "omega_rad_s": _Key(POSITIVE),
-        "omegas_rad_s": _Key(_frequency_list),
-        "dwell_s": _Key(POSITIVE),
+        "waveform": Key(choice(*WAVEFORMS), required=True),
+        "error_v": Key(number()),
+        "amplitude_v": Key(number(0)),
+        "omega_rad_s": Key(POSITIVE),
+        "omegas_rad_s": Key(_frequency_list),
+        "dwell_s": Key(POSITIVE),
         "steps": ANY,
     },
     "controller": {
-        "kp": _Key(_number(0), required=True),
-        "ki_per_s": _Key(POSITIVE, required=True),
-        "output_limit_v": _Key(POSITIVE, required=True),
-        "resonant_rad_s": _Key(POSITIVE),
-        "k_lim": _Key(POSITIVE),
-        "current_base_a": _Key(POSITIVE),
-        "voltage_base_v": _Key(POSITIVE),
+        "kp": Key(number(0), required=True),
+        "ki_per_s": Key(POSITIVE, required=True),
+        "output_limit_v": Key(POSITIVE, required=True),
+        "resonant_rad_s": Key(POSITIVE),
+        "k_lim": Key(POSITIVE),
+        "current_base_a": Key(POSITIVE),
+        "voltage_base_v": Key(POSITIVE),
         "fixed_point": ANY,
     },
     "scoring": {
-        "event_time_s": _Key(_number(0)),
-        "window_cycles": _Key(_integer(1, 10000)),
-        "harmonics": _Key(_integer(2, 200)),
-        "analysis_end_s": _Key(_number(0, low_open=True)),
+        "event_time_s": Key(number(0)),
+        "window_cycles": Key(integer(1, 10000)),
+        "harmonics": Key(integer(2, 200)),
+        "analysis_end_s": Key(number(0, low_open=True)),
     },
-    "paper": {"figure": _Key(_text), "shows": _Key(_text)},
+    "paper": {"figure": Key(text), "shows": Key(text)},
 }
 FIXED_POINT_KEYS = ("word_bits", "one_pu_code", "one_pu_v", "coefficient_fraction_bits")
 
@@ -116,10 +118,6 @@ class Waveform:
     phase_rad: float = 0.0
     omegas_rad_s: tuple[float, ...] = ()
     dwell_s: float = 0.0
-
-    @property
-    def omega_is_fixed(self) -> bool:
-        return self.shape == "sine"
 
     def at_ticks(self, period_s: float, ticks: int) -> np.ndarray:
         """Values at ticks 0..ticks-1, one column per phase."""
@@ -152,7 +150,8 @@ class PhaseScoring:
     time to leave saturation is measured (none by default). The fundamental,
     its phase and the THD are taken over the last ``window_cycles`` whole
     cycles before ``analysis_end_s`` (the end of the run by default), with
-    harmonics up to ``harmonics``.
+    harmonics up to ``harmonics`` (40 by default, the range of the harmonic
+    limits of IEC 61000-3-2; fewer if Nyquist comes first).
     """
 
     event_time_s: float | None = None
@@ -183,7 +182,6 @@ class PhaseScenario:
     paper_shows: str
     sha256: str
     raw: Mapping[str, Any]
-    watchdog_periods = 10   # realtime only, which these scenarios do not run
 
     @property
     def periods(self) -> int:
@@ -205,7 +203,7 @@ class PhaseScenario:
         return values * math.sqrt(2)  # rms -> peak
 
 
-class PhaseParser(_Parser):
+class PhaseParser(TableParser):
     schema = SCHEMA
     plant_sections = ("rl_load",)
 
@@ -226,8 +224,12 @@ class PhaseParser(_Parser):
             waveform = self.stimulus(duration_s)
         controller = self.controller(period_s, load)
         scoring = self.table("scoring")
+        for key in ("event_time_s", "analysis_end_s"):
+            if scoring.get(key, 0.0) > duration_s:
+                raise self.fail(f"[scoring] {key}",
+                                f"must be within the run (<= {duration_s:g} s), got {scoring[key]!r}")
         paper = self.table("paper")
-        return PhaseScenario(
+        scenario = PhaseScenario(
             path=self.path, name=head["name"], kind=kind, description=head.get("description", ""),
             source=head.get("source", ""), duration_s=duration_s, control_period_s=period_s,
             command_delay_periods=head.get("command_delay_periods", 1),
@@ -235,15 +237,60 @@ class PhaseParser(_Parser):
             startup_timeout_s=float(head.get("startup_timeout_s", 30.0)),
             strategies=tuple(head["strategies"]), plant_preset=preset, load=load, waveform=waveform,
             controller=controller,
-            scoring=PhaseScoring(event_time_s=scoring.get("event_time_s"), window_cycles=scoring.get("window_cycles", 5),
-                                 harmonics=scoring.get("harmonics", 40), analysis_end_s=scoring.get("analysis_end_s")),
+            scoring=PhaseScoring(**scoring),
             paper_figure=paper.get("figure", ""), paper_shows=paper.get("shows", ""),
             sha256=self.sha256, raw=self.raw,
         )
+        self.check_against_the_frames(scenario)
+        return scenario
+
+    def check_against_the_frames(self, scenario: PhaseScenario) -> None:
+        """Everything the loop puts on the bus fits its frame (the codec would clip it silently),
+        every frequency is below Nyquist, and every strategy can be built from these settings."""
+        codec = BenchCodec()
+        settings, period_s = scenario.controller, scenario.control_period_s
+        nyquist_rad_s = math.pi / period_s
+        waveform = scenario.waveform
+        source = "[reference]" if scenario.kind == "phase_current" else "[stimulus]"
+        frequencies = [("[controller] resonant_rad_s", settings.gains.resonant_rad_s),
+                       (f"{source} omega_rad_s", waveform.omega_rad_s),
+                       *((f"{source} omegas_rad_s", omega) for omega in waveform.omegas_rad_s)]
+        for where, omega in frequencies:
+            if omega >= nyquist_rad_s:
+                raise self.fail(where, f"{omega:g} rad/s is not below the sampling's Nyquist frequency "
+                                f"({nyquist_rad_s:.0f} rad/s at {period_s:g} s)")
+        telemetry_v = codec.phase_telemetry.bounds("OutputA")[1]
+        for strategy in scenario.strategies:
+            try:
+                controller = PhaseCurrentController(strategy, settings)
+            except ValueError as err:
+                raise self.fail("[controller]", f"{strategy}: {err}") from err
+            word_v = controller.phases[0].arithmetic.max_volts
+            if math.isfinite(word_v) and word_v > telemetry_v:
+                raise self.fail("[controller.fixed_point]", f"{strategy}: a word holds +-{word_v:.6g} V, beyond "
+                                f"PhaseControllerTelemetry's +-{telemetry_v:g} V")
+        reference_a = float(np.max(np.abs(scenario.references_a())))
+        frame_a = codec.phase_reference.bounds("IaRef")[1]
+        if reference_a > frame_a:
+            where = "[reference] amplitude_rms_a" if scenario.kind == "phase_current" else "[stimulus]"
+            raise self.fail(where, f"the reference reaches {reference_a:.4g} A, beyond PhaseCurrentReference's "
+                            f"+-{frame_a:g} A (current_base_a = {settings.scaling.current_base_a:g} A is 1 pu)")
+        command_v = settings.phase_voltage_v(settings.gains.output_limit_v)
+        frame_v = codec.phase_command.bounds("Va")[1]
+        if command_v > frame_v:
+            raise self.fail("[controller] voltage_base_v", f"the output limit commands {command_v:.4g} V, beyond "
+                            f"PhaseVoltageCommand's +-{frame_v:g} V")
+        if scenario.load is not None:
+            current_a = scenario.load.phase_voltage_limit_v / scenario.load.resistance_ohm
+            if current_a > codec.phase_currents.bounds("Ia")[1]:
+                raise self.fail("[plant]", f"the load can carry {current_a:.4g} A (Vdc / 2R), beyond PhaseCurrents' "
+                                f"+-{codec.phase_currents.bounds('Ia')[1]:g} A")
 
     def plant(self) -> tuple[RlLoadParameters, str]:
         table = self.table("plant")
         preset = table.get("preset", "ghoshal_rl_load")
+        if not isinstance(table.get("rl_load", {}), dict):
+            raise self.fail("[plant.rl_load]", "expected a table")
         try:
             return RlLoadParameters.from_mapping(table.get("rl_load", {}), base=load_rl_preset(preset)), preset
         except (ValueError, TypeError) as err:
@@ -253,12 +300,14 @@ class PhaseParser(_Parser):
         if "reference" not in self.raw:
             raise self.fail("[reference]", "missing (a phase_current scenario needs its current reference)")
         table = self.table("reference")
-        return Waveform("sine", self.profile("reference", "amplitude_rms_a", "amplitude_rms_a", duration_s),
-                        omega_rad_s=float(table.get("omega_rad_s", 314.0)), phase_rad=float(table.get("phase_rad", 0.0)))
+        amplitude = self.profile("reference", "amplitude_rms_a", "amplitude_rms_a", duration_s, number(0))
+        return Waveform("sine", amplitude, omega_rad_s=float(table.get("omega_rad_s", REFERENCE_OMEGA_RAD_S)),
+                        phase_rad=float(table.get("phase_rad", 0.0)))
 
     def stimulus(self, duration_s: float) -> Waveform:
         if "stimulus" not in self.raw:
-            raise self.fail("[stimulus]", "missing (an open_loop scenario needs the stimulus that drives the controller)")
+            raise self.fail("[stimulus]",
+                            "missing (an open_loop scenario needs the stimulus that drives the controller)")
         table = self.table("stimulus")
         shape = table["waveform"]
         needs = {"constant": ("error_v",), "sine": ("amplitude_v", "omega_rad_s"),
@@ -280,7 +329,8 @@ class PhaseParser(_Parser):
             return Waveform(shape, Profile(float(table["amplitude_v"]), ()), omegas_rad_s=omegas,
                             dwell_s=float(table["dwell_s"]))
         value_key = needs[0]
-        return Waveform(shape, self.profile("stimulus", value_key, value_key, duration_s),
+        check = number() if shape == "constant" else number(0)
+        return Waveform(shape, self.profile("stimulus", value_key, value_key, duration_s, check),
                         omega_rad_s=float(table.get("omega_rad_s", 0.0)))
 
     def controller(self, period_s: float, load: RlLoadParameters | None) -> PhaseControllerSettings:
@@ -292,13 +342,13 @@ class PhaseParser(_Parser):
         for key in fixed:
             if key not in FIXED_POINT_KEYS:
                 raise self.fail(f"{where} {key}", f"unknown key; allowed: {', '.join(FIXED_POINT_KEYS)}")
-        voltage_base_v = table.get("voltage_base_v", load.phase_voltage_limit_v if load else SignalScaling.voltage_base_v)
+        default_base_v = load.phase_voltage_limit_v if load else SignalScaling.voltage_base_v
+        voltage_base_v = table.get("voltage_base_v", default_base_v)
+        gains = {key: float(table[key]) for key in ("kp", "ki_per_s", "output_limit_v", "resonant_rad_s", "k_lim")
+                 if key in table}
         try:
             return PhaseControllerSettings(
-                gains=LawGains(kp=float(table["kp"]), ki_per_s=float(table["ki_per_s"]),
-                               output_limit_v=float(table["output_limit_v"]),
-                               resonant_rad_s=float(table.get("resonant_rad_s", 314.0)),
-                               k_lim=float(table.get("k_lim", 1.0))),
+                gains=LawGains(**gains),
                 period_s=period_s, fixed_point=FixedPointFormat(**fixed),
                 scaling=SignalScaling(current_base_a=float(table.get("current_base_a", SignalScaling.current_base_a)),
                                       voltage_base_v=float(voltage_base_v)),

@@ -19,10 +19,9 @@ from harness.codec import BenchCodec
 from harness.lockstep import LockstepLoop
 from harness.phase_scenario import PhaseScenario
 from harness.plant_side import LoopSide
-from harness.recorder import FrameLog, Trace
+from harness.recorder import PHASES, FrameLog, Trace
 from plant.rl_load import RlInverterLoad
 
-PHASES = "abc"
 ZERO_VOLTS = (0.0, 0.0, 0.0)
 
 
@@ -82,20 +81,22 @@ class PhaseCurrentSide(LoopSide):
         tick = self.tick_of(telemetry["CounterEcho"])
         if tick < 0:
             return
-        for n, phase in enumerate("ABC"):
+        for n, phase in enumerate(PHASES.upper()):
             self._columns["y_v"][n][tick] = telemetry[f"Output{phase}"]
             self._columns["saturated"][n][tick] = telemetry[f"Saturated{phase}"]
 
     def record_tick(self, k: int) -> None:
-        """What the controller was sent at tick k, as it decodes it (the frames' resolution)."""
+        """Tick k: the reference as sent (decoded from its frame), the load's current (the plant's own
+        value: what a current probe would show), and the error the controller computes from the two
+        frames, in its unit."""
         columns = self._columns
         self.trace.columns["t_s"][k] = k * self.period_s
         decoded_ref = self.codec.phase_reference.decode(self._sent[0])
         decoded_meas = self.codec.phase_currents.decode(self._sent[1])
         settings = self.scenario.controller
-        for n, phase in enumerate("abc"):
+        for n, phase in enumerate(PHASES):
             reference_a, measured_a = decoded_ref[f"I{phase}Ref"], decoded_meas[f"I{phase}"]
-            columns["i_ref_a"][n][k] = self.references_a[k][n]
+            columns["i_ref_a"][n][k] = reference_a
             columns["i_a"][n][k] = self.currents_a[n]
             columns["e_v"][n][k] = settings.error_v(reference_a - measured_a)
         self.trace.length = k + 1

@@ -50,11 +50,12 @@ COLUMNS = (
 #: telemetry (the output before saturation, in its own unit);
 #: ``v*_applied_v`` and ``voltage_limited_*`` (the bus clipped the command)
 #: describe the period [k, k+1).
+PHASES = "abc"
 PHASE_COLUMNS = ("t_s",) + tuple(
     f"{name}{phase}{unit}" for name, unit in (
         ("i", "_ref_a"), ("i", "_a"), ("e", "_v"), ("v", "_command_v"), ("v", "_applied_v"), ("y", "_v"),
-    ) for phase in "abc"
-) + tuple(f"{flag}_{phase}" for flag in ("saturated", "voltage_limited") for phase in "abc")
+    ) for phase in PHASES
+) + tuple(f"{flag}_{phase}" for flag in ("saturated", "voltage_limited") for phase in PHASES)
 #: Measured on the wall clock, so kept out of the (deterministic) trace file:
 #: Feedback k to the Command echoing it, and how late tick k ran in realtime.
 #: They ride in the same block for the rerun recorder; realtime runs write

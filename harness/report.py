@@ -17,7 +17,7 @@ from harness.phase_scoring import PHASE_METRIC_UNITS
 from harness.scenario import Scenario
 from harness.scoring import peak_abs, score_step, time_where
 
-REPORT_SCHEMA_VERSION = 1
+REPORT_SCHEMA_VERSION = 2  # 2: "kind", and the phase-current results and "paper"
 
 #: The rows of Espina et al. Tables II/III: (label, report key, scale to the paper's unit, paper key).
 TABLE_ROWS = (
@@ -163,12 +163,12 @@ def comparison_table(report: Mapping[str, Any], markdown: bool = False) -> str:
     results = report["results"]
     strategies = list(results)
     header = ["", *strategies]
-    if report["kind"] == "speed_loop":
+    if report.get("kind", "speed_loop") == "speed_loop":
         paper = report["paper"]["results"]
         rows = [[label, *(_cell(results[s].get(key), scale, paper.get(s, {}).get(paper_key)) for s in strategies)]
                 for label, key, scale, paper_key in TABLE_ROWS]
     else:
-        rows = [[label, *(_cell(results[s].get(key), scale, None, spec) for s in strategies)]
+        rows = [[label, *(_phase_cell(results[s], key, scale, spec) for s in strategies)]
                 for label, key, scale, spec in PHASE_TABLE_ROWS
                 if any(results[s].get(key) is not None for s in strategies)]
     if markdown:
@@ -177,6 +177,13 @@ def comparison_table(report: Mapping[str, Any], markdown: bool = False) -> str:
         return "\n".join(lines)
     widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
     return "\n".join("  ".join(str(c).rjust(w) for c, w in zip(r, widths)) for r in [header, *rows])
+
+
+def _phase_cell(result: Mapping[str, Any], key: str, scale: float, spec: str) -> str:
+    """A phase-current score; a peak the telemetry frame clipped is only a lower bound (">=")."""
+    cell = _cell(result.get(key), scale, None, spec)
+    clipped = key == "peak_output_v" and (result.get("telemetry_clipped_time_s") or 0) > 0
+    return f">={cell}" if clipped else cell
 
 
 def _num(value: float | None, spec: str, scale: float = 1.0) -> str:
@@ -204,7 +211,7 @@ def _timing_lines(timing: Mapping[str, Any]) -> list[str]:
 
 
 def _summary_lines(report: Mapping[str, Any]) -> list[str]:
-    if report["kind"] == "speed_loop":
+    if report.get("kind", "speed_loop") == "speed_loop":
         return [
             f"## Step response, ours ({report['paper']['table'] or 'paper'} in brackets)",
             "",
@@ -221,9 +228,9 @@ def _summary_lines(report: Mapping[str, Any]) -> list[str]:
         *([f"The paper shows: {paper['shows']}", ""] if paper["shows"] else []),
         comparison_table(report, markdown=True),
         "",
-        "Phase a; y is the controller's output before saturation, in its own unit (its telemetry). "
-        "Sat. exit: from the scenario's event until y leaves the saturation it was in; sat. end: until "
-        "its last saturated period ends.",
+        "Phase a; y is the controller's output before saturation, in its own unit (its telemetry; '>=' where "
+        "y reached the telemetry frame's range). Sat. exit: from the scenario's event until y is first inside "
+        "its limits; sat. end: until its last saturated period ends.",
         "",
     ]
 

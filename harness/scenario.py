@@ -30,7 +30,7 @@ KINDS = ("speed_loop", "phase_current", "open_loop")  # the last two: harness.ph
 Check = Callable[[Any], str | None]
 
 
-def _number(low: float = -math.inf, high: float = math.inf, *, low_open: bool = False) -> Check:
+def number(low: float = -math.inf, high: float = math.inf, *, low_open: bool = False) -> Check:
     def check(value: Any) -> str | None:
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
         ok = ok and (value > low if low_open else value >= low) and value <= high
@@ -41,7 +41,7 @@ def _number(low: float = -math.inf, high: float = math.inf, *, low_open: bool = 
     return check
 
 
-def _integer(low: int, high: int) -> Check:
+def integer(low: int, high: int) -> Check:
     def check(value: Any) -> str | None:
         if isinstance(value, int) and not isinstance(value, bool) and low <= value <= high:
             return None
@@ -49,75 +49,75 @@ def _integer(low: int, high: int) -> Check:
     return check
 
 
-def _text(value: Any) -> str | None:
+def text(value: Any) -> str | None:
     return None if isinstance(value, str) else "a string"
 
 
-def _boolean(value: Any) -> str | None:
+def boolean(value: Any) -> str | None:
     return None if isinstance(value, bool) else "true or false"
 
 
-def _choice(*allowed: str) -> Check:
+def choice(*allowed: str) -> Check:
     def check(value: Any) -> str | None:
         return None if value in allowed else "one of " + ", ".join(allowed)
     return check
 
 
-def _fraction_pair(value: Any) -> str | None:
-    if (isinstance(value, list) and len(value) == 2 and all(_number(0, 1)(v) is None for v in value)
+def fraction_pair(value: Any) -> str | None:
+    if (isinstance(value, list) and len(value) == 2 and all(number(0, 1)(v) is None for v in value)
             and value[0] < value[1]):
         return None
     return "a pair [low, high] of fractions with 0 <= low < high <= 1"
 
 
 @dataclass(frozen=True)
-class _Key:
+class Key:
     check: Check
     required: bool = False
 
 
-POSITIVE = _number(0, low_open=True)
+POSITIVE = number(0, low_open=True)
 
-SCHEMA: dict[str, dict[str, _Key]] = {
+SCHEMA: dict[str, dict[str, Key]] = {
     "scenario": {
-        "name": _Key(_text, required=True),
-        "kind": _Key(_choice("speed_loop")),  # phase_current and open_loop: harness.phase_scenario
-        "description": _Key(_text),
-        "source": _Key(_text),
-        "duration_s": _Key(_number(0, 3600, low_open=True), required=True),
+        "name": Key(text, required=True),
+        "kind": Key(choice("speed_loop")),  # phase_current and open_loop: harness.phase_scenario
+        "description": Key(text),
+        "source": Key(text),
+        "duration_s": Key(number(0, 3600, low_open=True), required=True),
         # BenchControl.ControlPeriod carries whole microseconds in 16 bits
-        "control_period_s": _Key(_number(1e-6, 65535e-6), required=True),
-        "command_delay_periods": _Key(_integer(0, 100)),
-        "answer_timeout_s": _Key(POSITIVE),
-        "startup_timeout_s": _Key(POSITIVE),
-        "watchdog_periods": _Key(_integer(1, 100000)),
-        "initial_speed_rad_s": _Key(_number()),
+        "control_period_s": Key(number(1e-6, 65535e-6), required=True),
+        "command_delay_periods": Key(integer(0, 100)),
+        "answer_timeout_s": Key(POSITIVE),
+        "startup_timeout_s": Key(POSITIVE),
+        "watchdog_periods": Key(integer(1, 100000)),
+        "initial_speed_rad_s": Key(number()),
     },
-    "plant": {"preset": _Key(_text)},
+    "plant": {"preset": Key(text)},
     "reference": {
-        "initial_rad_s": _Key(_number()),
-        "steps": _Key(lambda v: None),  # checked by _profile
+        "initial_rad_s": Key(number()),
+        "steps": Key(lambda v: None),  # checked by _profile
     },
-    "load": {"initial_nm": _Key(_number()), "steps": _Key(lambda v: None)},
+    "load": {"initial_nm": Key(number()), "steps": Key(lambda v: None)},
     "controller": {
-        "kp_nm_s_per_rad": _Key(POSITIVE, required=True),
-        "ki_nm_per_rad": _Key(POSITIVE, required=True),
-        "torque_limit_nm": _Key(POSITIVE),
-        "prefilter": _Key(_boolean),
-        "clamp_limit_nm": _Key(POSITIVE),
-        "dead_zone_limit_nm": _Key(POSITIVE),
-        "dead_zone_gain": _Key(POSITIVE),
-        "tracking_time_constant_s": _Key(POSITIVE),
-        "tracking_gain": _Key(_number(0, 1, low_open=True)),
+        "kp_nm_s_per_rad": Key(POSITIVE, required=True),
+        "ki_nm_per_rad": Key(POSITIVE, required=True),
+        "torque_limit_nm": Key(POSITIVE),
+        "prefilter": Key(boolean),
+        "clamp_limit_nm": Key(POSITIVE),
+        "dead_zone_limit_nm": Key(POSITIVE),
+        "dead_zone_gain": Key(POSITIVE),
+        "tracking_time_constant_s": Key(POSITIVE),
+        "tracking_gain": Key(number(0, 1, low_open=True)),
     },
     "scoring": {
-        "step_time_s": _Key(_number(0)),
-        "rise_time_limits": _Key(_fraction_pair),
-        "settling_band": _Key(_number(0, 1, low_open=True)),
-        "settling_band_basis": _Key(_choice("final_value", "step")),
-        "final_value": _Key(_choice("target", "last_sample")),
+        "step_time_s": Key(number(0)),
+        "rise_time_limits": Key(fraction_pair),
+        "settling_band": Key(number(0, 1, low_open=True)),
+        "settling_band_basis": Key(choice("final_value", "step")),
+        "final_value": Key(choice("target", "last_sample")),
     },
-    "paper": {"table": _Key(_text), "results": _Key(lambda v: None)},
+    "paper": {"table": Key(text), "results": Key(lambda v: None)},
 }
 REQUIRED_TABLES = ("scenario", "controller")
 PLANT_SECTIONS = ("motor", "current_loop", "converter", "limits", "integration")
@@ -192,18 +192,20 @@ def load_scenario(path: str | Path) -> Scenario:
         raw = tomllib.loads(data.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ScenarioError(f"{path}: not valid TOML: {err}") from err
-    head = raw.get("scenario")
-    kind = head.get("kind", "speed_loop") if isinstance(head, dict) else "speed_loop"
+    head = raw.get("scenario", {})
+    if not isinstance(head, dict):
+        raise ScenarioError(f"{path}: [scenario]: expected a table")
+    kind = head.get("kind", "speed_loop")
     if kind not in KINDS:
         raise ScenarioError(f"{path}: [scenario] kind: expected one of {', '.join(KINDS)}, got {kind!r}")
     if kind != "speed_loop":
         from harness.phase_scenario import PhaseParser  # it builds on this module
 
         return PhaseParser(path, raw, hashlib.sha256(data).hexdigest()).scenario()
-    return _Parser(path, raw, hashlib.sha256(data).hexdigest()).scenario()
+    return TableParser(path, raw, hashlib.sha256(data).hexdigest()).scenario()
 
 
-class _Parser:
+class TableParser:
     schema = SCHEMA
     plant_sections = PLANT_SECTIONS
 
@@ -251,7 +253,9 @@ class _Parser:
                             f"({period_s:g} s), got {duration_s:g} s")
         return head, duration_s, period_s
 
-    def profile(self, name: str, initial_key: str, value_key: str, duration_s: float) -> Profile:
+    def profile(self, name: str, initial_key: str, value_key: str, duration_s: float,
+                value_check: Check = number()) -> Profile:
+        """A piecewise-constant signal from ``initial_key`` and ``steps``; each step's value meets ``value_check``."""
         table = self.table(name)
         steps = table.get("steps", [])
         where = f"[{name}] steps"
@@ -261,7 +265,7 @@ class _Parser:
         for i, step in enumerate(steps):
             if not isinstance(step, dict) or set(step) != {"time_s", value_key}:
                 raise self.fail(f"{where}[{i}]", f"expected {{ time_s = ..., {value_key} = ... }}, got {step!r}")
-            for key, check in (("time_s", _number(0, duration_s)), (value_key, _number())):
+            for key, check in (("time_s", number(0, duration_s)), (value_key, value_check)):
                 expected = check(step[key])
                 if expected:
                     raise self.fail(f"{where}[{i}] {key}", f"expected {expected}, got {step[key]!r}")
@@ -355,7 +359,7 @@ class _Parser:
             for key, value in metrics.items():
                 if key not in PAPER_METRICS:
                     raise self.fail(f"{where} {key}", f"unknown key; allowed: {', '.join(PAPER_METRICS)}")
-                expected = _number()(value)
+                expected = number()(value)
                 if expected:
                     raise self.fail(f"{where} {key}", f"expected {expected}, got {value!r}")
             parsed[strategy] = {k: float(v) for k, v in metrics.items()}

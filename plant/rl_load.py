@@ -27,7 +27,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-PHASES = ("a", "b", "c")
 
 
 @dataclass(frozen=True)
@@ -41,7 +40,8 @@ class RlLoadParameters:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+            number = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if not (number and math.isfinite(value) and value > 0):
                 raise ValueError(f"rl_load.{f.name} must be a finite number > 0, got {value!r}")
 
     @property

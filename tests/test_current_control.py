@@ -44,7 +44,7 @@ from harness.current_control.laws import (
     PRMethod2,
     TrackingPI,
 )
-from harness.phase_scoring import discrete_resonance_rad_s, pr_response
+from harness.phase_scoring import discrete_resonance_rad_s, harmonic_phasors, pr_response, tone_phasors
 
 PERIOD_S = 1e-4                # 10 kHz (Section I)
 # Figs. 2, 4, 6: e = 1.25, Kp = 1.33, Ki = 20.7, limits +-5 V
@@ -80,7 +80,9 @@ def test_the_paper_scaling_and_the_word():
 
 
 @pytest.mark.parametrize(("values", "message"), [
-    ({"word_bits": 3}, "word_bits must be an integer >= 4"),
+    ({"word_bits": 3}, "word_bits must be an integer from 4 to 32"),
+    ({"word_bits": 10 ** 8}, "word_bits must be an integer from 4 to 32"),
+    ({"coefficient_fraction_bits": 10 ** 8}, "coefficient_fraction_bits must be an integer from 0 to 32"),
     ({"word_bits": 12}, "one_pu_code 0x3fff does not fit a signed 12-bit word"),
     ({"one_pu_v": -5.0}, "one_pu_v must be a finite number > 0"),
     ({"coefficient_fraction_bits": 1.5}, "coefficient_fraction_bits must be an integer"),
@@ -88,6 +90,26 @@ def test_the_paper_scaling_and_the_word():
 def test_fixed_point_format_validation(values, message):
     with pytest.raises(ValueError, match=message):
         FixedPointFormat(**values)
+
+
+def test_gains_and_limits_that_do_not_fit_the_word_are_refused():
+    with pytest.raises(ValueError, match=r"gain 1e\+308 does not fit a 32-bit coefficient with 16 fraction bits"):
+        PlainPI(LawGains(kp=1e308, ki_per_s=1.0, output_limit_v=1.0), PERIOD_S, FixedPoint())
+    with pytest.raises(ValueError, match=r"output_limit_v 12 V does not fit the 16-bit word, which holds at most 10"):
+        PlainPI(LawGains(kp=1.0, ki_per_s=1.0, output_limit_v=12.0), PERIOD_S, FixedPoint())
+    PlainPI(LawGains(kp=1e308, ki_per_s=1.0, output_limit_v=12.0), PERIOD_S, FloatingPoint())  # no word to fit
+
+
+def test_an_intermediate_term_wraps_in_the_word_too():
+    """Every intermediate is a word (arithmetic.py): K_lim (y - y') with K_lim = 10 wraps once the excess
+    passes 32767 / 10 codes = 1 V. With Fig. 6's Kp and E = 9 V the first sample's excess is
+    1.33 x 9 - 5 = 6.97 V: the float law settles at Y_ss = 5 + 9/10 = 5.9 V (eq (9)), the 16-bit one's
+    anti-windup term wraps and it settles at the wrong rail."""
+    gains = LawGains(kp=1.33, ki_per_s=20.7, output_limit_v=5.0, k_lim=10.0)
+    y_float, _ = run(TrackingPI(gains, PERIOD_S, FloatingPoint()), [9.0] * 20000)
+    y_fixed, _ = run(TrackingPI(gains, PERIOD_S, FixedPoint()), [9.0] * 20000)
+    assert y_float[-1] == pytest.approx(5.9, abs=1e-6)
+    assert y_fixed[-1] < -5.0
 
 
 def test_strategy_names():
@@ -204,6 +226,33 @@ def test_resonant_output_grows_linearly_as_eq14(phi_rad):
     assert np.abs(p[10000:]).max() / np.abs(p[:10000]).max() == pytest.approx(2.0, rel=0.01)
 
 
+def test_the_16_bit_pr_rolls_over_when_eq14_s_envelope_reaches_the_word():
+    """A sustained error at w: the resonant states p and q grow with the envelope A Ki t / 2 of eq (14)
+    (q, 90 degrees behind p, has the same amplitude) until one of them passes the word's top; the first
+    wrap comes at a peak within half a cycle of the envelope's crossing, moved by at most ``slack_s`` by
+    the realisation's drift (|w_d - w| t + w T / 2 of the envelope) and the truncation of the products.
+    A floor truncates by [0, 1) code: its mean, half a code, is DC, which the resonant part does not
+    integrate (its gain at DC is 0); the rest is zero-mean and adds up as a random walk, about
+    sqrt(2 n) x 0.5 code after n samples of two products; four times that is the allowance."""
+    w, ki = FIG12.resonant_rad_s, FIG12.ki_per_s
+    a = FixedPoint()
+    law = PR(LawGains(kp=0.0, ki_per_s=ki, output_limit_v=a.max_volts, resonant_rad_s=w), PERIOD_S, a)
+    states = []
+    for e in sine(INPUT_V, w, 6000):
+        law.update(e)
+        states.append((law.p, law.q))
+    codes = np.array(states)
+    wraps = np.flatnonzero(np.abs(np.diff(codes, axis=0)).max(axis=1) > a.format.max_code)
+    assert len(wraps)
+    wrap_s = (wraps[0] + 2) * PERIOD_S          # states[n] is the state at t = (n + 1) T
+    crossing_s = 2 * a.max_volts / (INPUT_V * ki)
+    w_d = discrete_resonance_rad_s(w * PERIOD_S, PERIOD_S)
+    drift = (w_d - w) * crossing_s + w * PERIOD_S / 2
+    truncation_v = 4 * 0.5 * a.format.lsb_v * math.sqrt(2 * crossing_s / PERIOD_S)
+    slack_s = crossing_s * drift + truncation_v / (INPUT_V * ki / 2)
+    assert crossing_s - slack_s <= wrap_s <= crossing_s + math.pi / w + slack_s
+
+
 @pytest.mark.parametrize("arithmetic", [FloatingPoint(), FixedPoint()], ids=["float", "fixed"])
 def test_method1_withdraws_the_resonant_part_and_keeps_the_output_in_range(arithmetic):
     law = PRMethod1(FIG12, PERIOD_S, arithmetic)
@@ -220,30 +269,52 @@ def test_method1_withdraws_the_resonant_part_and_keeps_the_output_in_range(arith
 
 
 @pytest.mark.parametrize("arithmetic", [FloatingPoint(), FixedPoint()], ids=["float", "fixed"])
-def test_method2_keeps_the_output_bounded_under_a_sustained_error(arithmetic):
-    """The excess fed back through K_lim bounds y near Y_max + A (Kp + 1/K_lim) (eq (9)'s analogue);
-    the plain PR's grows without bound (eq (14))."""
-    errors = sine(INPUT_V, FIG12.resonant_rad_s, 50000)
-    y, y_sat = run(PRMethod2(FIG12, PERIOD_S, arithmetic), errors)
-    bound = FIG12.output_limit_v + INPUT_V * (FIG12.kp + 1 / FIG12.k_lim)
-    assert np.abs(y).max() <= bound
-    assert np.abs(y[40000:]).max() <= np.abs(y[10000:20000]).max() + 1e-3   # no growth
+@pytest.mark.parametrize("amplitude_v", [INPUT_V, 2.0])
+def test_method2_feeds_back_exactly_the_excess_that_stops_the_growth(arithmetic, amplitude_v):
+    """Eq (9)'s analogue for the PR: p stays bounded only if the resonant input e - K_lim (y - y') has no
+    component at w. With the previous sample's excess fed back, the excess's fundamental is therefore
+    E / K_lim, one sample ahead of e: E exp(j w T) / K_lim. What is left drives p through the realisation's
+    gain at w, so the residual is at most |p's fundamental| / |Ki T z (z - 1) / (z^2 - (2 - (wT)^2) z + 1)|
+    at z = exp(j w T). The plain PR under the same error grows without bound (eq (14))."""
+    w = FIG12.resonant_rad_s
+    errors = sine(amplitude_v, w, 50000)
+    law = PRMethod2(FIG12, PERIOD_S, arithmetic)
+    y, y_sat = run(law, errors)
+    t = np.arange(len(errors)) * PERIOD_S
+    steady = t >= 4.0
+    error_phasor = tone_phasors(t[steady], errors[steady], [w])[0]
+    # the excess is a clipped wave: fit its harmonics too, or they leak into a window of 49.97 cycles
+    excess_phasor = harmonic_phasors(t[steady], (y - y_sat)[steady], w, 15)[0]
+    p_phasor = harmonic_phasors(t[steady], (y - FIG12.kp * errors)[steady], w, 15)[0]
+    resonant_gain = abs(pr_response(w, 0.0, FIG12.ki_per_s, w, PERIOD_S))
+    expected = error_phasor * np.exp(1j * w * PERIOD_S) / FIG12.k_lim
+    # the residual at w drives p through the resonator's gain there (|p| / gain, 1e-4 of E here), and the
+    # ringing at w_d, 0.013 rad/s from w, cannot be told from w over the window: 1 % holds both
+    assert abs(p_phasor) / resonant_gain < 1e-3 * amplitude_v
+    assert abs(excess_phasor - expected) <= 0.01 * abs(expected)
+    assert np.abs(y[40000:]).max() <= np.abs(y[10000:20000]).max() + 1e-3   # bounded: no growth
     plain, _ = run(PR(FIG12, PERIOD_S, FloatingPoint()), errors)
-    assert np.abs(plain[40000:]).max() > 10 * bound
+    assert np.abs(plain[40000:]).max() > 5 * np.abs(y).max()
 
 
 # -- the PR's frequency response (Fig. 7) ----------------------------------------------------
 
 
 def test_the_discrete_pr_matches_eq10_within_the_discretisation_error():
+    """(11)-(13)'s response is eq (10)'s times exp(j W T / 2) (half a sample ahead), times
+    2 sin(WT/2) / (WT), times (w^2 - W^2) T^2 / ((wT)^2 - 4 sin^2(WT/2)), exactly; the gain factors'
+    Taylor terms bound the gain error: (WT)^2 / 24 + (WT)^2 W^2 / (12 |w^2 - W^2|), to leading order
+    (the next terms are (WT)^2 / 6 times these, under 2 % at WT <= 0.314: hence the 1.02)."""
     ki, w = 2000.0, 314.0                                 # Fig. 7
     omegas = np.array([31.4, 100, 200, 250, 280, 300, 330, 350, 400, 628, 1000, 3140])
     continuous = pr_response(omegas, 0.0, ki, w)
     discrete = pr_response(omegas, 0.0, ki, w, PERIOD_S)
     theta = omegas * PERIOD_S
-    np.testing.assert_allclose(np.angle(discrete / continuous), theta / 2, atol=1e-9)   # half a sample ahead
+    exact_ratio = (np.exp(1j * theta / 2) * (2 * np.sin(theta / 2) / theta)
+                   * ((w ** 2 - omegas ** 2) * PERIOD_S ** 2 / ((w * PERIOD_S) ** 2 - 4 * np.sin(theta / 2) ** 2)))
+    np.testing.assert_allclose(discrete / continuous, exact_ratio, rtol=1e-9)
     gain_bound = theta ** 2 / 24 + theta ** 2 * omegas ** 2 / (12 * np.abs(w ** 2 - omegas ** 2))
-    assert np.all(np.abs(np.abs(discrete) / np.abs(continuous) - 1) <= 2 * gain_bound)
+    assert np.all(np.abs(np.abs(discrete) / np.abs(continuous) - 1) <= 1.02 * gain_bound)
     # and the law itself has that response: drive it from rest with a sine and fit it (no other tone is
     # present once the ringing at w_d is fitted too)
     law = PR(LawGains(kp=0.0, ki_per_s=ki, output_limit_v=1e9, resonant_rad_s=w), PERIOD_S, FloatingPoint())

@@ -17,13 +17,14 @@ import math
 import can
 import numpy as np
 import pytest
+from scipy.signal import lfilter
 
 from harness.bench import run_scenario
 from harness.bus import BusOptions
 from harness.codec import BenchCodec
 from harness.current_control import PhaseCurrentController
 from harness.current_control.arithmetic import FixedPoint
-from harness.phase_scoring import PHASE_METRIC_UNITS
+from harness.phase_scoring import PHASE_METRIC_UNITS, harmonic_phasors
 from harness.recorder import PHASE_COLUMNS, read_trace_csv
 from harness.scenario import load_scenario
 
@@ -107,17 +108,27 @@ def test_lockstep_phase_runs_are_deterministic(tmp_path, scenario_variant):
     assert traces[0] == traces[1]
 
 
-def test_fig7_measured_response_is_the_realisation_s(tmp_path, scenario_variant):
-    """Each tone's gain and phase, fitted from the bench's trace, are the exact response of (11)-(13)
-    (unit-tested against eq (10) in test_current_control); the frames' 1 mA and 1 mV quantise e and y."""
+def test_fig7_outputs_are_the_realisation_of_what_the_controller_saw(tmp_path, scenario_variant):
+    """The bench's y is the transfer function of (11)-(13), Kp + Ki T (1 - z^-1) / (1 - (2 - (wT)^2) z^-1 + z^-2),
+    applied (scipy's lfilter) to the e the bench recorded (what the controller computed from the frames),
+    to the telemetry's resolution; the fitted gains are those of the same function at each tone (the fit
+    itself is tested on synthetic data in test_phase_scoring). The 16-bit controller is compared with the
+    law run on the same e without a bus: the frames change nothing."""
     path = scenario_variant("ghoshal_fig7_pr_frequency_response", duration_s="1.2", dwell_s="0.1")
-    _, report = run(path, tmp_path, ["pr_float", "pr_fixed"])
-    for strategy, gain_rel, phase_deg in (("pr_float", 0.005, 0.2), ("pr_fixed", 0.02, 0.5)):
-        rows = report["results"][strategy]["frequency_response"]
-        assert len(rows) == 12
-        for row in rows:
-            assert row["gain"] == pytest.approx(row["discrete_gain"], rel=gain_rel), (strategy, row)
-            assert row["phase_deg"] == pytest.approx(row["discrete_phase_deg"], abs=phase_deg), (strategy, row)
+    scenario, report = run(path, tmp_path, ["pr_float", "pr_fixed"])
+    gains, period_s = scenario.controller.gains, scenario.control_period_s
+    b = gains.resonant_rad_s * period_s
+    ki_t = gains.ki_per_s * period_s
+    for strategy in ("pr_float", "pr_fixed"):
+        trace = read_trace_csv(tmp_path / f"trace_{strategy}.csv")
+        if strategy == "pr_float":
+            expected = gains.kp * trace["ea_v"] + lfilter([ki_t, -ki_t], [1.0, -(2 - b * b), 1.0], trace["ea_v"])
+        else:
+            law = PhaseCurrentController(strategy, scenario.controller).phases[0]
+            expected = np.array([law.update(e).unsaturated_v for e in trace["ea_v"]])
+        np.testing.assert_allclose(trace["ya_v"], expected, rtol=0, atol=TELEMETRY_V / 2 + 1e-9)
+    rows = report["results"]["pr_float"]["frequency_response"]
+    assert [r["omega_rad_s"] for r in rows] == list(scenario.waveform.omegas_rad_s)
 
 
 def _p_loop_current_phasor(scenario, kp_volts_per_volt: float, omega: float) -> complex:
@@ -140,9 +151,20 @@ def test_fig13_tracks_4_a_rms_with_zero_steady_state_error(tmp_path):
         assert result["reference_amplitude_a"] == pytest.approx(4.0 * math.sqrt(2), rel=1e-4)
         assert abs(result["amplitude_error_pct"]) < 0.1 and abs(result["phase_error_deg"]) < 0.1
         assert result["current_thd_pct"] < 0.5 and result["saturated_time_s"] == 0
-        # y's fundamental is the voltage that drives 4 A rms through Z, in the controller's unit
-        # (within the hold's half-period lag, wT/2 = 0.9 deg, and its sinc)
-        assert result["output_fundamental_v"] == pytest.approx(needed_v / 60.0, rel=0.01)
+        # y's fundamental is the voltage that drives the measured current through the held load, one period
+        # early: i[k+1] = a i[k] + (1 - a)/R v[k] gives V = I (z - a) R / (1 - a), and y = z V / (V per V of y);
+        # the telemetry's 1 mV and the command's 10 mV average out to below 1e-4 over five cycles
+        trace = read_trace_csv(tmp_path / f"trace_{strategy}.csv")
+        window = trace["t_s"] >= scenario.duration_s - 5 * 2 * math.pi / 314.0
+        current = harmonic_phasors(trace["t_s"][window], trace["ia_a"][window], 314.0, 1)[0]
+        output = harmonic_phasors(trace["t_s"][window], trace["ya_v"][window], 314.0, 1)[0]
+        a = math.exp(-scenario.control_period_s / load.time_constant_s)
+        z = cmath.exp(1j * 314.0 * scenario.control_period_s)
+        volts_per_output_v = scenario.controller.phase_voltage_v(1.0)
+        predicted = current * (z - a) * load.resistance_ohm / (1 - a) * z / volts_per_output_v
+        assert output == pytest.approx(predicted, rel=1e-4)
+        assert result["output_fundamental_v"] == pytest.approx(abs(predicted), rel=1e-4)
+        assert abs(predicted) * volts_per_output_v == pytest.approx(needed_v, rel=0.01)  # about V / |Z|
 
 
 def test_windup_method1_leaves_the_proportional_loop_and_method2_recovers(tmp_path):
@@ -172,12 +194,59 @@ def test_pi_reversal_leaves_saturation_when_the_closed_form_says(tmp_path):
     results = report["results"]
     assert results["pi_float"]["saturation_exit_s"] == pytest.approx(math.ceil(exit_s / period_s) * period_s,
                                                                       abs=period_s)
-    for strategy in ("pi_conditional_fixed", "pi_tracking_fixed"):
-        assert results[strategy]["saturation_exit_s"] == 0.0
-    assert results["pi_fixed"]["rollovers"] >= 1            # rolled over before the reversal came
+    # tracking sat at Y_ss = 6.25 V (eq (9)) when the error reversed; y = x - Kp E = 2.925 V at once
+    assert results["pi_tracking_fixed"]["saturated_time_s"] > 0.3
+    assert results["pi_tracking_fixed"]["saturation_exit_s"] == 0.0
+    assert results["pi_conditional_fixed"]["peak_output_v"] <= gains.output_limit_v   # never beyond (Fig. 4)
+    # the 16-bit PI rolled over before the reversal came, and sat at the wrong rail under a positive error
+    fixed = results["pi_fixed"]
+    assert fixed["rollovers"] >= 1 and fixed["first_rollover_s"] < reversal_s
 
 
 def test_fig6_tracking_settles_at_eq9(tmp_path):
     _, report = run("ghoshal_fig6_pi_tracking", tmp_path, ["pi_tracking_float"])
     assert report["results"]["pi_tracking_float"]["final_output_v"] == pytest.approx(5.0 + 1.25 / 1.0,
                                                                                      abs=TELEMETRY_V)
+
+
+def test_the_phase_node_answers_and_start_rearms_method1(scenario_variant):
+    """PhaseControllerNode on a virtual bus, frame by frame: START acknowledged RUNNING, each PhaseCurrents
+    answered by telemetry then the command (counter echoed), and a second START (Fig. 9's "manual
+    reset") brings Method 1's withdrawn resonant part back."""
+    from harness.bus import open_bus
+    from harness.current_control.node import PhaseControllerNode
+
+    scenario = load_scenario("ghoshal_fig10_pr_method1")
+    codec = BenchCodec()
+    options = BusOptions(interface="virtual", channel="phase-node-test").resolved()
+    bench = open_bus(options)
+    node_bus = open_bus(options, PhaseControllerNode.frame_ids(codec))
+    try:
+        controller = PhaseCurrentController("pr_method1_fixed", scenario.controller)
+        node = PhaseControllerNode(node_bus, codec, controller)
+        running = codec.choice("PhaseVoltageCommand", "ControllerState", "RUNNING")
+
+        def start(sequence: int) -> dict:
+            command = codec.choice("BenchControl", "BenchCommand", "START")
+            bench.send(codec.bench_control.encode({"BenchCommand": command, "ControlPeriod": scenario.control_period_us,
+                                                   "Sequence": sequence}))
+            node.pump()
+            return codec.phase_command.decode(bench.recv(timeout=1))
+
+        assert start(7) == pytest.approx({"Va": 0, "Vb": 0, "Vc": 0, "ControllerState": running, "CounterEcho": 7})
+        for k in range(3000):   # 10 A of error = 5 V: y leaves the +-2.5 V range, Method 1 withdraws
+            bench.send(codec.phase_reference.encode({"IaRef": 10.0, "IbRef": 0.0, "IcRef": 0.0, "Sequence": k & 0xFF}))
+            bench.send(codec.phase_currents.encode({"Ia": 0.0, "Ib": 0.0, "Ic": 0.0, "Counter": k & 0xFF}))
+            node.pump()
+            telemetry = codec.phase_telemetry.decode(bench.recv(timeout=1))
+            command = codec.phase_command.decode(bench.recv(timeout=1))
+            assert telemetry["CounterEcho"] == command["CounterEcho"] == k & 0xFF
+        assert controller.phases[0].withdrawn and not controller.phases[1].withdrawn
+        assert telemetry["OutputA"] == pytest.approx(0.8 * 5.0, abs=TELEMETRY_V)      # y = Kp e, saturated
+        assert command["Va"] == pytest.approx(2.5 / 5.0 * 300.0, abs=COMMAND_V)         # y' = 2.5 V = 150 V
+        assert telemetry["Law"] == 4 and telemetry["FixedPoint"] == 1
+        start(8)
+        assert not controller.phases[0].withdrawn
+    finally:
+        bench.shutdown()
+        node_bus.shutdown()

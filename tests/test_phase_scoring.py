@@ -10,11 +10,17 @@ import pytest
 from harness.phase_scoring import (
     analysis_window,
     count_rollovers,
+    discrete_resonance_rad_s,
+    frequency_response,
     harmonic_phasors,
+    pr_response,
     saturation_end_s,
     saturation_exit_s,
+    score_phase_trace,
     thd,
 )
+from harness.recorder import PHASE_COLUMNS
+from harness.scenario import load_scenario
 
 PERIOD_S = 1e-4
 OMEGA = 314.0                      # 200.1 samples a cycle: not a whole number
@@ -50,11 +56,69 @@ def test_saturation_exit_and_end_from_the_event():
     y = np.array([6, 6, 6, 6, 6, 5.5, 4, -6, -6, 1.0])
     saturated = (np.abs(y) > 5).astype(float)
     # held + at the event (0.3 s): leaves it at 0.6 s (the sample at 0.5 s is still > 5)
-    assert saturation_exit_s(t, y, saturated, 0.3) == pytest.approx(0.3)
+    assert saturation_exit_s(t, saturated, 0.3) == pytest.approx(0.3)
     # saturation over for good after the -6 at 0.8 s: its period ends at 0.9 s
     assert saturation_end_s(t, saturated, 0.1, 0.3) == pytest.approx(0.6)
-    assert saturation_exit_s(t, y, saturated, 0.65) == 0.0       # not saturated just before
+    assert saturation_exit_s(t, saturated, 0.65) == 0.0       # not saturated just before
     assert saturation_end_s(t, saturated, 0.1, 0.85) == 0.0
     still = np.ones(10)
     assert math.isnan(saturation_end_s(t, still, 0.1, 0.3))
-    assert math.isnan(saturation_exit_s(t, np.full(10, 6.0), still, 0.3))
+    assert math.isnan(saturation_exit_s(t, still, 0.3))
+
+
+def test_a_wrap_from_rail_to_rail_is_not_an_exit():
+    t = np.arange(6) * 0.1
+    saturated = np.array([1, 1, 1, 1, 0, 1.0])   # +5 V, wrapped to -5 V at 0.2 s: still saturated; inside at 0.4 s
+    assert saturation_exit_s(t, saturated, 0.1) == pytest.approx(0.3)
+
+
+def _phase_columns(ticks: int, period_s: float) -> dict[str, np.ndarray]:
+    columns = {name: np.full(ticks, np.nan) for name in PHASE_COLUMNS}
+    columns["t_s"] = np.arange(ticks) * period_s
+    return columns
+
+
+def test_no_telemetry_means_no_output_scores(scenario_variant):
+    """An external controller that sends no PhaseControllerTelemetry: its output's scores are NaN, not 0."""
+    scenario = load_scenario(scenario_variant("ghoshal_pi_error_reversal", duration_s="0.1", event_time_s="0.05",
+                                              steps="[{ time_s = 0.05, error_v = -1.25 }]"))
+    columns = _phase_columns(scenario.periods + 1, scenario.control_period_s)
+    columns["va_command_v"][:] = 3.0
+    scores = score_phase_trace(scenario, "pi_fixed", columns)
+    assert scores["peak_command_v"] == 3.0
+    for key in ("peak_output_v", "final_output_v", "rollovers", "saturated_time_s", "saturation_exit_s",
+                "saturation_end_s", "telemetry_clipped_time_s"):
+        assert math.isnan(scores[key]), key
+
+
+def test_telemetry_at_the_frame_limit_is_counted():
+    scenario = load_scenario("ghoshal_fig2_pi_rollover")
+    columns = _phase_columns(5, scenario.control_period_s)
+    columns["ya_v"][:] = [1.0, 32.767, 32.767, -32.768, 2.0]
+    columns["saturated_a"][:] = 0
+    scores = score_phase_trace(scenario, "pi_float", columns, telemetry_limit_v=32.767)
+    assert scores["telemetry_clipped_time_s"] == pytest.approx(3 * scenario.control_period_s)
+
+
+def test_frequency_response_of_a_synthetic_resonator_is_its_own(scenario_variant):
+    """Feed the exact discrete response (11)-(13) of a known e into the fit: it must return that response,
+    whatever ringing at w_d the tone changes leave (here a deliberate one on every dwell)."""
+    scenario = load_scenario(scenario_variant("ghoshal_fig7_pr_frequency_response", duration_s="1.2",
+                                              dwell_s="0.1"))
+    period_s, gains, waveform = scenario.control_period_s, scenario.controller.gains, scenario.waveform
+    columns = _phase_columns(scenario.periods + 1, period_s)
+    t = columns["t_s"]
+    e = waveform.at_ticks(period_s, len(t))[:, 0]
+    w_d = discrete_resonance_rad_s(gains.resonant_rad_s * period_s, period_s)
+    y = np.zeros_like(t)
+    for i, omega in enumerate(waveform.omegas_rad_s):
+        dwell = (t >= i * waveform.dwell_s - 1e-12) & (t < (i + 1) * waveform.dwell_s - 1e-12)
+        h = complex(pr_response(omega, gains.kp, gains.ki_per_s, gains.resonant_rad_s, period_s))
+        angle = waveform.angle_rad(t[dwell])
+        y[dwell] = waveform.amplitude.initial * abs(h) * np.sin(angle + np.angle(h)) + 0.3 * np.cos(w_d * t[dwell])
+    columns["ea_v"], columns["ya_v"] = e, y
+    rows = frequency_response(scenario, "pr_float", columns)
+    assert len(rows) == len(waveform.omegas_rad_s)
+    for row in rows:
+        assert row["gain"] == pytest.approx(row["discrete_gain"], rel=1e-6)
+        assert row["phase_deg"] == pytest.approx(row["discrete_phase_deg"], abs=1e-4)

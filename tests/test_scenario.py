@@ -110,6 +110,28 @@ def test_profile_steps_apply_from_the_first_tick_at_or_after_their_time():
          r"\[stimulus\]: only open_loop scenarios have a stimulus"),
         ("ghoshal_fig13_current_tracking", {"kind": '"open_loop"'},
          r"\[plant\]: an open_loop scenario has no plant and no reference"),
+        # what the frames cannot carry, the sampling cannot represent, or the word cannot hold
+        ("ghoshal_fig13_current_tracking", {"amplitude_rms_a": "40.0"},
+         r"\[reference\] amplitude_rms_a: the reference reaches 56.57 A, beyond PhaseCurrentReference's \+-32.767 A"),
+        ("ghoshal_fig13_current_tracking", {"preset": '"ghoshal_rl_load"\n[plant.rl_load]\ndc_bus_v = 1000.0'},
+         r"\[controller\] voltage_base_v: the output limit commands 500 V, beyond PhaseVoltageCommand's \+-327.67 V"),
+        ("ghoshal_fig13_current_tracking", {"preset": '"ghoshal_rl_load"\n[plant.rl_load]\nresistance_ohm = 5.0'},
+         r"\[plant\]: the load can carry 60 A \(Vdc / 2R\), beyond PhaseCurrents' \+-32.767 A"),
+        ("ghoshal_fig13_current_tracking", {"omega_rad_s": "1e9"},
+         r"\[reference\] omega_rad_s: 1e\+09 rad/s is not below the sampling's Nyquist frequency \(31416 rad/s"),
+        ("ghoshal_fig13_current_tracking", {"omega_rad_s": "314.0\nsteps = [{ time_s = 0.1, amplitude_rms_a = -1.0 }]"},
+         r"\[reference\] steps\[0\] amplitude_rms_a: expected a number >= 0, got -1.0"),
+        ("ghoshal_fig13_current_tracking", {"preset": '"ghoshal_rl_load"\nrl_load = 5'},
+         r"\[plant.rl_load\]: expected a table"),
+        ("ghoshal_fig13_current_tracking", {"window_cycles": "5\nevent_time_s = 9.0"},
+         r"\[scoring\] event_time_s: must be within the run \(<= 0.4 s\), got 9.0"),
+        ("ghoshal_fig2_pi_rollover", {"output_limit_v": "12.0"},
+         r"\[controller\]: pi_fixed: output_limit_v 12 V does not fit the 16-bit word, which holds at most 10.0003 V"),
+        ("ghoshal_fig2_pi_rollover", {"kp": "1e308"}, r"\[controller\]: pi_fixed: gain 1e\+308 does not fit a 32-bit"),
+        ("ghoshal_fig2_pi_rollover", {"word_bits": "100000000"},
+         r"\[controller\]: fixed_point.word_bits must be an integer from 4 to 32"),
+        ("ghoshal_fig2_pi_rollover", {"word_bits": "18"},
+         r"\[controller.fixed_point\]: pi_fixed: a word holds \+-40.0021 V, beyond PhaseControllerTelemetry's \+-32.767 V"),
     ],
 )
 def test_invalid_phase_scenarios_fail_with_one_line(scenario_variant, bundled, replacements, message):
@@ -118,6 +140,13 @@ def test_invalid_phase_scenarios_fail_with_one_line(scenario_variant, bundled, r
         load_scenario(path)
     text = str(info.value)
     assert text.startswith(str(path)) and "\n" not in text
+
+
+def test_a_scenario_table_that_is_not_a_table(tmp_path):
+    path = tmp_path / "x.toml"
+    path.write_text("scenario = 3\n")
+    with pytest.raises(ScenarioError, match=r"x.toml: \[scenario\]: expected a table$"):
+        load_scenario(path)
 
 
 def test_phase_scenarios_carry_the_papers_numbers():

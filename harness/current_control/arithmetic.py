@@ -11,8 +11,12 @@ as that hardware does:
 * an input beyond the word saturates (an ADC clips), everything computed
   wraps modulo 2^word_bits, as a hardware adder does;
 * a gain is a coefficient with ``coefficient_fraction_bits`` fraction bits
-  (round(K 2^f)); a product is exact and then shifted right by f (an
-  arithmetic shift: it rounds toward minus infinity), then wrapped.
+  (round(K 2^f)) in a register of twice the word; a product is exact and
+  then shifted right by f (an arithmetic shift: it rounds toward minus
+  infinity), then wrapped to the word. Every intermediate result is a word:
+  an anti-windup term such as K_lim (y - y') wraps too once it exceeds the
+  word (K_lim = 10 on a 16-bit word: an excess beyond 1 V), as it would in
+  a datapath of that width.
 
 :class:`FloatingPoint` is the same interface in double precision (the
 paper's MATLAB), with nothing quantised and nothing wrapping.
@@ -46,10 +50,11 @@ class FixedPointFormat:
     coefficient_fraction_bits: int = 16
 
     def __post_init__(self) -> None:
-        for name, low in (("word_bits", 4), ("one_pu_code", 1), ("coefficient_fraction_bits", 0)):
+        bounds = (("word_bits", 4, 32), ("one_pu_code", 1, 2 ** 31), ("coefficient_fraction_bits", 0, 32))
+        for name, low, high in bounds:
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ValueError(f"fixed_point.{name} must be an integer >= {low}, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+                raise ValueError(f"fixed_point.{name} must be an integer from {low} to {high}, got {value!r}")
         if self.one_pu_code >= 1 << (self.word_bits - 1):
             raise ValueError(f"fixed_point.one_pu_code {self.one_pu_code:#x} does not fit a signed "
                              f"{self.word_bits}-bit word (at most {(1 << (self.word_bits - 1)) - 1:#x})")
@@ -73,6 +78,7 @@ class FloatingPoint:
     """Double precision: values are volts, nothing wraps."""
 
     name = "float"
+    max_volts = math.inf
 
     def from_volts(self, volts: float) -> float:
         return volts
@@ -118,7 +124,18 @@ class FixedPoint:
         return value * self._lsb_v
 
     def coefficient(self, gain: float) -> int:
-        return round(gain * (1 << self._shift))
+        """``gain`` as a coefficient; ValueError if it does not fit its register (twice the word)."""
+        limit = 1 << (2 * self.format.word_bits - 1)
+        scaled = gain * (1 << self._shift)
+        if not (math.isfinite(scaled) and -limit <= round(scaled) < limit):
+            raise ValueError(f"gain {gain:g} does not fit a {2 * self.format.word_bits}-bit coefficient with "
+                             f"{self._shift} fraction bits (at most {(limit - 1) / (1 << self._shift):g})")
+        return round(scaled)
+
+    @property
+    def max_volts(self) -> float:
+        """The largest value a word holds."""
+        return self.format.max_code * self._lsb_v
 
     def mul(self, coefficient: int, value: int) -> int:
         return self.wrap((coefficient * value) >> self._shift)

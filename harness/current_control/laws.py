@@ -52,15 +52,21 @@ from harness.current_control.arithmetic import Arithmetic
 class LawGains:
     """Gains of one law in the controller's units (e and y in volts at the DAC).
 
-    ``ki_per_s`` is Ki of eq (1) or (10) (1/s); ``resonant_rad_s`` is w of
-    eq (10), unused by the PI laws; ``k_lim`` is the tracking gain of Fig. 5
-    and Fig. 11, unused by the others.
+    ==============  =====  =================================================
+    field           unit   source of the default
+    ==============  =====  =================================================
+    kp              V/V    Kp of eqs (1), (10); required
+    ki_per_s        1/s    Ki of eqs (1), (10); required
+    output_limit_v  V      Y_max = -Y_min of eq (3); required
+    resonant_rad_s  rad/s  w of eq (10): 314, Figs. 7-13 (unused by the PIs)
+    k_lim           V/V    K_lim of Figs. 5, 11: 1, Fig. 6 (tracking only)
+    ==============  =====  =================================================
     """
 
     kp: float
     ki_per_s: float
     output_limit_v: float
-    resonant_rad_s: float = 2 * math.pi * 50
+    resonant_rad_s: float = 314.0
     k_lim: float = 1.0
 
     def __post_init__(self) -> None:
@@ -92,12 +98,16 @@ class CurrentController(ABC):
         self.gains = gains
         self.period_s = period_s
         self.arithmetic = a = arithmetic
+        if gains.output_limit_v > a.max_volts:
+            raise ValueError(f"output_limit_v {gains.output_limit_v:g} V does not fit the "
+                             f"{a.format.word_bits}-bit word, which holds at most {a.max_volts:.6g} V")
+        # In the arithmetic's own units (codes and coefficients in fixed point):
         self.y_max = a.from_volts(gains.output_limit_v)
         self.y_min = a.from_volts(-gains.output_limit_v)
-        self.kp = a.coefficient(gains.kp)
-        self.ki_t = a.coefficient(gains.ki_per_s * period_s)
-        self.w_t = a.coefficient(gains.resonant_rad_s * period_s)
-        self.k_lim = a.coefficient(gains.k_lim)
+        self.coef_kp = a.coefficient(gains.kp)
+        self.coef_ki_t = a.coefficient(gains.ki_per_s * period_s)
+        self.coef_w_t = a.coefficient(gains.resonant_rad_s * period_s)
+        self.coef_k_lim = a.coefficient(gains.k_lim)
         self.reset()
 
     @abstractmethod
@@ -128,8 +138,8 @@ class PlainPI(CurrentController):
 
     def _unsaturated(self, e):
         a = self.arithmetic
-        y = a.add(a.mul(self.kp, e), self.x)
-        self.x = a.add(self.x, a.mul(self.ki_t, e))
+        y = a.add(a.mul(self.coef_kp, e), self.x)
+        self.x = a.add(self.x, a.mul(self.coef_ki_t, e))
         return y
 
 
@@ -139,9 +149,9 @@ class ConditionalPI(PlainPI):
 
     def _unsaturated(self, e):
         a = self.arithmetic
-        proportional = a.mul(self.kp, e)
+        proportional = a.mul(self.coef_kp, e)
         y = a.add(proportional, self.x)
-        x_next = a.add(self.x, a.mul(self.ki_t, e))
+        x_next = a.add(self.x, a.mul(self.coef_ki_t, e))
         y_next = proportional + x_next  # compared unwrapped: the hold must see an overflow coming
         if not ((y_next > self.y_max and e > 0) or (y_next < self.y_min and e < 0)):
             self.x = x_next
@@ -155,12 +165,12 @@ class TrackingPI(PlainPI):
     def _unsaturated(self, e):
         a = self.arithmetic
         self._e = e
-        return a.add(a.mul(self.kp, e), self.x)
+        return a.add(a.mul(self.coef_kp, e), self.x)
 
     def _saturated_output(self, y, y_sat) -> None:
         a = self.arithmetic
-        tracked = a.sub(self._e, a.mul(self.k_lim, a.sub(y, y_sat)))
-        self.x = a.add(self.x, a.mul(self.ki_t, tracked))
+        tracked = a.sub(self._e, a.mul(self.coef_k_lim, a.sub(y, y_sat)))
+        self.x = a.add(self.x, a.mul(self.coef_ki_t, tracked))
 
 
 class PR(CurrentController):
@@ -177,9 +187,10 @@ class PR(CurrentController):
 
     def _unsaturated(self, e):
         a = self.arithmetic
-        self.p = a.add(a.add(self.p, a.mul(self.ki_t, self._resonant_input(e))), a.mul(self.w_t, self.q))  # (11)
-        self.q = a.sub(self.q, a.mul(self.w_t, self.p))                                                     # (12)
-        return a.add(a.mul(self.kp, e), self.p)                                                            # (13)
+        driven = a.add(self.p, a.mul(self.coef_ki_t, self._resonant_input(e)))
+        self.p = a.add(driven, a.mul(self.coef_w_t, self.q))      # (11)
+        self.q = a.sub(self.q, a.mul(self.coef_w_t, self.p))      # (12)
+        return a.add(a.mul(self.coef_kp, e), self.p)              # (13)
 
 
 class PRMethod1(PR):
@@ -192,13 +203,13 @@ class PRMethod1(PR):
 
     def _unsaturated(self, e):
         if self.withdrawn:
-            return self.arithmetic.mul(self.kp, e)
+            return self.arithmetic.mul(self.coef_kp, e)
         y = super()._unsaturated(e)
         if self.y_min <= y <= self.y_max:
             return y
         self.withdrawn = True
         self.p = self.q = self.arithmetic.from_volts(0.0)
-        return self.arithmetic.mul(self.kp, e)
+        return self.arithmetic.mul(self.coef_kp, e)
 
 
 class PRMethod2(PR):
@@ -207,7 +218,7 @@ class PRMethod2(PR):
 
     def _resonant_input(self, e):
         a = self.arithmetic
-        return a.sub(e, a.mul(self.k_lim, self.excess))
+        return a.sub(e, a.mul(self.coef_k_lim, self.excess))
 
     def _saturated_output(self, y, y_sat) -> None:
         self.excess = self.arithmetic.sub(y, y_sat)

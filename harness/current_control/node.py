@@ -35,7 +35,8 @@ class PhaseControllerNode(NodeBase):
         self.controller.reset()
 
     def _on_feedback(self, feedback: dict[str, float]) -> list[can.Message]:
-        outputs, commands_v = self.controller.update(self.references_a, (feedback["Ia"], feedback["Ib"], feedback["Ic"]))
+        currents_a = (feedback["Ia"], feedback["Ib"], feedback["Ic"])
+        outputs, commands_v = self.controller.update(self.references_a, currents_a)
         a, b, c = outputs
         counter = feedback["Counter"]
         return [
