@@ -28,7 +28,7 @@ from harness.current_control import STRATEGIES, PhaseControllerSettings, PhaseCu
 from harness.current_control.arithmetic import FixedPointFormat
 from harness.current_control.laws import LawGains
 from harness.errors import ScenarioError
-from harness.scenario import POSITIVE, Profile, choice, integer, Key, number, TableParser, text
+from harness.scenario import COMMON_SCENARIO_KEYS, POSITIVE, Profile, choice, integer, Key, number, TableParser, text
 from plant.presets import load_rl_preset
 from plant.rl_load import RlLoadParameters
 
@@ -55,13 +55,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "scenario": {
         "name": Key(text, required=True),
         "kind": Key(choice(*KINDS), required=True),
-        "description": Key(text),
-        "source": Key(text),
-        "duration_s": Key(number(0, 3600, low_open=True), required=True),
-        "control_period_s": Key(number(1e-6, 65535e-6), required=True),
-        "command_delay_periods": Key(integer(0, 100)),
-        "answer_timeout_s": Key(POSITIVE),
-        "startup_timeout_s": Key(POSITIVE),
+        **COMMON_SCENARIO_KEYS,
         "strategies": Key(_strategy_list, required=True),
     },
     "plant": {"preset": Key(text)},

@@ -78,18 +78,23 @@ class Key:
 
 POSITIVE = number(0, low_open=True)
 
+#: The [scenario] keys of every kind, after its ``name`` and ``kind``.
+COMMON_SCENARIO_KEYS: dict[str, Key] = {
+    "description": Key(text),
+    "source": Key(text),
+    "duration_s": Key(number(0, 3600, low_open=True), required=True),
+    # BenchControl.ControlPeriod carries whole microseconds in 16 bits
+    "control_period_s": Key(number(1e-6, 65535e-6), required=True),
+    "command_delay_periods": Key(integer(0, 100)),
+    "answer_timeout_s": Key(POSITIVE),
+    "startup_timeout_s": Key(POSITIVE),
+}
+
 SCHEMA: dict[str, dict[str, Key]] = {
     "scenario": {
         "name": Key(text, required=True),
         "kind": Key(choice("speed_loop")),  # phase_current and open_loop: harness.phase_scenario
-        "description": Key(text),
-        "source": Key(text),
-        "duration_s": Key(number(0, 3600, low_open=True), required=True),
-        # BenchControl.ControlPeriod carries whole microseconds in 16 bits
-        "control_period_s": Key(number(1e-6, 65535e-6), required=True),
-        "command_delay_periods": Key(integer(0, 100)),
-        "answer_timeout_s": Key(POSITIVE),
-        "startup_timeout_s": Key(POSITIVE),
+        **COMMON_SCENARIO_KEYS,
         "watchdog_periods": Key(integer(1, 100000)),
         "initial_speed_rad_s": Key(number()),
     },

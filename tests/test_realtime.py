@@ -8,7 +8,6 @@ were applied, what tripped), never on wall-clock thresholds.
 from __future__ import annotations
 
 import json
-import math
 import os
 
 import numpy as np
