@@ -1,0 +1,166 @@
+"""The vcan lane: real SocketCAN (vcan0, and vcan1 with CAN FD) through python-can's ``socketcan``
+interface, run by ``scripts/vcan-run`` (on this machine, inside a QEMU guest whose kernel has vcan;
+where the host has vcan, on the host). Lockstep only, and few: under TCG Python is about 8x slower.
+
+* Table II over vcan0 with the reference controller in its own process scores exactly as over the
+  in-process virtual bus;
+* a CAN FD frame goes round vcan1, and the bench runs on an FD bus;
+* the frame log replays with python-can's player and decodes with cantools;
+* the C firmware of examples/firmware/ (pack/unpack generated from the DBC by cantools) runs the
+  conditioned and tracking strategies against the plant, and scores as the Python reference does.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import cantools
+import pytest
+
+from harness.bench import run_scenario
+from harness.bus import BusOptions, open_bus
+from harness.codec import DBC_PATH
+from harness.recorder import read_trace_csv
+from harness.scenario import load_scenario
+
+from conftest import ROOT, run_process, run_hil
+
+pytestmark = pytest.mark.vcan
+
+FIRMWARE_DIR = ROOT / "examples" / "firmware"
+FIRMWARE = FIRMWARE_DIR / "build" / "hil_speed_controller"
+SCORES = ("rise_time_s", "peak_time_s", "overshoot", "settling_time_s", "steady_state_error", "iae",
+          "peak_torque_nm", "saturated_time_s", "peak_integrator_nm")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def vcan_up():
+    """The lane's interfaces exist; a lane without them fails, it never skips."""
+    for channel in ("vcan0", "vcan1"):
+        if not Path(f"/sys/class/net/{channel}").exists():
+            pytest.fail(f"{channel} is not up: run this lane through scripts/vcan-run (see scripts/test)")
+
+
+def _virtual(path: Path, strategy: str, out: Path) -> dict:
+    report = run_scenario(load_scenario(path), [strategy], out, BusOptions(), "auto", progress=lambda _: None)
+    return json.loads(json.dumps(report))["results"][strategy]
+
+
+def test_table2_over_vcan0_scores_exactly_as_over_the_virtual_bus(tmp_path):
+    """Espina et al. Table II's step, the conditioned PI in its own process (``hil controller``) on vcan0."""
+    path = load_scenario("espina_table2_no_load").path
+    virtual = _virtual(path, "conditioned", tmp_path / "virtual")
+    out = tmp_path / "vcan"
+    result = run_hil("run", str(path), "--strategy", "conditioned", "-i", "socketcan", "-c", "vcan0",
+                     "--no-rrd", "--out", str(out), timeout_s=900)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["bus"]["interface"] == "socketcan" and report["controller"] == "process"
+    vcan = report["results"]["conditioned"]
+    assert {k: vcan[k] for k in SCORES} == {k: virtual[k] for k in SCORES}
+    assert (out / "trace_conditioned.csv").read_bytes() == (tmp_path / "virtual" / "trace_conditioned.csv").read_bytes()
+    assert vcan["rise_time_s"] == pytest.approx(50.9e-3, rel=0.10)    # Table II: conditioned t_r = 50.9 ms
+
+
+def test_can_fd_round_trip_and_the_bench_on_an_fd_bus(tmp_path, scenario_variant):
+    options = BusOptions(interface="socketcan", channel="vcan1", fd=True)
+    sender, receiver = open_bus(options), open_bus(options)
+    try:
+        sent = can.Message(arbitration_id=0x3A5, data=bytes(range(64)), is_fd=True, bitrate_switch=True,
+                           is_extended_id=False)
+        sender.send(sent)
+        got = receiver.recv(timeout=5)
+        assert got is not None and got.is_fd and got.bitrate_switch
+        assert (got.arbitration_id, bytes(got.data), got.dlc) == (0x3A5, bytes(range(64)), 64)
+    finally:
+        sender.shutdown()
+        receiver.shutdown()
+    path = scenario_variant("espina_table2_no_load", duration_s="0.005")
+    result = run_hil("run", str(path), "--strategy", "tracking", "-i", "socketcan", "-c", "vcan1", "--fd",
+                     "--no-rrd", "--out", str(tmp_path / "fd"), timeout_s=600)
+    assert result.returncode == 0, result.stderr
+    assert json.loads((tmp_path / "fd" / "report.json").read_text())["bus"]["fd"] is True
+
+
+def test_the_frame_log_replays_with_the_player_and_decodes_with_cantools(tmp_path, scenario_variant):
+    path = scenario_variant("espina_table2_no_load", duration_s="0.005")
+    out = tmp_path / "run"
+    result = run_hil("run", str(path), "--strategy", "conditioned", "-i", "socketcan", "-c", "vcan0", "--no-rrd",
+                     "--out", str(out), timeout_s=600)
+    assert result.returncode == 0, result.stderr
+    logged = list(can.LogReader(str(out / "frames_conditioned.blf")))
+    listener = open_bus(BusOptions(interface="socketcan", channel="vcan0"))
+    try:
+        player = run_process([sys.executable, "-m", "can.player", "-i", "socketcan", "-c", "vcan0",
+                              "--ignore-timestamps", str(out / "frames_conditioned.blf")], timeout_s=300)
+        assert player.returncode == 0, player.stderr
+        replayed = []
+        while (msg := listener.recv(timeout=1.0)) is not None:
+            replayed.append(msg)
+    finally:
+        listener.shutdown()
+    assert [(m.arbitration_id, bytes(m.data)) for m in replayed] == [(m.arbitration_id, bytes(m.data)) for m in logged]
+    database = cantools.database.load_file(str(DBC_PATH))
+    names = [database.get_message_by_frame_id(m.arbitration_id).name for m in replayed]
+    for msg in replayed:
+        database.decode_message(msg.arbitration_id, msg.data)
+    assert names.count("Feedback") == names.count("Command") - 1 == 51   # ticks 0..50; START's ack too
+
+
+def _firmware() -> Path:
+    """examples/firmware, built by make (its pack/unpack generated from the DBC); up to date already when
+    scripts/test built it on the host before the lane."""
+    build = subprocess.run(["make", "-s", "-C", str(FIRMWARE_DIR)], capture_output=True, text=True)
+    assert build.returncode == 0, build.stdout + build.stderr
+    return FIRMWARE
+
+
+@pytest.mark.parametrize("strategy", ["conditioned", "tracking"])
+def test_c_firmware_scores_as_the_python_reference(tmp_path, scenario_variant, strategy):
+    """The C firmware on vcan0 as an external controller (``--controller external``), stopped by pid,
+    on Table II's step cut to 0.1 s (past settling at 57 ms; the lane is slow under TCG).
+
+    It runs the same double-precision law in the same order as harness.controllers, so its torque
+    commands, quantised by the DBC to 1e-5 N.m, are expected to match; the stated tolerance is one
+    command quantum of the torque reference: scores within one control period in time, 1e-3 rad/s in
+    speed, 1e-4 N.m in torque.
+    """
+    scenario = load_scenario(scenario_variant("espina_table2_no_load", duration_s="0.1"))
+    settings = scenario.controller
+    virtual = _virtual(scenario.path, strategy, tmp_path / "python")
+    out = tmp_path / "firmware"
+    out.mkdir()
+    command = [str(_firmware()), "--interface", "vcan0", "--strategy", strategy,
+               "--kp", repr(settings.gains.kp_nm_s_per_rad), "--ki", repr(settings.gains.ki_nm_per_rad),
+               "--torque-limit", repr(settings.torque_limit_nm), "--period-us", str(scenario.control_period_us),
+               "--exit-on-stop"]
+    if strategy == "tracking":
+        command += ["--tracking-time-constant", repr(settings.tracking_time_constant_s)]
+    with (out / "firmware.log").open("w") as log:
+        firmware = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        result = run_hil("run", str(scenario.path), "--strategy", strategy, "--controller", "external",
+                         "-i", "socketcan", "-c", "vcan0", "--no-rrd", "--out", str(out), timeout_s=900)
+    finally:
+        try:
+            firmware.wait(timeout=10)      # --exit-on-stop: it leaves after the bench's STOP
+        except subprocess.TimeoutExpired:
+            os.killpg(firmware.pid, signal.SIGTERM)
+            firmware.wait(timeout=10)
+    assert result.returncode == 0, result.stderr + (out / "firmware.log").read_text()
+    ours = json.loads((out / "report.json").read_text())["results"][strategy]
+    period_s = scenario.control_period_s
+    for key in ("rise_time_s", "peak_time_s", "settling_time_s"):
+        assert ours[key] == pytest.approx(virtual[key], abs=period_s), key
+    assert ours["overshoot"] == pytest.approx(virtual["overshoot"], abs=1e-3)
+    assert ours["peak_torque_nm"] == pytest.approx(virtual["peak_torque_nm"], abs=1e-4)
+    trace = read_trace_csv(out / f"trace_{strategy}.csv")
+    reference = read_trace_csv(tmp_path / "python" / f"trace_{strategy}.csv")
+    assert abs(trace["torque_command_nm"] - reference["torque_command_nm"]).max() <= 1e-4
+    (out / "comparison.json").write_text(json.dumps({"firmware": ours, "python": virtual}, indent=1))
