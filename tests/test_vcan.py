@@ -163,4 +163,10 @@ def test_c_firmware_scores_as_the_python_reference(tmp_path, scenario_variant, s
     trace = read_trace_csv(out / f"trace_{strategy}.csv")
     reference = read_trace_csv(tmp_path / "python" / f"trace_{strategy}.csv")
     assert abs(trace["torque_command_nm"] - reference["torque_command_nm"]).max() <= 1e-4
-    (out / "comparison.json").write_text(json.dumps({"firmware": ours, "python": virtual}, indent=1))
+    artifacts = os.environ.get("HIL_TEST_ARTIFACTS")  # scripts/test prints them after the lanes
+    if artifacts:
+        keys = ("rise_time_s", "peak_time_s", "overshoot", "settling_time_s", "peak_torque_nm")
+        Path(artifacts, f"firmware_{strategy}.json").write_text(json.dumps(
+            {"strategy": strategy, "firmware": {k: ours[k] for k in keys}, "python": {k: virtual[k] for k in keys},
+             "largest_torque_command_difference_nm": float(abs(trace["torque_command_nm"]
+                                                               - reference["torque_command_nm"]).max())}))
