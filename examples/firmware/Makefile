@@ -21,11 +21,12 @@ GEN := $(BUILD)/generated
 OBJ := $(BUILD)/obj
 
 CC ?= cc
-CFLAGS ?= -std=c99 -Wall -Wextra -Werror -O2
-# Not optional: the control law must round exactly as the Python reference
-# does, so no fused multiply-add contraction (GCC contracts by default in its
-# GNU modes and on targets with FMA, e.g. aarch64).
-ALL_CFLAGS := $(CFLAGS) -ffp-contract=off -I$(HERE)/src -I$(GEN) -I$(BUILD) -MMD -MP
+CFLAGS ?= -O2
+# Not optional: C99 with every warning an error, and no fused multiply-add
+# contraction, because the control law must round exactly as the Python
+# reference does (GCC contracts by default in its GNU modes and on targets
+# with FMA, e.g. aarch64).
+ALL_CFLAGS := -std=c99 -Wall -Wextra -Werror $(CFLAGS) -ffp-contract=off -I$(HERE)/src -I$(GEN) -I$(BUILD) -MMD -MP
 LDLIBS := -lm
 
 FIRMWARE := $(BUILD)/hil_speed_controller
