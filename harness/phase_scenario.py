@@ -16,9 +16,7 @@ file, the key and what is allowed. ``scenarios/README.md`` lists the keys.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,7 +26,7 @@ from harness.current_control import STRATEGIES, PhaseControllerSettings, PhaseCu
 from harness.current_control.arithmetic import FixedPointFormat
 from harness.current_control.laws import LawGains
 from harness.errors import ScenarioError
-from harness.scenario import COMMON_SCENARIO_KEYS, POSITIVE, Profile, choice, integer, Key, number, TableParser, text
+from harness.scenario import COMMON_SCENARIO_KEYS, POSITIVE, ScenarioHead, Profile, choice, integer, Key, number, TableParser, text
 from plant.presets import load_rl_preset
 from plant.rl_load import RlLoadParameters
 
@@ -155,35 +153,17 @@ class PhaseScoring:
 
 
 @dataclass(frozen=True)
-class PhaseScenario:
-    path: Path
-    name: str
+class PhaseScenario(ScenarioHead):
+    """A phase-current scenario, closed loop or open loop (Ghoshal & John)."""
+
     kind: str
-    description: str
-    source: str
-    duration_s: float
-    control_period_s: float
-    command_delay_periods: int
-    answer_timeout_s: float
-    startup_timeout_s: float
     strategies: tuple[str, ...]
-    plant_preset: str
     load: RlLoadParameters | None           # None in open loop
     waveform: Waveform                       # the reference (A) or the stimulus (V)
     controller: PhaseControllerSettings
     scoring: PhaseScoring
     paper_figure: str
     paper_shows: str
-    sha256: str
-    raw: Mapping[str, Any]
-
-    @property
-    def periods(self) -> int:
-        return round(self.duration_s / self.control_period_s)
-
-    @property
-    def control_period_us(self) -> int:
-        return round(self.control_period_s * 1e6)
 
     @property
     def open_loop(self) -> bool:

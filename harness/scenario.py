@@ -145,7 +145,9 @@ class Profile:
 
 
 @dataclass(frozen=True)
-class Scenario:
+class ScenarioHead:
+    """What every kind of scenario has: the [scenario] table's common keys and the file."""
+
     path: Path
     name: str
     description: str
@@ -155,9 +157,26 @@ class Scenario:
     command_delay_periods: int
     answer_timeout_s: float
     startup_timeout_s: float
+    plant_preset: str
+    sha256: str
+    raw: Mapping[str, Any]
+
+    @property
+    def periods(self) -> int:
+        """Control periods run; the trace holds periods + 1 ticks (t = 0 .. duration)."""
+        return round(self.duration_s / self.control_period_s)
+
+    @property
+    def control_period_us(self) -> int:
+        return round(self.control_period_s * 1e6)
+
+
+@dataclass(frozen=True)
+class Scenario(ScenarioHead):
+    """A speed-loop scenario (Espina et al.)."""
+
     watchdog_periods: int
     initial_speed_rad_s: float
-    plant_preset: str
     plant: DriveParameters
     reference: Profile
     load: Profile
@@ -169,18 +188,7 @@ class Scenario:
     final_value_is_target: bool
     paper_table: str
     paper_results: Mapping[str, Mapping[str, float]]
-    sha256: str
-    raw: Mapping[str, Any]
     kind = "speed_loop"
-
-    @property
-    def periods(self) -> int:
-        """Control periods run; the trace holds periods + 1 ticks (t = 0 .. duration)."""
-        return round(self.duration_s / self.control_period_s)
-
-    @property
-    def control_period_us(self) -> int:
-        return round(self.control_period_s * 1e6)
 
 
 def load_scenario(path: str | Path) -> Scenario:
