@@ -49,7 +49,10 @@ def warn(line: str) -> None:
 
 
 def rerun_binary() -> str:
-    """The viewer binary itself (not the ``rerun`` console script, whose pid is not the server's)."""
+    """The viewer binary itself (not the ``rerun`` console script, whose pid is not the server's);
+    ``$HIL_RERUN_BINARY`` if set (a viewer of another version, or none at all)."""
+    if os.environ.get("HIL_RERUN_BINARY"):
+        return os.environ["HIL_RERUN_BINARY"]
     try:
         import rerun_cli
     except ImportError:

@@ -108,16 +108,15 @@ def test_realtime_adds_a_wall_time_timeline(tmp_path, scenario_variant):
     assert len(series["/clamp/plant/speed"][0]) == 31
 
 
-def test_a_viewer_that_cannot_start_is_a_warning_and_the_run_goes_on(tmp_path, scenario_variant):
+def test_a_viewer_that_cannot_start_is_a_warning_and_the_run_goes_on(tmp_path, scenario_variant, monkeypatch):
     path = scenario_variant("espina_table2_no_load", duration_s="0.01")
     out = tmp_path / "out"
-    env_path = os.environ["PATH"]
-    os.environ["PATH"] = "/nonexistent"  # no rerun binary to spawn (run_process copies the environment)
-    try:
-        result = run_process([sys.executable, "-m", "harness.cli", "run", str(path), "--strategy", "clamp",
-                              "--view", "--out", str(out)])
-    finally:
-        os.environ["PATH"] = env_path
+    # No viewer binary to spawn (run_process copies the environment). Not PATH: the bench finds the binary
+    # through the rerun_cli package, and a real viewer without a display may listen a moment before it
+    # exits, which made this test pass or fail by timing.
+    monkeypatch.setenv("HIL_RERUN_BINARY", str(tmp_path / "no-such-rerun"))
+    result = run_process([sys.executable, "-m", "harness.cli", "run", str(path), "--strategy", "clamp",
+                          "--view", "--out", str(out)])
     assert result.returncode == 0, result.stderr
     assert "the rerun viewer could not start" in result.stderr
     assert (out / "trace.rrd").stat().st_size > 0
