@@ -3,7 +3,6 @@ every logged series has the trace's values at the trace's instants."""
 
 from __future__ import annotations
 
-import os
 import sys
 
 import numpy as np
