@@ -41,10 +41,11 @@ SCORES = ("rise_time_s", "peak_time_s", "overshoot", "settling_time_s", "steady_
 
 @pytest.fixture(scope="session", autouse=True)
 def vcan_up():
-    """The lane's interfaces exist; a lane without them fails, it never skips."""
-    for channel in ("vcan0", "vcan1"):
-        if not Path(f"/sys/class/net/{channel}").exists():
-            pytest.fail(f"{channel} is not up: run this lane through scripts/vcan-run (see scripts/test)")
+    """The lane's interfaces are up, vcan1 with CAN FD's mtu; a lane without them fails, it never skips."""
+    for channel, mtu in (("vcan0", "16"), ("vcan1", "72")):
+        net = Path(f"/sys/class/net/{channel}")
+        if not net.exists() or (net / "mtu").read_text().strip() != mtu or not int((net / "flags").read_text(), 16) & 1:
+            pytest.fail(f"{channel} is not up with mtu {mtu}: run this lane through scripts/vcan-run (see scripts/test)")
 
 
 def _virtual(path: Path, strategy: str, out: Path) -> dict:
@@ -126,10 +127,12 @@ def test_c_firmware_scores_as_the_python_reference(tmp_path, scenario_variant, s
     """The C firmware on vcan0 as an external controller (``--controller external``), stopped by pid,
     on Table II's step cut to 0.1 s (past settling at 57 ms; the lane is slow under TCG).
 
-    It runs the same double-precision law in the same order as harness.controllers, so its torque
-    commands, quantised by the DBC to 1e-5 N.m, are expected to match; the stated tolerance is one
-    command quantum of the torque reference: scores within one control period in time, 1e-3 rad/s in
-    speed, 1e-4 N.m in torque.
+    It runs the same double-precision law in the same order as harness.controllers (its unit tests
+    find all 4800 values of the Python reference bit-exact), so its torque commands are expected to
+    be the same frames. The stated tolerance allows one quantum of the DBC's TorqueRef (1e-5 N.m) in
+    any command, where C's round() and Python's could part on an exact half-quantum tie: the torque
+    trace and peak within 1e-5 N.m, the times within one control period, the overshoot within
+    1e-3 rad/s (one quantum held for the whole 0.1 s moves the speed by 1e-5 x 0.1 / J = 1.3e-6 rad/s).
     """
     scenario = load_scenario(scenario_variant("espina_table2_no_load", duration_s="0.1"))
     settings = scenario.controller
@@ -154,15 +157,16 @@ def test_c_firmware_scores_as_the_python_reference(tmp_path, scenario_variant, s
             os.killpg(firmware.pid, signal.SIGTERM)
             firmware.wait(timeout=10)
     assert result.returncode == 0, result.stderr + (out / "firmware.log").read_text()
+    assert firmware.returncode == 0, (out / "firmware.log").read_text()      # it left after STOP, cleanly
     ours = json.loads((out / "report.json").read_text())["results"][strategy]
     period_s = scenario.control_period_s
     for key in ("rise_time_s", "peak_time_s", "settling_time_s"):
         assert ours[key] == pytest.approx(virtual[key], abs=period_s), key
     assert ours["overshoot"] == pytest.approx(virtual["overshoot"], abs=1e-3)
-    assert ours["peak_torque_nm"] == pytest.approx(virtual["peak_torque_nm"], abs=1e-4)
+    assert ours["peak_torque_nm"] == pytest.approx(virtual["peak_torque_nm"], abs=1e-5)
     trace = read_trace_csv(out / f"trace_{strategy}.csv")
     reference = read_trace_csv(tmp_path / "python" / f"trace_{strategy}.csv")
-    assert abs(trace["torque_command_nm"] - reference["torque_command_nm"]).max() <= 1e-4
+    assert abs(trace["torque_command_nm"] - reference["torque_command_nm"]).max() <= 1e-5 + 1e-12
     artifacts = os.environ.get("HIL_TEST_ARTIFACTS")  # scripts/test prints them after the lanes
     if artifacts:
         keys = ("rise_time_s", "peak_time_s", "overshoot", "settling_time_s", "peak_torque_nm")
