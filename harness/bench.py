@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import time
 import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +23,9 @@ from harness.launch import managed_controller, resolve_mode
 from harness.controllers import STRATEGIES
 from harness.current_control import STRATEGIES as PHASE_STRATEGIES
 from harness.lockstep import LockstepRunner
-from harness.phase_side import PhaseCurrentSide, PhaseLockstepRunner
+from harness.phase_side import PhaseLockstepRunner
 from harness.phase_scoring import score_phase_trace
-from harness.plant_side import LoopSide, PlantSide
+from harness.plant_side import LoopSide
 from harness.realtime import RealtimeRunner
 from harness.recorder import COLUMNS, PHASE_COLUMNS, FrameLog, Trace
 from harness.report import StrategyRun, build_report, comparison_table, score_trace, write_reports
@@ -34,22 +36,43 @@ MODES = ("lockstep", "realtime")
 EXTERNAL = "external"  # the result label of a controller the bench did not start
 
 
+@dataclass(frozen=True)
+class Loop:
+    """What the bench needs of a kind of loop: its runners by timing mode, its trace, its strategies
+    and its scores (``score(scenario, strategy, columns, codec)``)."""
+
+    runners: dict[str, type[LoopSide]]
+    columns: tuple[str, ...]
+    strategies: tuple[str, ...]
+    score: Callable[..., dict]
+
+
+SPEED_LOOP = Loop({"lockstep": LockstepRunner, "realtime": RealtimeRunner}, COLUMNS, tuple(STRATEGIES),
+                  lambda scenario, strategy, columns, codec: score_trace(scenario, columns))
+PHASE_LOOP = Loop({"lockstep": PhaseLockstepRunner}, PHASE_COLUMNS, PHASE_STRATEGIES,
+                  lambda scenario, strategy, columns, codec: score_phase_trace(
+                      scenario, strategy, columns, codec.phase_telemetry.bounds("OutputA")[1]))
+
+
+def loop_of(scenario) -> Loop:
+    return SPEED_LOOP if scenario.kind == "speed_loop" else PHASE_LOOP
+
+
 def _runner(scenario, mode: str, busy_poll: bool, *args, **kwargs) -> LoopSide:
-    if scenario.kind != "speed_loop":
-        return PhaseLockstepRunner(scenario, *args, **kwargs)
-    if mode == "lockstep":
-        return LockstepRunner(scenario, *args, **kwargs)
-    return RealtimeRunner(scenario, *args, busy_poll=busy_poll, **kwargs)
+    runner = loop_of(scenario).runners[mode]
+    if runner is RealtimeRunner:
+        kwargs["busy_poll"] = busy_poll
+    return runner(scenario, *args, **kwargs)
 
 
 def default_strategies(scenario) -> list[str]:
-    """What ``hil compare`` runs: every speed strategy, or the phase-current scenario's own list."""
-    return list(STRATEGIES) if scenario.kind == "speed_loop" else list(scenario.strategies)
+    """What ``hil compare`` runs: the scenario's own list (phase current), else every strategy of its loop."""
+    return list(getattr(scenario, "strategies", loop_of(scenario).strategies))
 
 
 def check_strategies(scenario, strategies: list[str]) -> None:
     """HilError (one line) if a strategy does not belong to the scenario's loop."""
-    allowed = STRATEGIES if scenario.kind == "speed_loop" else PHASE_STRATEGIES
+    allowed = loop_of(scenario).strategies
     for strategy in strategies:
         if strategy not in allowed and strategy != EXTERNAL:
             raise HilError(f"strategy {strategy!r} is not for {scenario.kind} scenarios; allowed: {', '.join(allowed)}")
@@ -61,7 +84,8 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     """Run one strategy; returns its result and whether the user interrupted it."""
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
-    columns = COLUMNS if scenario.kind == "speed_loop" else PHASE_COLUMNS
+    loop = loop_of(scenario)
+    columns = loop.columns
     ticks = scenario.periods + 1
     trace = rerun_log.new_trace(ticks, columns) if rerun_log else Trace(ticks, columns=columns)
     error: str | None = None
@@ -71,7 +95,7 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     busy_poll = cpus is not None and controller_mode != "thread"
     frame_log = FrameLog(out_dir / files["frames"])
     try:
-        bus = open_bus(options, (PlantSide if scenario.kind == "speed_loop" else PhaseCurrentSide).frame_ids(codec))
+        bus = open_bus(options, loop.runners[mode].frame_ids(codec))
         try:
             with managed_controller(controller_mode, scenario, strategy, options, codec, controller_log,
                                     cpus.controller if cpus else None) as controller:
@@ -113,9 +137,7 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     run = StrategyRun(
         strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
         fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
-        metrics=score_trace(scenario, trace.valid()) if scenario.kind == "speed_loop"
-        else score_phase_trace(scenario, strategy, trace.valid(), codec.phase_telemetry.bounds("OutputA")[1]),
-        files=files, timing=timing,
+        metrics=loop.score(scenario, strategy, trace.valid(), codec), files=files, timing=timing,
     )
     if rerun_log is not None:
         rerun_log.log_run_end(strategy, run.metrics)
@@ -139,8 +161,8 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, optio
     """
     if mode not in MODES:
         raise HilError(f"unknown mode {mode!r}; allowed: {', '.join(MODES)}")
-    if mode != "lockstep" and scenario.kind != "speed_loop":
-        raise HilError(f"{scenario.name}: {scenario.kind} scenarios run in lockstep only")
+    if mode not in loop_of(scenario).runners:
+        raise HilError(f"{scenario.name}: {scenario.kind} scenarios run in {', '.join(loop_of(scenario).runners)} only")
     check_strategies(scenario, strategies)
     options = options.resolved()
     controller_mode = resolve_mode(controller_mode, options, mode)

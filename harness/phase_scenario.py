@@ -25,12 +25,12 @@ from harness.codec import BenchCodec
 from harness.current_control import STRATEGIES, PhaseControllerSettings, PhaseCurrentController, SignalScaling
 from harness.current_control.arithmetic import FixedPointFormat
 from harness.current_control.laws import LawGains
-from harness.errors import ScenarioError
+from harness.scenario import KINDS as ALL_KINDS
 from harness.scenario import COMMON_SCENARIO_KEYS, POSITIVE, ScenarioHead, Profile, choice, integer, Key, number, TableParser, text
 from plant.presets import load_rl_preset
 from plant.rl_load import RlLoadParameters
 
-KINDS = ("phase_current", "open_loop")
+KINDS = tuple(kind for kind in ALL_KINDS if kind != "speed_loop")
 WAVEFORMS = ("constant", "sine", "stepped_sine")
 PHASE_SHIFTS_RAD = (0.0, -2 * math.pi / 3, 2 * math.pi / 3)  # a, b, c: a balanced set
 REFERENCE_OMEGA_RAD_S = 314.0  # Section IV and Figs. 7-13: w = 314 rad/s
@@ -331,4 +331,4 @@ class PhaseParser(TableParser):
             raise self.fail("[controller]", str(err)) from err
 
 
-__all__ = ["KINDS", "PhaseScenario", "PhaseScoring", "Waveform", "ScenarioError"]
+__all__ = ["KINDS", "PhaseParser", "PhaseScenario", "PhaseScoring", "Waveform"]

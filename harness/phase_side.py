@@ -26,11 +26,15 @@ ZERO_VOLTS = (0.0, 0.0, 0.0)
 
 
 class PhaseCurrentSide(LoopSide):
+    """The phase-current loop's plant (or stimulus) behind ``PhaseCurrents`` and ``PhaseVoltageCommand``."""
+
+    answer, telemetry, feedback_name = "phase_command", "phase_telemetry", "PhaseCurrents"
+    idle_command = ZERO_VOLTS
+
     def __init__(self, scenario: PhaseScenario, bus: can.BusABC, codec: BenchCodec, frame_log: FrameLog,
                  trace: Trace, liveness: Callable[[], None] = lambda: None,
                  on_start: Callable[[], None] = lambda: None, pump: Callable[[], None] = lambda: None) -> None:
-        super().__init__(scenario, bus, codec, frame_log, trace, codec.phase_command, codec.phase_telemetry,
-                         liveness=liveness, on_start=on_start, pump=pump)
+        super().__init__(scenario, bus, codec, frame_log, trace, liveness=liveness, on_start=on_start, pump=pump)
         self.load = None if scenario.open_loop else RlInverterLoad(scenario.load, self.period_s)
         self.references_a = scenario.references_a()
         self._reference_sequence = 0
@@ -39,13 +43,8 @@ class PhaseCurrentSide(LoopSide):
             "i_ref_a", "i_a", "e_v", "v_command_v", "v_applied_v", "y_v")}
         self._columns["saturated"] = [columns[f"saturated_{p}"] for p in PHASES]
         self._columns["voltage_limited"] = [columns[f"voltage_limited_{p}"] for p in PHASES]
+        self._time_column = columns["t_s"]
 
-    feedback_name = "PhaseCurrents"
-    idle_command = ZERO_VOLTS
-
-    @staticmethod
-    def frame_ids(codec: BenchCodec) -> list[int]:
-        return [codec.phase_command.frame_id, codec.phase_telemetry.frame_id]
 
     @property
     def currents_a(self) -> tuple[float, float, float]:
@@ -90,14 +89,15 @@ class PhaseCurrentSide(LoopSide):
         value: what a current probe would show), and the error the controller computes from the two
         frames, in its unit."""
         columns = self._columns
-        self.trace.columns["t_s"][k] = k * self.period_s
+        self._time_column[k] = k * self.period_s
         decoded_ref = self.codec.phase_reference.decode(self._sent[0])
         decoded_meas = self.codec.phase_currents.decode(self._sent[1])
         settings = self.scenario.controller
+        currents_a = self.currents_a
         for n, phase in enumerate(PHASES):
             reference_a, measured_a = decoded_ref[f"I{phase}Ref"], decoded_meas[f"I{phase}"]
             columns["i_ref_a"][n][k] = reference_a
-            columns["i_a"][n][k] = self.currents_a[n]
+            columns["i_a"][n][k] = currents_a[n]
             columns["e_v"][n][k] = settings.error_v(reference_a - measured_a)
         self.trace.length = k + 1
 

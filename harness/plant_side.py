@@ -51,16 +51,19 @@ class LoopSide:
 
     ``liveness`` raises if the controller is known to be dead; ``pump`` runs
     an inline controller after each frame sent; ``on_start`` is called once
-    the controller has acknowledged START. ``answer`` is the frame that
-    acknowledges BenchControl and answers each tick (with ``ControllerState``
-    and ``CounterEcho`` signals); ``telemetry`` is the controller's optional
-    telemetry frame, filed by :meth:`file_telemetry`.
+    the controller has acknowledged START. A loop names its frames (BenchCodec
+    attributes, as the controller nodes do): ``answer`` acknowledges
+    BenchControl and answers each tick (with ``ControllerState`` and
+    ``CounterEcho`` signals); ``telemetry`` is the controller's optional
+    telemetry frame, filed by :meth:`file_telemetry`; ``feedback_name`` is the
+    frame each tick sends, for error messages.
     """
 
     mode = ""
+    answer = telemetry = feedback_name = ""
 
     def __init__(self, scenario, bus: can.BusABC, codec: BenchCodec, frame_log: FrameLog, trace: Trace,
-                 answer, telemetry, liveness: Callable[[], None] = lambda: None,
+                 liveness: Callable[[], None] = lambda: None,
                  on_start: Callable[[], None] = lambda: None, pump: Callable[[], None] = lambda: None) -> None:
         self.scenario = scenario
         self.bus = bus
@@ -79,16 +82,21 @@ class LoopSide:
         self.feedback_sent_s: list[float] = [math.nan] * self.ticks   # perf_counter stamps
         self._recent: deque[can.Message] = deque(maxlen=RECENT_FRAMES)
         self._sequence = 0
-        self._answer = answer
-        self._telemetry = telemetry
+        self._answer = answer = getattr(codec, self.answer)
+        self._telemetry = getattr(codec, self.telemetry)
         self.answer_name = answer.message.name
         self._command_id = answer.frame_id
-        self._telemetry_id = telemetry.frame_id
+        self._telemetry_id = self._telemetry.frame_id
 
         value = codec.choice
         self.controller_running = value(answer.message.name, "ControllerState", "RUNNING")
         self._start = value("BenchControl", "BenchCommand", "START")
         self._stop = value("BenchControl", "BenchCommand", "STOP")
+
+    @classmethod
+    def frame_ids(cls, codec: BenchCodec) -> list[int]:
+        """What the bench's bus accepts (also drops udp_multicast's echo of its own frames)."""
+        return [getattr(codec, cls.answer).frame_id, getattr(codec, cls.telemetry).frame_id]
 
     def run(self) -> None:
         raise NotImplementedError
@@ -223,11 +231,13 @@ class LoopSide:
 class PlantSide(LoopSide):
     """The speed loop's plant: the PMSM drive of Espina et al. behind ``Feedback`` and ``Command``."""
 
+    answer, telemetry, feedback_name = "command", "telemetry", "Feedback"
+    idle_command = 0.0
+
     def __init__(self, scenario: Scenario, bus: can.BusABC, codec: BenchCodec, frame_log: FrameLog, trace: Trace,
                  liveness: Callable[[], None] = lambda: None, on_start: Callable[[], None] = lambda: None,
                  pump: Callable[[], None] = lambda: None) -> None:
-        super().__init__(scenario, bus, codec, frame_log, trace, codec.command, codec.telemetry,
-                         liveness=liveness, on_start=on_start, pump=pump)
+        super().__init__(scenario, bus, codec, frame_log, trace, liveness=liveness, on_start=on_start, pump=pump)
         self.plant = PmsmDrive(scenario.plant)
         self.plant.reset(scenario.initial_speed_rad_s)
         self.reference = scenario.reference.at_ticks(self.period_s, self.ticks)
@@ -243,20 +253,14 @@ class PlantSide(LoopSide):
         self._reference_every = max(1, round(codec.cycle_time_s("SpeedReference") / self.period_s))
         self._status_every = max(1, round(codec.cycle_time_s("PlantStatus") / self.period_s))
         self.trace.columns["voltage_limit_v"][:] = self.plant.voltage_limit_v
+        self._command_column = self.trace.columns["torque_command_nm"]
 
-    @staticmethod
-    def frame_ids(codec: BenchCodec) -> list[int]:
-        """What the bench's bus accepts (also drops udp_multicast's echo of its own frames)."""
-        return [codec.command.frame_id, codec.telemetry.frame_id]
-
-    feedback_name = "Feedback"
-    idle_command = 0.0
 
     def command_value(self, command: dict[str, float]) -> float:
         return command["TorqueRef"]
 
     def record_command(self, k: int, torque_nm: float) -> None:
-        self.trace.columns["torque_command_nm"][k] = torque_nm
+        self._command_column[k] = torque_nm
 
     def send_initial_reference(self) -> None:
         """The scenario's value *before* its first step, so a step at t = 0 still goes through the

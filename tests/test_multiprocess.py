@@ -8,11 +8,8 @@ import json
 
 import pytest
 
-from harness.bench import run_scenario
-from harness.bus import BusOptions
-from harness.scenario import load_scenario
 
-from conftest import NETNS_RUN, run_against_hil_controller, run_hil
+from conftest import NETNS_RUN, run_against_hil_controller, run_hil, virtual_report
 
 pytestmark = pytest.mark.multiprocess
 
@@ -25,16 +22,11 @@ def _metrics(report: dict, strategy: str) -> dict:
     return {key: report["results"][strategy][key] for key in METRIC_KEYS}
 
 
-def _virtual_report(path, out, strategy):
-    report = run_scenario(load_scenario(path), [strategy], out, BusOptions(), "auto", progress=lambda _: None)
-    return json.loads(json.dumps(report))  # the same float round trip as report.json
-
-
 @pytest.mark.parametrize("strategy", ["conditioned", "none"])
 def test_bench_managed_controller_process_scores_like_the_virtual_bus(namespace, tmp_path, scenario_variant,
                                                                         strategy):
     path = scenario_variant("espina_table2_no_load", duration_s="0.08")
-    virtual = _virtual_report(path, tmp_path / "virtual", strategy)
+    virtual = virtual_report(path, strategy, tmp_path / "virtual")
     out = tmp_path / "udp"
     result = run_hil("run", str(path), "--strategy", strategy, "-i", "udp_multicast", "--out", str(out),
                      wrapper=[str(NETNS_RUN)])
@@ -48,7 +40,7 @@ def test_bench_managed_controller_process_scores_like_the_virtual_bus(namespace,
 def test_hil_controller_as_an_external_process(namespace, tmp_path, scenario_variant):
     """``hil controller`` started by hand, the bench told ``--controller external``; stopped by pid."""
     path = scenario_variant("espina_table2_no_load", duration_s="0.05")
-    virtual = _virtual_report(path, tmp_path / "virtual", "tracking")
+    virtual = virtual_report(path, "tracking", tmp_path / "virtual")
     out = tmp_path / "external"
     result, report = run_against_hil_controller(
         out, path, ["--strategy", "tracking"],
@@ -76,7 +68,7 @@ def test_phase_current_controller_process_scores_like_the_virtual_bus(namespace,
     """Fig. 13's loop with ``hil controller`` (the 16-bit PR) in its own process: the same trace, byte for byte."""
     path = scenario_variant("ghoshal_fig13_current_tracking", duration_s="0.05")
     strategy = "pr_method2_fixed"
-    run_scenario(load_scenario(path), [strategy], tmp_path / "virtual", BusOptions(), "auto", progress=lambda _: None)
+    virtual_report(path, strategy, tmp_path / "virtual")
     out = tmp_path / "udp"
     result = run_hil("run", str(path), "--strategy", strategy, "-i", "udp_multicast", "--out", str(out),
                      wrapper=[str(NETNS_RUN)])

@@ -23,13 +23,12 @@ import can
 import cantools
 import pytest
 
-from harness.bench import run_scenario
 from harness.bus import BusOptions, open_bus
 from harness.codec import DBC_PATH
 from harness.recorder import read_trace_csv
 from harness.scenario import load_scenario
 
-from conftest import ROOT, run_process, run_hil
+from conftest import ROOT, run_hil, run_process, virtual_report
 
 pytestmark = pytest.mark.vcan
 
@@ -48,15 +47,10 @@ def vcan_up():
             pytest.fail(f"{channel} is not up with mtu {mtu}: run this lane through scripts/vcan-run (see scripts/test)")
 
 
-def _virtual(path: Path, strategy: str, out: Path) -> dict:
-    report = run_scenario(load_scenario(path), [strategy], out, BusOptions(), "auto", progress=lambda _: None)
-    return json.loads(json.dumps(report))["results"][strategy]
-
-
 def test_table2_over_vcan0_scores_exactly_as_over_the_virtual_bus(tmp_path):
     """Espina et al. Table II's step, the conditioned PI in its own process (``hil controller``) on vcan0."""
     path = load_scenario("espina_table2_no_load").path
-    virtual = _virtual(path, "conditioned", tmp_path / "virtual")
+    virtual = virtual_report(path, "conditioned", tmp_path / "virtual")["results"]["conditioned"]
     out = tmp_path / "vcan"
     result = run_hil("run", str(path), "--strategy", "conditioned", "-i", "socketcan", "-c", "vcan0",
                      "--no-rrd", "--out", str(out), timeout_s=900)
@@ -136,7 +130,7 @@ def test_c_firmware_scores_as_the_python_reference(tmp_path, scenario_variant, s
     """
     scenario = load_scenario(scenario_variant("espina_table2_no_load", duration_s="0.1"))
     settings = scenario.controller
-    virtual = _virtual(scenario.path, strategy, tmp_path / "python")
+    virtual = virtual_report(scenario.path, strategy, tmp_path / "python")["results"][strategy]
     out = tmp_path / "firmware"
     out.mkdir()
     command = [str(_firmware()), "--interface", "vcan0", "--strategy", strategy,
