@@ -25,8 +25,12 @@ MEASURE = """
 import json, sys, tempfile
 from pathlib import Path
 from harness.bench import run_scenario
-from harness.bus import BusOptions
-from harness.scenario import load_scenario
+try:
+    from harness.kinds import load_scenario
+    from harness.wire.bus import BusOptions
+except ImportError:  # a tree from before the kinds' layout (1c2677f and earlier)
+    from harness.bus import BusOptions
+    from harness.scenario import load_scenario
 with tempfile.TemporaryDirectory() as out:
     report = run_scenario(load_scenario(sys.argv[1]), [sys.argv[2]], Path(out), BusOptions(), "auto",
                           progress=lambda line: None)

@@ -29,16 +29,17 @@ TARGETS = {"in process": 20_000, "across processes": 10_000}  # periods per wall
 
 
 def strategy_of(scenario_name: str) -> str:
-    from harness.scenario import load_scenario
+    from harness.bench import default_strategies
+    from harness.kinds import kind_of, load_scenario
 
     scenario = load_scenario(scenario_name)
-    return STRATEGY if scenario.kind == "speed_loop" else scenario.strategies[0]
+    return STRATEGY if STRATEGY in kind_of(scenario).strategies else default_strategies(scenario)[0]
 
 
 def in_process(scenario_name: str, out_dir: Path) -> dict:
     from harness.bench import run_scenario
-    from harness.bus import BusOptions
-    from harness.scenario import load_scenario
+    from harness.wire.bus import BusOptions
+    from harness.kinds import load_scenario
 
     return run_scenario(load_scenario(scenario_name), [strategy_of(scenario_name)], out_dir, BusOptions(), "auto",
                         progress=lambda line: None)

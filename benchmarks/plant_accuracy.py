@@ -18,9 +18,10 @@ import tempfile
 from pathlib import Path
 
 from harness.bench import run_scenario
-from harness.bus import BusOptions
-from harness.controllers import STRATEGIES
-from harness.scenario import SCENARIO_DIR, load_scenario
+from harness.wire.bus import BusOptions
+from harness.controllers.speed import STRATEGIES
+from harness import resources
+from harness.kinds import load_scenario
 
 SCENARIOS = ("espina_table2_no_load", "espina_table3_full_load", "espina_table2_1khz")
 SCORES = ("rise_time_s", "peak_time_s", "settling_time_s", "overshoot", "iae")
@@ -28,7 +29,7 @@ REFERENCE = {"max_substep_s": 10e-6, "kink_refinement": 1}
 
 
 def _results(name: str, integration: dict | None, out: Path) -> dict:
-    text = (SCENARIO_DIR / f"{name}.toml").read_text()
+    text = resources.scenario_path(name).read_text()
     if integration is not None:
         table = "\n".join(f"{k} = {v!r}" for k, v in integration.items())
         text = re.sub(r'(?m)^preset = "espina_table1"$', f'preset = "espina_table1"\n[plant.integration]\n{table}',

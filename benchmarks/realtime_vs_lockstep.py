@@ -20,9 +20,9 @@ from pathlib import Path
 from _common import hil_in_netns
 
 from harness.bench import run_scenario
-from harness.bus import BusOptions
-from harness.controllers import STRATEGIES
-from harness.scenario import load_scenario
+from harness.wire.bus import BusOptions
+from harness.controllers.speed import STRATEGIES
+from harness.kinds import load_scenario
 
 
 def _ms(value: float | None) -> str:

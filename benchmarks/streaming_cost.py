@@ -22,9 +22,9 @@ from pathlib import Path
 from _common import ROOT, hil_in_netns
 
 from harness.bench import run_scenario
-from harness.bus import BusOptions
-from harness.scenario import load_scenario
-from harness.viewer import ViewerOptions
+from harness.wire.bus import BusOptions
+from harness.kinds import load_scenario
+from harness.view.options import ViewerOptions
 
 
 def _lockstep(out: Path, streaming: bool) -> float:

@@ -9,103 +9,76 @@ from __future__ import annotations
 
 import time
 import traceback
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from harness import resources
 from harness.affinity import pinned, plan_cpus
-from harness.bus import BusOptions, open_bus
-from harness.codec import BenchCodec
 from harness.errors import HilError, RunInterrupted
+from harness.kinds import kind_of
 from harness.launch import managed_controller, resolve_mode
-from harness.controllers import STRATEGIES
-from harness.current_control import STRATEGIES as PHASE_STRATEGIES
-from harness.lockstep import LockstepRunner
-from harness.phase_side import PhaseLockstepRunner
-from harness.phase_scoring import score_phase_trace
-from harness.plant_side import LoopSide
-from harness.realtime import RealtimeRunner
-from harness.recorder import COLUMNS, PHASE_COLUMNS, FrameLog, Trace
-from harness.report import StrategyRun, build_report, comparison_table, score_trace, write_reports
-from harness.scenario import Scenario
-from harness.viewer import RerunLog, ViewerOptions
+from harness.loop.lockstep import LockstepClock
+from harness.loop.realtime import RealtimeClock
+from harness.loop.side import LoopSide
+from harness.record.frame_log import FrameLog
+from harness.record.trace import Trace
+from harness.report import StrategyRun, build_report, write_reports
+from harness.view.live import RerunLog
+from harness.view.options import ViewerOptions
+from harness.wire.bus import BusOptions, open_bus
+from harness.wire.codec import Codec
 
 MODES = ("lockstep", "realtime")
 EXTERNAL = "external"  # the result label of a controller the bench did not start
 
 
-@dataclass(frozen=True)
-class Loop:
-    """What the bench needs of a kind of loop: its runners by timing mode, its trace, its strategies
-    and its scores (``score(scenario, strategy, columns, codec)``)."""
-
-    runners: dict[str, type[LoopSide]]
-    columns: tuple[str, ...]
-    strategies: tuple[str, ...]
-    score: Callable[..., dict]
-
-
-SPEED_LOOP = Loop({"lockstep": LockstepRunner, "realtime": RealtimeRunner}, COLUMNS, tuple(STRATEGIES),
-                  lambda scenario, strategy, columns, codec: score_trace(scenario, columns))
-PHASE_LOOP = Loop({"lockstep": PhaseLockstepRunner}, PHASE_COLUMNS, PHASE_STRATEGIES,
-                  lambda scenario, strategy, columns, codec: score_phase_trace(
-                      scenario, strategy, columns, codec.phase_telemetry.bounds("OutputA")[1]))
-
-
-def loop_of(scenario) -> Loop:
-    return SPEED_LOOP if scenario.kind == "speed_loop" else PHASE_LOOP
-
-
-def _runner(scenario, mode: str, busy_poll: bool, *args, **kwargs) -> LoopSide:
-    runner = loop_of(scenario).runners[mode]
-    if runner is RealtimeRunner:
-        kwargs["busy_poll"] = busy_poll
-    return runner(scenario, *args, **kwargs)
-
-
 def default_strategies(scenario) -> list[str]:
-    """What ``hil compare`` runs: the scenario's own list (phase current), else every strategy of its loop."""
-    return list(getattr(scenario, "strategies", loop_of(scenario).strategies))
+    """What ``hil compare`` runs: the kind says."""
+    return kind_of(scenario).default_strategies(scenario)
 
 
 def check_strategies(scenario, strategies: list[str]) -> None:
-    """HilError (one line) if a strategy does not belong to the scenario's loop."""
-    allowed = loop_of(scenario).strategies
+    """HilError (one line) if a strategy does not belong to the scenario's kind."""
+    allowed = kind_of(scenario).strategies
     for strategy in strategies:
         if strategy not in allowed and strategy != EXTERNAL:
             raise HilError(f"strategy {strategy!r} is not for {scenario.kind} scenarios; allowed: {', '.join(allowed)}")
 
 
-def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusOptions, controller_mode: str,
-                 codec: BenchCodec, mode: str = "lockstep", progress=print,
+def _clock(mode: str, side: LoopSide, busy_poll: bool) -> LockstepClock | RealtimeClock:
+    return RealtimeClock(side, busy_poll) if mode == "realtime" else LockstepClock(side)
+
+
+def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, controller_mode: str,
+                 codec: Codec, mode: str = "lockstep", progress=print,
                  rerun_log: RerunLog | None = None) -> tuple[StrategyRun, bool]:
     """Run one strategy; returns its result and whether the user interrupted it."""
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
-    loop = loop_of(scenario)
-    columns = loop.columns
+    kind = kind_of(scenario)
     ticks = scenario.periods + 1
-    trace = rerun_log.new_trace(ticks, columns) if rerun_log else Trace(ticks, columns=columns)
+    trace = rerun_log.new_trace(ticks, kind.columns) if rerun_log else Trace(ticks, kind.columns)
     error: str | None = None
     interrupted = False
-    runner: LoopSide | None = None
+    side: LoopSide | None = None
+    clock: LockstepClock | RealtimeClock | None = None
     cpus = plan_cpus() if mode == "realtime" else None
     busy_poll = cpus is not None and controller_mode != "thread"
     frame_log = FrameLog(out_dir / files["frames"])
     try:
-        bus = open_bus(options, loop.runners[mode].frame_ids(codec))
+        bus = open_bus(options, [codec.frame(name) for name in kind.frames.plant_receives()])
         try:
             with managed_controller(controller_mode, scenario, strategy, options, codec, controller_log,
                                     cpus.controller if cpus else None) as controller:
-                runner = _runner(scenario, mode, busy_poll, bus, codec, frame_log, trace,
-                                 liveness=controller.check, pump=controller.pump,
-                                 on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
+                side = kind.make_side(scenario, bus, codec, frame_log, trace,
+                                      liveness=controller.check, pump=controller.pump,
+                                      on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
+                clock = _clock(mode, side, busy_poll)
                 if rerun_log is not None:
-                    rerun_log.follow(strategy, trace, 0xFF + 1 if mode == "realtime" else 1)
+                    rerun_log.follow(strategy, trace, side.counter_modulus if mode == "realtime" else 1)
                 with pinned(cpus.plant if cpus else None):
-                    runner.run()
+                    clock.run()
         finally:
             bus.shutdown()
     except HilError as err:
@@ -123,36 +96,36 @@ def run_strategy(scenario: Scenario, strategy: str, out_dir: Path, options: BusO
     if controller_log.exists():
         files["controller_log"] = controller_log.name
     timing: dict[str, object] = {"mode": mode, "periods": 0}
-    if runner is not None:
-        timing = runner.timing.summary(max(trace.length - 1, 0), runner.missing_commands(), options.bitrate)
+    if side is not None and clock is not None:
+        timing = side.timing.summary(max(trace.length - 1, 0), clock.missing_commands(), options.bitrate)
         if mode == "realtime":
             files["timing"] = f"timing_{strategy}.csv"
-            _write_timing_csv(out_dir / files["timing"], runner, trace.length)
+            _write_timing_csv(out_dir / files["timing"], side, trace.length)
     timing["frames_logged"] = frame_log.frames
     if cpus:
         timing["cpus"] = {"plant": sorted(cpus.plant),
                           "controller": sorted(cpus.controller) if controller_mode == "process" else None}
         timing["busy_poll"] = busy_poll
-    fault = runner.fault if runner is not None else None
+    fault = side.fault if side is not None else None
     run = StrategyRun(
         strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
         fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
-        metrics=loop.score(scenario, strategy, trace.valid(), codec), files=files, timing=timing,
+        metrics=kind.score(scenario, strategy, trace.valid(), codec), files=files, timing=timing,
     )
     if rerun_log is not None:
         rerun_log.log_run_end(strategy, run.metrics)
     return run, interrupted
 
 
-def _write_timing_csv(path: Path, runner: LoopSide, length: int) -> None:
+def _write_timing_csv(path: Path, side: LoopSide, length: int) -> None:
     ticks = np.arange(length)
-    data = np.column_stack([ticks, ticks * runner.period_s, runner.timing.lateness_s[:length],
-                            runner.timing.latency_s[:length]])
+    data = np.column_stack([ticks, ticks * side.period_s, side.timing.lateness_s[:length],
+                            side.timing.latency_s[:length]])
     np.savetxt(path, data, delimiter=",", header="tick,t_s,tick_lateness_s,loop_latency_s", comments="",
                fmt=["%d", "%.17g", "%.9g", "%.9g"])
 
 
-def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, options: BusOptions,
+def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOptions,
                  controller_mode: str, mode: str = "lockstep", progress=print,
                  viewer: ViewerOptions = ViewerOptions()) -> dict:
     """Run every strategy in turn and write report.json and report.md into ``out_dir``.
@@ -161,14 +134,13 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, optio
     """
     if mode not in MODES:
         raise HilError(f"unknown mode {mode!r}; allowed: {', '.join(MODES)}")
-    if mode not in loop_of(scenario).runners:
-        raise HilError(f"{scenario.name}: {scenario.kind} scenarios run in {', '.join(loop_of(scenario).runners)} only")
+    kind = kind_of(scenario)
     check_strategies(scenario, strategies)
     options = options.resolved()
     controller_mode = resolve_mode(controller_mode, options, mode)
     open_bus(options).shutdown()  # a bus that cannot be opened is one error, not one per strategy
     out_dir.mkdir(parents=True, exist_ok=True)
-    codec = BenchCodec()
+    codec = Codec(resources.dbc_path())
     runs: list[StrategyRun] = []
     interrupted = False
     rerun_log = RerunLog(viewer, scenario, strategies, warn=progress) if viewer.enabled else None
@@ -189,8 +161,8 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, optio
         raise
     finally:
         try:
-            report = build_report(scenario, runs, mode=mode, bus=options.describe(), controller=controller_mode)
-            write_reports(report, out_dir)
+            report = build_report(kind, scenario, runs, mode=mode, bus=options.describe(), controller=controller_mode)
+            write_reports(kind, report, out_dir)
         finally:
             if rerun_log is not None:
                 rerun_log.close(interrupted)
@@ -199,5 +171,4 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path, optio
     return report
 
 
-__all__ = ["EXTERNAL", "MODES", "check_strategies", "comparison_table", "default_strategies", "run_scenario",
-           "run_strategy"]
+__all__ = ["EXTERNAL", "MODES", "check_strategies", "default_strategies", "run_scenario", "run_strategy"]

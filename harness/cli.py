@@ -12,15 +12,18 @@ import gc
 import sys
 from pathlib import Path
 
-from harness.bench import EXTERNAL, MODES, check_strategies, comparison_table, default_strategies, run_scenario
-from harness.bus import BusOptions, add_bus_arguments, open_bus
-from harness.controllers import STRATEGIES
-from harness.current_control import STRATEGIES as PHASE_STRATEGIES
+from harness import resources
+from harness.analysis import tuning
+from harness.bench import EXTERNAL, MODES, check_strategies, default_strategies, run_scenario
 from harness.errors import HilError, RunInterrupted
-from harness.launch import CONTROLLER_MODES
-from harness.viewer import ViewerOptions
+from harness.kinds import all_strategies, kind_of, load_scenario
+from harness.launch import CONTROLLER_MODES, make_node, open_node_bus
+from harness.report import comparison_table
+from harness.view.options import ViewerOptions
+from harness.wire.bus import BusOptions, add_bus_arguments
+from harness.wire.codec import Codec
+from plant.presets import load_preset
 
-ALL_STRATEGIES = [*STRATEGIES, *PHASE_STRATEGIES]  # the scenario's loop says which apply
 EXIT_FAILED, EXIT_INCOMPLETE, EXIT_FAULT, EXIT_INTERRUPTED = 1, 3, 4, 130
 
 
@@ -46,7 +49,7 @@ def _parser() -> argparse.ArgumentParser:
                            help="serve the web viewer (on 127.0.0.1 unless an address is given)")
 
     run = scenario_command("run", "run one strategy against a scenario")
-    run.add_argument("--strategy", choices=ALL_STRATEGIES,
+    run.add_argument("--strategy", choices=all_strategies(),
                      help="the reference controller to start (required unless --controller external)")
     compare = scenario_command("compare", "run every strategy against a scenario and print the paper's table")
     for p in (run, compare):
@@ -60,7 +63,7 @@ def _parser() -> argparse.ArgumentParser:
     for p in (run, compare, plant):
         viewer_arguments(p)
 
-    tune = sub.add_parser("tune", help="PI gains by root locus in closed form (harness.tuning)",
+    tune = sub.add_parser("tune", help="PI gains by root locus in closed form (harness.analysis.tuning)",
                           description="PI gains for the speed or current loop: continuous (--wn) as Espina et al. "
                                       "eqs (5) and (7), or for a sampled loop with command delay (--period)")
     tune.add_argument("--loop", choices=("speed", "current"), default="speed")
@@ -76,7 +79,7 @@ def _parser() -> argparse.ArgumentParser:
     ctl = sub.add_parser("controller", help="serve a reference controller (speed or phase current) on a CAN bus",
                          description="serve a reference controller on a CAN bus until stopped: the scenario's "
                                      "loop says which (a speed PI, or three phase-current PI/PR controllers)")
-    ctl.add_argument("--strategy", required=True, choices=ALL_STRATEGIES)
+    ctl.add_argument("--strategy", required=True, choices=all_strategies())
     ctl.add_argument("--scenario", default="espina_table2_no_load",
                      help="scenario whose [controller] gains and period to use (espina_table2_no_load)")
     ctl.add_argument("--exit-on-stop", action="store_true", help="exit after the bench's STOP (one run)")
@@ -91,8 +94,6 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from harness.scenario import load_scenario
-
     if args.command == "plant":
         args.mode, args.controller, args.strategy = "realtime", "external", None
     scenario = load_scenario(args.scenario)
@@ -114,11 +115,9 @@ def _run(args: argparse.Namespace) -> int:
                            spawn=args.view, connect_url=args.connect, serve_web_bind=args.serve_web)
     report = run_scenario(scenario, strategies, args.out, options, args.controller, args.mode,
                           progress=lambda line: print(line, file=sys.stderr, flush=True), viewer=viewer)
-    if scenario.kind == "speed_loop":
-        print(f"{scenario.paper_table or scenario.name}: {scenario.description} ({args.mode}; ours, paper in brackets)")
-    else:
-        print(f"{scenario.paper_figure or scenario.name}: {scenario.description} ({args.mode}, phase a)")
-    print(comparison_table(report))
+    kind = kind_of(scenario)
+    print(kind.headline(scenario, args.mode))
+    print(comparison_table(kind, report))
     print(f"report: {args.out / 'report.md'}")
     if not report["complete"]:
         print("hil: error: some runs are incomplete; see report.md", file=sys.stderr)
@@ -130,15 +129,11 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _controller(args: argparse.Namespace) -> int:
-    from harness.codec import BenchCodec
-    from harness.launch import make_node, node_class
-    from harness.scenario import load_scenario
-
     scenario = load_scenario(args.scenario)
     check_strategies(scenario, [args.strategy])
-    codec = BenchCodec()
+    codec = Codec(resources.dbc_path())
     options = BusOptions.from_args(args).resolved()
-    bus = open_bus(options, node_class(scenario).frame_ids(codec))
+    bus = open_node_bus(options, codec, scenario)
     try:
         node = make_node(bus, codec, scenario, args.strategy, answer_lag_periods=args.answer_lag,
                          silent_after_periods=args.silent_after)
@@ -153,8 +148,6 @@ def _controller(args: argparse.Namespace) -> int:
 
 
 def _tune(args: argparse.Namespace) -> int:
-    from harness import tuning
-    from plant.presets import load_preset
 
     try:
         params = load_preset(args.preset)

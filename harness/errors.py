@@ -18,8 +18,13 @@ class BusError(HilError):
     """A CAN bus could not be opened or used."""
 
 
+class DbcError(HilError):
+    """A DBC file that cannot be loaded, or a message, signal or choice it does not have (names them)."""
+
+
 class FrameError(HilError):
-    """A frame that does not fit its DBC message (wrong length, remote frame)."""
+    """A frame that does not fit its DBC message (wrong length, remote frame), or values that cannot be
+    encoded into it (a missing signal, a value that is not a number); names the message and signal."""
 
 
 class LockstepTimeout(HilError):

@@ -1,6 +1,8 @@
 """Starting and stopping the reference controller the bench runs against.
 
-* ``inline``: a :class:`ControllerNode` on its own python-can bus object in
+The node is the scenario's kind's (``LoopKind.make_node``):
+
+* ``inline``: the node on its own python-can bus object in
   this process, run in the bench's own thread: the bench pumps it after every
   frame it sends. The same frames through the same ``virtual`` bus as a
   thread, without thread switches: the lockstep default on ``virtual``;
@@ -19,14 +21,11 @@ import sys
 import threading
 from pathlib import Path
 
-from harness.bus import BusOptions, open_bus
-from harness.codec import BenchCodec
-from harness.controller_node import ControllerNode, NodeBase
-from harness.controllers import STRATEGIES, SpeedLoopController
-from harness.current_control import PhaseCurrentController
-from harness.current_control.node import PhaseControllerNode
 from harness.errors import ControllerError, HilError
-from harness.scenario import Scenario
+from harness.kinds import kind_of
+from harness.loop.node import NodeBase
+from harness.wire.bus import BusOptions, open_bus
+from harness.wire.codec import Codec
 
 CONTROLLER_MODES = ("auto", "inline", "thread", "process", "external")
 STOP_GRACE_S = 5.0    # for a controller to exit after the bench's STOP, then SIGTERM, then SIGKILL
@@ -49,32 +48,28 @@ class ExternalController:
         pass
 
 
-def node_class(scenario) -> type[NodeBase]:
-    return ControllerNode if scenario.kind == "speed_loop" else PhaseControllerNode
-
-
-def make_node(bus, codec: BenchCodec, scenario, strategy: str, **options) -> NodeBase:
-    """The reference controller node of ``strategy`` for the scenario's loop, on ``bus``.
+def make_node(bus, codec: Codec, scenario, strategy: str, **options) -> NodeBase:
+    """The reference controller node of ``strategy`` for the scenario's kind, on ``bus``.
 
     ``options`` are NodeBase's (the fault injections, the log).
     """
-    if scenario.kind == "speed_loop":
-        controller = SpeedLoopController.from_settings(strategy, scenario.controller)
-        return ControllerNode(bus, codec, controller, STRATEGIES[strategy].telemetry_id, scenario.control_period_s,
-                              **options)
-    return PhaseControllerNode(bus, codec, PhaseCurrentController(strategy, scenario.controller), **options)
+    return kind_of(scenario).make_node(bus, codec, scenario, strategy, **options)
+
+
+def open_node_bus(options: BusOptions, codec: Codec, scenario):
+    """A bus for the scenario's controller node, delivering only the frames it reads."""
+    return open_bus(options, [codec.frame(name) for name in kind_of(scenario).frames.controller_receives()])
 
 
 class InlineController(ExternalController):
-    def __init__(self, scenario: Scenario, strategy: str, options: BusOptions, codec: BenchCodec) -> None:
+    def __init__(self, scenario, strategy: str, options: BusOptions, codec: Codec) -> None:
         self._args = (codec, scenario, strategy)
         self._options = options
         self._node: NodeBase | None = None
 
     def __enter__(self) -> InlineController:
         codec, scenario, _ = self._args
-        bus = open_bus(self._options, node_class(scenario).frame_ids(codec))
-        self._node = make_node(bus, *self._args)
+        self._node = make_node(open_node_bus(self._options, codec, scenario), *self._args)
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -85,7 +80,7 @@ class InlineController(ExternalController):
 
 
 class ThreadController(ExternalController):
-    def __init__(self, scenario: Scenario, strategy: str, options: BusOptions, codec: BenchCodec) -> None:
+    def __init__(self, scenario, strategy: str, options: BusOptions, codec: Codec) -> None:
         self._strategy = strategy
         self._scenario = scenario
         self._options = options
@@ -103,7 +98,7 @@ class ThreadController(ExternalController):
             self._error = err
 
     def __enter__(self) -> ThreadController:
-        self._bus = open_bus(self._options, node_class(self._scenario).frame_ids(self._codec))
+        self._bus = open_node_bus(self._options, self._codec, self._scenario)
         self._thread.start()
         return self
 
@@ -120,7 +115,7 @@ class ThreadController(ExternalController):
 
 
 class ProcessController(ExternalController):
-    def __init__(self, scenario: Scenario, strategy: str, options: BusOptions, log_path: Path,
+    def __init__(self, scenario, strategy: str, options: BusOptions, log_path: Path,
                  cpus: frozenset[int] | None = None) -> None:
         self.command = [sys.executable, "-m", "harness.cli", "controller", "--strategy", strategy,
                         "--scenario", str(scenario.path), "--exit-on-stop", *options.cli_args()]
@@ -177,7 +172,7 @@ def resolve_mode(mode: str, options: BusOptions, timing: str = "lockstep") -> st
     return mode
 
 
-def managed_controller(mode: str, scenario: Scenario, strategy: str, options: BusOptions, codec: BenchCodec,
+def managed_controller(mode: str, scenario, strategy: str, options: BusOptions, codec: Codec,
                        log_path: Path, cpus: frozenset[int] | None = None):
     """The context manager that runs the controller of one strategy's run (``mode`` from resolve_mode).
 

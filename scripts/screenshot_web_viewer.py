@@ -29,7 +29,7 @@ import urllib.parse
 import urllib.request
 from pathlib import Path
 
-from harness.viewer import rerun_binary
+from harness.view.options import rerun_binary
 
 GRPC_PORT = 9878  # not the bench's own 9876/9877/9090, which a run may still be serving
 WEB_PORT = 9092

@@ -43,8 +43,8 @@ def virtual_report(path: Path, strategy: str, out: Path) -> dict:
     """``strategy`` on scenario ``path`` in this process over python-can's virtual bus: the reference
     every other bus is compared with; its report after the same float round trip as report.json."""
     from harness.bench import run_scenario
-    from harness.bus import BusOptions
-    from harness.scenario import load_scenario
+    from harness.wire.bus import BusOptions
+    from harness.kinds import load_scenario
 
     report = run_scenario(load_scenario(path), [strategy], out, BusOptions(), "auto", progress=lambda _: None)
     return json.loads(json.dumps(report))

@@ -13,13 +13,15 @@ import can
 import numpy as np
 import pytest
 
+from harness import resources
 from harness.bench import run_scenario
-from harness.bus import BusOptions, open_bus
-from harness.codec import DBC_PATH, BenchCodec
-from harness.controller_node import ControllerNode
-from harness.controllers import STRATEGIES, SpeedLoopController
-from harness.recorder import COLUMNS, read_trace_csv
-from harness.scenario import load_scenario
+from harness.controllers.speed import STRATEGIES, SpeedLoopController
+from harness.kinds import load_scenario
+from harness.kinds.speed_loop.layout import COLUMNS
+from harness.kinds.speed_loop.node import SpeedControllerNode
+from harness.record.trace import read_trace_csv
+from harness.wire.bus import BusOptions, open_bus
+from harness.wire.codec import Codec
 
 pytestmark = pytest.mark.bus
 
@@ -109,11 +111,11 @@ def test_frame_log_replays_with_can_player_and_decodes_with_cantools(table2_comp
     log = out / report["results"]["conditioned"]["files"]["frames"]
     frames = list(can.LogReader(str(log)))
     assert len(frames) == report["results"]["conditioned"]["timing"]["frames_logged"]
-    codec = BenchCodec()
+    codec = Codec(resources.dbc_path())
     ids = {f.arbitration_id for f in frames}
-    assert {codec.feedback.frame_id, codec.command.frame_id, codec.telemetry.frame_id,
-            codec.bench_control.frame_id, codec.speed_reference.frame_id, codec.plant_status.frame_id} <= ids
-    feedback = [f for f in frames if f.arbitration_id == codec.feedback.frame_id]
+    assert {codec.frame(name).frame_id for name in ("Feedback", "Command", "ControllerTelemetry", "BenchControl",
+                                                    "SpeedReference", "PlantStatus")} <= ids
+    feedback = [f for f in frames if f.arbitration_id == codec.frame("Feedback").frame_id]
     assert len(feedback) == 1201  # one per tick, ticks 0..1200
 
     player = subprocess.run([sys.executable, "-m", "can.player", "-i", "virtual", "-c", "replay-test", str(log)],
@@ -125,7 +127,7 @@ def test_frame_log_replays_with_can_player_and_decodes_with_cantools(table2_comp
                              capture_output=True, text=True, timeout=120)
     assert convert.returncode == 0, convert.stderr
     head = "\n".join(candump.read_text().splitlines()[:400])
-    decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC_PATH)],
+    decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(resources.dbc_path())],
                              input=head, capture_output=True, text=True, timeout=120)
     assert decoded.returncode == 0, decoded.stderr
     assert "Feedback(" in decoded.stdout and "Command(" in decoded.stdout and "BenchControl(" in decoded.stdout
@@ -141,7 +143,7 @@ def test_lockstep_runs_are_deterministic(tmp_path, scenario_variant):
     assert traces[0] == traces[1]
 
 
-class DyingControllerNode(ControllerNode):
+class DyingControllerNode(SpeedControllerNode):
     """The reference controller that dies after answering ``lives`` feedback frames."""
 
     lives = 25
@@ -156,8 +158,8 @@ class DyingControllerNode(ControllerNode):
 def run_against_external_node(node_class, scenario, out, period_s=None):
     """Run ``scenario`` (conditioned) against ``node_class`` served in a thread on its own virtual channel."""
     options = BusOptions(interface="virtual", channel=f"external-{node_class.__name__}")
-    codec = BenchCodec()
-    bus = open_bus(options, ControllerNode.frame_ids(codec))
+    codec = Codec(resources.dbc_path())
+    bus = open_bus(options, node_class.accepted_frames(codec))
     controller = SpeedLoopController.from_settings("conditioned", scenario.controller)
     node = node_class(bus, codec, controller, 3, period_s or scenario.control_period_s)
     stop = threading.Event()
@@ -187,7 +189,7 @@ def test_a_controller_that_dies_leaves_a_frame_log_and_an_incomplete_report(tmp_
     assert "last frames seen: " in result["error"]
     assert len(read_trace_csv(tmp_path / "trace_conditioned.csv")["t_s"]) == 25  # ticks 0..24 answered
     frames = list(can.LogReader(str(tmp_path / "frames_conditioned.blf")))
-    assert sum(f.arbitration_id == codec.command.frame_id for f in frames) == 26  # START ack + 25 answers
+    assert sum(f.arbitration_id == codec.frame("Command").frame_id for f in frames) == 26  # START ack + 25 answers
     assert json.loads((tmp_path / "report.json").read_text())["complete"] is False
 
 
@@ -202,7 +204,7 @@ def test_no_controller_on_the_bus_times_out_with_a_clear_error(tmp_path, scenari
 
 def test_a_controller_on_another_control_period_is_refused(tmp_path, scenario_variant):
     scenario = load_scenario(scenario_variant("espina_table2_no_load", duration_s="0.01"))
-    report, _ = run_against_external_node(ControllerNode, scenario, tmp_path, period_s=1e-3)
+    report, _ = run_against_external_node(SpeedControllerNode, scenario, tmp_path, period_s=1e-3)
     error = report["results"]["conditioned"]["error"]
     assert "answered START in state 2 instead of RUNNING" in error and "100 us control period" in error
 

@@ -11,7 +11,7 @@ import sys
 import can
 import pytest
 
-from harness.scenario import load_scenario
+from harness.kinds import load_scenario
 
 from conftest import ROOT, run_hil
 
@@ -44,8 +44,6 @@ def _one_line_error(result) -> str:
          "strategy 'clamp' is not for open_loop scenarios; allowed: pi_float, pi_fixed"),
         (["run", "espina_table2_no_load", "--strategy", "pr_fixed", "--out", "{tmp}"],
          "strategy 'pr_fixed' is not for speed_loop scenarios; allowed: none, clamp"),
-        (["run", "ghoshal_fig13_current_tracking", "--strategy", "pr_fixed", "--mode", "realtime", "--out", "{tmp}"],
-         "ghoshal_fig13_current_tracking: phase_current scenarios run in lockstep only"),
         (["controller", "--scenario", "ghoshal_fig2_pi_rollover", "--strategy", "tracking"],
          "strategy 'tracking' is not for open_loop scenarios"),
     ],

@@ -1,4 +1,4 @@
-"""Tests of harness.controllers: the anti-windup speed PI strategies and the pre-filter.
+"""Tests of harness.controllers.speed: the anti-windup speed PI strategies and the pre-filter.
 
 Reference values come from closed forms: the plain discrete PI, Ghoshal and John
 eqs (7)-(9) for tracking, the steady state of the dead-zone law, Espina et al.
@@ -21,7 +21,7 @@ import math
 import numpy as np
 import pytest
 
-from harness.controllers import (
+from harness.controllers.speed import (
     STRATEGIES,
     PiGains,
     PreFilter,
@@ -29,7 +29,7 @@ from harness.controllers import (
     SpeedLoopController,
     build_strategy,
 )
-from harness.controllers.strategies import (
+from harness.controllers.speed.strategies import (
     Conditioned,
     DeadZone,
     IntegratorClamp,

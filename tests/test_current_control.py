@@ -1,4 +1,4 @@
-"""Tests of harness.current_control: Ghoshal and John's PI and PR laws, in float and fixed point.
+"""Tests of harness.controllers.current: Ghoshal and John's PI and PR laws, in float and fixed point.
 
 Reference values are the paper's closed forms: eqs (7)-(9) for tracking,
 eq (14) for the resonant part under a sustained error, eq (10) for the
@@ -14,7 +14,7 @@ from the discretisation:
   response to a sustained error drifts from eq (14) by at most
   (|w_d - w| t + w T / 2) of the envelope;
 * its frequency response is exactly Ki T z (z - 1) / (z^2 - (2 - (wT)^2) z + 1)
-  (harness.phase_scoring.pr_response), which is eq (10) times
+  (harness.analysis.ac.pr_response), which is eq (10) times
   exp(j W T / 2) (half a sample ahead), times a gain within
   (W T)^2 / 24 + (W T)^2 W^2 / (12 |w^2 - W^2|) of 1 (the Taylor terms of
   2 sin(WT/2) / (WT) and of 4 sin^2(WT/2) = (WT)^2 - (WT)^4 / 12 + ...).
@@ -27,7 +27,7 @@ import math
 import numpy as np
 import pytest
 
-from harness.current_control import (
+from harness.controllers.current import (
     STRATEGIES,
     LawGains,
     PhaseControllerSettings,
@@ -35,8 +35,8 @@ from harness.current_control import (
     SignalScaling,
     split_strategy,
 )
-from harness.current_control.arithmetic import FixedPoint, FixedPointFormat, FloatingPoint, make_arithmetic
-from harness.current_control.laws import (
+from harness.controllers.current.arithmetic import FixedPoint, FixedPointFormat, FloatingPoint, make_arithmetic
+from harness.controllers.current.laws import (
     PR,
     ConditionalPI,
     PlainPI,
@@ -44,7 +44,7 @@ from harness.current_control.laws import (
     PRMethod2,
     TrackingPI,
 )
-from harness.phase_scoring import discrete_resonance_rad_s, harmonic_phasors, pr_response, tone_phasors
+from harness.analysis.ac import discrete_resonance_rad_s, harmonic_phasors, pr_response, tone_phasors
 
 PERIOD_S = 1e-4                # 10 kHz (Section I)
 # Figs. 2, 4, 6: e = 1.25, Kp = 1.33, Ki = 20.7, limits +-5 V

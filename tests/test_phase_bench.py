@@ -20,13 +20,16 @@ import pytest
 from scipy.signal import lfilter
 
 from harness.bench import run_scenario
-from harness.bus import BusOptions
-from harness.codec import BenchCodec
-from harness.current_control import PhaseCurrentController
-from harness.current_control.arithmetic import FixedPoint
-from harness.phase_scoring import PHASE_METRIC_UNITS, harmonic_phasors
-from harness.recorder import PHASE_COLUMNS, read_trace_csv
-from harness.scenario import load_scenario
+from harness.wire.bus import BusOptions
+from harness import resources
+from harness.wire.codec import Codec
+from harness.controllers.current import PhaseCurrentController
+from harness.controllers.current.arithmetic import FixedPoint
+from harness.analysis.ac import harmonic_phasors
+from harness.kinds.phase_current.layout import COLUMNS as PHASE_COLUMNS
+from harness.kinds.phase_current.scores import PHASE_METRIC_UNITS
+from harness.record.trace import read_trace_csv
+from harness.kinds import load_scenario
 
 from conftest import SCENARIOS
 
@@ -50,7 +53,7 @@ def run(path, out, strategies=None):
 
 def test_every_figure_has_a_scenario():
     assert GHOSHAL == ["ghoshal_fig10_pr_method1", "ghoshal_fig12_pr_method2", "ghoshal_fig13_current_tracking",
-                       "ghoshal_fig2_pi_rollover", "ghoshal_fig4_pi_conditional", "ghoshal_fig6_pi_tracking",
+                       "ghoshal_fig13_realtime_1khz", "ghoshal_fig2_pi_rollover", "ghoshal_fig4_pi_conditional", "ghoshal_fig6_pi_tracking",
                        "ghoshal_fig7_pr_frequency_response", "ghoshal_pi_error_reversal", "ghoshal_pr_windup"]
     for name in GHOSHAL:
         scenario = load_scenario(name)
@@ -94,9 +97,9 @@ def test_fig2_trace_is_the_law_itself_through_the_frames(fig2):
     np.testing.assert_allclose(trace["ya_v"], [o[0][0].unsaturated_v for o in direct], rtol=0, atol=TELEMETRY_V / 2)
     np.testing.assert_allclose(trace["va_command_v"], [o[1][0] for o in direct], rtol=0, atol=COMMAND_V / 2)
     frames = list(can.LogReader(str(out / "frames_pi_fixed.blf")))
-    codec = BenchCodec()
+    codec = Codec(resources.dbc_path())
     # START's acknowledgement and one answer a tick
-    assert sum(f.arbitration_id == codec.phase_command.frame_id for f in frames) == len(trace["t_s"]) + 1
+    assert sum(f.arbitration_id == codec.frame("PhaseVoltageCommand").frame_id for f in frames) == len(trace["t_s"]) + 1
 
 
 def test_lockstep_phase_runs_are_deterministic(tmp_path, scenario_variant):
@@ -213,14 +216,14 @@ def test_the_phase_node_answers_and_start_rearms_method1(scenario_variant):
     """PhaseControllerNode on a virtual bus, frame by frame: START acknowledged RUNNING, each PhaseCurrents
     answered by telemetry then the command (counter echoed), and a second START (Fig. 9's "manual
     reset") brings Method 1's withdrawn resonant part back."""
-    from harness.bus import open_bus
-    from harness.current_control.node import PhaseControllerNode
+    from harness.wire.bus import open_bus
+    from harness.kinds.phase_current.node import PhaseControllerNode
 
     scenario = load_scenario("ghoshal_fig10_pr_method1")
-    codec = BenchCodec()
+    codec = Codec(resources.dbc_path())
     options = BusOptions(interface="virtual", channel="phase-node-test").resolved()
     bench = open_bus(options)
-    node_bus = open_bus(options, PhaseControllerNode.frame_ids(codec))
+    node_bus = open_bus(options, PhaseControllerNode.accepted_frames(codec))
     try:
         controller = PhaseCurrentController("pr_method1_fixed", scenario.controller)
         node = PhaseControllerNode(node_bus, codec, controller)
@@ -228,18 +231,18 @@ def test_the_phase_node_answers_and_start_rearms_method1(scenario_variant):
 
         def start(sequence: int) -> dict:
             command = codec.choice("BenchControl", "BenchCommand", "START")
-            bench.send(codec.bench_control.encode({"BenchCommand": command, "ControlPeriod": scenario.control_period_us,
+            bench.send(codec.frame("BenchControl").encode({"BenchCommand": command, "ControlPeriod": scenario.control_period_us,
                                                    "Sequence": sequence}))
             node.pump()
-            return codec.phase_command.decode(bench.recv(timeout=1))
+            return codec.frame("PhaseVoltageCommand").decode(bench.recv(timeout=1))
 
         assert start(7) == pytest.approx({"Va": 0, "Vb": 0, "Vc": 0, "ControllerState": running, "CounterEcho": 7})
         for k in range(3000):   # 10 A of error = 5 V: y leaves the +-2.5 V range, Method 1 withdraws
-            bench.send(codec.phase_reference.encode({"IaRef": 10.0, "IbRef": 0.0, "IcRef": 0.0, "Sequence": k & 0xFF}))
-            bench.send(codec.phase_currents.encode({"Ia": 0.0, "Ib": 0.0, "Ic": 0.0, "Counter": k & 0xFF}))
+            bench.send(codec.frame("PhaseCurrentReference").encode({"IaRef": 10.0, "IbRef": 0.0, "IcRef": 0.0, "Sequence": k & 0xFF}))
+            bench.send(codec.frame("PhaseCurrents").encode({"Ia": 0.0, "Ib": 0.0, "Ic": 0.0, "Counter": k & 0xFF}))
             node.pump()
-            telemetry = codec.phase_telemetry.decode(bench.recv(timeout=1))
-            command = codec.phase_command.decode(bench.recv(timeout=1))
+            telemetry = codec.frame("PhaseControllerTelemetry").decode(bench.recv(timeout=1))
+            command = codec.frame("PhaseVoltageCommand").decode(bench.recv(timeout=1))
             assert telemetry["CounterEcho"] == command["CounterEcho"] == k & 0xFF
         assert controller.phases[0].withdrawn and not controller.phases[1].withdrawn
         assert telemetry["OutputA"] == pytest.approx(0.8 * 5.0, abs=TELEMETRY_V)      # y = Kp e, saturated

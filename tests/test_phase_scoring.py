@@ -1,4 +1,5 @@
-"""Tests of harness.phase_scoring on synthetic signals whose scores are known in closed form."""
+"""Tests of the AC analysis (harness.analysis.ac) and the phase-current scores
+(harness.kinds.phase_current.scores) on synthetic signals whose scores are known in closed form."""
 
 from __future__ import annotations
 
@@ -7,20 +8,19 @@ import math
 import numpy as np
 import pytest
 
-from harness.phase_scoring import (
+from harness.analysis.ac import (
     analysis_window,
     count_rollovers,
     discrete_resonance_rad_s,
-    frequency_response,
     harmonic_phasors,
     pr_response,
     saturation_end_s,
     saturation_exit_s,
-    score_phase_trace,
     thd,
 )
-from harness.recorder import PHASE_COLUMNS
-from harness.scenario import load_scenario
+from harness.kinds import load_scenario
+from harness.kinds.phase_current.layout import COLUMNS as PHASE_COLUMNS
+from harness.kinds.phase_current.scores import frequency_response, score_phase_trace
 
 PERIOD_S = 1e-4
 OMEGA = 314.0                      # 200.1 samples a cycle: not a whole number

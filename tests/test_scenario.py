@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from harness.errors import ScenarioError
-from harness.scenario import Profile, load_scenario
+from harness.kinds import load_scenario
+from harness.schema import Profile
 
 from conftest import SCENARIOS
 

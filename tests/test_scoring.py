@@ -1,4 +1,4 @@
-"""Tests of harness.scoring against python-control's step_info and closed forms.
+"""Tests of harness.analysis.step against python-control's step_info and closed forms.
 
 Tolerances come from the sample period: a crossing that python-control takes
 at a sample instant lies within one period ``dt`` of the interpolated one, and
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from harness.scoring import StepScores, StepScoreSettings, peak_abs, score_step, time_where
+from harness.analysis.step import StepScores, StepScoreSettings, peak_abs, score_step, time_where
 
 WN_RAD_S = 392.0  # speed-loop natural frequency of Espina et al. (design notes)
 DT_FINE_S = 1e-5

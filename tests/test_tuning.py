@@ -1,4 +1,4 @@
-"""Tests of harness.tuning against the gains printed in Espina et al. and closed-loop poles.
+"""Tests of harness.analysis.tuning against the gains printed in Espina et al. and closed-loop poles.
 
 "Within the rounding of the printed numbers": a printed value is exact to half a
 unit of its last significant digit (0.393 -> +-0.0005, 123 -> +-0.5, 392 -> +-0.5,
@@ -15,7 +15,7 @@ import control
 import numpy as np
 import pytest
 
-from harness.tuning import SecondOrder, pi_from_second_order, second_order_from_pi
+from harness.analysis.tuning import SecondOrder, pi_from_second_order, second_order_from_pi
 
 J_KG_M2 = 0.8e-3        # Table I inertia
 B_TUNED_NM_S = 0.05     # Table I friction, the value the paper tuned eq (7) with (design.md)

@@ -23,10 +23,10 @@ import can
 import cantools
 import pytest
 
-from harness.bus import BusOptions, open_bus
-from harness.codec import DBC_PATH
-from harness.recorder import read_trace_csv
-from harness.scenario import load_scenario
+from harness.wire.bus import BusOptions, open_bus
+from harness import resources
+from harness.record.trace import read_trace_csv
+from harness.kinds import load_scenario
 
 from conftest import ROOT, run_hil, run_process, virtual_report
 
@@ -101,7 +101,7 @@ def test_the_frame_log_replays_with_the_player_and_decodes_with_cantools(tmp_pat
     finally:
         listener.shutdown()
     assert [(m.arbitration_id, bytes(m.data)) for m in replayed] == [(m.arbitration_id, bytes(m.data)) for m in logged]
-    database = cantools.database.load_file(str(DBC_PATH))
+    database = cantools.database.load_file(str(resources.dbc_path()))
     names = [database.get_message_by_frame_id(m.arbitration_id).name for m in replayed]
     for msg in replayed:
         database.decode_message(msg.arbitration_id, msg.data)
@@ -121,7 +121,7 @@ def test_c_firmware_scores_as_the_python_reference(tmp_path, scenario_variant, s
     """The C firmware on vcan0 as an external controller (``--controller external``), stopped by pid,
     on Table II's step cut to 0.1 s (past settling at 57 ms; the lane is slow under TCG).
 
-    It runs the same double-precision law in the same order as harness.controllers (its unit tests
+    It runs the same double-precision law in the same order as harness.controllers.speed (its unit tests
     find all 4800 values of the Python reference bit-exact), so its torque commands are expected to
     be the same frames. The stated tolerance allows one quantum of the DBC's TorqueRef (1e-5 N.m) in
     any command, where C's round() and Python's could part on an exact half-quantum tie: the torque

@@ -10,11 +10,12 @@ import pytest
 import rerun as rr
 
 from harness.bench import run_scenario
-from harness.bus import BusOptions
-from harness.recorder import read_trace_csv
-from harness.scenario import load_scenario
-from harness.rerun_recording import OUTPUT_LIMITS, PHASE_SERIES, SCENARIO_TIMELINE, TRACE_SERIES, WALL_TIMELINE
-from harness.viewer import ViewerOptions
+from harness.kinds import PHASE_CURRENT, SPEED_LOOP, load_scenario
+from harness.kinds.phase_current.views import MARKS as OUTPUT_LIMIT_MARKS
+from harness.record.trace import read_trace_csv
+from harness.view.options import ViewerOptions
+from harness.view.recording import SCENARIO_TIMELINE, WALL_TIMELINE, views_of
+from harness.wire.bus import BusOptions
 
 from conftest import run_process
 
@@ -57,7 +58,7 @@ def test_every_series_holds_the_trace_values_at_the_trace_instants(tmp_path, sce
     for strategy in ("conditioned", "none"):
         trace = read_trace_csv(tmp_path / f"trace_{strategy}.csv")
         ticks = np.round(trace["t_s"] / scenario.control_period_s).astype(np.int64)
-        for logged in TRACE_SERIES:
+        for logged in (s for group in views_of(SPEED_LOOP, scenario).values() for s in group):
             if logged.column not in trace:  # the wall-clock timing columns: not in the trace file
                 continue
             column = trace[logged.column]
@@ -85,7 +86,7 @@ def test_a_phase_current_run_logs_every_phase_signal(tmp_path, scenario_variant)
     for strategy in ("pr_method2_fixed", "pr_fixed"):
         trace = read_trace_csv(tmp_path / f"trace_{strategy}.csv")
         ticks = np.round(trace["t_s"] / scenario.control_period_s).astype(np.int64)
-        for logged in PHASE_SERIES:
+        for logged in (s for group in views_of(PHASE_CURRENT, scenario).values() for s in group):
             if logged.column not in trace:
                 continue
             column = trace[logged.column]
@@ -93,7 +94,7 @@ def test_a_phase_current_run_logs_every_phase_signal(tmp_path, scenario_variant)
             times, values = series[f"/{strategy}/{logged.path}"]
             np.testing.assert_array_equal(times, ticks[keep] * 100_000)
             np.testing.assert_array_equal(values, column[keep])
-        upper, lower = (series[f"/{strategy}/{path}"][1] for path in OUTPUT_LIMITS)
+        upper, lower = (series[f"/{strategy}/{mark.path}"][1] for mark in OUTPUT_LIMIT_MARKS)
         assert list(upper) == [5.0, 5.0] and list(lower) == [-5.0, -5.0]
     assert "/pr_fixed/controller/output/c" in series and "/pr_fixed/plant/torque_limit" not in series
 

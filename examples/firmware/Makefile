@@ -51,7 +51,7 @@ $(GEN)/%.c $(GEN)/%.h: $(ROOT)/dbc/%.dbc
 	@mkdir -p $(GEN)
 	$(CANTOOLS) generate_c_source --use-round $< -o $(GEN)
 
-# Test vectors from the Python reference controller (harness.controllers).
+# Test vectors from the Python reference controller (harness.controllers.speed).
 $(BUILD)/vectors.h: $(HERE)/tests/make_vectors.py $(wildcard $(ROOT)/harness/controllers/*.py) \
                     $(ROOT)/scenarios/espina_table2_no_load.toml $(DBC)
 	@mkdir -p $(BUILD)

@@ -1,0 +1,46 @@
+"""The registry of kinds of loop: a scenario file's ``[scenario] kind`` names one.
+
+Adding a kind is one folder here (a :class:`~harness.loop.kind.LoopKind`)
+and one line in :data:`KINDS`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import MappingProxyType
+
+from harness.errors import ScenarioError
+from harness.kinds.phase_current import OPEN_LOOP, PHASE_CURRENT
+from harness.kinds.speed_loop import SPEED_LOOP
+from harness.loop.kind import LoopKind
+from harness.schema import ScenarioHead, read_scenario_file
+
+KINDS: MappingProxyType[str, LoopKind] = MappingProxyType(
+    {kind.name: kind for kind in (SPEED_LOOP, PHASE_CURRENT, OPEN_LOOP)})
+DEFAULT_KIND = SPEED_LOOP.name  # a file that names no kind (the first scenarios did not)
+
+
+def kind_named(name: str) -> LoopKind:
+    try:
+        return KINDS[name]
+    except KeyError:
+        raise ScenarioError(f"unknown kind of loop {name!r}; allowed: {', '.join(KINDS)}") from None
+
+
+def kind_of(scenario: ScenarioHead) -> LoopKind:
+    return KINDS[scenario.kind]
+
+
+def all_strategies() -> list[str]:
+    """Every kind's strategies, each once (the CLI's choices; the scenario's kind says which apply)."""
+    return list(dict.fromkeys(s for kind in KINDS.values() for s in kind.strategies))
+
+
+def load_scenario(path: str | Path) -> ScenarioHead:
+    """Parse and validate a scenario file (or a bundled scenario's name) by its kind; ScenarioError (one
+    line) if anything is wrong."""
+    path, raw, sha256 = read_scenario_file(path)
+    name = raw.get("scenario", {}).get("kind", DEFAULT_KIND)
+    if name not in KINDS:
+        raise ScenarioError(f"{path}: [scenario] kind: expected one of {', '.join(KINDS)}, got {name!r}")
+    return KINDS[name].parse(path, raw, sha256)

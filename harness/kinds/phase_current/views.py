@@ -1,0 +1,46 @@
+"""The phase-current loop in rerun: each phase's series, and the controller's output limits once a run ends."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from harness.view.series import Mark, Series
+
+OUTPUT_VIEW = "controller output y (V)"
+
+
+def _per_phase(path: str, column: str, label: str, unit: str, compare_share: int = 1) -> tuple[Series, ...]:
+    """``path/a`` etc. from ``column`` with its phase letter at ``{}``; phase a is compared."""
+    return tuple(Series(f"{path}/{p}", column.format(p), f"{label} {p}", unit, in_compare=p == "a",
+                        compare_share=compare_share) for p in "abc")
+
+
+#: The phase-current loop's views (Ghoshal & John): y is the controller's output before saturation.
+VIEWS: dict[str, tuple[Series, ...]] = {
+    OUTPUT_VIEW: _per_phase("controller/output", "y{}_v", "y", "V", compare_share=5),
+    "error e (V)": _per_phase("controller/error", "e{}_v", "e", "V"),
+    "phase voltage (V)": (*_per_phase("controller/voltage_command", "v{}_command_v", "command", "V", compare_share=2),
+                          *_per_phase("plant/voltage_applied", "v{}_applied_v", "applied", "V")),
+    "phase current (A)": (*_per_phase("reference/current", "i{}_ref_a", "reference", "A"),
+                          *_per_phase("plant/current", "i{}_a", "current", "A", compare_share=2)),
+    "saturated": (*_per_phase("controller/saturated", "saturated_{}", "saturated", ""),
+                  *_per_phase("plant/voltage_limited", "voltage_limited_{}", "bus limit", "")),
+}
+
+#: Open loop has no plant, and its stimulus is the error view.
+OPEN_LOOP_VIEWS: dict[str, tuple[Series, ...]] = {
+    name: kept for name, group in VIEWS.items()
+    if (kept := tuple(s for s in group if not s.path.startswith(("plant/", "reference/"))))
+}
+
+MARKS = (Mark("controller/output_limit/upper", "output limit", "thin", OUTPUT_VIEW),
+         Mark("controller/output_limit/lower", "output limit", "thin", OUTPUT_VIEW))
+
+
+def mark_values(scenario, metrics: Mapping[str, Any], t_end_s: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    limit_v = scenario.controller.gains.output_limit_v
+    window = np.array([0.0, t_end_s])
+    return {MARKS[0].path: (window, np.full(2, limit_v)), MARKS[1].path: (window, np.full(2, -limit_v))}

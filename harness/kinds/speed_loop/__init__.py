@@ -1,0 +1,73 @@
+"""The speed loop of Espina et al.: a speed controller against the PMSM drive fed by a matrix converter.
+
+``SpeedReference`` and ``Feedback`` go to the controller, ``Command`` (a
+torque reference) and ``ControllerTelemetry`` come back; the plant is
+``plant/pmsm_drive.py`` (eqs (1)-(3), the current PIs of eq (5), the
+converter's voltage limit, the torque limit). Scored as Tables II and III.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from harness.controllers.speed import STRATEGIES, SpeedLoopController
+from harness.kinds.speed_loop import scores, views
+from harness.kinds.speed_loop.layout import COLUMNS, FRAMES
+from harness.kinds.speed_loop.node import SpeedControllerNode
+from harness.kinds.speed_loop.scenario import KIND, Scenario, SpeedLoopParser
+from harness.kinds.speed_loop.side import SpeedPlantSide
+from harness.loop.kind import LoopKind
+
+
+class SpeedLoop(LoopKind):
+    name = KIND
+    frames = FRAMES
+    columns = COLUMNS
+    strategies = tuple(STRATEGIES)
+    metric_units = scores.METRIC_UNITS
+
+    def parse(self, path, raw, sha256) -> Scenario:
+        return SpeedLoopParser(path, raw, sha256).scenario()
+
+    def make_side(self, scenario, bus, codec, frame_log, trace, **hooks: Any) -> SpeedPlantSide:
+        return SpeedPlantSide(scenario, bus, codec, frame_log, trace, **hooks)
+
+    def make_node(self, bus, codec, scenario, strategy, **options: Any) -> SpeedControllerNode:
+        controller = SpeedLoopController.from_settings(strategy, scenario.controller)
+        return SpeedControllerNode(bus, codec, controller, STRATEGIES[strategy].telemetry_id,
+                                   scenario.control_period_s, **options)
+
+    def score(self, scenario, strategy, columns, codec) -> dict[str, float]:
+        return scores.score_trace(scenario, columns)
+
+    def paper(self, scenario) -> dict[str, Any]:
+        return {"table": scenario.paper_table, "results": scenario.paper_results}
+
+    def table_rows(self, results, paper):
+        return scores.table_rows(results, paper)
+
+    def summary_lines(self, report, table: str) -> list[str]:
+        return [
+            f"## Step response, ours ({report['paper']['table'] or 'paper'} in brackets)",
+            "",
+            table,
+            "",
+            "M_p is the absolute overshoot in rad/s; t_r runs between the crossings of the scenario's rise "
+            "limits (from the step itself when the lower limit is 0); t_s is the last exit from the settling band.",
+            "",
+        ]
+
+    def headline(self, scenario, mode: str) -> str:
+        return f"{scenario.paper_table or scenario.name}: {scenario.description} ({mode}; ours, paper in brackets)"
+
+    def views(self, scenario):
+        return views.VIEWS
+
+    def marks(self, scenario):
+        return views.MARKS
+
+    def mark_values(self, scenario, metrics, t_end_s):
+        return views.mark_values(scenario, metrics, t_end_s)
+
+
+SPEED_LOOP = SpeedLoop()

@@ -1,0 +1,56 @@
+"""The speed loop's reference controller node: ``SpeedReference`` and ``Feedback`` in, ``Command`` out.
+
+Each ``Feedback`` is one sample of the speed PI (behind the pre-filter of
+eq (10)), answered with ``ControllerTelemetry`` (integrator, unsaturated
+output, saturated, the strategy) and then the ``Command`` (torque reference).
+START starts the pre-filter at the newest reference. BenchControl and the
+fault injections are :class:`~harness.loop.node.NodeBase`'s.
+"""
+
+from __future__ import annotations
+
+import copy
+from types import MappingProxyType
+
+import can
+
+from harness.controllers.speed import SpeedLoopController
+from harness.kinds.speed_loop.layout import FRAMES
+from harness.loop.node import NodeBase
+from harness.wire.codec import Codec
+
+
+class SpeedControllerNode(NodeBase):
+    roles = FRAMES
+    idle_answer = MappingProxyType({"TorqueRef": 0.0})
+
+    def __init__(self, bus: can.BusABC, codec: Codec, controller: SpeedLoopController, strategy_id: int,
+                 period_s: float, **options) -> None:
+        super().__init__(bus, codec, period_s, **options)
+        self.controller = controller
+        self.strategy_id = strategy_id
+        self.speed_ref_rad_s = 0.0
+        self._telemetry = codec.frame("ControllerTelemetry")
+
+    def _on_reference(self, reference: dict[str, float]) -> None:
+        self.speed_ref_rad_s = reference["SpeedRef"]
+
+    def _reset_controller(self) -> None:
+        self.controller.reset(self.speed_ref_rad_s)
+
+    def _on_feedback(self, feedback: dict[str, float]) -> list[can.Message]:
+        return self._answer(self.controller, feedback["Speed"], feedback["Counter"])
+
+    def _answer(self, controller: SpeedLoopController, speed_rad_s: float, counter: float) -> list[can.Message]:
+        out = controller.update(self.speed_ref_rad_s, speed_rad_s)
+        return [
+            self._telemetry.encode({
+                "Integrator": out.integrator, "UnsaturatedOutput": out.unsaturated_output,
+                "Saturated": int(out.saturated), "Strategy": self.strategy_id, "CounterEcho": counter,
+            }),
+            self._command({"TorqueRef": out.output}, counter),
+        ]
+
+    def _warm_up(self) -> None:
+        probe = self._feedback.encode({"Speed": 0.0, "Iq": 0.0, "Id": 0.0, "Counter": 0})
+        self._answer(copy.deepcopy(self.controller), self._feedback.decode(probe)["Speed"], 0)

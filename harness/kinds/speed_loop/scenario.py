@@ -1,0 +1,161 @@
+"""Speed-loop scenario files (Espina et al.): ``kind = "speed_loop"`` (the default kind).
+
+A speed reference (piecewise constant, its steps scored), a load torque
+profile, the plant preset with overrides, the speed PI's gains and its
+anti-windup parameters, the scoring settings, and the paper's values of the
+table the scenario reproduces. ``scenarios/README.md`` lists the keys.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from harness.analysis.step import StepScoreSettings
+from harness.controllers.speed import STRATEGIES, PiGains, SpeedControllerSettings
+from harness.schema import (COMMON_SCENARIO_KEYS, POSITIVE, Key, Profile, ScenarioHead, TableParser, boolean,
+                            choice, fraction_pair, number, text)
+from plant.params import DriveParameters
+from plant.presets import load_preset
+
+KIND = "speed_loop"
+ANY = Key(lambda v: None)  # checked where it is read
+SCHEMA: dict[str, dict[str, Key]] = {
+    "scenario": {
+        **COMMON_SCENARIO_KEYS,
+        "initial_speed_rad_s": Key(number()),
+    },
+    "plant": {"preset": Key(text)},
+    "reference": {"initial_rad_s": Key(number()), "steps": ANY},
+    "load": {"initial_nm": Key(number()), "steps": ANY},
+    "controller": {
+        "kp_nm_s_per_rad": Key(POSITIVE, required=True),
+        "ki_nm_per_rad": Key(POSITIVE, required=True),
+        "torque_limit_nm": Key(POSITIVE),
+        "prefilter": Key(boolean),
+        "clamp_limit_nm": Key(POSITIVE),
+        "dead_zone_limit_nm": Key(POSITIVE),
+        "dead_zone_gain": Key(POSITIVE),
+        "tracking_time_constant_s": Key(POSITIVE),
+        "tracking_gain": Key(number(0, 1, low_open=True)),
+    },
+    "scoring": {
+        "step_time_s": Key(number(0)),
+        "rise_time_limits": Key(fraction_pair),
+        "settling_band": Key(number(0, 1, low_open=True)),
+        "settling_band_basis": Key(choice("final_value", "step")),
+        "final_value": Key(choice("target", "last_sample")),
+    },
+    "paper": {"table": Key(text), "results": ANY},
+}
+PLANT_SECTIONS = ("motor", "current_loop", "converter", "limits", "integration")
+PAPER_METRICS = ("rise_time_ms", "peak_time_ms", "overshoot_rad_s", "settling_time_ms")
+
+
+@dataclass(frozen=True)
+class Scenario(ScenarioHead):
+    """A speed-loop scenario (Espina et al.)."""
+
+    initial_speed_rad_s: float
+    plant: DriveParameters
+    reference: Profile
+    load: Profile
+    controller: SpeedControllerSettings
+    step_time_s: float
+    step_start_rad_s: float
+    step_target_rad_s: float
+    scoring: StepScoreSettings
+    final_value_is_target: bool
+    paper_table: str
+    paper_results: Mapping[str, Mapping[str, float]]
+
+
+class SpeedLoopParser(TableParser):
+    schema = SCHEMA
+    plant_sections = PLANT_SECTIONS
+
+    def scenario(self) -> Scenario:
+        head, duration_s, period_s = self.head()
+        plant_table = self.table("plant")
+        preset = plant_table.get("preset", "espina_table1")
+        try:
+            plant = DriveParameters.from_mapping(
+                {k: v for k, v in plant_table.items() if k in PLANT_SECTIONS}, base=load_preset(preset)
+            )
+        except ValueError as err:
+            raise self.fail("[plant]", str(err)) from err
+
+        reference = self.profile("reference", "initial_rad_s", "speed_rad_s", duration_s)
+        load = self.profile("load", "initial_nm", "torque_nm", duration_s)
+        controller = self.controller(plant, period_s)
+        scoring_table = self.table("scoring")
+        step_time_s, start, target = self.scored_step(reference, scoring_table)
+        try:
+            scoring = StepScoreSettings(
+                rise_time_limits=tuple(scoring_table.get("rise_time_limits", (0.1, 0.9))),
+                settling_band=scoring_table.get("settling_band", 0.005),
+                settling_band_basis=scoring_table.get("settling_band_basis", "final_value"),
+            )
+        except ValueError as err:
+            raise self.fail("[scoring]", str(err)) from err
+        paper_table, paper_results = self.paper()
+        return Scenario(
+            **self.head_fields(KIND, head, duration_s, period_s, preset),
+            initial_speed_rad_s=float(head.get("initial_speed_rad_s", 0.0)),
+            plant=plant, reference=reference, load=load, controller=controller, step_time_s=step_time_s,
+            step_start_rad_s=start, step_target_rad_s=target, scoring=scoring,
+            final_value_is_target=scoring_table.get("final_value", "target") == "target",
+            paper_table=paper_table, paper_results=paper_results,
+        )
+
+    def controller(self, plant: DriveParameters, period_s: float) -> SpeedControllerSettings:
+        table = self.table("controller")
+        try:
+            return SpeedControllerSettings(
+                gains=PiGains(float(table["kp_nm_s_per_rad"]), float(table["ki_nm_per_rad"])),
+                torque_limit_nm=float(table.get("torque_limit_nm", plant.limits.torque_limit_nm)),
+                period_s=period_s,
+                prefilter=table.get("prefilter", True),
+                clamp_limit_nm=table.get("clamp_limit_nm"),
+                dead_zone_limit_nm=table.get("dead_zone_limit_nm"),
+                dead_zone_gain=table.get("dead_zone_gain"),
+                tracking_time_constant_s=table.get("tracking_time_constant_s"),
+                **({"tracking_gain": float(table["tracking_gain"])} if "tracking_gain" in table else {}),
+            )
+        except ValueError as err:
+            raise self.fail("[controller]", str(err)) from err
+
+    def scored_step(self, reference: Profile, table: dict[str, Any]) -> tuple[float, float, float]:
+        """(time, start value, target) of the reference step that is scored."""
+        if not reference.steps:
+            raise self.fail("[reference] steps", "at least one step is needed to score a step response")
+        times = [t for t, _ in reference.steps]
+        step_time_s = float(table.get("step_time_s", times[0]))
+        if step_time_s not in times:
+            raise self.fail("[scoring] step_time_s", f"must be one of the reference step times {times}, "
+                            f"got {step_time_s!r}")
+        i = times.index(step_time_s)
+        start = reference.steps[i - 1][1] if i else reference.initial
+        return step_time_s, start, reference.steps[i][1]
+
+    def paper(self) -> tuple[str, dict[str, dict[str, float]]]:
+        table = self.table("paper")
+        results = table.get("results", {})
+        if not isinstance(results, dict):
+            raise self.fail("[paper] results", "expected a table of strategy tables")
+        parsed: dict[str, dict[str, float]] = {}
+        for strategy, metrics in results.items():
+            where = f"[paper.results.{strategy}]"
+            if strategy not in STRATEGIES:
+                raise self.fail(where, f"unknown strategy; allowed: {', '.join(STRATEGIES)}")
+            if not isinstance(metrics, dict):
+                raise self.fail(where, "expected a table")
+            for key, value in metrics.items():
+                if key not in PAPER_METRICS:
+                    raise self.fail(f"{where} {key}", f"unknown key; allowed: {', '.join(PAPER_METRICS)}")
+                expected = number()(value)
+                if expected:
+                    raise self.fail(f"{where} {key}", f"expected {expected}, got {value!r}")
+            parsed[strategy] = {k: float(v) for k, v in metrics.items()}
+        return table.get("table", ""), parsed

@@ -1,0 +1,133 @@
+"""The speed loop's plant side: the PMSM drive of Espina et al. behind ``Feedback`` and ``Command``.
+
+Each tick it sends ``Feedback`` (speed, iq, id, the counter), a changed
+``SpeedReference`` before it and the reference again every DBC cycle after
+it, and ``PlantStatus`` on change and every cycle; it applies the ``Command``'s
+torque reference through the drive's own current loops (``plant/pmsm_drive.py``).
+The drive trips on overspeed (zero torque from then on).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import can
+
+from harness.kinds.speed_loop.layout import FRAMES
+from harness.loop.side import LoopSide
+from plant.pmsm_drive import PmsmDrive
+
+
+class SpeedPlantSide(LoopSide):
+    roles = FRAMES
+    idle_command = 0.0
+    idle_description = "zero torque"
+
+    def __init__(self, scenario, bus: can.BusABC, codec, frame_log, trace, **hooks: Any) -> None:
+        super().__init__(scenario, bus, codec, frame_log, trace, **hooks)
+        self.plant = PmsmDrive(scenario.plant)
+        self.plant.reset(scenario.initial_speed_rad_s)
+        # Python floats: the plant's per-tick arithmetic is 2-3x slower on numpy scalars.
+        self.reference = scenario.reference.at_ticks(self.period_s, self.ticks).tolist()
+        self.load = scenario.load.at_ticks(self.period_s, self.ticks).tolist()
+        self._reference_sequence = 0
+        self._status: tuple | None = None
+        self._feedback = codec.frame("Feedback")
+        self._speed_reference = codec.frame("SpeedReference")
+        status = self._plant_status = codec.frame("PlantStatus")
+        self._mode_running = status.choice("PlantMode", "RUNNING")
+        self._mode_stopped = status.choice("PlantMode", "STOPPED")
+        self._mode_fault = status.choice("PlantMode", "FAULT")
+        self._fault_values = {name: status.choice("PlantFault", name)
+                              for name in ("NONE", "CONTROLLER_TIMEOUT", "OVERSPEED")}
+        self._reference_every = max(1, round(codec.cycle_time_s("SpeedReference") / self.period_s))
+        self._status_every = max(1, round(codec.cycle_time_s("PlantStatus") / self.period_s))
+        columns = trace.columns
+        columns["voltage_limit_v"][:] = self.plant.voltage_limit_v
+        self._command_column = columns["torque_command_nm"]
+        self._telemetry_columns = (columns["integrator_nm"], columns["unsaturated_output_nm"], columns["saturated"])
+
+    def command_value(self, answer: dict[str, float]) -> float:
+        return answer["TorqueRef"]
+
+    def record_command(self, k: int, torque_nm: float) -> None:
+        self._command_column[k] = torque_nm
+
+    def send_initial_reference(self) -> None:
+        """The scenario's value *before* its first step, so a step at t = 0 still goes through the
+        controller's pre-filter."""
+        self.send_reference(self.scenario.reference.initial)
+
+    def file_telemetry(self, telemetry: dict[str, float]) -> None:
+        tick = self.tick_of(telemetry["CounterEcho"])
+        if tick >= 0:
+            integrator, unsaturated, saturated = self._telemetry_columns
+            integrator[tick] = telemetry["Integrator"]
+            unsaturated[tick] = telemetry["UnsaturatedOutput"]
+            saturated[tick] = telemetry["Saturated"]
+
+    def send_reference(self, speed_ref_rad_s: float) -> None:
+        self.send(self._speed_reference.encode({"SpeedRef": speed_ref_rad_s, "Sequence": self._reference_sequence}))
+        self._reference_sequence = (self._reference_sequence + 1) & 0xFF
+
+    def feedback_frame(self, counter: int) -> can.Message:
+        plant = self.plant
+        return self._feedback.encode({"Speed": plant.speed_rad_s, "Iq": plant.iq_a, "Id": plant.id_a,
+                                      "Counter": counter})
+
+    def send_feedback(self, k: int) -> None:
+        """Feedback k (the state at tick k); a changed reference goes before it, a periodic resend after."""
+        changed = k == 0 or self.reference[k] != self.reference[k - 1]
+        if changed:
+            self.send_reference(self.reference[k])
+        self.send_tick(k, self.feedback_frame(k % self.counter_modulus))
+        if not changed and k % self._reference_every == 0:
+            self.send_reference(self.reference[k])
+
+    def send_status(self, k: int, final: bool = False) -> None:
+        """PlantStatus on change, every DBC cycle, and once at the end."""
+        plant = self.plant
+        mode = self._mode_fault if self.fault else (self._mode_stopped if final else self._mode_running)
+        status = (mode, plant.torque_limited, plant.voltage_limited_s > 0)
+        if status == self._status and k % self._status_every and not final:
+            return
+        self._status = status
+        self.send(self._plant_status.encode({
+            "PlantMode": mode, "PlantFault": self._fault_values[self.fault.code if self.fault else "NONE"],
+            "TorqueLimited": int(status[1]), "VoltageLimited": int(status[2]),
+            "TorqueLimit": self.scenario.plant.limits.torque_limit_nm, "Counter": k & 0xFF,
+        }))
+
+    # -- the plant ------------------------------------------------------------
+
+    def record_tick(self, k: int) -> None:
+        """The state at tick k (before the period that starts there)."""
+        columns = self.trace.columns
+        plant = self.plant
+        columns["t_s"][k] = k * self.period_s
+        columns["speed_ref_rad_s"][k] = self.reference[k]
+        columns["speed_rad_s"][k] = plant.speed_rad_s
+        columns["iq_a"][k] = plant.iq_a
+        columns["id_a"][k] = plant.id_a
+        columns["vd_v"][k] = plant.vd_v
+        columns["vq_v"][k] = plant.vq_v
+        columns["torque_nm"][k] = plant.torque_nm
+        self.trace.length = k + 1
+
+    def check_plant(self, k: int) -> None:
+        limit = self.scenario.plant.limits.overspeed_rad_s
+        speed = self.plant.speed_rad_s
+        if self.fault is None and abs(speed) > limit:
+            self.trip("OVERSPEED", k, f"overspeed: {speed:.1f} rad/s beyond {limit:g} rad/s")
+
+    def advance(self, k: int, torque_nm: float) -> None:
+        """Apply ``torque_nm`` over the period [k, k+1) and record it."""
+        plant = self.plant
+        plant.step(torque_nm, self.load[k], self.period_s)
+        columns = self.trace.columns
+        columns["torque_applied_nm"][k] = torque_nm
+        columns["iq_ref_a"][k] = plant.iq_ref_a
+        columns["load_torque_nm"][k] = self.load[k]
+        columns["torque_limited"][k] = plant.torque_limited
+        columns["voltage_limited_s"][k] = plant.voltage_limited_s
+        self.send_status(k)

@@ -1,0 +1,124 @@
+"""The plug-in interface of a kind of loop.
+
+The shared mechanism (:mod:`harness.loop`: the START/STOP handshake, the
+counters, the lockstep and realtime clocks, the timing accounting, the fault
+latch, the controller node's state machine) knows no kind. A kind (one folder
+under ``harness/kinds/``) declares, as a :class:`LoopKind`:
+
+* its scenario schema (:meth:`LoopKind.parse`),
+* its frames: which DBC message plays each role of the protocol
+  (:class:`~harness.loop.roles.FrameRoles`, ``docs/protocol.md``),
+* its plant side (a :class:`~harness.loop.side.LoopSide`) and its controller
+  node (a :class:`~harness.loop.node.NodeBase`) with its reference strategies,
+* its trace columns, its scores, its report rows and its rerun views.
+
+The bench, the CLI, the report and the recorder ask the kind; none of them
+branches on a kind's name.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from harness.loop.roles import FrameRoles
+from harness.view.series import Mark, Series
+
+if TYPE_CHECKING:  # annotations only: the mechanism's modules import this one
+    import can
+
+    from harness.loop.node import NodeBase
+    from harness.loop.side import LoopSide
+    from harness.record.frame_log import FrameLog
+    from harness.record.trace import Trace
+    from harness.schema import ScenarioHead
+    from harness.wire.codec import Codec
+
+
+class LoopKind(ABC):
+    """A kind of loop, as the bench, the CLI, the report and the recorder see it.
+
+    ========================  ===================================================
+    attribute                 what
+    ========================  ===================================================
+    name                      the scenario file's ``[scenario] kind``
+    frames                    its FrameRoles
+    columns                   its trace columns, in file order
+    strategies                every reference strategy its node can run
+    metric_units              every score a result has, and its unit
+    ========================  ===================================================
+    """
+
+    name: ClassVar[str]
+    frames: ClassVar[FrameRoles]
+    columns: ClassVar[tuple[str, ...]]
+    strategies: ClassVar[tuple[str, ...]]
+    metric_units: ClassVar[Mapping[str, str]]
+
+    # -- the scenario ---------------------------------------------------------
+
+    @abstractmethod
+    def parse(self, path: Path, raw: dict[str, Any], sha256: str) -> ScenarioHead:
+        """The scenario of a file whose ``[scenario] kind`` is this kind; ScenarioError (one line) if wrong."""
+
+    def default_strategies(self, scenario: ScenarioHead) -> list[str]:
+        """What ``hil compare`` runs."""
+        return list(self.strategies)
+
+    # -- the two sides of the bus ---------------------------------------------
+
+    @abstractmethod
+    def make_side(self, scenario: ScenarioHead, bus: can.BusABC, codec: Codec, frame_log: FrameLog,
+                  trace: Trace, **hooks: Any) -> LoopSide:
+        """The plant's side of the bus (``hooks``: LoopSide's ``liveness``, ``on_start``, ``pump``)."""
+
+    @abstractmethod
+    def make_node(self, bus: can.BusABC, codec: Codec, scenario: ScenarioHead, strategy: str,
+                  **options: Any) -> NodeBase:
+        """The reference controller node of ``strategy`` on ``bus`` (``options``: NodeBase's)."""
+
+    # -- scores and reports ---------------------------------------------------
+
+    @abstractmethod
+    def score(self, scenario: ScenarioHead, strategy: str, columns: Mapping[str, np.ndarray],
+              codec: Codec) -> dict[str, Any]:
+        """The run's scores from its trace: every key of ``metric_units`` (NaN where undefined)."""
+
+    @abstractmethod
+    def paper(self, scenario: ScenarioHead) -> dict[str, Any]:
+        """What the paper says of this scenario (report.json's ``paper``)."""
+
+    @abstractmethod
+    def table_rows(self, results: Mapping[str, Mapping[str, Any]], paper: Mapping[str, Any]) -> list[list[str]]:
+        """The comparison table: a row per score (its label first), a column per strategy."""
+
+    @abstractmethod
+    def summary_lines(self, report: Mapping[str, Any], table: str) -> list[str]:
+        """report.md's section around the comparison ``table`` (markdown)."""
+
+    def result_lines(self, result: Mapping[str, Any]) -> list[str]:
+        """Extra report.md lines of one strategy's result (after its scores)."""
+        return []
+
+    @abstractmethod
+    def headline(self, scenario: ScenarioHead, mode: str) -> str:
+        """The line ``hil run``/``hil compare`` prints above the table."""
+
+    # -- rerun ----------------------------------------------------------------
+
+    @abstractmethod
+    def views(self, scenario: ScenarioHead) -> Mapping[str, Sequence[Series]]:
+        """What the recorder logs from the trace, grouped as a single run's blueprint stacks them."""
+
+    def marks(self, scenario: ScenarioHead) -> Sequence[Mark]:
+        """What is logged once a run ends (limits, score markers), and in which view."""
+        return ()
+
+    def mark_values(self, scenario: ScenarioHead, metrics: Mapping[str, Any],
+                    t_end_s: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Each mark's (times in s, values), by path; a mark without values is left out."""
+        return {}

@@ -1,0 +1,68 @@
+"""The lockstep clock: deterministic, as fast as the bus allows, for any kind of loop.
+
+Each tick k the plant sends its feedback frame k and waits for the answer that
+echoes its counter; only then does it advance one control period. The answer
+to tick k is applied from tick k + d, d = ``command_delay_periods`` (1 by
+default: what a real drive sees when the controller answers within the period
+and the drive applies the newest command at its next tick). No answer within
+``answer_timeout_s`` ends the run with an error listing the last frames seen.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+from harness.errors import LockstepTimeout
+from harness.loop.side import POLL_S, LoopSide
+
+
+class LockstepClock:
+    mode = "lockstep"
+
+    def __init__(self, side: LoopSide) -> None:
+        self.side = side
+        side.timing.mode = self.mode
+
+    def run(self) -> None:
+        side = self.side
+        side.handshake()
+        pending = deque([side.idle_command] * side.scenario.command_delay_periods)
+        started = time.perf_counter()
+        try:
+            for k in range(side.ticks):
+                side.send_feedback(k)
+                command = side.command_value(self._await_answer(k))
+                side.record_command(k, command)
+                side.record_tick(k)
+                if k == side.ticks - 1:
+                    break
+                pending.append(command)
+                side.step(k, pending.popleft())
+        finally:
+            side.timing.wall_s = time.perf_counter() - started
+            side.stop()
+
+    def missing_commands(self) -> int:
+        """Lockstep waits for every answer: none is ever missing."""
+        return 0
+
+    def _await_answer(self, k: int) -> dict[str, float]:
+        side = self.side
+        counter = k % side.counter_modulus
+        timeout_s = side.scenario.answer_timeout_s
+        deadline = time.monotonic() + timeout_s
+        while (remaining := deadline - time.monotonic()) > 0:
+            answer = side.receive(min(POLL_S, remaining))
+            if answer is None:
+                side.liveness()
+                continue
+            received_s, command = answer
+            if side.echo_of(command) != counter:
+                continue
+            side.check_running(k, command)
+            side.record_latency(k, received_s)
+            return command
+        raise LockstepTimeout(
+            f"no {side.answer_name} answering {side.feedback_name} counter {counter} "
+            f"(tick {k}, t = {k * side.period_s * 1e3:.1f} ms) within {timeout_s:g} s{side.seen()}")

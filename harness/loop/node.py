@@ -1,0 +1,164 @@
+"""A reference controller node: a controller on the far side of the bus, whatever the loop.
+
+:class:`NodeBase` is the node's state machine; a kind's node adds its control
+law. A node knows the bench only through the DBC's frames (``docs/protocol.md``),
+by the roles of its kind's :class:`~harness.loop.roles.FrameRoles`:
+
+* the reference frame: the newest reference is kept;
+* the feedback frame: one controller sample, answered with the telemetry
+  frame (if the loop has one) and then the answer (the feedback's counter
+  echoed). Telemetry goes first so that, in lockstep, a period's telemetry is
+  on the bench's side of the bus when its answer arrives;
+* ``BenchControl``: RESET clears the controller, START clears it and starts
+  (the bench's ``ControlPeriod`` must match ours, or we answer FAULT), STOP
+  stops. Each is acknowledged with an answer whose counter echo is the
+  BenchControl ``Sequence`` and whose controller state is the new state.
+
+Two fault injections make the node a deliberately bad controller for testing
+a bench's timing reports: ``answer_lag_periods`` holds each answer back until
+that many later feedback frames have arrived (a late controller, with no
+sleeping), and ``silent_after_periods`` stops answering after that many
+feedback frames (a dead one).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+from collections import deque
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import ClassVar, TextIO
+
+import can
+
+from harness.loop.roles import FrameRoles
+from harness.wire.codec import Codec, Frame
+
+POLL_S = 0.1  # how often a blocked recv looks at the stop event
+
+
+class NodeBase:
+    """Serve one controller on ``bus`` until STOP (or until ``stop`` is set).
+
+    A kind's node sets ``roles`` (its frames) and ``idle_answer`` (the answer's
+    own signals when not running), and implements the control law in
+    :meth:`_on_feedback`, the reference in :meth:`_on_reference` and
+    :meth:`_reset_controller`.
+    """
+
+    roles: ClassVar[FrameRoles]
+    idle_answer: ClassVar[Mapping[str, float]] = MappingProxyType({})
+
+    def __init__(self, bus: can.BusABC, codec: Codec, period_s: float, *, answer_lag_periods: int = 0,
+                 silent_after_periods: int | None = None, log: TextIO = sys.stderr) -> None:
+        self.bus = bus
+        self.codec = codec
+        self.period_us = round(period_s * 1e6)
+        self.answer_lag_periods = answer_lag_periods
+        self.silent_after_periods = silent_after_periods
+        self.log = log
+        roles = self.roles
+        self._feedback = codec.frame(roles.feedback)
+        self._reference = codec.frame(roles.reference)
+        self._answer_frame = codec.frame(roles.answer)
+        self._control = codec.frame(roles.control)
+        self._counter, self._echo, self._state_signal = roles.counter, roles.counter_echo, roles.state
+        self._idle = self._answer_frame.choice(roles.state, "IDLE")
+        self._running = self._answer_frame.choice(roles.state, "RUNNING")
+        self._fault = self._answer_frame.choice(roles.state, "FAULT")
+        self._reset = self._control.choice("BenchCommand", "RESET")
+        self._start = self._control.choice("BenchCommand", "START")
+        self._stop = self._control.choice("BenchCommand", "STOP")
+        self._feedback_id = self._feedback.frame_id
+        self._reference_id = self._reference.frame_id
+        self._control_id = self._control.frame_id
+        self.state = self._idle
+        self.answered = 0
+        self._held: deque[list[can.Message]] = deque()
+
+    @classmethod
+    def accepted_frames(cls, codec: Codec) -> list[Frame]:
+        """What the node's bus delivers."""
+        return [codec.frame(name) for name in cls.roles.controller_receives()]
+
+    def serve(self, exit_on_stop: bool = True, stop: threading.Event | None = None, busy_poll: bool = False) -> None:
+        """Answer until STOP (if ``exit_on_stop``) or ``stop`` is set.
+
+        ``busy_poll`` never sleeps in the bus's receive (for a CPU of its own:
+        a blocked process wakes up late on a busy or virtualised machine).
+        """
+        timeout_s = 0.0 if busy_poll else POLL_S
+        while stop is None or not stop.is_set():
+            msg = self.bus.recv(timeout=timeout_s)
+            if msg is not None and self.handle(msg) == self._stop and exit_on_stop:
+                return
+
+    def pump(self) -> None:
+        """Answer every frame already waiting, without blocking (the bench's inline scheduling)."""
+        while (msg := self.bus.recv(timeout=0)) is not None:
+            self.handle(msg)
+
+    def handle(self, msg: can.Message) -> int | None:
+        """Act on one frame; returns the BenchCommand for BenchControl frames."""
+        frame_id = msg.arbitration_id
+        if frame_id == self._feedback_id:
+            feedback = self._feedback.decode(msg)
+            if self.state != self._running:
+                self._send([self._command(self.idle_answer, feedback[self._counter])])
+            else:
+                self._send(self._on_feedback(feedback))
+        elif frame_id == self._reference_id:
+            self._on_reference(self._reference.decode(msg))
+        elif frame_id == self._control_id:
+            return self._bench_control(self._control.decode(msg))
+        return None
+
+    def _on_feedback(self, feedback: dict[str, float]) -> list[can.Message]:
+        """One controller sample: the frames that answer it (telemetry first, then the answer)."""
+        raise NotImplementedError
+
+    def _on_reference(self, reference: dict[str, float]) -> None:
+        raise NotImplementedError
+
+    def _reset_controller(self) -> None:
+        raise NotImplementedError
+
+    def _warm_up(self) -> None:
+        """Run the answer path once on copies: the first real answer must not pay for cold code
+        (measured: the first realtime answer came 1.1 ms late, the next ones in 0.5 ms)."""
+
+    def _send(self, frames: list[can.Message]) -> None:
+        """Send an answer now, or after ``answer_lag_periods`` more feedback frames."""
+        if self.silent_after_periods is not None and self.answered >= self.silent_after_periods:
+            return
+        self.answered += 1
+        self._held.append(frames)
+        while len(self._held) > self.answer_lag_periods:
+            for msg in self._held.popleft():
+                self.bus.send(msg)
+
+    def _bench_control(self, frame: dict[str, float]) -> int:
+        command = frame["BenchCommand"]
+        if command in (self._reset, self._start):
+            self._reset_controller()
+            self._held.clear()
+            self.answered = 0
+            self.state = self._idle
+            if command == self._start:
+                if frame["ControlPeriod"] == self.period_us:
+                    self.state = self._running
+                    self._warm_up()
+                else:
+                    self.state = self._fault
+                    print(f"hil controller: refusing START: the bench runs a {int(frame['ControlPeriod'])} us "
+                          f"control period, this controller is configured for {self.period_us} us",
+                          file=self.log, flush=True)
+        elif command == self._stop:
+            self.state = self._idle
+        self.bus.send(self._command(self.idle_answer, frame["Sequence"]))
+        return command
+
+    def _command(self, values: Mapping[str, float], counter: float) -> can.Message:
+        """The answer frame: ``values`` with the node's state and ``counter`` echoed."""
+        return self._answer_frame.encode({**values, self._state_signal: self.state, self._echo: counter})

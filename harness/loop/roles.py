@@ -1,0 +1,36 @@
+"""The roles frames play in the bench's protocol (``docs/protocol.md``), and which DBC message plays each."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class FrameRoles:
+    """The DBC messages (and the mechanism's signals in them) that play each role of the protocol.
+
+    ``feedback`` goes from the plant to the controller every tick, its
+    ``counter`` signal the tick's number modulo the signal's range;
+    ``answer`` comes back, echoing it in ``counter_echo`` with the
+    controller's ``state``; ``telemetry`` (optional) comes before the answer
+    and echoes the counter too. ``reference`` carries the reference in force,
+    ``status`` (optional) the plant's state, ``control`` the bench's
+    START/STOP/RESET.
+    """
+
+    feedback: str
+    reference: str
+    answer: str
+    telemetry: str | None = None
+    status: str | None = None
+    control: str = "BenchControl"
+    counter: str = "Counter"
+    counter_echo: str = "CounterEcho"
+    state: str = "ControllerState"
+
+    def plant_receives(self) -> tuple[str, ...]:
+        """What the plant's bus accepts (which also drops udp_multicast's echo of its own frames)."""
+        return tuple(name for name in (self.answer, self.telemetry) if name)
+
+    def controller_receives(self) -> tuple[str, ...]:
+        return self.control, self.reference, self.feedback

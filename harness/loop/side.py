@@ -1,0 +1,278 @@
+"""The plant's side of the bus, whatever the loop and whatever the clock.
+
+:class:`LoopSide` owns what every loop shares: sending and logging frames,
+receiving the controller's answers and filing its telemetry, the START
+handshake, the tick counter and the send times behind the loop latency, the
+timing accounting and the fault latch. A kind of loop subclasses it with its
+plant: the frames it sends and the trace rows it writes (the hooks below).
+:mod:`harness.loop.lockstep` and :mod:`harness.loop.realtime` are the clocks
+that drive it.
+
+The controller's side of the contract is in ``docs/protocol.md``: it
+acknowledges START with its answer frame echoing the BenchControl
+``Sequence``, and answers every feedback frame with an answer echoing its
+counter (its telemetry, if any, goes first).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import can
+
+from harness.errors import BusError, ControllerError, FrameError, LockstepTimeout
+from harness.loop.roles import FrameRoles
+from harness.record.frame_log import FrameLog
+from harness.record.timing import TimingRecorder
+from harness.record.trace import Trace
+from harness.wire.codec import Codec, Frame
+
+POLL_S = 0.25  # a blocked wait looks at the controller's liveness, and START is repeated, this often
+RECENT_FRAMES = 6  # frames quoted by a timeout error
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A plant fault, latched at ``tick``: from then on the plant applies its idle command."""
+
+    code: str      # e.g. a PlantFault choice of the DBC
+    tick: int
+    t_s: float
+    message: str
+
+
+def _nothing() -> None:
+    pass
+
+
+class LoopSide:
+    """Frames in and out for one run; a kind's subclass adds its plant.
+
+    Hooks: ``liveness`` raises if the controller is known to be dead;
+    ``pump`` runs an inline controller after each frame sent; ``on_start``
+    is called once the controller has acknowledged START.
+
+    A subclass sets ``roles`` (its :class:`FrameRoles`) and ``idle_command``
+    (what the plant applies before the first answer and once faulted, and
+    ``idle_description`` in words), and
+    implements the hooks of the section "what a kind adds".
+    """
+
+    roles: ClassVar[FrameRoles]
+    idle_command: ClassVar[Any]
+    idle_description: ClassVar[str] = "its idle command"  # for the fault's message: "zero torque"
+
+    def __init__(self, scenario, bus: can.BusABC, codec: Codec, frame_log: FrameLog, trace: Trace, *,
+                 liveness: Callable[[], None] = _nothing, on_start: Callable[[], None] = _nothing,
+                 pump: Callable[[], None] = _nothing) -> None:
+        self.scenario = scenario
+        self.bus = bus
+        self.codec = codec
+        self.frame_log = frame_log
+        self.trace = trace
+        self.liveness = liveness
+        self.on_start = on_start
+        self.pump = pump
+        self.period_s = scenario.control_period_s
+        self.ticks = scenario.periods + 1
+        self.timing = TimingRecorder(self.period_s, "", lateness_s=trace.columns["tick_lateness_s"],
+                                     latency_s=trace.columns["loop_latency_s"])
+        self.fault: Fault | None = None
+        self.tick = -1                     # the newest tick whose feedback went out
+        roles = self.roles
+        self.feedback_name, self.answer_name = roles.feedback, roles.answer
+        self._control = codec.frame(roles.control)
+        self._answer = codec.frame(roles.answer)
+        self._telemetry = codec.frame(roles.telemetry) if roles.telemetry else None
+        low, high = codec.bounds(roles.feedback, roles.counter)
+        #: ticks are told apart modulo this (the feedback counter's range: 256 for an 8-bit counter)
+        self.counter_modulus = int(high - low) + 1
+        self._sent_s = [math.nan] * self.counter_modulus   # perf_counter stamps of the newest ticks
+        self._recent: deque[can.Message] = deque(maxlen=RECENT_FRAMES)
+        self._sequence = 0
+        self._answer_id = self._answer.frame_id
+        self._telemetry_id = self._telemetry.frame_id if self._telemetry else None
+        self._echo, self._state = roles.counter_echo, roles.state
+        self.controller_running = self._answer.choice(roles.state, "RUNNING")
+        self._start = self._control.choice("BenchCommand", "START")
+        self._stop = self._control.choice("BenchCommand", "STOP")
+
+    @classmethod
+    def accepted_frames(cls, codec: Codec) -> list[Frame]:
+        """What the plant's bus delivers (also drops udp_multicast's echo of the plant's own frames)."""
+        return [codec.frame(name) for name in cls.roles.plant_receives()]
+
+    # -- what a kind adds -----------------------------------------------------
+
+    def send_initial_reference(self) -> None:
+        """The reference in force before the run, sent before each START."""
+
+    def feedback_frame(self, counter: int) -> can.Message:
+        """The feedback frame of the plant's present state, with ``counter``."""
+        raise NotImplementedError
+
+    def send_feedback(self, k: int) -> None:
+        """Tick k's frames; the feedback itself through :meth:`send_tick`."""
+        self.send_tick(k, self.feedback_frame(k % self.counter_modulus))
+
+    def command_value(self, answer: dict[str, float]) -> Any:
+        """What the plant applies, from a decoded answer."""
+        raise NotImplementedError
+
+    def record_command(self, k: int, command: Any) -> None:
+        """The answer to tick k, in the trace."""
+
+    def file_telemetry(self, telemetry: dict[str, float]) -> None:
+        """A telemetry frame, filed in the trace under the tick it echoes (:meth:`tick_of`)."""
+
+    def record_tick(self, k: int) -> None:
+        """The state at tick k (before the period that starts there); sets ``trace.length``."""
+        raise NotImplementedError
+
+    def check_plant(self, k: int) -> None:
+        """Trip (:meth:`trip`) if the plant is outside its limits at tick k."""
+
+    def advance(self, k: int, command: Any) -> None:
+        """Apply ``command`` over the period [k, k+1) and record what was applied."""
+        raise NotImplementedError
+
+    def send_status(self, k: int, final: bool = False) -> None:
+        """The plant's status frame, if the loop has one."""
+
+    # -- the mechanism --------------------------------------------------------
+
+    def step(self, k: int, command: Any) -> None:
+        """The period [k, k+1): the plant's own checks, then ``command`` (the idle command once faulted)."""
+        self.check_plant(k)
+        self.advance(k, self.idle_command if self.fault is not None else command)
+
+    def trip(self, code: str, k: int, message: str) -> None:
+        """Latch a fault at tick k (the first one stays)."""
+        if self.fault is None:
+            t_s = k * self.period_s
+            self.fault = Fault(code, k, t_s, f"{message} at t = {t_s:.4f} s (tick {k}); "
+                               f"{self.idle_description} from then on")
+
+    # -- frames out -----------------------------------------------------------
+
+    def send(self, msg: can.Message) -> float:
+        """Send and log a frame; returns its send time (perf_counter, taken before the send).
+
+        Loop latencies are measured on this process's own clock, never against
+        an interface's timestamps (a device clock may drift from ours); the
+        frame log gets the wall clock.
+        """
+        msg.timestamp = time.time()
+        sent_s = time.perf_counter()  # before: an answer can arrive before send() returns
+        try:
+            self.bus.send(msg)
+        except can.CanError as err:
+            raise BusError(f"cannot send {self.codec.describe(msg)}: {err}") from err
+        self.frame_log.sent(msg)
+        self.timing.count_frame(msg.dlc)
+        try:
+            self.pump()
+        except (can.CanError, ValueError) as err:
+            raise ControllerError(f"the inline controller failed: {err!r}") from err
+        return sent_s
+
+    def send_tick(self, k: int, feedback: can.Message) -> None:
+        """Tick k's feedback frame: from now on k is the newest tick, and answers to it are timed."""
+        self.tick = k
+        self._sent_s[k % self.counter_modulus] = self.send(feedback)
+
+    def send_bench_control(self, command: int) -> int:
+        sequence = self._sequence
+        self.send(self._control.encode(
+            {"BenchCommand": command, "ControlPeriod": self.scenario.control_period_us, "Sequence": sequence}))
+        self._sequence = (self._sequence + 1) & 0xFF
+        return sequence
+
+    def stop(self) -> None:
+        """STOP to the controller and a final status; best effort (the run may be failing)."""
+        try:
+            self.send_bench_control(self._stop)
+            self.send_status(max(self.tick, 0), final=True)
+        except (BusError, ControllerError):
+            pass
+
+    # -- frames in ------------------------------------------------------------
+
+    def receive(self, timeout_s: float) -> tuple[float, dict[str, float]] | None:
+        """The next answer frame (when it was received, perf_counter, and its signals), or None after ``timeout_s``.
+
+        Telemetry met on the way is filed in the trace.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                msg = self.bus.recv(timeout=max(0.0, deadline - time.monotonic()))
+            except can.CanError as err:
+                raise BusError(f"cannot receive: {err}") from err
+            if msg is None:
+                return None
+            received_s = time.perf_counter()
+            self.frame_log.received(msg)
+            self.timing.count_frame(msg.dlc)
+            self._recent.append(msg)
+            if msg.arbitration_id == self._answer_id:
+                return received_s, self._decode(self._answer, msg)
+            if msg.arbitration_id == self._telemetry_id:
+                self.file_telemetry(self._decode(self._telemetry, msg))
+
+    def _decode(self, frame: Frame, msg: can.Message) -> dict[str, float]:
+        try:
+            return frame.decode(msg)
+        except FrameError as err:
+            raise ControllerError(f"malformed frame from the controller: {err}") from err
+
+    def echo_of(self, answer: dict[str, float]) -> int:
+        return int(answer[self._echo])
+
+    def check_running(self, tick: int, answer: dict[str, float]) -> None:
+        if answer[self._state] != self.controller_running:
+            raise ControllerError(f"the controller answered tick {tick} in state "
+                                  f"{int(answer[self._state])} instead of RUNNING")
+
+    def record_latency(self, tick: int, received_s: float) -> None:
+        self.timing.latency_s[tick] = received_s - self._sent_s[tick % self.counter_modulus]
+
+    def tick_of(self, counter: float) -> int:
+        """The newest tick whose counter is ``counter`` (-1 if before the run)."""
+        return self.tick - ((self.tick - int(counter)) % self.counter_modulus)
+
+    def handshake(self) -> None:
+        """Reference and START, repeated every POLL_S, until START is acknowledged RUNNING.
+
+        The reference goes first each time, so that the controller starts from
+        it even if it was still starting a moment ago.
+        """
+        timeout_s = self.scenario.startup_timeout_s
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.send_initial_reference()
+            sequence = self.send_bench_control(self._start)
+            until = min(deadline, time.monotonic() + POLL_S)
+            while (answer := self.receive(max(0.0, until - time.monotonic()))) is not None:
+                _, command = answer
+                if command[self._echo] != sequence:
+                    continue
+                if command[self._state] != self.controller_running:
+                    raise ControllerError(
+                        f"the controller answered START in state {int(command[self._state])} instead of "
+                        f"RUNNING: does it run the scenario's {self.scenario.control_period_us} us control period?")
+                self.timing.frames = self.timing.bits = 0  # bus load counts the run, not the handshake
+                self.on_start()
+                return
+            self.liveness()
+        raise LockstepTimeout(f"no controller acknowledged BenchControl START within {timeout_s:g} s{self.seen()}")
+
+    def seen(self) -> str:
+        if not self._recent:
+            return "; no frame from the controller was seen"
+        return "; last frames seen: " + "; ".join(self.codec.describe(m) for m in self._recent)

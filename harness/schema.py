@@ -1,0 +1,240 @@
+"""What every kind of scenario file shares: reading it, its common keys, and the strict checks.
+
+Scenario files (``scenarios/*.toml``) are parsed with tomllib and validated
+strictly by their kind's parser (a :class:`TableParser`): every problem is
+reported as one line naming the file, the key and what is allowed, e.g.
+``scenarios/x.toml: [controller] kp_nm_s_per_rad: expected a number > 0, got
+-1``. See ``scenarios/README.md`` for the keys.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harness import resources
+from harness.errors import ScenarioError
+
+# A check returns None when the value is fine, else what was expected.
+Check = Callable[[Any], str | None]
+
+
+def number(low: float = -math.inf, high: float = math.inf, *, low_open: bool = False) -> Check:
+    def check(value: Any) -> str | None:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        ok = ok and (value > low if low_open else value >= low) and value <= high
+        if ok:
+            return None
+        bounds = [f"{'>' if low_open else '>='} {low:g}" if low > -math.inf else "", f"<= {high:g}" if high < math.inf else ""]
+        return "a number " + " and ".join(b for b in bounds if b) if any(bounds) else "a number"
+    return check
+
+
+def integer(low: int, high: int) -> Check:
+    def check(value: Any) -> str | None:
+        if isinstance(value, int) and not isinstance(value, bool) and low <= value <= high:
+            return None
+        return f"an integer from {low} to {high}"
+    return check
+
+
+def text(value: Any) -> str | None:
+    return None if isinstance(value, str) else "a string"
+
+
+def boolean(value: Any) -> str | None:
+    return None if isinstance(value, bool) else "true or false"
+
+
+def choice(*allowed: str) -> Check:
+    def check(value: Any) -> str | None:
+        return None if value in allowed else "one of " + ", ".join(allowed)
+    return check
+
+
+def fraction_pair(value: Any) -> str | None:
+    if (isinstance(value, list) and len(value) == 2 and all(number(0, 1)(v) is None for v in value)
+            and value[0] < value[1]):
+        return None
+    return "a pair [low, high] of fractions with 0 <= low < high <= 1"
+
+
+@dataclass(frozen=True)
+class Key:
+    check: Check
+    required: bool = False
+
+
+POSITIVE = number(0, low_open=True)
+
+#: The [scenario] keys of every kind (``kind`` itself is checked against the registry of kinds).
+COMMON_SCENARIO_KEYS: dict[str, Key] = {
+    "name": Key(text, required=True),
+    "kind": Key(text),
+    "description": Key(text),
+    "source": Key(text),
+    "duration_s": Key(number(0, 3600, low_open=True), required=True),
+    # BenchControl.ControlPeriod carries whole microseconds in 16 bits
+    "control_period_s": Key(number(1e-6, 65535e-6), required=True),
+    "command_delay_periods": Key(integer(0, 100)),
+    "answer_timeout_s": Key(POSITIVE),
+    "startup_timeout_s": Key(POSITIVE),
+    "watchdog_periods": Key(integer(1, 100000)),
+}
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Piecewise-constant signal: ``initial`` until the first step, then each step's value."""
+
+    initial: float
+    steps: tuple[tuple[float, float], ...]  # (time_s, value), strictly increasing times
+
+    def at_ticks(self, period_s: float, ticks: int) -> np.ndarray:
+        """Value at ticks 0..ticks-1; a step at t applies from the first tick >= t."""
+        values = np.full(ticks, self.initial, dtype=float)
+        for time_s, value in self.steps:
+            values[math.ceil(time_s / period_s - 1e-9):] = value
+        return values
+
+
+@dataclass(frozen=True)
+class ScenarioHead:
+    """What every kind of scenario has: the [scenario] table's common keys and the file."""
+
+    path: Path
+    kind: str
+    name: str
+    description: str
+    source: str
+    duration_s: float
+    control_period_s: float
+    command_delay_periods: int
+    answer_timeout_s: float
+    startup_timeout_s: float
+    watchdog_periods: int
+    plant_preset: str
+    sha256: str
+    raw: Mapping[str, Any]
+
+    @property
+    def periods(self) -> int:
+        """Control periods run; the trace holds periods + 1 ticks (t = 0 .. duration)."""
+        return round(self.duration_s / self.control_period_s)
+
+    @property
+    def control_period_us(self) -> int:
+        return round(self.control_period_s * 1e6)
+
+
+def read_scenario_file(path: str | Path) -> tuple[Path, dict[str, Any], str]:
+    """A scenario file (or the name of a bundled one): its path, its tables and its sha256."""
+    path = Path(path)
+    if not path.is_file():
+        if path.suffix or len(path.parts) > 1:
+            raise ScenarioError(f"{path}: no such scenario file "
+                                f"(bundled scenarios: {', '.join(resources.scenario_names())})")
+        path = resources.scenario_path(str(path))
+    data = path.read_bytes()
+    try:
+        raw = tomllib.loads(data.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ScenarioError(f"{path}: not valid TOML: {err}") from err
+    if not isinstance(raw.get("scenario", {}), dict):
+        raise ScenarioError(f"{path}: [scenario]: expected a table")
+    return path, raw, hashlib.sha256(data).hexdigest()
+
+
+class TableParser:
+    """The checks every kind's parser shares; a kind's subclass sets ``schema`` (table: keys),
+    ``required_tables`` and ``plant_sections`` (the [plant] sub-tables its plant parses itself)."""
+
+    schema: dict[str, dict[str, Key]]
+    required_tables: tuple[str, ...] = ("scenario", "controller")
+    plant_sections: tuple[str, ...] = ()
+
+    def __init__(self, path: Path, raw: dict[str, Any], sha256: str) -> None:
+        self.path, self.raw, self.sha256 = path, raw, sha256
+
+    def fail(self, where: str, message: str) -> ScenarioError:
+        return ScenarioError(f"{self.path}: {where}: {message}")
+
+    def table(self, name: str) -> dict[str, Any]:
+        table = self.raw.get(name, {})
+        if not isinstance(table, dict):
+            raise self.fail(f"[{name}]", "expected a table")
+        schema = self.schema[name]
+        for key, value in table.items():
+            if name == "plant" and key in self.plant_sections:
+                continue
+            if key not in schema:
+                extra = list(self.plant_sections) if name == "plant" else []
+                raise self.fail(f"[{name}] {key}", f"unknown key; allowed: {', '.join(list(schema) + extra)}")
+            expected = schema[key].check(value)
+            if expected:
+                raise self.fail(f"[{name}] {key}", f"expected {expected}, got {value!r}")
+        for key, spec in schema.items():
+            if spec.required and key not in table:
+                raise self.fail(f"[{name}] {key}", "missing (required)")
+        return table
+
+    def head(self) -> tuple[dict[str, Any], float, float]:
+        """The [scenario] table, checked with the tables present; its duration and period."""
+        unknown = set(self.raw) - set(self.schema)
+        if unknown:
+            raise self.fail(f"[{sorted(unknown)[0]}]", f"unknown table; allowed: {', '.join(self.schema)}")
+        for name in self.required_tables:
+            if name not in self.raw:
+                raise self.fail(f"[{name}]", "missing (required table)")
+        head = self.table("scenario")
+        duration_s = float(head["duration_s"])
+        period_s = float(head["control_period_s"])
+        if abs(period_s * 1e6 - round(period_s * 1e6)) > 1e-6:
+            raise self.fail("[scenario] control_period_s", f"must be a whole number of microseconds, got {period_s!r}")
+        periods = duration_s / period_s
+        if abs(periods - round(periods)) > 1e-6 * periods or round(periods) < 2:
+            raise self.fail("[scenario] duration_s", f"must be a whole number (>= 2) of control periods "
+                            f"({period_s:g} s), got {duration_s:g} s")
+        return head, duration_s, period_s
+
+    def profile(self, name: str, initial_key: str, value_key: str, duration_s: float,
+                value_check: Check = number()) -> Profile:
+        """A piecewise-constant signal from ``initial_key`` and ``steps``; each step's value meets ``value_check``."""
+        table = self.table(name)
+        steps = table.get("steps", [])
+        where = f"[{name}] steps"
+        if not isinstance(steps, list):
+            raise self.fail(where, f"expected a list of {{ time_s = ..., {value_key} = ... }} tables")
+        parsed: list[tuple[float, float]] = []
+        for i, step in enumerate(steps):
+            if not isinstance(step, dict) or set(step) != {"time_s", value_key}:
+                raise self.fail(f"{where}[{i}]", f"expected {{ time_s = ..., {value_key} = ... }}, got {step!r}")
+            for key, check in (("time_s", number(0, duration_s)), (value_key, value_check)):
+                expected = check(step[key])
+                if expected:
+                    raise self.fail(f"{where}[{i}] {key}", f"expected {expected}, got {step[key]!r}")
+            if parsed and step["time_s"] <= parsed[-1][0]:
+                raise self.fail(f"{where}[{i}] time_s", "step times must increase")
+            parsed.append((float(step["time_s"]), float(step[value_key])))
+        return Profile(float(table.get(initial_key, 0.0)), tuple(parsed))
+
+
+    def head_fields(self, kind: str, head: dict[str, Any], duration_s: float, period_s: float,
+                    plant_preset: str) -> dict[str, Any]:
+        """The :class:`ScenarioHead` fields of a checked [scenario] table, with their defaults."""
+        return {
+            "path": self.path, "kind": kind, "name": head["name"], "description": head.get("description", ""),
+            "source": head.get("source", ""), "duration_s": duration_s, "control_period_s": period_s,
+            "command_delay_periods": head.get("command_delay_periods", 1),
+            "answer_timeout_s": float(head.get("answer_timeout_s", 5.0)),
+            "startup_timeout_s": float(head.get("startup_timeout_s", 30.0)),
+            "watchdog_periods": head.get("watchdog_periods", 10),
+            "plant_preset": plant_preset, "sha256": self.sha256, "raw": self.raw,
+        }

@@ -1,0 +1,98 @@
+"""The loop's side of a rerun recording: a recorder process, told what to follow.
+
+Logging is kept off the control path, and out of the loop's process: the
+trace the loop fills anyway lives in shared memory, and a recorder *process*
+(:mod:`harness.view.recording`, spawned, with a GIL of its own; this module
+never imports rerun) sends the rows that are final every ``FLUSH_S``. A
+streamer thread in the loop's process was tried first: its ~2 ms of GIL per
+flush made a 1 kHz realtime loop miss 500-1300 deadlines in 5 s
+(benchmarks/streaming_cost.py).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+
+from harness.affinity import plan_cpus
+from harness.record.trace import Trace
+from harness.view.options import ViewerOptions, warn
+
+
+def _record(*args) -> None:
+    """The recorder process's entry point: rerun is imported there, never here."""
+    from harness.view.recording import record
+
+    record(*args)
+
+
+class RerunLog:
+    """The loop's side of the recording: a recorder process, told what to follow.
+
+    ``new_trace`` makes a run's trace in shared memory, ``follow`` hands it to
+    the recorder, ``log_run_end`` gives it the run's scores; ``close`` waits
+    for it to write everything, then frees the shared memory.
+    """
+
+    START_TIMEOUT_S = 30.0
+    CLOSE_TIMEOUT_S = 60.0        # to write out what is left of a long compare
+    INTERRUPTED_TIMEOUT_S = 5.0   # after Ctrl-C: the user wants out
+
+    def __init__(self, options: ViewerOptions, scenario, strategies: list[str], warn=warn) -> None:
+        context = multiprocessing.get_context("spawn")
+        self._commands = context.Queue()
+        ready = context.Event()
+        self._process = context.Process(target=_record,
+                                        args=(self._commands, ready, options, scenario, strategies),
+                                        name="hil-rerun", daemon=True)
+        # A terminal's Ctrl-C reaches the whole process group: the recorder ignores it and finishes
+        # what the bench tells it to (the setting is inherited across the spawn).
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            self._process.start()
+        finally:
+            signal.signal(signal.SIGINT, previous)
+        cpus = plan_cpus()
+        if cpus:  # never on the CPU a realtime plant's loop will have to itself
+            os.sched_setaffinity(self._process.pid, cpus.controller)
+        self._traces: list[Trace] = []
+        self.warn = warn
+        # Its start-up (importing rerun, opening sinks: ~1-2 s of CPU) must not overlap a run.
+        if not ready.wait(self.START_TIMEOUT_S):
+            warn("hil: warning: the rerun recorder is slow to start; the runs go on")
+
+    def new_trace(self, ticks: int, columns: tuple[str, ...]) -> Trace:
+        """A trace in shared memory that the recorder can follow; freed by :meth:`close`, whatever happens."""
+        trace = Trace(ticks, columns, shared=True)
+        self._traces.append(trace)
+        return trace
+
+    def follow(self, strategy: str, trace: Trace, lag_rows: int) -> None:
+        """Follow ``trace`` (from :meth:`new_trace`) live; rows older than ``lag_rows`` are final.
+
+        In lockstep a row is final one tick later (the period's telemetry and
+        command come before the next feedback); in realtime a late command
+        can still fill its row, so the lag covers the 8-bit counter's reach.
+        """
+        self._commands.put(("stream", strategy, trace.shm.name, trace.ticks, trace.data_columns, lag_rows))
+
+    def log_run_end(self, strategy: str, metrics: dict) -> None:
+        self._commands.put(("end", strategy, metrics))
+
+    def close(self, interrupted: bool = False) -> None:
+        try:
+            self._commands.put(("close",))
+            self._process.join(self.INTERRUPTED_TIMEOUT_S if interrupted else self.CLOSE_TIMEOUT_S)
+            if self._process.is_alive():
+                self.warn("hil: warning: the rerun recorder did not finish; stopping it (the .rrd may be cut short)")
+                self._process.terminate()
+                self._process.join()
+            elif self._process.exitcode:
+                self.warn(f"hil: warning: the rerun recorder failed (exit code {self._process.exitcode}); "
+                          "see its message above")
+        finally:
+            self._commands.cancel_join_thread()  # what it did not read must not hold our exit
+            self._commands.close()
+            for trace in self._traces:
+                trace.release(unlink=True)
