@@ -7,6 +7,7 @@ incomplete; the strategies already run keep their results.
 
 from __future__ import annotations
 
+import shutil
 import time
 import traceback
 from pathlib import Path
@@ -58,7 +59,9 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     controller_log = out_dir / f"controller_{strategy}.log"
     kind = kind_of(scenario)
     ticks = scenario.periods + 1
-    trace = rerun_log.new_trace(ticks, kind.columns) if rerun_log else Trace(ticks, kind.columns)
+    spill_dir = out_dir / f".trace_{strategy}"  # a run longer than the trace's ring spills there, then it goes
+    trace = (rerun_log.new_trace(ticks, kind.columns, spill_dir) if rerun_log
+             else Trace(ticks, kind.columns, spill_dir=spill_dir))
     error: str | None = None
     interrupted = False
     side: LoopSide | None = None
@@ -92,15 +95,18 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
         files["error"] = f"error_{strategy}.txt"
     finally:
         frame_log.close()
+        trace.finish()
         trace.write_csv(out_dir / files["trace"])
+    columns = trace.valid()
     if controller_log.exists():
         files["controller_log"] = controller_log.name
     timing: dict[str, object] = {"mode": mode, "periods": 0}
     if side is not None and clock is not None:
-        timing = side.timing.summary(max(trace.length - 1, 0), clock.missing_commands(), options.bitrate)
+        timing = side.timing.summary(max(trace.length - 1, 0), clock.missing_commands(), options.bitrate,
+                                     columns["tick_lateness_s"], columns["loop_latency_s"])
         if mode == "realtime":
             files["timing"] = f"timing_{strategy}.csv"
-            _write_timing_csv(out_dir / files["timing"], side, trace.length)
+            _write_timing_csv(out_dir / files["timing"], scenario.control_period_s, columns)
     timing["frames_logged"] = frame_log.frames
     if cpus:
         timing["cpus"] = {"plant": sorted(cpus.plant),
@@ -110,17 +116,18 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     run = StrategyRun(
         strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
         fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
-        metrics=kind.score(scenario, strategy, trace.valid(), codec), files=files, timing=timing,
+        metrics=kind.score(scenario, strategy, columns, codec), files=files, timing=timing,
     )
+    del columns
+    shutil.rmtree(spill_dir, ignore_errors=True)
     if rerun_log is not None:
         rerun_log.log_run_end(strategy, run.metrics)
     return run, interrupted
 
 
-def _write_timing_csv(path: Path, side: LoopSide, length: int) -> None:
-    ticks = np.arange(length)
-    data = np.column_stack([ticks, ticks * side.period_s, side.timing.lateness_s[:length],
-                            side.timing.latency_s[:length]])
+def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray]) -> None:
+    ticks = np.arange(len(columns["t_s"]))
+    data = np.column_stack([ticks, ticks * period_s, columns["tick_lateness_s"], columns["loop_latency_s"]])
     np.savetxt(path, data, delimiter=",", header="tick,t_s,tick_lateness_s,loop_latency_s", comments="",
                fmt=["%d", "%.17g", "%.9g", "%.9g"])
 

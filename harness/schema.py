@@ -97,12 +97,34 @@ class Profile:
     initial: float
     steps: tuple[tuple[float, float], ...]  # (time_s, value), strictly increasing times
 
-    def at_ticks(self, period_s: float, ticks: int) -> np.ndarray:
-        """Value at ticks 0..ticks-1; a step at t applies from the first tick >= t."""
-        values = np.full(ticks, self.initial, dtype=float)
-        for time_s, value in self.steps:
-            values[math.ceil(time_s / period_s - 1e-9):] = value
+    def at_ticks(self, period_s: float, ticks: int, start: int = 0) -> np.ndarray:
+        """Value at ticks start..ticks-1; a step at t applies from the first tick >= t."""
+        values = np.full(ticks - start, self.initial, dtype=float)
+        for tick, value in self.step_ticks(period_s):
+            values[max(tick - start, 0):] = value
         return values
+
+    def step_ticks(self, period_s: float) -> list[tuple[int, float]]:
+        """(the first tick it applies at, value) of each step, in order."""
+        return [(math.ceil(time_s / period_s - 1e-9), value) for time_s, value in self.steps]
+
+    def cursor(self, period_s: float) -> ProfileCursor:
+        """The profile tick by tick, in O(1) memory (a long run's reference)."""
+        return ProfileCursor(self.initial, self.step_ticks(period_s))
+
+
+class ProfileCursor:
+    """A :class:`Profile`'s value at increasing ticks: ``at(k)``, k never decreasing."""
+
+    def __init__(self, initial: float, steps: list[tuple[int, float]]) -> None:
+        self.value = float(initial)
+        self._steps = list(reversed(steps))
+
+    def at(self, k: int) -> float:
+        steps = self._steps
+        while steps and steps[-1][0] <= k:
+            self.value = float(steps.pop()[1])
+        return self.value
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,8 @@
 """Parameters of the emulated drive, one frozen dataclass a component, SI units.
 
 Defaults are the Yaskawa 200 W motor of Espina et al., Table I, with the two
-decisions that Table I cannot support as printed (see ``presets/espina_table1.toml``
-and ../shared/design.md, "Known inconsistencies").
+decisions that Table I cannot support as printed (see ``presets/espina_table1.toml``,
+docs/decisions.md and docs/design.md, "The first paper's inconsistencies").
 
 =========================  =========  ===========================================
 field                      unit       source of the default
@@ -13,12 +13,12 @@ q_inductance_h             H          Table I, Lq = 8.6 mH
 magnet_flux_wb             Wb         Table I, lambda_m = 0.046
 pole_pairs                 -          Table I, P = 4
 inertia_kg_m2              kg m^2     Table I, J = 0.8e-3
-viscous_friction_nm_s      N m s      5e-5; Table I's 0.05 is a misprint (design.md)
+viscous_friction_nm_s      N m s      5e-5; Table I's 0.05 is a misprint (docs/design.md)
 rated_torque_nm            N m        Table I, 0.64
 rated_speed_rad_s          rad/s      Table I, 3000 r.p.m.
 kp_v_per_a                 V/A        eq (5), Kp = 16.06 (current_loop)
 ki_v_per_a_s               V/(A s)    eq (5), Ki = 20200 (current_loop)
-torque_limit_nm            N m        1.6 = 2.5 x rated (Fig. 5, design.md)
+torque_limit_nm            N m        1.6 = 2.5 x rated (Fig. 5, docs/design.md)
 overspeed_rad_s            rad/s      1.2 x rated speed: the bench trips
 input_line_voltage_rms_v   V          120; not in the paper, see ConverterParameters
 max_substep_s              s          100 us RK4 sub-step (IntegrationSettings)
@@ -76,7 +76,7 @@ class CurrentLoopParameters:
     """The drive's d and q current PIs, eq (5): Kp = 16.06, Ki = 20200.
 
     The printed ``20200 (1 + 0.0081 s) / s`` disagrees with Kp = 16.06
-    (it would be 163.6); Kp and Ki are trusted (design.md). Their anti-windup
+    (it would be 163.6); Kp and Ki are trusted (docs/design.md). Their anti-windup
     is conditioned integration on the voltage vector limit (eq (12) applied to
     both axes): the integrators hold while the converter limits the voltage.
     """

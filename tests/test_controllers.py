@@ -40,10 +40,10 @@ from harness.controllers.speed.strategies import (
 
 EPS = np.finfo(float).eps
 
-# Espina et al.: speed PI of eq (7) (N.m s/rad, N.m/rad), torque limit of design.md (N.m).
+# Espina et al.: speed PI of eq (7) (N.m s/rad, N.m/rad), torque limit of docs/design.md (N.m).
 SPEED_GAINS = PiGains(kp_nm_s_per_rad=0.393, ki_nm_per_rad=123.0)
 TORQUE_LIMIT_NM = 1.6
-PERIOD_S = 1e-4  # 10 kHz, the paper-reproduction rate of design.md
+PERIOD_S = 1e-4  # 10 kHz, the paper-reproduction rate of docs/design.md
 
 # Ghoshal and John, Fig. 6: e = 1.25, Kp = 1.33, Ki = 20.7, limits +-5 V, 10 kHz.
 GJ_GAINS = PiGains(kp_nm_s_per_rad=1.33, ki_nm_per_rad=20.7)
@@ -431,7 +431,7 @@ def test_reset_clears_the_integrator_and_sets_the_prefilter(name):
 # --- 10. closed loop: torque-limited inertia, 0 -> 100 rad/s ---------------------------------
 
 INERTIA_KG_M2 = 0.8e-3   # Table I
-FRICTION_NM_S = 5e-5     # design.md (Table I's 0.05 read as a misprint)
+FRICTION_NM_S = 5e-5     # docs/design.md (Table I's 0.05 read as a misprint)
 STEP_RAD_S = 100.0
 HORIZON_S = 0.3
 

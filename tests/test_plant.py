@@ -405,7 +405,7 @@ def test_energy_ledger_starts_at_zero_and_resets():
 def test_iq_limit_realises_the_torque_limit():
     p = DriveParameters()
     assert p.iq_limit_a == pytest.approx(1.6 / (1.5 * 4 * 0.046), rel=4 * EPS)
-    assert p.iq_limit_a == pytest.approx(5.797, abs=5e-4)  # design.md's 5.8 A, printed to 4 digits
+    assert p.iq_limit_a == pytest.approx(5.797, abs=5e-4)  # docs/design.md's 5.8 A, printed to 4 digits
 
 
 @pytest.mark.parametrize("torque_ref_nm, limited", [
@@ -538,7 +538,7 @@ def test_espina_preset_has_table1_values_and_the_documented_decisions():
         assert getattr(m, key) == value, key
     assert isinstance(m.pole_pairs, int)
     assert m.rated_speed_rad_s == pytest.approx(3000 * 2 * math.pi / 60, abs=5e-4)  # printed 314.159
-    assert m.viscous_friction_nm_s == 5e-5  # Table I's 0.05 read as a misprint (design.md)
+    assert m.viscous_friction_nm_s == 5e-5  # Table I's 0.05 read as a misprint (docs/design.md)
     assert p.limits.torque_limit_nm == 1.6  # 2.5 x rated, Fig. 5
     assert p.limits.overspeed_rad_s == pytest.approx(1.2 * 3000 * 2 * math.pi / 60, abs=0.5)
     assert (p.current_loop.kp_v_per_a, p.current_loop.ki_v_per_a_s) == (16.06, 20200.0)  # eq (5)
@@ -551,7 +551,7 @@ def test_espina_preset_has_table1_values_and_the_documented_decisions():
 
 
 def test_current_loop_tuning_gives_the_papers_wn_and_zeta():
-    # design.md: Kp = 16.06, Ki = 20200 with Lq give wn = 1532 rad/s, zeta = 0.70.
+    # docs/design.md: Kp = 16.06, Ki = 20200 with Lq give wn = 1532 rad/s, zeta = 0.70.
     p = load_preset("espina_table1")
     wn = natural_frequency_rad_s(p)
     zeta = (p.motor.stator_resistance_ohm + p.current_loop.kp_v_per_a) / (2 * p.motor.q_inductance_h * wn)

@@ -16,7 +16,7 @@ from numpy.testing import assert_allclose
 
 from harness.analysis.step import StepScores, StepScoreSettings, peak_abs, score_step, time_where
 
-WN_RAD_S = 392.0  # speed-loop natural frequency of Espina et al. (design notes)
+WN_RAD_S = 392.0  # speed-loop natural frequency of Espina et al. (docs/design.md)
 DT_FINE_S = 1e-5
 DT_COARSE_S = 1e-4
 HORIZON_S = 0.1  # > 4 settling times at 0.5 % for every zeta below

@@ -18,13 +18,13 @@ import pytest
 from harness.analysis.tuning import SecondOrder, pi_from_second_order, second_order_from_pi
 
 J_KG_M2 = 0.8e-3        # Table I inertia
-B_TUNED_NM_S = 0.05     # Table I friction, the value the paper tuned eq (7) with (design.md)
+B_TUNED_NM_S = 0.05     # Table I friction, the value the paper tuned eq (7) with (docs/design.md)
 LQ_H = 8.6e-3           # Table I
 R_OHM = 2.5             # Table I
 
-SPEED = dict(zeta=0.707, wn=392.0, kp=0.393, ki=123.0)          # eq (7), design.md
+SPEED = dict(zeta=0.707, wn=392.0, kp=0.393, ki=123.0)          # eq (7), docs/design.md
 SPEED_HALF_UNITS = dict(zeta=0.0005, wn=0.5, kp=0.0005, ki=0.5)
-CURRENT = dict(zeta=0.70, wn=1532.0, kp=16.06, ki=20200.0)      # eq (5), design.md
+CURRENT = dict(zeta=0.70, wn=1532.0, kp=16.06, ki=20200.0)      # eq (5), docs/design.md
 CURRENT_HALF_UNITS = dict(zeta=0.005, wn=0.5, kp=0.005, ki=50.0)
 
 
@@ -92,7 +92,7 @@ def expected_poles(zeta: float, wn: float) -> np.ndarray:
 
 CLOSED_LOOPS = [
     (0.707, 392.0, J_KG_M2, B_TUNED_NM_S),
-    (0.707, 392.0, J_KG_M2, 5e-5),  # design.md's B
+    (0.707, 392.0, J_KG_M2, 5e-5),  # docs/design.md's B
     (0.70, 1532.0, LQ_H, R_OHM),
     (1.0, 100.0, J_KG_M2, 5e-5),    # critically damped: double real pole
     (2.0, 50.0, J_KG_M2, 5e-5),     # overdamped: two real poles

@@ -52,7 +52,7 @@ $(GEN)/%.c $(GEN)/%.h: $(ROOT)/dbc/%.dbc
 	$(CANTOOLS) generate_c_source --use-round $< -o $(GEN)
 
 # Test vectors from the Python reference controller (harness.controllers.speed).
-$(BUILD)/vectors.h: $(HERE)/tests/make_vectors.py $(wildcard $(ROOT)/harness/controllers/*.py) \
+$(BUILD)/vectors.h: $(HERE)/tests/make_vectors.py $(wildcard $(ROOT)/harness/controllers/speed/*.py) \
                     $(ROOT)/scenarios/espina_table2_no_load.toml $(DBC)
 	@mkdir -p $(BUILD)
 	PYTHONPATH=$(ROOT) $(PYTHON) $< $@

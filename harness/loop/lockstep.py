@@ -28,9 +28,11 @@ class LockstepClock:
         side = self.side
         side.handshake()
         pending = deque([side.idle_command] * side.scenario.command_delay_periods)
+        keep = side.trace.keep
         started = time.perf_counter()
         try:
             for k in range(side.ticks):
+                keep(k, k)  # every tick before k is final
                 side.send_feedback(k)
                 command = side.command_value(self._await_answer(k))
                 side.record_command(k, command)

@@ -67,9 +67,10 @@ class RealtimeClock:
         self._warm_up()
         side.handshake()  # START again: the controller forgets the warm-up; its answers are drained
         watchdog = side.scenario.watchdog_periods
-        lateness = side.timing.lateness_s
+        lateness, keep, rows = side.timing.lateness_s, side.trace.keep, side.trace.capacity
         answer_tick, answers, modulus = self._answer_tick, self._answer, side.counter_modulus
         period_s, ticks = side.period_s, side.ticks
+        settled = modulus + delay  # a row is final once no answer can still name its tick
         clock = time.perf_counter
         applied, applied_tick = side.idle_command, -1
         gc.collect()
@@ -80,7 +81,8 @@ class RealtimeClock:
             for k in range(ticks):
                 deadline = start + k * period_s
                 self._serve_until(deadline, blocking=not self.busy_poll)
-                lateness[k] = clock() - deadline
+                lateness[k % rows] = clock() - deadline
+                keep(k, k - settled)
                 side.send_feedback(k)
                 side.record_tick(k)
                 if k == ticks - 1:

@@ -240,7 +240,7 @@ class LoopSide:
                                   f"{int(answer[self._state])} instead of RUNNING")
 
     def record_latency(self, tick: int, received_s: float) -> None:
-        self.timing.latency_s[tick] = received_s - self._sent_s[tick % self.counter_modulus]
+        self.timing.latency_s[tick % self.trace.capacity] = received_s - self._sent_s[tick % self.counter_modulus]
 
     def tick_of(self, counter: float) -> int:
         """The newest tick whose counter is ``counter`` (-1 if before the run)."""

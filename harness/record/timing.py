@@ -41,8 +41,9 @@ def _percentiles(values: np.ndarray) -> dict[str, float]:
 class TimingRecorder:
     """Per-tick timing of one run; ``summary()`` is the report's ``timing`` object.
 
-    ``lateness_s`` and ``latency_s`` are per-tick arrays the caller owns (the
-    trace's timing columns, which the rerun recorder also reads).
+    ``lateness_s`` and ``latency_s`` are the trace's timing columns (rows of
+    its ring: tick k at ``k % capacity``), which the rerun recorder also
+    reads; the summary takes the run's whole columns.
     """
 
     period_s: float
@@ -61,7 +62,8 @@ class TimingRecorder:
         self.frames += 1
         self.bits += classic_frame_bits(dlc)
 
-    def summary(self, periods: int, missing_commands: int, bitrate_bit_s: int | None) -> dict[str, object]:
+    def summary(self, periods: int, missing_commands: int, bitrate_bit_s: int | None, lateness_s: np.ndarray,
+                latency_s: np.ndarray) -> dict[str, object]:
         simulated_s = periods * self.period_s
         frames_per_s = self.frames / simulated_s if simulated_s else math.nan
         bits_per_s = self.bits / simulated_s if simulated_s else math.nan
@@ -70,9 +72,9 @@ class TimingRecorder:
             "mode": self.mode,
             "periods": periods,
             "wall_s": self.wall_s,
-            "tick_lateness_s": _percentiles(self.lateness_s),
+            "tick_lateness_s": _percentiles(lateness_s),
             "overruns": self.overruns,
-            "loop_latency_s": _percentiles(self.latency_s),
+            "loop_latency_s": _percentiles(latency_s),
             "late_commands": self.late_commands,
             "missing_commands": missing_commands,
             "duplicate_commands": self.duplicate_commands,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from multiprocessing import shared_memory
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -20,35 +21,64 @@ TIMING_COLUMNS = ("loop_latency_s", "tick_lateness_s")
 
 
 class Trace:
-    """Preallocated columns for ``ticks`` samples; ``length`` ticks are valid.
+    """A run's columns, ``length`` ticks valid, in a ring of ``capacity`` rows: tick k is row
+    ``k % capacity`` (:meth:`row`).
 
-    The columns (and ``length``) live in one float64 block: by default a plain
+    The ring (and ``length``) live in one float64 block: by default a plain
     array, or a ``multiprocessing.shared_memory`` block that another process
     (the rerun recorder) reads while the loop fills it, with no lock and no
-    copy on the loop's side. A row is final once the loop has moved past it.
+    copy on the loop's side. A row is final once the loop has moved past it
+    (its clock says how far: :meth:`keep`).
+
+    A run longer than the ring spills its final rows, a chunk at a time, to
+    one raw float64 file per column in ``spill_dir`` (a ``tofile`` of
+    ``SPILL_ROWS`` rows, about 0.1 ms), and the rows are reused: the trace's
+    memory is ``(columns + 2) * capacity * 8`` bytes whatever the run's
+    length (11 MB for the speed loop's 18 columns at the default capacity).
+    The complete columns are then read back memory-mapped (:meth:`valid`) and
+    the CSV is written in chunks. A run that fits in the ring never touches
+    the disk.
     """
 
-    def __init__(self, ticks: int, columns: tuple[str, ...], shared: bool = False) -> None:
-        size = len(columns + TIMING_COLUMNS) * ticks + 1
-        shm = shared_memory.SharedMemory(create=True, size=8 * size) if shared else None
-        self._map(ticks, shm, columns)
-        self._block[:] = np.nan
-        self._block[-1] = 0
+    CAPACITY = 1 << 16     # rows: 6.5 s at 10 kHz
+    SPILL_ROWS = 1 << 12   # rows spilled at a time
 
-    def _map(self, ticks: int, shm: shared_memory.SharedMemory | None, columns: tuple[str, ...]) -> None:
+    def __init__(self, ticks: int, columns: tuple[str, ...], shared: bool = False, spill_dir: Path | None = None,
+                 capacity: int | None = None) -> None:
+        capacity = ticks if spill_dir is None else min(ticks, capacity or self.CAPACITY)
+        if capacity < ticks and (capacity % self.SPILL_ROWS or capacity < 4 * self.SPILL_ROWS):
+            raise ValueError(f"a ring that spills needs a whole number of {self.SPILL_ROWS}-row chunks, "
+                             f"at least four, got {capacity} rows")
+        size = len(columns + TIMING_COLUMNS) * capacity + 2
+        shm = shared_memory.SharedMemory(create=True, size=8 * size) if shared else None
+        self._map(ticks, capacity, shm, columns)
+        self._block[:] = np.nan
+        self._block[-2:] = 0
+        self.spill_dir = spill_dir if capacity < ticks else None
+        self._files: dict[str, BinaryIO] = {}
+
+    def _map(self, ticks: int, capacity: int, shm: shared_memory.SharedMemory | None, columns: tuple[str, ...]) -> None:
         self.ticks = ticks
+        self.capacity = capacity
         self.shm = shm
         self.data_columns = columns
-        names = columns + TIMING_COLUMNS
-        self._block = np.ndarray((len(names) * ticks + 1,), dtype=np.float64, buffer=shm.buf if shm else None)
-        self.columns = {n: self._block[i * ticks:(i + 1) * ticks] for i, n in enumerate(names)}
+        self.names = columns + TIMING_COLUMNS
+        self._block = np.ndarray((len(self.names) * capacity + 2,), dtype=np.float64,
+                                 buffer=shm.buf if shm else None)
+        #: the ring's columns: write tick k's value at ``row(k)``
+        self.columns = {n: self._block[i * capacity:(i + 1) * capacity] for i, n in enumerate(self.names)}
 
     @classmethod
-    def attach(cls, name: str, ticks: int, columns: tuple[str, ...]) -> Trace:
+    def attach(cls, name: str, ticks: int, capacity: int, columns: tuple[str, ...]) -> Trace:
         """The same trace in another process (read it, never write it)."""
         trace = cls.__new__(cls)
-        trace._map(ticks, shared_memory.SharedMemory(name=name), columns)
+        trace._map(ticks, capacity, shared_memory.SharedMemory(name=name), columns)
+        trace.spill_dir = None
         return trace
+
+    def row(self, tick: int) -> int:
+        """The ring row of ``tick``."""
+        return tick % self.capacity
 
     @property
     def length(self) -> int:
@@ -57,6 +87,58 @@ class Trace:
     @length.setter
     def length(self, value: int) -> None:
         self._block[-1] = value
+
+    @property
+    def spilled(self) -> int:
+        """Ticks before this one are on disk (their rows are free)."""
+        return int(self._block[-2])
+
+    def keep(self, k: int, final: int) -> None:
+        """Tick k begins, and ticks before ``final`` will not change: once a chunk is due, spill the final
+        ticks, and clear the rows the next chunk of ticks will use (a no-op for a run that fits).
+
+        A spilled row stays readable in the ring (for the rerun recorder) until it is cleared for reuse,
+        ``capacity - SPILL_ROWS`` ticks later.
+        """
+        if self.spill_dir is None:
+            return
+        if final - self.spilled >= self.SPILL_ROWS:
+            self._spill_until(final - (final - self.spilled) % self.SPILL_ROWS)
+        if k % self.SPILL_ROWS == 0 and k >= self.capacity:
+            if k + self.SPILL_ROWS - self.capacity > self.spilled:
+                raise RuntimeError(f"tick {k} would overwrite ticks not spilled yet (spilled to {self.spilled})")
+            for column in self.columns.values():
+                column[k % self.capacity:k % self.capacity + self.SPILL_ROWS] = np.nan
+
+    def finish(self) -> None:
+        """The run is over: spill what is left (a run that fits keeps it in memory)."""
+        if self.spill_dir is not None:
+            self._spill_until(self.length)
+            for file in self._files.values():
+                file.close()
+
+    def _spill_until(self, end: int) -> None:
+        start = self.spilled
+        if not self._files:
+            self.spill_dir.mkdir(parents=True, exist_ok=True)
+            self._files = {name: (self.spill_dir / f"{name}.f64").open("wb") for name in self.names}
+        for begin, stop in self._spans(start, end):
+            for name, column in self.columns.items():
+                column[begin:stop].tofile(self._files[name])
+        self._block[-2] = end
+
+    def _spans(self, start: int, end: int) -> list[tuple[int, int]]:
+        """The ring slices of ticks [start, end) (at most two: it may wrap)."""
+        first, last = start % self.capacity, (end - 1) % self.capacity + 1
+        if end <= start:
+            return []
+        return [(first, last)] if first < last else [(first, self.capacity), (0, last)]
+
+    def rows(self, name: str, start: int, end: int) -> np.ndarray:
+        """Ticks [start, end) of a column, still in the ring (not older than ``length - capacity``)."""
+        spans = self._spans(start, end)
+        column = self.columns[name]
+        return column[spans[0][0]:spans[0][1]] if len(spans) == 1 else np.concatenate([column[a:b] for a, b in spans])
 
     def release(self, unlink: bool = False) -> None:
         """Let go of the shared block (``unlink`` by its creator, once nobody reads it)."""
@@ -72,11 +154,20 @@ class Trace:
             self.shm = None
 
     def valid(self) -> dict[str, np.ndarray]:
-        return {name: column[: self.length] for name, column in self.columns.items()}
+        """Every column's ``length`` valid ticks (after :meth:`finish`: memory-mapped from the spill)."""
+        if self.spill_dir is None:
+            return {name: column[: self.length] for name, column in self.columns.items()}
+        return {name: np.memmap(self.spill_dir / f"{name}.f64", dtype=np.float64, mode="r", shape=(self.length,))
+                if self.length else np.empty(0) for name in self.names}
 
     def write_csv(self, path: Path) -> None:
-        data = np.column_stack([self.columns[name][: self.length] for name in self.data_columns])
-        np.savetxt(path, data, delimiter=",", header=",".join(self.data_columns), comments="", fmt="%.17g")
+        """The trace file (after :meth:`finish`), a chunk of rows at a time."""
+        columns = self.valid()
+        with path.open("w") as file:
+            file.write(",".join(self.data_columns) + "\n")
+            for start in range(0, self.length, self.capacity):
+                data = np.column_stack([columns[name][start:start + self.capacity] for name in self.data_columns])
+                np.savetxt(file, data, delimiter=",", fmt="%.17g")
 
 
 def read_trace_csv(path: Path) -> dict[str, np.ndarray]:

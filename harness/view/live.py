@@ -14,6 +14,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+from pathlib import Path
 
 from harness.affinity import plan_cpus
 from harness.record.trace import Trace
@@ -62,9 +63,9 @@ class RerunLog:
         if not ready.wait(self.START_TIMEOUT_S):
             warn("hil: warning: the rerun recorder is slow to start; the runs go on")
 
-    def new_trace(self, ticks: int, columns: tuple[str, ...]) -> Trace:
+    def new_trace(self, ticks: int, columns: tuple[str, ...], spill_dir: Path | None = None) -> Trace:
         """A trace in shared memory that the recorder can follow; freed by :meth:`close`, whatever happens."""
-        trace = Trace(ticks, columns, shared=True)
+        trace = Trace(ticks, columns, shared=True, spill_dir=spill_dir)
         self._traces.append(trace)
         return trace
 
@@ -75,7 +76,8 @@ class RerunLog:
         command come before the next feedback); in realtime a late command
         can still fill its row, so the lag covers the 8-bit counter's reach.
         """
-        self._commands.put(("stream", strategy, trace.shm.name, trace.ticks, trace.data_columns, lag_rows))
+        self._commands.put(("stream", strategy, trace.shm.name, trace.ticks, trace.capacity, trace.data_columns,
+                            lag_rows))
 
     def log_run_end(self, strategy: str, metrics: dict) -> None:
         self._commands.put(("end", strategy, metrics))

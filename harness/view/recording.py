@@ -147,14 +147,19 @@ class _Recording:
             log(f"/{strategy}/{mark.path}", _style(mark.style, f"{strategy}: {mark.label}", colour), static=True)
 
     def send_rows(self, strategy: str, trace: Trace, start: int, end: int) -> None:
-        """Rows [start, end) of every trace series, one ``send_columns`` each (with wall time in realtime)."""
+        """Rows [start, end) of every trace series, one ``send_columns`` each (with wall time in realtime).
+
+        Rows the loop has already reused (a recorder more than the ring behind, seconds) are left out.
+        """
+        if trace.capacity < trace.ticks:  # a ring that is reused
+            start = max(start, trace.length - trace.capacity + Trace.SPILL_ROWS)
         if end <= start:
             return
         times = (np.arange(start, end, dtype=np.int64) * self.period_ns).astype("timedelta64[ns]")
-        lateness = trace.columns["tick_lateness_s"][start:end]
+        lateness = trace.rows("tick_lateness_s", start, end)
         wall = times + _ns(lateness) if np.isfinite(lateness).all() else None
         for series in self.series:
-            values = trace.columns[series.column][start:end]
+            values = trace.rows(series.column, start, end)
             keep = np.isfinite(values)
             if keep.any():
                 indexes = [rr.TimeColumn(SCENARIO_TIMELINE, duration=times[keep])]
@@ -202,8 +207,8 @@ def record(commands: multiprocessing.Queue, ready, options: ViewerOptions, scena
             if command is not None and command[0] == "close":
                 break
             if command is not None and command[0] == "stream":
-                _, strategy, name, ticks, columns, lag_rows = command
-                streams[strategy] = [Trace.attach(name, ticks, columns), lag_rows, 0]
+                _, strategy, name, ticks, capacity, columns, lag_rows = command
+                streams[strategy] = [Trace.attach(name, ticks, capacity, columns), lag_rows, 0]
             for strategy, state in streams.items():
                 trace, lag_rows, sent = state
                 end = trace.length - lag_rows

@@ -5,7 +5,7 @@
  * I[k+1] = I[k] + Ts (dI/dt at k).
  *
  * Every expression below is written in the order of the Python reference
- * (harness/controllers/), because floating-point arithmetic is not
+ * (harness/controllers/speed/), because floating-point arithmetic is not
  * associative: Ts * Ki * e is (Ts * Ki) * e, as in Python.  Build with
  * -ffp-contract=off so that no fused multiply-add changes a rounding.
  */

@@ -4,7 +4,7 @@
  * limit), with the conditioned (eq (12)) or the tracking (eq (13))
  * anti-windup.  Pure C99, no I/O: one controller sample per call.
  *
- * It mirrors harness/controllers/ (base.py, strategies.py, prefilter.py) in
+ * It mirrors harness/controllers/speed/ (base.py, strategies.py, prefilter.py) in
  * double precision, operation for operation, so that the same inputs give the
  * same outputs bit for bit (tests/test_control_law.c checks it against
  * vectors made by the Python reference).

@@ -1,6 +1,6 @@
 /*
  * The controller's side of the bench's bus protocol (docs/protocol.md), as
- * harness/controller_node.py (NodeBase + ControllerNode) does it:
+ * harness/loop/node.py (NodeBase) and harness/kinds/speed_loop/node.py do it:
  *
  *   SpeedReference  the newest reference is kept;
  *   BenchControl    RESET clears the controller, START clears it (the
@@ -52,7 +52,7 @@ void node_init(node *n, control_law *law, unsigned period_us, node_send_fn send,
 int node_handle(node *n, const struct can_frame *frame);
 
 /* The physical ranges ([min|max] in the DBC) the node clips to before
- * encoding a computed value, as the bench's codec does (harness/codec.py):
+ * encoding a computed value, as the bench's codec does (harness/wire/codec.py):
  * an out-of-range value saturates on the wire instead of wrapping. */
 extern const double NODE_TORQUE_REF_RANGE[2];
 extern const double NODE_TELEMETRY_RANGE[2]; /* Integrator and UnsaturatedOutput */

@@ -1,6 +1,6 @@
 /*
  * The control law against the Python reference (build/vectors.h, made by
- * tests/make_vectors.py from harness.controllers) and against closed forms.
+ * tests/make_vectors.py from harness.controllers.speed) and against closed forms.
  *
  * Tolerance against Python: 1e-12 relative (to max(1, |value|)).  We expect,
  * and report, bit-exact agreement: both sides run the same IEEE-754 double

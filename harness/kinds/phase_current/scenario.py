@@ -35,6 +35,7 @@ KINDS = ("phase_current", "open_loop")
 WAVEFORMS = ("constant", "sine", "stepped_sine")
 PHASE_SHIFTS_RAD = (0.0, -2 * math.pi / 3, 2 * math.pi / 3)  # a, b, c: a balanced set
 REFERENCE_OMEGA_RAD_S = 314.0  # Section IV and Figs. 7-13: w = 314 rad/s
+REFERENCE_CHUNK_TICKS = 1 << 14  # references are computed this many ticks at a time (a long run's memory)
 
 
 def _strategy_list(value: Any) -> str | None:
@@ -111,10 +112,10 @@ class Waveform:
     omegas_rad_s: tuple[float, ...] = ()
     dwell_s: float = 0.0
 
-    def at_ticks(self, period_s: float, ticks: int) -> np.ndarray:
-        """Values at ticks 0..ticks-1, one column per phase."""
-        t_s = np.arange(ticks) * period_s
-        amplitude = self.amplitude.at_ticks(period_s, ticks)
+    def at_ticks(self, period_s: float, ticks: int, start: int = 0) -> np.ndarray:
+        """Values at ticks start..ticks-1, one column per phase."""
+        t_s = np.arange(start, ticks) * period_s
+        amplitude = self.amplitude.at_ticks(period_s, ticks, start)
         if self.shape == "constant":
             return np.repeat(amplitude[:, None], 3, axis=1)
         angle = self.angle_rad(t_s)
@@ -168,9 +169,11 @@ class PhaseScenario(ScenarioHead):
     def open_loop(self) -> bool:
         return self.kind == "open_loop"
 
-    def references_a(self) -> np.ndarray:
-        """Each tick's current reference per phase (ticks x 3), in amperes, as the bench sends it."""
-        values = self.waveform.at_ticks(self.control_period_s, self.periods + 1)
+    def references_a(self, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Each tick's current reference per phase (ticks start..stop-1 x 3, to the end by default), in
+        amperes, as the bench sends it."""
+        stop = self.periods + 1 if stop is None else min(stop, self.periods + 1)
+        values = self.waveform.at_ticks(self.control_period_s, stop, start)
         if self.open_loop:
             return self.controller.current_a(1.0) * values  # the stimulus is an error in volts
         return values * math.sqrt(2)  # rms -> peak
@@ -235,7 +238,9 @@ class PhaseParser(TableParser):
             if math.isfinite(word_v) and word_v > telemetry_v:
                 raise self.fail("[controller.fixed_point]", f"{strategy}: a word holds +-{word_v:.6g} V, beyond "
                                 f"PhaseControllerTelemetry's +-{telemetry_v:g} V")
-        reference_a = float(np.max(np.abs(scenario.references_a())))
+        ticks, chunk = scenario.periods + 1, REFERENCE_CHUNK_TICKS
+        reference_a = max(float(np.max(np.abs(scenario.references_a(start, start + chunk))))
+                          for start in range(0, ticks, chunk))
         frame_a = codec.bounds("PhaseCurrentReference", "IaRef")[1]
         if reference_a > frame_a:
             where = "[reference] amplitude_rms_a" if scenario.kind == "phase_current" else "[stimulus]"

@@ -16,6 +16,7 @@ from typing import Any
 import can
 
 from harness.kinds.phase_current.layout import FRAMES, PHASES
+from harness.kinds.phase_current.scenario import REFERENCE_CHUNK_TICKS
 from harness.loop.side import LoopSide
 from plant.rl_load import RlInverterLoad
 
@@ -32,7 +33,8 @@ class PhaseCurrentSide(LoopSide):
     def __init__(self, scenario, bus: can.BusABC, codec, frame_log, trace, **hooks: Any) -> None:
         super().__init__(scenario, bus, codec, frame_log, trace, **hooks)
         self.load = None if scenario.open_loop else RlInverterLoad(scenario.load, self.period_s)
-        self.references_a = scenario.references_a().tolist()
+        self._references: list[list[float]] = []   # ticks [_references_start, + len) of the references
+        self._references_start = 0
         self._reference_sequence = 0
         self._reference = codec.frame("PhaseCurrentReference")
         self._currents = codec.frame("PhaseCurrents")
@@ -42,6 +44,7 @@ class PhaseCurrentSide(LoopSide):
         self._columns["saturated"] = [columns[f"saturated_{p}"] for p in PHASES]
         self._columns["voltage_limited"] = [columns[f"voltage_limited_{p}"] for p in PHASES]
         self._time_column = columns["t_s"]
+        self._rows = trace.capacity  # tick k is row k % rows of the trace's ring
 
     @property
     def currents_a(self) -> tuple[float, float, float]:
@@ -50,8 +53,16 @@ class PhaseCurrentSide(LoopSide):
     def send_initial_reference(self) -> None:
         self._send_reference(0)
 
+    def reference_a(self, k: int) -> list[float]:
+        """Tick k's reference per phase (computed a chunk of ticks at a time, k never decreasing)."""
+        offset = k - self._references_start
+        if offset >= len(self._references):
+            self._references_start, offset = k, 0
+            self._references = self.scenario.references_a(k, k + REFERENCE_CHUNK_TICKS).tolist()
+        return self._references[offset]
+
     def _send_reference(self, k: int) -> can.Message:
-        ia, ib, ic = self.references_a[k]
+        ia, ib, ic = self.reference_a(k)
         msg = self._reference.encode({"IaRef": ia, "IbRef": ib, "IcRef": ic, "Sequence": self._reference_sequence})
         self.send(msg)
         self._reference_sequence = (self._reference_sequence + 1) & 0xFF
@@ -71,32 +82,35 @@ class PhaseCurrentSide(LoopSide):
         return answer["Va"], answer["Vb"], answer["Vc"]
 
     def record_command(self, k: int, command_v: tuple[float, float, float]) -> None:
+        row = k % self._rows
         for column, value in zip(self._columns["v_command_v"], command_v):
-            column[k] = value
+            column[row] = value
 
     def file_telemetry(self, telemetry: dict[str, float]) -> None:
         tick = self.tick_of(telemetry["CounterEcho"])
         if tick < 0:
             return
+        row = tick % self._rows
         for n, phase in enumerate(PHASES.upper()):
-            self._columns["y_v"][n][tick] = telemetry[f"Output{phase}"]
-            self._columns["saturated"][n][tick] = telemetry[f"Saturated{phase}"]
+            self._columns["y_v"][n][row] = telemetry[f"Output{phase}"]
+            self._columns["saturated"][n][row] = telemetry[f"Saturated{phase}"]
 
     def record_tick(self, k: int) -> None:
         """Tick k: the reference as sent (decoded from its frame), the load's current (the plant's own
         value: what a current probe would show), and the error the controller computes from the two
         frames, in its unit."""
         columns = self._columns
-        self._time_column[k] = k * self.period_s
+        row = k % self._rows
+        self._time_column[row] = k * self.period_s
         decoded_ref = self._reference.decode(self._sent[0])
         decoded_meas = self._currents.decode(self._sent[1])
         settings = self.scenario.controller
         currents_a = self.currents_a
         for n, phase in enumerate(PHASES):
             reference_a, measured_a = decoded_ref[f"I{phase}Ref"], decoded_meas[f"I{phase}"]
-            columns["i_ref_a"][n][k] = reference_a
-            columns["i_a"][n][k] = currents_a[n]
-            columns["e_v"][n][k] = settings.error_v(reference_a - measured_a)
+            columns["i_ref_a"][n][row] = reference_a
+            columns["i_a"][n][row] = currents_a[n]
+            columns["e_v"][n][row] = settings.error_v(reference_a - measured_a)
         self.trace.length = k + 1
 
     def advance(self, k: int, command_v: tuple[float, float, float]) -> None:
@@ -104,6 +118,7 @@ class PhaseCurrentSide(LoopSide):
         if self.load is None:
             return
         self.load.step(command_v)
+        row = k % self._rows
         for n in range(3):
-            self._columns["v_applied_v"][n][k] = self.load.applied_v[n]
-            self._columns["voltage_limited"][n][k] = self.load.limited[n]
+            self._columns["v_applied_v"][n][row] = self.load.applied_v[n]
+            self._columns["voltage_limited"][n][row] = self.load.limited[n]

@@ -27,9 +27,11 @@ class SpeedPlantSide(LoopSide):
         super().__init__(scenario, bus, codec, frame_log, trace, **hooks)
         self.plant = PmsmDrive(scenario.plant)
         self.plant.reset(scenario.initial_speed_rad_s)
-        # Python floats: the plant's per-tick arithmetic is 2-3x slower on numpy scalars.
-        self.reference = scenario.reference.at_ticks(self.period_s, self.ticks).tolist()
-        self.load = scenario.load.at_ticks(self.period_s, self.ticks).tolist()
+        # Tick by tick in O(1) memory, as Python floats (the plant's per-tick arithmetic is 2-3x slower on
+        # numpy scalars).
+        self._reference = scenario.reference.cursor(self.period_s)
+        self._load = scenario.load.cursor(self.period_s)
+        self.speed_ref_rad_s = self._reference.value
         self._reference_sequence = 0
         self._status: tuple | None = None
         self._feedback = codec.frame("Feedback")
@@ -43,7 +45,7 @@ class SpeedPlantSide(LoopSide):
         self._reference_every = max(1, round(codec.cycle_time_s("SpeedReference") / self.period_s))
         self._status_every = max(1, round(codec.cycle_time_s("PlantStatus") / self.period_s))
         columns = trace.columns
-        columns["voltage_limit_v"][:] = self.plant.voltage_limit_v
+        self._rows = trace.capacity  # tick k is row k % rows of the trace's ring
         self._command_column = columns["torque_command_nm"]
         self._telemetry_columns = (columns["integrator_nm"], columns["unsaturated_output_nm"], columns["saturated"])
 
@@ -51,7 +53,7 @@ class SpeedPlantSide(LoopSide):
         return answer["TorqueRef"]
 
     def record_command(self, k: int, torque_nm: float) -> None:
-        self._command_column[k] = torque_nm
+        self._command_column[k % self._rows] = torque_nm
 
     def send_initial_reference(self) -> None:
         """The scenario's value *before* its first step, so a step at t = 0 still goes through the
@@ -61,10 +63,11 @@ class SpeedPlantSide(LoopSide):
     def file_telemetry(self, telemetry: dict[str, float]) -> None:
         tick = self.tick_of(telemetry["CounterEcho"])
         if tick >= 0:
+            row = tick % self._rows
             integrator, unsaturated, saturated = self._telemetry_columns
-            integrator[tick] = telemetry["Integrator"]
-            unsaturated[tick] = telemetry["UnsaturatedOutput"]
-            saturated[tick] = telemetry["Saturated"]
+            integrator[row] = telemetry["Integrator"]
+            unsaturated[row] = telemetry["UnsaturatedOutput"]
+            saturated[row] = telemetry["Saturated"]
 
     def send_reference(self, speed_ref_rad_s: float) -> None:
         self.send(self._speed_reference.encode({"SpeedRef": speed_ref_rad_s, "Sequence": self._reference_sequence}))
@@ -77,12 +80,14 @@ class SpeedPlantSide(LoopSide):
 
     def send_feedback(self, k: int) -> None:
         """Feedback k (the state at tick k); a changed reference goes before it, a periodic resend after."""
-        changed = k == 0 or self.reference[k] != self.reference[k - 1]
+        previous, reference = self.speed_ref_rad_s, self._reference.at(k)
+        self.speed_ref_rad_s = reference
+        changed = k == 0 or reference != previous
         if changed:
-            self.send_reference(self.reference[k])
+            self.send_reference(reference)
         self.send_tick(k, self.feedback_frame(k % self.counter_modulus))
         if not changed and k % self._reference_every == 0:
-            self.send_reference(self.reference[k])
+            self.send_reference(reference)
 
     def send_status(self, k: int, final: bool = False) -> None:
         """PlantStatus on change, every DBC cycle, and once at the end."""
@@ -104,14 +109,16 @@ class SpeedPlantSide(LoopSide):
         """The state at tick k (before the period that starts there)."""
         columns = self.trace.columns
         plant = self.plant
-        columns["t_s"][k] = k * self.period_s
-        columns["speed_ref_rad_s"][k] = self.reference[k]
-        columns["speed_rad_s"][k] = plant.speed_rad_s
-        columns["iq_a"][k] = plant.iq_a
-        columns["id_a"][k] = plant.id_a
-        columns["vd_v"][k] = plant.vd_v
-        columns["vq_v"][k] = plant.vq_v
-        columns["torque_nm"][k] = plant.torque_nm
+        row = k % self._rows
+        columns["t_s"][row] = k * self.period_s
+        columns["speed_ref_rad_s"][row] = self.speed_ref_rad_s
+        columns["speed_rad_s"][row] = plant.speed_rad_s
+        columns["iq_a"][row] = plant.iq_a
+        columns["id_a"][row] = plant.id_a
+        columns["vd_v"][row] = plant.vd_v
+        columns["vq_v"][row] = plant.vq_v
+        columns["voltage_limit_v"][row] = plant.voltage_limit_v
+        columns["torque_nm"][row] = plant.torque_nm
         self.trace.length = k + 1
 
     def check_plant(self, k: int) -> None:
@@ -123,11 +130,13 @@ class SpeedPlantSide(LoopSide):
     def advance(self, k: int, torque_nm: float) -> None:
         """Apply ``torque_nm`` over the period [k, k+1) and record it."""
         plant = self.plant
-        plant.step(torque_nm, self.load[k], self.period_s)
+        load_nm = self._load.at(k)
+        plant.step(torque_nm, load_nm, self.period_s)
         columns = self.trace.columns
-        columns["torque_applied_nm"][k] = torque_nm
-        columns["iq_ref_a"][k] = plant.iq_ref_a
-        columns["load_torque_nm"][k] = self.load[k]
-        columns["torque_limited"][k] = plant.torque_limited
-        columns["voltage_limited_s"][k] = plant.voltage_limited_s
+        row = k % self._rows
+        columns["torque_applied_nm"][row] = torque_nm
+        columns["iq_ref_a"][row] = plant.iq_ref_a
+        columns["load_torque_nm"][row] = load_nm
+        columns["torque_limited"][row] = plant.torque_limited
+        columns["voltage_limited_s"][row] = plant.voltage_limited_s
         self.send_status(k)

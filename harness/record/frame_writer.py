@@ -1,0 +1,150 @@
+"""The frame log's writer process: frames from a ring in shared memory, through python-can's writer.
+
+The loop (:class:`harness.record.frame_log.FrameLog`) copies each frame's
+fields into the next slot of a ring (one :data:`RECORD` a slot, in a
+``multiprocessing.shared_memory`` block) and posts the ``used`` semaphore;
+this process takes the posted slots, releases them through the ``free``
+semaphore, makes a ``can.Message`` of each and hands it to ``can.Logger``,
+as the loop used to. The semaphores carry the count and order the memory: a
+slot is read only after the post that follows its write.
+
+It wakes every ``drain_interval_s``, on a command, or when its parent dies:
+``open``/``close`` a log (each answered), ``drain`` (the loop found the ring
+full), ``exit``. Whatever ends it (``exit``, its parent gone, SIGTERM), it
+first writes what is in the ring and closes the log properly (the BLF
+footer). Ctrl-C is ignored: a terminal sends it to the whole process group,
+and the bench decides what happens next. SIGTERM (a ``kill`` of the group,
+or multiprocessing stopping a daemon at exit) gives the parent
+``TERM_GRACE_S`` to go or to close the log first.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+import struct
+import time
+from multiprocessing import shared_memory
+from multiprocessing.connection import Connection, wait
+
+import can
+
+#: One frame in the ring: timestamp_s, arbitration_id, dlc, data length, is_rx, is_extended_id,
+#: is_remote_frame, is_error_frame, is_fd, bitrate_switch, error_state_indicator, data (zero-padded).
+RECORD = struct.Struct("<dIBB7?64s")
+
+TERM_GRACE_S = 1.0  # after SIGTERM: for the parent to go (a kill of the group) or to close the log
+
+
+class _Log:
+    """One open ``can.Logger``; a writer that fails stops writing and says why at the end."""
+
+    def __init__(self, path: str, options: dict) -> None:
+        self.writer = can.Logger(path, **options)
+        self.frames = 0
+        self.error: str | None = None
+
+    def write(self, fields: tuple) -> None:
+        (timestamp_s, arbitration_id, dlc, length, is_rx, is_extended_id, is_remote_frame, is_error_frame,
+         is_fd, bitrate_switch, error_state_indicator, data) = fields
+        if self.error is not None:
+            return
+        try:
+            self.writer.on_message_received(can.Message(
+                timestamp=timestamp_s, arbitration_id=arbitration_id, is_extended_id=is_extended_id,
+                is_remote_frame=is_remote_frame, is_error_frame=is_error_frame, channel=None, dlc=dlc,
+                data=data[:length], is_fd=is_fd, is_rx=is_rx, bitrate_switch=bitrate_switch,
+                error_state_indicator=error_state_indicator))
+        except Exception as err:  # a full disk, a writer's bug: the bench hears it at close, the ring keeps moving
+            self.error = f"{type(err).__name__}: {err}"
+            return
+        self.frames += 1
+
+    def close(self) -> str | None:
+        """Close the file (BLF: the last container and the header); why it is incomplete, or None."""
+        try:
+            self.writer.stop()
+        except Exception as err:
+            self.error = self.error or f"{type(err).__name__}: {err}"
+        return self.error
+
+
+class _Writer:
+    """The process's state: the ring, the connection to the bench, the log open now."""
+
+    def __init__(self, conn: Connection, ring_name: str, ring_frames: int, free, used,
+                 drain_interval_s: float) -> None:
+        self.conn = conn
+        self.shm = shared_memory.SharedMemory(name=ring_name)
+        self.ring_bytes = RECORD.size * ring_frames
+        self.free, self.used = free, used
+        self.drain_interval_s = drain_interval_s
+        self.offset = 0
+        self.log: _Log | None = None
+        self.stop_at_s: float | None = None  # monotonic; set by SIGTERM
+
+    def on_sigterm(self, signum, frame) -> None:
+        if self.stop_at_s is None:
+            self.stop_at_s = time.monotonic() + TERM_GRACE_S
+
+    def run(self) -> None:
+        parent = multiprocessing.parent_process()
+        sources = [self.conn, parent.sentinel]  # the sentinel is readable once the parent is gone
+        self.conn.send(("ready",))
+        try:
+            while self.stop_at_s is None or time.monotonic() < self.stop_at_s:
+                timeout_s = self.drain_interval_s
+                if self.stop_at_s is not None:
+                    timeout_s = min(timeout_s, max(0.0, self.stop_at_s - time.monotonic()))
+                ready = wait(sources, timeout_s)
+                self.drain()
+                if parent.sentinel in ready:
+                    return
+                if self.conn in ready and not self.obey():
+                    return
+        finally:
+            self.drain()
+            if self.log is not None:
+                self.log.close()
+            self.shm.close()
+
+    def obey(self) -> bool:
+        """Carry out the bench's next command; False once the process should end."""
+        try:
+            command = self.conn.recv()
+        except EOFError:  # the bench closed its end without saying "exit": it is going
+            return False
+        if command[0] == "open":
+            _, path, options = command
+            self.offset = 0  # the bench's log starts at slot 0 too: the ring is empty between logs
+            try:
+                self.log = _Log(path, options)
+            except Exception as err:  # a path that cannot be written, a suffix python-can has no writer for
+                self.conn.send(("failed", f"{type(err).__name__}: {err}"))
+            else:
+                self.conn.send(("opened",))
+        elif command[0] == "close":
+            log, self.log = self.log, None
+            self.conn.send(("closed", log.frames, log.close()) if log else ("closed", 0, "no log was open"))
+        elif command[0] == "exit":
+            return False
+        return True  # "drain": done on every wake
+
+    def drain(self) -> None:
+        """Write every slot the loop has posted (the log open now has them all)."""
+        if self.log is None:
+            return
+        buffer, take, give_back, unpack = self.shm.buf, self.used.acquire, self.free.release, RECORD.unpack_from
+        while take(False):
+            fields = unpack(buffer, self.offset)
+            give_back()
+            self.offset = (self.offset + RECORD.size) % self.ring_bytes
+            self.log.write(fields)
+
+
+def serve(conn: Connection, ring_name: str, ring_frames: int, free, used, drain_interval_s: float) -> None:
+    """The writer process's entry point (spawned by :class:`harness.record.frame_log.FrameLogWriter`)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    writer = _Writer(conn, ring_name, ring_frames, free, used, drain_interval_s)
+    signal.signal(signal.SIGTERM, writer.on_sigterm)
+    writer.run()
