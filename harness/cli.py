@@ -1,4 +1,4 @@
-"""The ``hil`` command: run, compare, plant, controller, tune.
+"""The ``hil`` command: run, compare, plant, controller, tune, scenarios.
 
 Bus options mirror python-can's tools (``-i``, ``-c``, ``-b``, ``--fd``); the
 default needs no root, no kernel CAN and no network (python-can's ``virtual``
@@ -9,14 +9,18 @@ from __future__ import annotations
 
 import argparse
 import gc
+import importlib.metadata
 import sys
+import tomllib
 from pathlib import Path
+
+import harness
 
 from harness import resources
 from harness.analysis import tuning
 from harness.bench import EXTERNAL, MODES, check_strategies, default_strategies, run_scenario
-from harness.errors import HilError, RunInterrupted
-from harness.kinds import all_strategies, kind_of, load_scenario
+from harness.errors import HilError, RunInterrupted, ScenarioError
+from harness.kinds import DEFAULT_KIND, all_strategies, kind_of, load_scenario
 from harness.launch import CONTROLLER_MODES, make_node, open_node_bus
 from harness.report import comparison_table
 from harness.view.options import ViewerOptions
@@ -27,8 +31,17 @@ from plant.presets import load_preset
 EXIT_FAILED, EXIT_INCOMPLETE, EXIT_FAULT, EXIT_INTERRUPTED = 1, 3, 4, 130
 
 
+def _version() -> str:
+    """The installed distribution's version; harness.__version__ when run from a tree that is not installed."""
+    try:
+        return importlib.metadata.version("hil-bench")
+    except importlib.metadata.PackageNotFoundError:
+        return harness.__version__
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hil", description="HIL bench for motor-drive controllers over CAN")
+    parser.add_argument("--version", action="version", version=f"hil-bench {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def scenario_command(name: str, help_text: str) -> argparse.ArgumentParser:
@@ -90,6 +103,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="hold each answer until this many later feedback frames have arrived")
     faults.add_argument("--silent-after", type=int, metavar="PERIODS", help="stop answering after this many")
     add_bus_arguments(ctl)
+
+    sub.add_parser("scenarios", help="list the bundled scenarios: name, kind and description",
+                   description="list the bundled scenarios (scenarios/NAME.toml): name, kind and description")
     return parser
 
 
@@ -178,9 +194,28 @@ def _tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scenarios(args: argparse.Namespace) -> int:
+    resources.scenario_folder()  # ResourceError if the scenarios are not installed
+    rows = []
+    for name in resources.scenario_names():
+        path = resources.scenario_path(name)
+        try:
+            head = tomllib.loads(path.read_text(encoding="utf-8")).get("scenario", {})
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+            raise ScenarioError(f"{path}: not valid TOML: {err}") from err
+        if not isinstance(head, dict):
+            raise ScenarioError(f"{path}: [scenario]: expected a table")
+        rows.append((name, str(head.get("kind", DEFAULT_KIND)), " ".join(str(head.get("description", "")).split())))
+    name_width = max(len(name) for name, _, _ in rows)
+    kind_width = max(len(kind) for _, kind, _ in rows)
+    for name, kind, description in rows:
+        print(f"{name:<{name_width}}  {kind:<{kind_width}}  {description}".rstrip())
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    commands = {"controller": _controller, "tune": _tune}
+    commands = {"controller": _controller, "tune": _tune, "scenarios": _scenarios}
     try:
         return commands.get(args.command, _run)(args)
     except RunInterrupted as err:

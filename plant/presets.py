@@ -1,24 +1,41 @@
-"""Preset files for the emulated drive (``plant/presets/*.toml``)."""
+"""Preset files for the emulated drive (``plant/presets/*.toml``).
+
+The presets are package data of ``plant`` and are found with importlib.resources, wherever
+plant is installed (a wheel, or the checkout in an editable install). They are looked up
+here rather than in harness.resources because plant is the layer below harness and does
+not import it; harness.resources offers the same lookup with the bench's errors. Paths are
+real files: plant must be installed unzipped, as pip installs it.
+"""
 
 from __future__ import annotations
 
 import tomllib
+from importlib import resources
 from pathlib import Path
 
 from plant.params import DriveParameters
 from plant.rl_load import RlLoadParameters
 
-PRESET_DIR = Path(__file__).resolve().parent / "presets"
+#: The presets' folder (a Traversable: a Path unless plant is imported from a zip).
+PRESET_DIR = resources.files(__package__) / "presets"
 
 
 def preset_names() -> list[str]:
-    return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
+    """The bundled presets, sorted (empty if the presets are not installed)."""
+    if not PRESET_DIR.is_dir():
+        return []
+    return sorted(entry.name.removesuffix(".toml") for entry in PRESET_DIR.iterdir()
+                  if entry.name.endswith(".toml") and entry.is_file())
 
 
 def preset_path(name: str) -> Path:
+    """The file of the bundled preset ``name``; ValueError naming the bundled ones if there is none."""
+    names = preset_names()
+    if name not in names:
+        raise ValueError(f"unknown plant preset {name!r}; allowed: {', '.join(names) or '(none installed)'}")
     path = PRESET_DIR / f"{name}.toml"
-    if not path.is_file():
-        raise ValueError(f"unknown plant preset {name!r}; allowed: {', '.join(preset_names())}")
+    if not isinstance(path, Path):
+        raise ValueError(f"plant preset {name!r} is inside a zip ({path}); install plant unzipped (pip does)")
     return path
 
 
