@@ -107,3 +107,15 @@ def netns_available() -> str | None:
     if probe.returncode != 0:
         return f"scripts/netns-run failed: {probe.stderr.strip()}"
     return None
+
+
+def last_heard_before(timing_csv: Path, tick: int) -> int:
+    """The tick during which the last answer before ``tick`` arrived, from a realtime run's timing file:
+    the newest tick whose feedback had gone out by then (tick k went out at k Ts plus its lateness)."""
+    import numpy as np
+
+    timing = np.genfromtxt(timing_csv, delimiter=",", names=True)
+    sent_s = timing["t_s"] + timing["tick_lateness_s"]
+    answered = np.flatnonzero(~np.isnan(timing["loop_latency_s"]))
+    arrival_tick = np.searchsorted(sent_s, sent_s[answered] + timing["loop_latency_s"][answered], side="right") - 1
+    return int(arrival_tick[arrival_tick < tick].max())

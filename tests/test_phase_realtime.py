@@ -14,7 +14,7 @@ from harness.kinds import load_scenario
 from harness.record.trace import read_trace_csv
 from harness.wire.bus import BusOptions
 
-from conftest import NETNS_RUN, run_against_hil_controller, run_hil
+from conftest import NETNS_RUN, last_heard_before, run_against_hil_controller, run_hil
 
 SCENARIO = "ghoshal_fig13_realtime_1khz"
 STRATEGY = "pr_method2_fixed"
@@ -97,13 +97,7 @@ def test_a_silent_phase_controller_trips_the_watchdog(namespace, tmp_path, scena
     commands, applied = commands_and_applied(trace)
     assert not np.isnan(commands[:50]).any() and np.isnan(commands[50:]).all()  # it answered 50 feedbacks
     fault_tick = round(outcome["fault_t_s"] / 1e-3)
-    # When each answer arrived, in ticks: the newest tick whose feedback had gone out by then
-    # (send time of tick k = k Ts + its lateness, from the bench's own records).
-    timing = np.genfromtxt(out / "timing_external.csv", delimiter=",", names=True)
-    sent_s = timing["t_s"] + timing["tick_lateness_s"]
-    answered = np.flatnonzero(~np.isnan(timing["loop_latency_s"]))
-    arrival_tick = np.searchsorted(sent_s, sent_s[answered] + timing["loop_latency_s"][answered], side="right") - 1
-    last_heard = arrival_tick[arrival_tick < fault_tick].max()
+    last_heard = last_heard_before(out / "timing_external.csv", fault_tick)
     # the first tick more than 10 periods after the last answer (+-1: the estimate of when the bench saw it)
     assert fault_tick - last_heard in (10, 11, 12)
     assert (applied[fault_tick:-1] == 0).all()

@@ -18,7 +18,7 @@ from harness.wire.bus import BusOptions
 from harness.record.trace import read_trace_csv
 from harness.kinds import load_scenario
 
-from conftest import NETNS_RUN, run_against_hil_controller, run_hil
+from conftest import NETNS_RUN, last_heard_before, run_against_hil_controller, run_hil
 
 pytestmark = pytest.mark.multiprocess
 
@@ -104,13 +104,7 @@ def test_a_silent_controller_trips_the_watchdog(namespace, tmp_path, scenario_va
     commands = trace["torque_command_nm"]
     assert np.isnan(commands[50:]).all() and not np.isnan(commands[:50]).any()  # it answered 50 feedbacks
     fault_tick = round(outcome["fault_t_s"] / 1e-3)
-    # When each answer arrived, in ticks: the newest tick whose feedback had gone out by then
-    # (send time of tick k = k Ts + its lateness, from the bench's own records).
-    timing = np.genfromtxt(out / "timing_external.csv", delimiter=",", names=True)
-    sent_s = timing["t_s"] + timing["tick_lateness_s"]
-    answered = np.flatnonzero(~np.isnan(timing["loop_latency_s"]))
-    arrival_tick = np.searchsorted(sent_s, sent_s[answered] + timing["loop_latency_s"][answered], side="right") - 1
-    last_heard = arrival_tick[arrival_tick < fault_tick].max()
+    last_heard = last_heard_before(out / "timing_external.csv", fault_tick)
     # the first tick more than 10 periods after the last Command (+-1: the estimate of when the bench saw it)
     assert fault_tick - last_heard in (10, 11, 12)
     assert (trace["torque_applied_nm"][fault_tick:-1] == 0).all()

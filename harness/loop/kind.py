@@ -50,6 +50,7 @@ class LoopKind(ABC):
     columns                   its trace columns, in file order
     strategies                every reference strategy its node can run
     metric_units              every score a result has, and its unit
+    series_views, end_marks   what :meth:`views` and :meth:`marks` give
     ========================  ===================================================
     """
 
@@ -58,6 +59,8 @@ class LoopKind(ABC):
     columns: ClassVar[tuple[str, ...]]
     strategies: ClassVar[tuple[str, ...]]
     metric_units: ClassVar[Mapping[str, str]]
+    series_views: ClassVar[Mapping[str, Sequence[Series]]] = {}
+    end_marks: ClassVar[Sequence[Mark]] = ()
 
     # -- the scenario ---------------------------------------------------------
 
@@ -110,13 +113,13 @@ class LoopKind(ABC):
 
     # -- rerun ----------------------------------------------------------------
 
-    @abstractmethod
     def views(self, scenario: ScenarioHead) -> Mapping[str, Sequence[Series]]:
         """What the recorder logs from the trace, grouped as a single run's blueprint stacks them."""
+        return self.series_views
 
     def marks(self, scenario: ScenarioHead) -> Sequence[Mark]:
         """What is logged once a run ends (limits, score markers), and in which view."""
-        return ()
+        return self.end_marks
 
     def mark_values(self, scenario: ScenarioHead, metrics: Mapping[str, Any],
                     t_end_s: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -32,6 +32,8 @@ class PhaseCurrent(LoopKind):
     columns = COLUMNS
     strategies = STRATEGIES
     metric_units = scores.PHASE_METRIC_UNITS
+    series_views = views.VIEWS
+    end_marks = views.MARKS
 
     def parse(self, path, raw, sha256) -> PhaseScenario:
         return PhaseParser(path, raw, sha256).scenario()
@@ -68,12 +70,6 @@ class PhaseCurrent(LoopKind):
     def headline(self, scenario, mode: str) -> str:
         return f"{scenario.paper_figure or scenario.name}: {scenario.description} ({mode}, phase a)"
 
-    def views(self, scenario):
-        return views.VIEWS
-
-    def marks(self, scenario):
-        return views.MARKS
-
     def mark_values(self, scenario, metrics, t_end_s):
         return views.mark_values(scenario, metrics, t_end_s)
 
@@ -82,9 +78,7 @@ class OpenLoop(PhaseCurrent):
     """``open_loop``: no plant; a stimulus drives the controller (the paper's Figs. 2-12)."""
 
     name = "open_loop"
-
-    def views(self, scenario):
-        return views.OPEN_LOOP_VIEWS
+    series_views = views.OPEN_LOOP_VIEWS
 
 
 PHASE_CURRENT = PhaseCurrent()

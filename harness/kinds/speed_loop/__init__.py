@@ -25,6 +25,8 @@ class SpeedLoop(LoopKind):
     columns = COLUMNS
     strategies = tuple(STRATEGIES)
     metric_units = scores.METRIC_UNITS
+    series_views = views.VIEWS
+    end_marks = views.MARKS
 
     def parse(self, path, raw, sha256) -> Scenario:
         return SpeedLoopParser(path, raw, sha256).scenario()
@@ -59,12 +61,6 @@ class SpeedLoop(LoopKind):
 
     def headline(self, scenario, mode: str) -> str:
         return f"{scenario.paper_table or scenario.name}: {scenario.description} ({mode}; ours, paper in brackets)"
-
-    def views(self, scenario):
-        return views.VIEWS
-
-    def marks(self, scenario):
-        return views.MARKS
 
     def mark_values(self, scenario, metrics, t_end_s):
         return views.mark_values(scenario, metrics, t_end_s)
