@@ -22,7 +22,7 @@ from harness.launch import managed_controller, resolve_mode
 from harness.loop.lockstep import LockstepClock
 from harness.loop.realtime import RealtimeClock
 from harness.loop.side import LoopSide
-from harness.record.frame_log import FrameLog
+from harness.record.frame_log import FrameLogWriter
 from harness.record.trace import Trace
 from harness.report import StrategyRun, build_report, write_reports
 from harness.view.live import RerunLog
@@ -52,9 +52,10 @@ def _clock(mode: str, side: LoopSide, busy_poll: bool) -> LockstepClock | Realti
 
 
 def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, controller_mode: str,
-                 codec: Codec, mode: str = "lockstep", progress=print,
+                 codec: Codec, frame_writer: FrameLogWriter, mode: str = "lockstep", progress=print,
                  rerun_log: RerunLog | None = None) -> tuple[StrategyRun, bool]:
-    """Run one strategy; returns its result and whether the user interrupted it."""
+    """Run one strategy (its frame log through ``frame_writer``); returns its result and whether the user
+    interrupted it."""
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
     kind = kind_of(scenario)
@@ -68,7 +69,7 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     clock: LockstepClock | RealtimeClock | None = None
     cpus = plan_cpus() if mode == "realtime" else None
     busy_poll = cpus is not None and controller_mode != "thread"
-    frame_log = FrameLog(out_dir / files["frames"])
+    frame_log = frame_writer.open(out_dir / files["frames"])
     try:
         bus = open_bus(options, [codec.frame(name) for name in kind.frames.plant_receives()])
         try:
@@ -94,7 +95,10 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
         (out_dir / f"error_{strategy}.txt").write_text(traceback.format_exc())
         files["error"] = f"error_{strategy}.txt"
     finally:
-        frame_log.close()
+        try:
+            frame_log.close()
+        except HilError as err:  # the log may be incomplete: say so, and keep the trace all the same
+            error = error or str(err)
         trace.finish()
         trace.write_csv(out_dir / files["trace"])
     columns = trace.valid()
@@ -108,6 +112,7 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
             files["timing"] = f"timing_{strategy}.csv"
             _write_timing_csv(out_dir / files["timing"], scenario.control_period_s, columns)
     timing["frames_logged"] = frame_log.frames
+    timing["frame_log_stalls"] = frame_log.stalls
     if cpus:
         timing["cpus"] = {"plant": sorted(cpus.plant),
                           "controller": sorted(cpus.controller) if controller_mode == "process" else None}
@@ -151,11 +156,12 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
     runs: list[StrategyRun] = []
     interrupted = False
     rerun_log = RerunLog(viewer, scenario, strategies, warn=progress) if viewer.enabled else None
+    frame_writer = FrameLogWriter()
     try:
         for strategy in strategies:
             started = time.perf_counter()
-            run, interrupted = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec, mode,
-                                            progress, rerun_log)
+            run, interrupted = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec,
+                                            frame_writer, mode, progress, rerun_log)
             runs.append(run)
             status = "ok" if run.complete else f"INCOMPLETE: {run.error}"
             if run.fault:
@@ -167,6 +173,7 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
         interrupted = True
         raise
     finally:
+        frame_writer.close()
         try:
             report = build_report(kind, scenario, runs, mode=mode, bus=options.describe(), controller=controller_mode)
             write_reports(kind, report, out_dir)

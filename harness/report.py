@@ -120,6 +120,8 @@ def _timing_lines(timing: Mapping[str, Any]) -> list[str]:
     if timing["mode"] == "realtime":
         lines.append(f"- commands late {timing['late_commands']}, missing {timing['missing_commands']}, "
                      f"duplicate {timing['duplicate_commands']}, out of order {timing['out_of_order_commands']}")
+    if timing.get("frame_log_stalls"):
+        lines.append(f"- frame log: the loop waited {timing['frame_log_stalls']} times for its writer (a full ring)")
     assumed = " (assumed)" if timing["bitrate_assumed"] else ""
     lines.append(f"- bus: {_num(timing['frames_per_s'], '.0f')} frames/s, "
                  f"{_num(timing['bits_per_s'], '.0f', 1e-3)} kbit/s with worst-case stuffing = "

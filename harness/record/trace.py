@@ -154,20 +154,27 @@ class Trace:
             self.shm = None
 
     def valid(self) -> dict[str, np.ndarray]:
-        """Every column's ``length`` valid ticks (after :meth:`finish`: memory-mapped from the spill)."""
+        """Every column's ``length`` valid ticks (after :meth:`finish`: memory-mapped from the spill, so a
+        column costs memory only once it is read)."""
         if self.spill_dir is None:
             return {name: column[: self.length] for name, column in self.columns.items()}
         return {name: np.memmap(self.spill_dir / f"{name}.f64", dtype=np.float64, mode="r", shape=(self.length,))
                 if self.length else np.empty(0) for name in self.names}
 
     def write_csv(self, path: Path) -> None:
-        """The trace file (after :meth:`finish`), a chunk of rows at a time."""
-        columns = self.valid()
+        """The trace file (after :meth:`finish`), a ring's worth of rows at a time (read from the spill, not
+        mapped: the file's pages do not stay in this process)."""
         with path.open("w") as file:
             file.write(",".join(self.data_columns) + "\n")
             for start in range(0, self.length, self.capacity):
-                data = np.column_stack([columns[name][start:start + self.capacity] for name in self.data_columns])
+                count = min(self.capacity, self.length - start)
+                data = np.column_stack([self._read(name, start, count) for name in self.data_columns])
                 np.savetxt(file, data, delimiter=",", fmt="%.17g")
+
+    def _read(self, name: str, start: int, count: int) -> np.ndarray:
+        if self.spill_dir is None:
+            return self.columns[name][start:start + count]
+        return np.fromfile(self.spill_dir / f"{name}.f64", dtype=np.float64, count=count, offset=8 * start)
 
 
 def read_trace_csv(path: Path) -> dict[str, np.ndarray]:
