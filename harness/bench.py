@@ -80,15 +80,15 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
                                       on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
                 clock = _clock(mode, side, busy_poll)
                 if rerun_log is not None:
-                    rerun_log.follow(strategy, trace, side.counter_modulus if mode == "realtime" else 1)
+                    rerun_log.follow(strategy, trace, clock.settled_ticks)
                 with pinned(cpus.plant if cpus else None):
                     clock.run()
         finally:
             bus.shutdown()
     except HilError as err:
         error = str(err)
-    except KeyboardInterrupt:
-        error = "interrupted by the user"
+    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM (hil turns it into this)
+        error = f"interrupted ({err})" if str(err) else "interrupted by the user"
         interrupted = True
     except Exception as err:  # a bug or an unexpected library error: keep the data, say what it was
         error = f"unexpected {type(err).__name__}: {err}"
@@ -110,7 +110,7 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
                                      columns["tick_lateness_s"], columns["loop_latency_s"])
         if mode == "realtime":
             files["timing"] = f"timing_{strategy}.csv"
-            _write_timing_csv(out_dir / files["timing"], scenario.control_period_s, columns)
+            _write_timing_csv(out_dir / files["timing"], scenario.control_period_s, columns, trace.capacity)
     timing["frames_logged"] = frame_log.frames
     timing["frame_log_stalls"] = frame_log.stalls
     if cpus:
@@ -130,11 +130,16 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     return run, interrupted
 
 
-def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray]) -> None:
-    ticks = np.arange(len(columns["t_s"]))
-    data = np.column_stack([ticks, ticks * period_s, columns["tick_lateness_s"], columns["loop_latency_s"]])
-    np.savetxt(path, data, delimiter=",", header="tick,t_s,tick_lateness_s,loop_latency_s", comments="",
-               fmt=["%d", "%.17g", "%.9g", "%.9g"])
+def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray], rows: int) -> None:
+    """timing_<strategy>.csv, ``rows`` ticks at a time (the columns may be a long run's, memory-mapped)."""
+    length = len(columns["t_s"])
+    with path.open("w") as file:
+        file.write("tick,t_s,tick_lateness_s,loop_latency_s\n")
+        for start in range(0, length, rows):
+            ticks = np.arange(start, min(start + rows, length))
+            data = np.column_stack([ticks, ticks * period_s, columns["tick_lateness_s"][ticks[0]:ticks[-1] + 1],
+                                    columns["loop_latency_s"][ticks[0]:ticks[-1] + 1]])
+            np.savetxt(file, data, delimiter=",", fmt=["%d", "%.17g", "%.9g", "%.9g"])
 
 
 def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOptions,
@@ -151,7 +156,10 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
     options = options.resolved()
     controller_mode = resolve_mode(controller_mode, options, mode)
     open_bus(options).shutdown()  # a bus that cannot be opened is one error, not one per strategy
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise HilError(f"cannot make the output folder {out_dir}: {err.strerror}") from err
     codec = Codec(resources.dbc_path())
     runs: list[StrategyRun] = []
     interrupted = False

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import gc
 import importlib.metadata
+import signal
 import sys
 import tomllib
 from pathlib import Path
@@ -129,6 +130,9 @@ def _run(args: argparse.Namespace) -> int:
         strategies = default_strategies(scenario)
     viewer = ViewerOptions(rrd_path=None if args.no_rrd else (args.rrd or args.out / "trace.rrd"),
                            spawn=args.view, connect_url=args.connect, serve_web_bind=args.serve_web)
+    rrd_folder = viewer.rrd_path.parent if viewer.rrd_path else None
+    if rrd_folder is not None and rrd_folder.exists() and not rrd_folder.is_dir():
+        raise HilError(f"--rrd {viewer.rrd_path}: {rrd_folder} is not a folder")
     report = run_scenario(scenario, strategies, args.out, options, args.controller, args.mode,
                           progress=lambda line: print(line, file=sys.stderr, flush=True), viewer=viewer)
     kind = kind_of(scenario)
@@ -213,7 +217,13 @@ def _scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _terminated(signum: int, frame: object) -> None:
+    """SIGTERM takes Ctrl-C's path: the run stops, its data is written, its controller is stopped."""
+    raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+
 def main(argv: list[str] | None = None) -> int:
+    signal.signal(signal.SIGTERM, _terminated)
     args = _parser().parse_args(argv)
     commands = {"controller": _controller, "tune": _tune, "scenarios": _scenarios}
     try:

@@ -119,3 +119,36 @@ def last_heard_before(timing_csv: Path, tick: int) -> int:
     answered = np.flatnonzero(~np.isnan(timing["loop_latency_s"]))
     arrival_tick = np.searchsorted(sent_s, sent_s[answered] + timing["loop_latency_s"][answered], side="right") - 1
     return int(arrival_tick[arrival_tick < tick].max())
+
+
+def signal_mid_run(command: list[str], signum: int, marker: str, timeout_s: float = 120) -> tuple[int, str]:
+    """Start ``command`` (a ``hil`` run), wait for the stderr line starting with ``marker`` (an event, not a
+    time), send it ``signum``; its exit status and its stderr."""
+    process = subprocess.Popen(command, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, cwd=ROOT,
+                               env={**os.environ, "PYTHONPATH": str(ROOT)}, start_new_session=True)
+    seen = []
+    try:
+        for line in process.stderr:
+            seen.append(line)
+            if line.startswith(marker):
+                break
+        process.send_signal(signum)
+        _, stderr = process.communicate(timeout=timeout_s)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+    return process.returncode, "".join(seen) + stderr
+
+
+def processes_naming(text: str) -> list[int]:
+    """The pids of this machine's processes whose command line contains ``text``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if text in (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"):
+                    found.append(int(entry.name))
+            except OSError:  # gone meanwhile
+                pass
+    return found

@@ -101,6 +101,14 @@ def test_the_loop_mechanism_knows_no_kind():
             assert not any(t.startswith("harness.kinds") for t in targets), (name, targets)
 
 
+def test_only_the_registry_imports_a_kind():
+    """Outside harness/kinds/, the kinds are reached through the registry (harness.kinds), never a kind's folder."""
+    for name, targets in import_graph().items():
+        if not name.startswith("harness.kinds"):
+            reached = [t for t in targets if t.startswith("harness.kinds.")]
+            assert not reached, f"{name} imports {reached}"
+
+
 def test_no_branch_on_a_kind_name_outside_its_folder():
     """No string literal naming a kind anywhere but in that kind's own folder."""
     folders = {"speed_loop": "speed_loop", "phase_current": "phase_current", "open_loop": "phase_current"}

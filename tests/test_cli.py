@@ -13,7 +13,7 @@ import pytest
 
 from harness.kinds import load_scenario
 
-from conftest import ROOT, run_hil
+from conftest import ROOT, run_hil, signal_mid_run
 
 
 def _one_line_error(result) -> str:
@@ -129,3 +129,21 @@ def test_tune_prints_the_papers_gains_and_the_1khz_retune():
     assert scenario.controller.gains.ki_nm_per_rad == pytest.approx(25.2824, abs=5e-3)
     impossible = run_hil("tune", "--wn", "10", "--zeta", "0.1", "--friction", "0.05")
     assert impossible.returncode == 1 and "the plant alone is more damped" in _one_line_error(impossible)
+
+
+def test_a_run_stopped_with_sigterm_keeps_its_data_like_ctrl_c(tmp_path, scenario_variant):
+    """SIGTERM takes Ctrl-C's path: the trace so far, the frame log and a report marked incomplete."""
+    path = scenario_variant("espina_table2_no_load", duration_s="3.0")
+    out = tmp_path / "out"
+    returncode, stderr = signal_mid_run([sys.executable, "-m", "harness.cli", "run", str(path), "--strategy",
+                                         "tracking", "--no-rrd", "--out", str(out)], signal.SIGTERM,
+                                        "espina_table2_no_load / tracking: running")
+    assert returncode == 130, stderr
+    assert "Traceback" not in stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["complete"] is False
+    assert report["results"]["tracking"]["error"] == "interrupted (signal SIGTERM)"
+    ticks = len((out / "trace_tracking.csv").read_text().splitlines()) - 1
+    feedback = sum(f.arbitration_id == 0x100 for f in can.LogReader(str(out / "frames_tracking.blf")))
+    assert 0 < ticks < 30001 and feedback in (ticks, ticks + 1)
+    assert not (out / ".trace_tracking").exists()

@@ -5,11 +5,12 @@ this machine. The same scenario must score exactly as over the virtual bus."""
 from __future__ import annotations
 
 import json
+import signal
+import sys
 
 import pytest
 
-
-from conftest import NETNS_RUN, run_against_hil_controller, run_hil, virtual_report
+from conftest import NETNS_RUN, processes_naming, run_against_hil_controller, run_hil, signal_mid_run, virtual_report
 
 pytestmark = pytest.mark.multiprocess
 
@@ -76,3 +77,19 @@ def test_phase_current_controller_process_scores_like_the_virtual_bus(namespace,
     report = json.loads((out / "report.json").read_text())
     assert report["controller"] == "process" and report["kind"] == "phase_current"
     assert (out / f"trace_{strategy}.csv").read_bytes() == (tmp_path / "virtual" / f"trace_{strategy}.csv").read_bytes()
+
+
+def test_sigterm_stops_the_controller_process_too(namespace, tmp_path, scenario_variant):
+    """The bench stopped with SIGTERM mid-run stops the controller process it started (by pid) and keeps
+    its data: no child outlives the bench."""
+    path = scenario_variant("espina_table2_no_load", duration_s="3.0")
+    out = tmp_path / "out"
+    returncode, stderr = signal_mid_run([str(NETNS_RUN), sys.executable, "-m", "harness.cli", "run", str(path),
+                                         "--strategy", "conditioned", "-i", "udp_multicast", "--no-rrd",
+                                         "--out", str(out)], signal.SIGTERM,
+                                        "espina_table2_no_load / conditioned: running")
+    assert returncode == 130, stderr
+    assert processes_naming(str(path)) == []  # the controller was started with --scenario PATH
+    report = json.loads((out / "report.json").read_text())
+    assert report["complete"] is False and report["results"]["conditioned"]["error"] == "interrupted (signal SIGTERM)"
+    assert (out / "trace_conditioned.csv").is_file() and (out / "frames_conditioned.blf").is_file()

@@ -19,6 +19,7 @@ from harness.loop.side import POLL_S, LoopSide
 
 class LockstepClock:
     mode = "lockstep"
+    settled_ticks = 1  #: a trace row is final one tick later (its telemetry and answer come before the next)
 
     def __init__(self, side: LoopSide) -> None:
         self.side = side

@@ -31,7 +31,7 @@ from __future__ import annotations
 import gc
 import time
 
-from harness.errors import ScenarioError
+from harness.errors import HilError, ScenarioError
 from harness.loop.side import POLL_S, LoopSide
 
 START_LEAD_S = 0.005  # first deadline after the handshake
@@ -49,6 +49,12 @@ class RealtimeClock:
         side.timing.mode = self.mode
         self.busy_poll = busy_poll
         modulus = side.counter_modulus
+        #: a trace row is final this many ticks later: no answer can still name its tick
+        self.settled_ticks = modulus + side.scenario.command_delay_periods
+        trace = side.trace
+        if trace.capacity < trace.ticks and self.settled_ticks + 2 * trace.SPILL_ROWS > trace.capacity:
+            raise HilError(f"a feedback counter of {modulus} values needs a trace ring of at least "
+                           f"{self.settled_ticks + 2 * trace.SPILL_ROWS} rows in realtime, not {trace.capacity}")
         # The answers of the newest ``modulus`` ticks (all a counter can name): slot tick % modulus.
         self._answer_tick = [-1] * modulus
         self._answer = [side.idle_command] * modulus
@@ -69,8 +75,7 @@ class RealtimeClock:
         watchdog = side.scenario.watchdog_periods
         lateness, keep, rows = side.timing.lateness_s, side.trace.keep, side.trace.capacity
         answer_tick, answers, modulus = self._answer_tick, self._answer, side.counter_modulus
-        period_s, ticks = side.period_s, side.ticks
-        settled = modulus + delay  # a row is final once no answer can still name its tick
+        period_s, ticks, settled = side.period_s, side.ticks, self.settled_ticks
         clock = time.perf_counter
         applied, applied_tick = side.idle_command, -1
         gc.collect()
@@ -80,9 +85,9 @@ class RealtimeClock:
         try:
             for k in range(ticks):
                 deadline = start + k * period_s
+                keep(k, k - settled)  # before the deadline: a spill (~1 ms a chunk) uses the period's slack
                 self._serve_until(deadline, blocking=not self.busy_poll)
                 lateness[k % rows] = clock() - deadline
-                keep(k, k - settled)
                 side.send_feedback(k)
                 side.record_tick(k)
                 if k == ticks - 1:
@@ -90,7 +95,7 @@ class RealtimeClock:
                 self._serve_until(0.0, blocking=False)  # what came in while we sent
                 self._decided = k
                 # The newest answer to a tick <= k - d (a late one too); else hold what is applied.
-                for tick in range(k - delay, max(applied_tick, k - delay - modulus + 1), -1):
+                for tick in range(k - delay, max(applied_tick, k - modulus), -1):
                     if answer_tick[tick % modulus] == tick:
                         applied, applied_tick = answers[tick % modulus], tick
                         break

@@ -102,11 +102,6 @@ class LoopSide:
         self._start = self._control.choice("BenchCommand", "START")
         self._stop = self._control.choice("BenchCommand", "STOP")
 
-    @classmethod
-    def accepted_frames(cls, codec: Codec) -> list[Frame]:
-        """What the plant's bus delivers (also drops udp_multicast's echo of the plant's own frames)."""
-        return [codec.frame(name) for name in cls.roles.plant_receives()]
-
     # -- what a kind adds -----------------------------------------------------
 
     def send_initial_reference(self) -> None:

@@ -1,9 +1,9 @@
 """What the clock and the bus did during a run: the bench's timing report.
 
 * tick lateness: how late each tick started after its absolute deadline
-  (realtime only); an overrun is a tick that started after the *next*
+  (realtime only); an overrun is a period whose work ended after the *next*
   deadline, i.e. a lost period;
-* loop latency: from sending ``Feedback`` k to receiving the ``Command``
+* loop latency: from sending the feedback frame k to receiving the answer
   that echoes k (both modes; in lockstep it is the round trip);
 * command accounting (realtime): late (arrived after the tick at which it was
   due), missing (never arrived), duplicate, out of order;

@@ -135,7 +135,8 @@ class Trace:
         return [(first, last)] if first < last else [(first, self.capacity), (0, last)]
 
     def rows(self, name: str, start: int, end: int) -> np.ndarray:
-        """Ticks [start, end) of a column, still in the ring (not older than ``length - capacity``)."""
+        """Ticks [start, end) of a column, still in the ring: a run that spills clears the rows of ticks
+        older than about ``length - capacity + SPILL_ROWS`` for reuse. A view where it can be."""
         spans = self._spans(start, end)
         column = self.columns[name]
         return column[spans[0][0]:spans[0][1]] if len(spans) == 1 else np.concatenate([column[a:b] for a, b in spans])

@@ -151,15 +151,15 @@ class _Recording:
 
         Rows the loop has already reused (a recorder more than the ring behind, seconds) are left out.
         """
-        if trace.capacity < trace.ticks:  # a ring that is reused
-            start = max(start, trace.length - trace.capacity + Trace.SPILL_ROWS)
+        if trace.capacity < trace.ticks:  # a ring that is reused: keep a chunk clear of the next clearing
+            start = max(start, trace.length - trace.capacity + 2 * Trace.SPILL_ROWS)
         if end <= start:
             return
         times = (np.arange(start, end, dtype=np.int64) * self.period_ns).astype("timedelta64[ns]")
         lateness = trace.rows("tick_lateness_s", start, end)
         wall = times + _ns(lateness) if np.isfinite(lateness).all() else None
         for series in self.series:
-            values = trace.rows(series.column, start, end)
+            values = np.array(trace.rows(series.column, start, end))  # a copy: the loop may reuse the rows
             keep = np.isfinite(values)
             if keep.any():
                 indexes = [rr.TimeColumn(SCENARIO_TIMELINE, duration=times[keep])]
