@@ -4,16 +4,17 @@
 ``python -m can.player`` and converts with ``python -m can.logconvert`` for
 ``cantools decode``.
 
-Writing a frame through python-can costs the loop 20-30 us, and BLF
+Writing each frame through python-can cost the loop about 6 us
+(median; 20-30 us at the 99th percentile, at 15 000 frames/s), and BLF
 compresses each container with zlib when it fills (about 0.2 ms for a 16 KiB
 container): 9 % of a lockstep period, and a late realtime tick now and then.
 (A writer thread would take the flushes off the path, but in CPython a second
 thread holding the GIL stalls the loop worse.) So the loop only copies each
-frame's fields into a ring in shared memory, about a microsecond, and a
-writer process (:mod:`harness.record.frame_writer`, spawned, with a GIL of
-its own, on the CPUs the plant's loop does not use) writes them. A
-:class:`FrameLogWriter` is meant to serve a whole bench invocation (a
-spawned Python takes about half a second to start): one :class:`FrameLog`
+frame's fields into a ring in shared memory (2-3 us median, measured side by
+side), and a writer process (:mod:`harness.record.frame_writer`, spawned,
+with a GIL of its own, on the CPUs the plant's loop does not use) writes
+them. A :class:`FrameLogWriter` is meant to serve a whole bench invocation
+(a spawned Python takes about half a second to start): one :class:`FrameLog`
 after another, each opened with :meth:`FrameLogWriter.open`.
 
 Usage::
@@ -55,9 +56,11 @@ class FrameLogSettings:
     """The ring between the loop and the writer process.
 
     ``ring_frames``: 65536 frames (5.6 MB) is 4 s of a lockstep run at full
-    speed (about 15 000 frames/s); the writer, woken every
-    ``drain_interval_s``, never let it pass 1 % full in those runs here (see
-    tests/test_frame_log.py, test_a_full_speed_run_never_waits_for_the_writer).
+    speed (about 15 000 frames/s). The writer, woken every
+    ``drain_interval_s``, let at most 450-1150 frames wait in it in 10 s
+    lockstep runs on this 2-core build machine at a load average of 3-5
+    (in process on ``virtual`` and across processes on ``udp_multicast``):
+    the loop never waited.
     """
 
     ring_frames: int = 1 << 16
@@ -190,12 +193,15 @@ class FrameLogWriter:
 
     def _reply(self, doing: str, timeout_s: float, path: Path | None = None) -> tuple:
         """The process's answer; FrameLogError if it dies or does not answer in time (it is stopped)."""
-        ready = wait([self._conn, self._process.sentinel], timeout_s)
-        if self._conn in ready:
-            try:
+        try:
+            ready = wait([self._conn, self._process.sentinel], timeout_s)
+            if self._conn in ready:
                 return self._conn.recv()
-            except EOFError:
-                pass
+        except EOFError:
+            pass
+        except KeyboardInterrupt:  # its answer may still come, and would answer the next question
+            self._broken = f"it was interrupted while its writer process was to {doing}"
+            raise
         if ready:
             self._process.join(self.EXIT_TIMEOUT_S)
             self._broken = f"its writer process exited (exit code {self._process.exitcode})"
@@ -282,12 +288,17 @@ class FrameLog:
         self._last_s = timestamp_s
         interrupt = None if self._claim(False) else self._wait_for_room()
         data = msg.data
-        self._pack(self._buffer, self._offset, timestamp_s, msg.arbitration_id, msg.dlc, len(data), is_rx,
+        offset = self._offset
+        self._pack(self._buffer, offset, timestamp_s, msg.arbitration_id, msg.dlc, len(data), is_rx,
                    msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame, msg.is_fd, msg.bitrate_switch,
                    msg.error_state_indicator, data)
-        self._post()
-        self._offset = (self._offset + RECORD.size) % self._ring_bytes
-        self.frames += 1
+        try:
+            self._post()
+        finally:
+            # A Ctrl-C is raised as a call returns: once the post has returned, the writer reads this slot,
+            # so the next frame must go to the next one (a Ctrl-C before it: this slot is written again).
+            self._offset = (offset + RECORD.size) % self._ring_bytes
+            self.frames += 1
         if interrupt is not None:
             raise interrupt
 
