@@ -91,14 +91,19 @@ def test_the_frame_log_replays_with_the_player_and_decodes_with_cantools(tmp_pat
     assert result.returncode == 0, result.stderr
     logged = list(can.LogReader(str(out / "frames_conditioned.blf")))
     listener = open_bus(BusOptions(interface="socketcan", channel="vcan0"))
+    # A Notifier drains the socket while the player sends: a socket read only afterwards lost the log's last
+    # 42 frames once (its receive buffer full) on a loaded machine.
+    reader = can.BufferedReader()
+    notifier = can.Notifier(listener, [reader], timeout=0.1)
     try:
         player = run_process([sys.executable, "-m", "can.player", "-i", "socketcan", "-c", "vcan0",
                               "--ignore-timestamps", str(out / "frames_conditioned.blf")], timeout_s=300)
         assert player.returncode == 0, player.stderr
         replayed = []
-        while (msg := listener.recv(timeout=1.0)) is not None:
+        while (msg := reader.get_message(timeout=1.0)) is not None:
             replayed.append(msg)
     finally:
+        notifier.stop()
         listener.shutdown()
     assert [(m.arbitration_id, bytes(m.data)) for m in replayed] == [(m.arbitration_id, bytes(m.data)) for m in logged]
     database = cantools.database.load_file(str(resources.dbc_path()))
