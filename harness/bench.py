@@ -163,9 +163,10 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
     codec = Codec(resources.dbc_path())
     runs: list[StrategyRun] = []
     interrupted = False
-    rerun_log = RerunLog(viewer, scenario, strategies, warn=progress) if viewer.enabled else None
     frame_writer = FrameLogWriter()
+    rerun_log = None
     try:
+        rerun_log = RerunLog(viewer, scenario, strategies, warn=progress) if viewer.enabled else None
         for strategy in strategies:
             started = time.perf_counter()
             run, interrupted = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec,

@@ -145,5 +145,5 @@ def test_a_run_stopped_with_sigterm_keeps_its_data_like_ctrl_c(tmp_path, scenari
     assert report["results"]["tracking"]["error"] == "interrupted (signal SIGTERM)"
     ticks = len((out / "trace_tracking.csv").read_text().splitlines()) - 1
     feedback = sum(f.arbitration_id == 0x100 for f in can.LogReader(str(out / "frames_tracking.blf")))
-    assert 0 < ticks < 30001 and feedback in (ticks, ticks + 1)
+    assert ticks < 30001 and feedback in (ticks, ticks + 1)  # the signal may come before the first tick
     assert not (out / ".trace_tracking").exists()

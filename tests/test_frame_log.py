@@ -172,7 +172,7 @@ def test_the_reference_has_every_kind_of_frame(tmp_path):
     assert by_id[0x123][8:11] == (True, False, True) and len(by_id[0x123][7]) == 64   # FD, tx, BRS
     assert by_id[0x1ABCDE][2] and by_id[0x1ABCDE][11]                               # extended, ESI
     assert by_id[0x7FF][3] and by_id[0x7FF][6] == 4                                 # remote, dlc 4
-    assert by_id[0x080][4]                                                     # error frame
+    assert by_id[0x080][4]                                                          # error frame
     assert by_id[0x101][9] is False                                                 # received, not rx
     stamps = [f[0] for f in frames]
     assert stamps == sorted(stamps) and len(set(stamps)) == 7                       # one stamp raised
@@ -356,8 +356,12 @@ def test_a_bench_killed_outright_leaves_a_complete_log_and_no_process(tmp_path, 
 
 
 @pytest.mark.bus
-def test_an_interrupted_bench_run_leaves_a_complete_log_and_no_process(tmp_path, scenario_variant):
-    path = scenario_variant("espina_table2_no_load", duration_s="3.0")  # 30000 ticks: Ctrl-C lands mid-run
+@pytest.mark.parametrize(("sig", "error"), [(signal.SIGINT, "interrupted by the user"),
+                                            (signal.SIGTERM, "interrupted (signal SIGTERM)")])
+def test_an_interrupted_bench_run_leaves_a_complete_log_and_no_process(tmp_path, scenario_variant, sig, error):
+    """Ctrl-C at a terminal, or a kill of the process group: the writer gets the signal too, and still waits
+    for the bench to close the log."""
+    path = scenario_variant("espina_table2_no_load", duration_s="3.0")  # 30000 ticks: the signal lands mid-run
     out = tmp_path / "out"
     bench = subprocess.Popen(
         [sys.executable, "-m", "harness.cli", "compare", str(path), "--out", str(out), "--no-rrd"],
@@ -369,7 +373,7 @@ def test_an_interrupted_bench_run_leaves_a_complete_log_and_no_process(tmp_path,
             if line.startswith("espina_table2_no_load / none: running"):
                 break
         with watched(children(bench.pid)) as fds:  # the frame log's writer among them
-            os.killpg(bench.pid, signal.SIGINT)    # as a terminal's Ctrl-C: the whole group
+            os.killpg(bench.pid, sig)              # the whole group
             _, stderr = bench.communicate(timeout=EXIT_TIMEOUT_S)
             wait_all_exit(fds)
     finally:
@@ -379,7 +383,7 @@ def test_an_interrupted_bench_run_leaves_a_complete_log_and_no_process(tmp_path,
     assert len(fds) >= 1
     report = json.loads((out / "report.json").read_text())
     result = report["results"]["none"]
-    assert result["error"] == "interrupted by the user"
+    assert result["error"] == error
     frames = list(can.LogReader(str(out / "frames_none.blf")))
     assert len(frames) == result["timing"]["frames_logged"] == blf_object_count(out / "frames_none.blf")
     ticks = len((out / "trace_none.csv").read_text().splitlines()) - 1

@@ -31,6 +31,7 @@ class LockstepClock:
         pending = deque([side.idle_command] * side.scenario.command_delay_periods)
         keep = side.trace.keep
         started = time.perf_counter()
+        interrupted = False
         try:
             for k in range(side.ticks):
                 keep(k, k)  # every tick before k is final
@@ -42,9 +43,13 @@ class LockstepClock:
                     break
                 pending.append(command)
                 side.step(k, pending.popleft())
+        except KeyboardInterrupt:
+            interrupted = True
+            raise
         finally:
             side.timing.wall_s = time.perf_counter() - started
-            side.stop()
+            if not interrupted:  # a signal may have left a bus call's lock held: no STOP (see LoopSide.stop)
+                side.stop()
 
     def missing_commands(self) -> int:
         """Lockstep waits for every answer: none is ever missing."""

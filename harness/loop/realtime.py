@@ -82,6 +82,7 @@ class RealtimeClock:
         gc.freeze()  # what exists now is never scanned again: a full collection costs ms otherwise
         start = clock() + START_LEAD_S
         next_liveness = start + POLL_S
+        interrupted = False
         try:
             for k in range(ticks):
                 deadline = start + k * period_s
@@ -109,10 +110,14 @@ class RealtimeClock:
                 side.step(k, applied)
                 if clock() > deadline + period_s:
                     side.timing.overruns += 1  # the period's work ended after the next deadline
+        except KeyboardInterrupt:
+            interrupted = True
+            raise
         finally:
             side.timing.wall_s = clock() - start
             gc.unfreeze()
-            side.stop()
+            if not interrupted:  # a signal may have left a bus call's lock held: no STOP (see LoopSide.stop)
+                side.stop()
 
     def _warm_up(self) -> None:
         """Exchange WARM_UP_PERIODS feedback frames of the initial state at the run's pace; answers discarded."""

@@ -189,7 +189,12 @@ class LoopSide:
         return sequence
 
     def stop(self) -> None:
-        """STOP to the controller and a final status; best effort (the run may be failing)."""
+        """STOP to the controller and a final status; best effort (the run may be failing).
+
+        Not after Ctrl-C or SIGTERM: the signal may have landed inside a bus call (python-can's virtual
+        bus is a ``queue.Queue``) and left its lock held, and a send would then wait forever. A
+        controller process is stopped by pid instead (:mod:`harness.launch`).
+        """
         try:
             self.send_bench_control(self._stop)
             self.send_status(max(self.tick, 0), final=True)

@@ -4,16 +4,16 @@
 ``python -m can.player`` and converts with ``python -m can.logconvert`` for
 ``cantools decode``.
 
-Writing each frame through python-can cost the loop about 6 us
-(median; 20-30 us at the 99th percentile, at 15 000 frames/s), and BLF
+Writing each frame through python-can cost a lockstep loop 11 us a frame on
+average (16 us across processes), 15 % and 8 % of its time, and BLF
 compresses each container with zlib when it fills (about 0.2 ms for a 16 KiB
-container): 9 % of a lockstep period, and a late realtime tick now and then.
-(A writer thread would take the flushes off the path, but in CPython a second
-thread holding the GIL stalls the loop worse.) So the loop only copies each
-frame's fields into a ring in shared memory (2-3 us median, measured side by
-side), and a writer process (:mod:`harness.record.frame_writer`, spawned,
-with a GIL of its own, on the CPUs the plant's loop does not use) writes
-them. A :class:`FrameLogWriter` is meant to serve a whole bench invocation
+container), a late realtime tick now and then. (A writer thread would take
+the flushes off the path, but in CPython a second thread holding the GIL
+stalls the loop worse.) So the loop only copies each frame's fields into a
+ring in shared memory, 6 us (9.5 us) in the same runs, and a writer process
+(:mod:`harness.record.frame_writer`, spawned, with a GIL of its own, on the
+CPUs the plant's loop does not use) writes them, at 7-12 us of its own CPU
+a frame. A :class:`FrameLogWriter` is meant to serve a whole bench invocation
 (a spawned Python takes about half a second to start): one :class:`FrameLog`
 after another, each opened with :meth:`FrameLogWriter.open`.
 
@@ -56,15 +56,17 @@ class FrameLogSettings:
     """The ring between the loop and the writer process.
 
     ``ring_frames``: 65536 frames (5.6 MB) is 4 s of a lockstep run at full
-    speed (about 15 000 frames/s). The writer, woken every
-    ``drain_interval_s``, let at most 450-1150 frames wait in it in 10 s
-    lockstep runs on this 2-core build machine at a load average of 3-5
+    speed (15 000-17 000 frames/s here). The writer, woken every
+    ``drain_interval_s``, let at most 800-2200 frames wait in it in 10 s
+    lockstep runs on this 2-core build machine at a load average of 3-4
     (in process on ``virtual`` and across processes on ``udp_multicast``):
-    the loop never waited.
+    the loop never waited. Draining 50 ms at a time rather than 10 costs the
+    writer less CPU a frame (its code stays warm), which the loop's
+    processes share its two cores with.
     """
 
     ring_frames: int = 1 << 16
-    drain_interval_s: float = 0.01
+    drain_interval_s: float = 0.05
 
     def __post_init__(self) -> None:
         if self.ring_frames < 1 or not self.drain_interval_s > 0:

@@ -13,9 +13,11 @@ It wakes every ``drain_interval_s``, on a command, or when its parent dies:
 full), ``exit``. Whatever ends it (``exit``, its parent gone, SIGTERM), it
 first writes what is in the ring and closes the log properly (the BLF
 footer). Ctrl-C is ignored: a terminal sends it to the whole process group,
-and the bench decides what happens next. SIGTERM (a ``kill`` of the group,
-or multiprocessing stopping a daemon at exit) gives the parent
-``TERM_GRACE_S`` to go or to close the log first.
+and the bench decides what happens next. SIGTERM is a deadline: a ``kill``
+of the group reaches the bench too, which takes Ctrl-C's path (it stops its
+controller, then closes the log and this process), and multiprocessing
+sends it to a daemon it stops at exit; ``TERM_GRACE_S`` later, whatever the
+bench is doing, this process writes what it has and ends.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ _new_message = object.__new__  # a can.Message whose slots the writer fills
 #: is_remote_frame, is_error_frame, is_fd, bitrate_switch, error_state_indicator, data (zero-padded).
 RECORD = struct.Struct("<dIBB7?64s")
 
-TERM_GRACE_S = 1.0  # after SIGTERM: for the parent to go (a kill of the group) or to close the log
+TERM_GRACE_S = 30.0  # after SIGTERM: for the bench to close the log (stopping a controller takes up to 10 s)
 
 
 class _Log:
