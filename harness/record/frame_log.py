@@ -104,22 +104,25 @@ class FrameLogWriter:
         # A terminal's Ctrl-C reaches the whole process group: the writer ignores it and finishes
         # what the bench tells it to (the setting is inherited across the spawn).
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        started = False
         try:
             self._process.start()
-        except BaseException:
-            self._release()
-            raise
-        finally:
+            started = True
+        finally:  # whatever stops the start (Ctrl-C included), the shared memory is released
             signal.signal(signal.SIGINT, previous)
             child_conn.close()
+            if not started:
+                self._release()
+        ready = False
         try:
             cpus = plan_cpus()
             if cpus:  # never on the CPU a realtime plant's loop will have to itself
                 os.sched_setaffinity(self._process.pid, cpus.controller)
             self._reply("start", self.START_TIMEOUT_S)
-        except BaseException:
-            self._stop()
-            raise
+            ready = True
+        finally:
+            if not ready:
+                self._stop()
 
     @property
     def pid(self) -> int:
@@ -262,12 +265,13 @@ class FrameLog:
         self._closed = False
         self._private = writer is None
         self._writer = FrameLogWriter() if writer is None else writer
+        begun = False
         try:
             self._writer._begin(self)
-        except BaseException:
-            if self._private:
+            begun = True
+        finally:
+            if not begun and self._private:
                 self._writer.close()
-            raise
         self._buffer = self._writer._shm.buf
         self._ring_bytes = RECORD.size * self._writer.settings.ring_frames
         self._offset = 0  # the writer reads from slot 0 of each log too
