@@ -187,7 +187,10 @@ def test_a_controller_that_dies_leaves_a_frame_log_and_an_incomplete_report(tmp_
     assert report["complete"] is False and result["complete"] is False
     assert "no Command answering Feedback counter 25 (tick 25" in result["error"]
     assert "last frames seen: " in result["error"]
-    assert len(read_trace_csv(tmp_path / "trace_conditioned.csv")["t_s"]) == 25  # ticks 0..24 answered
+    trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
+    # ticks 0..24 answered; tick 25's feedback went out (its state is recorded) and was never answered
+    assert len(trace["t_s"]) == 26
+    assert np.isfinite(trace["torque_command_nm"][:25]).all() and np.isnan(trace["torque_command_nm"][25])
     frames = list(can.LogReader(str(tmp_path / "frames_conditioned.blf")))
     assert sum(f.arbitration_id == codec.frame("Command").frame_id for f in frames) == 26  # START ack + 25 answers
     assert json.loads((tmp_path / "report.json").read_text())["complete"] is False

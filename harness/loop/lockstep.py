@@ -1,11 +1,15 @@
 """The lockstep clock: deterministic, as fast as the bus allows, for any kind of loop.
 
 Each tick k the plant sends its feedback frame k and waits for the answer that
-echoes its counter; only then does it advance one control period. The answer
-to tick k is applied from tick k + d, d = ``command_delay_periods`` (1 by
-default: what a real drive sees when the controller answers within the period
-and the drive applies the newest command at its next tick). No answer within
-``answer_timeout_s`` ends the run with an error listing the last frames seen.
+echoes its counter before it sends frame k + 1. The answer to tick k is applied
+from tick k + d, d = ``command_delay_periods`` (1 by default: what a real drive
+sees when the controller answers within the period and the drive applies the
+newest command at its next tick). With d >= 1 the command of the period
+[k, k+1) is known before answer k comes, so the plant steps while it waits, as
+the realtime clock does: across processes the plant's work overlaps the
+controller's instead of adding to the round trip. With d = 0 it steps once
+answer k is in. No answer within ``answer_timeout_s`` ends the run with an
+error listing the last frames seen.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import time
 from collections import deque
 
 from harness.errors import LockstepTimeout
+from harness.loop.heap import frozen_heap
 from harness.loop.side import POLL_S, LoopSide
 
 
@@ -29,27 +34,33 @@ class LockstepClock:
         side = self.side
         side.handshake()
         pending = deque([side.idle_command] * side.scenario.command_delay_periods)
+        ahead = side.scenario.command_delay_periods >= 1  # step before answer k comes (see above)
         keep = side.trace.keep
-        started = time.perf_counter()
-        interrupted = False
-        try:
-            for k in range(side.ticks):
-                keep(k, k)  # every tick before k is final
-                side.send_feedback(k)
-                command = side.command_value(self._await_answer(k))
-                side.record_command(k, command)
-                side.record_tick(k)
-                if k == side.ticks - 1:
-                    break
-                pending.append(command)
-                side.step(k, pending.popleft())
-        except KeyboardInterrupt:
-            interrupted = True
-            raise
-        finally:
-            side.timing.wall_s = time.perf_counter() - started
-            if not interrupted:  # a signal may have left a bus call's lock held: no STOP (see LoopSide.stop)
-                side.stop()
+        with frozen_heap():
+            started = time.perf_counter()
+            interrupted = False
+            try:
+                for k in range(side.ticks):
+                    keep(k, k)  # every tick before k is final
+                    side.send_feedback(k)
+                    side.record_tick(k)
+                    last = k == side.ticks - 1
+                    if ahead and not last:
+                        side.step(k, pending.popleft())
+                    command = side.command_value(self._await_answer(k))
+                    side.record_command(k, command)
+                    if last:
+                        break
+                    pending.append(command)
+                    if not ahead:
+                        side.step(k, pending.popleft())
+            except KeyboardInterrupt:
+                interrupted = True
+                raise
+            finally:
+                side.timing.wall_s = time.perf_counter() - started
+                if not interrupted:  # a signal may have left a bus call's lock held: no STOP (see LoopSide.stop)
+                    side.stop()
 
     def missing_commands(self) -> int:
         """Lockstep waits for every answer: none is ever missing."""

@@ -28,10 +28,10 @@ volts), and the report says when and why.
 
 from __future__ import annotations
 
-import gc
 import time
 
 from harness.errors import HilError, ScenarioError
+from harness.loop.heap import frozen_heap
 from harness.loop.side import POLL_S, LoopSide
 
 START_LEAD_S = 0.005  # first deadline after the handshake
@@ -78,46 +78,44 @@ class RealtimeClock:
         period_s, ticks, settled = side.period_s, side.ticks, self.settled_ticks
         clock = time.perf_counter
         applied, applied_tick = side.idle_command, -1
-        gc.collect()
-        gc.freeze()  # what exists now is never scanned again: a full collection costs ms otherwise
-        start = clock() + START_LEAD_S
-        next_liveness = start + POLL_S
-        interrupted = False
-        try:
-            for k in range(ticks):
-                deadline = start + k * period_s
-                keep(k, k - settled)  # before the deadline: a spill (~1 ms a chunk) uses the period's slack
-                self._serve_until(deadline, blocking=not self.busy_poll)
-                lateness[k % rows] = clock() - deadline
-                side.send_feedback(k)
-                side.record_tick(k)
-                if k == ticks - 1:
-                    break
-                self._serve_until(0.0, blocking=False)  # what came in while we sent
-                self._decided = k
-                # The newest answer to a tick <= k - d (a late one too); else hold what is applied.
-                for tick in range(k - delay, max(applied_tick, k - modulus), -1):
-                    if answer_tick[tick % modulus] == tick:
-                        applied, applied_tick = answers[tick % modulus], tick
+        with frozen_heap():  # from before the first deadline: the collection takes milliseconds
+            start = clock() + START_LEAD_S
+            next_liveness = start + POLL_S
+            interrupted = False
+            try:
+                for k in range(ticks):
+                    deadline = start + k * period_s
+                    keep(k, k - settled)  # before the deadline: a spill (~1 ms a chunk) uses the period's slack
+                    self._serve_until(deadline, blocking=not self.busy_poll)
+                    lateness[k % rows] = clock() - deadline
+                    side.send_feedback(k)
+                    side.record_tick(k)
+                    if k == ticks - 1:
                         break
-                if clock() >= next_liveness:
-                    side.liveness()
-                    next_liveness = clock() + POLL_S
-                if side.fault is None and k - self._last_heard > watchdog:
-                    side.liveness()  # a dead controller process is an error, not a timeout
-                    side.trip("CONTROLLER_TIMEOUT", k,
-                              f"controller timeout: no {side.answer_name} for {watchdog} periods")
-                side.step(k, applied)
-                if clock() > deadline + period_s:
-                    side.timing.overruns += 1  # the period's work ended after the next deadline
-        except KeyboardInterrupt:
-            interrupted = True
-            raise
-        finally:
-            side.timing.wall_s = clock() - start
-            gc.unfreeze()
-            if not interrupted:  # a signal may have left a bus call's lock held: no STOP (see LoopSide.stop)
-                side.stop()
+                    self._serve_until(0.0, blocking=False)  # what came in while we sent
+                    self._decided = k
+                    # The newest answer to a tick <= k - d (a late one too); else hold what is applied.
+                    for tick in range(k - delay, max(applied_tick, k - modulus), -1):
+                        if answer_tick[tick % modulus] == tick:
+                            applied, applied_tick = answers[tick % modulus], tick
+                            break
+                    if clock() >= next_liveness:
+                        side.liveness()
+                        next_liveness = clock() + POLL_S
+                    if side.fault is None and k - self._last_heard > watchdog:
+                        side.liveness()  # a dead controller process is an error, not a timeout
+                        side.trip("CONTROLLER_TIMEOUT", k,
+                                  f"controller timeout: no {side.answer_name} for {watchdog} periods")
+                    side.step(k, applied)
+                    if clock() > deadline + period_s:
+                        side.timing.overruns += 1  # the period's work ended after the next deadline
+            except KeyboardInterrupt:
+                interrupted = True
+                raise
+            finally:
+                side.timing.wall_s = clock() - start
+                if not interrupted:  # a signal may have left a bus call's lock held: no STOP (see LoopSide.stop)
+                    side.stop()
 
     def _warm_up(self) -> None:
         """Exchange WARM_UP_PERIODS feedback frames of the initial state at the run's pace; answers discarded."""

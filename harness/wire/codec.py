@@ -293,6 +293,49 @@ def _layout(signal: Signal, conversion: BaseConversion, low: int | float, high: 
         low=low, high=high, raw_low=raw_low, raw_high=raw_high, to_raw=to_raw, from_raw=from_raw)
 
 
+def _compiled(name: str, source: str, namespace: dict[str, object]) -> Callable:
+    """The function ``name`` defined by ``source``: a message's fast path with its constants in the code.
+
+    Generated once a message, as ``dataclasses`` generates ``__init__``: the loop over a message's
+    signals, unrolled, with the same arithmetic (measured: a Command decode in 0.6x the time of the
+    loop). Names and numbers enter the source only through ``repr``, which gives back the same
+    string or the same float.
+    """
+    exec(compile(source, f"<codec {name}>", "exec"), namespace)
+    return namespace[name]
+
+
+def _word_encoder(layouts: tuple[_SignalLayout, ...]) -> Callable[[Mapping[str, float]], int]:
+    """``encode_word(values)``: the payload word, each integer signal ``round((value - offset) / scale)``
+    clipped to its raw range (or ``round(value)`` for an identity conversion), the others through their
+    ``to_raw``. A missing name, a non-number, NaN or an infinity raises as the arithmetic does."""
+    lines, namespace = ["def encode_word(values):", "    word = 0"], {}
+    for n, f in enumerate(layouts):
+        if f.to_raw is not None:
+            namespace[f"to_raw_{n}"] = f.to_raw
+            lines.append(f"    word |= to_raw_{n}(values[{f.name!r}]) << {f.shift}")
+            continue
+        value = f"values[{f.name!r}]"
+        to_raw = f"round({value})" if f.identity else f"round(({value} - {f.offset!r}) / {f.scale!r})"
+        lines += [f"    raw = {to_raw}", f"    if raw < {f.raw_low}:", f"        raw = {f.raw_low}",
+                  f"    elif raw > {f.raw_high}:", f"        raw = {f.raw_high}",
+                  f"    word |= (raw & {f.mask}) << {f.shift}"]
+    lines.append("    return word")
+    return _compiled("encode_word", "\n".join(lines), namespace)
+
+
+def _word_decoder(layouts: tuple[_SignalLayout, ...]) -> Callable[[int], dict[str, int | float]]:
+    """``decode_word(word)``: integer signals only, each sign-extended and ``raw * scale + offset``."""
+    lines, values = ["def decode_word(word):"], []
+    for n, f in enumerate(layouts):
+        lines.append(f"    raw_{n} = (word >> {f.shift}) & {f.mask}")
+        if f.sign_bit:
+            lines += [f"    if raw_{n} & {f.sign_bit}:", f"        raw_{n} -= {f.wrap}"]
+        values.append(f"{f.name!r}: " + (f"raw_{n}" if f.identity else f"raw_{n} * {f.scale!r} + {f.offset!r}"))
+    lines.append("    return {" + ", ".join(values) + "}")
+    return _compiled("decode_word", "\n".join(lines), {})
+
+
 class Frame:
     """One DBC message: its id, a clipping encoder and a decoder, both bit-identical to cantools.
 
@@ -302,7 +345,7 @@ class Frame:
 
     __slots__ = ("name", "frame_id", "is_extended_id", "length", "message", "signal_names", "cycle_time_s",
                  "is_fd", "fast_path", "_id", "_signals", "_bounds", "_layouts", "_byteorder", "_mixed_bits",
-                 "_encode_inline", "_encode_converted", "_decode_plain")
+                 "_encode_word", "_decode_word")
 
     def __init__(self, message: cantools.database.Message) -> None:
         self.message = message
@@ -329,15 +372,10 @@ class Frame:
             _layout(signal, conversions[signal.name], *self._bounds[signal.name], message_length=self.length,
                     big_endian_at=self._mixed_bits)
             for signal in message.signals) if self.fast_path else ()
-        self._encode_inline = tuple(
-            (f.name, f.raw_low, f.raw_high, f.offset, f.scale, f.identity, f.mask, f.shift)
-            for f in self._layouts if f.to_raw is None)
-        self._encode_converted = tuple((f.name, f.to_raw, f.shift) for f in self._layouts if f.to_raw is not None)
-        # One byte order and integers only: the decode loop of the control path (else _decode_general).
+        self._encode_word = _word_encoder(self._layouts) if self.fast_path else None
+        # One byte order and integers only: the decode of the control path (else _decode_general).
         plain = self.fast_path and not self._mixed_bits and all(f.from_raw is None for f in self._layouts)
-        self._decode_plain = tuple((f.name, f.shift, f.mask, f.sign_bit - 1 if f.sign_bit else f.mask, f.wrap,
-                                    f.identity, f.scale, f.offset)
-                                   for f in self._layouts) if plain else None
+        self._decode_word = _word_decoder(self._layouts) if plain else None
 
     def __repr__(self) -> str:
         return f"Frame({self.name}, {self._id}, {self.length} bytes, {'fast' if self.fast_path else 'cantools'})"
@@ -366,17 +404,8 @@ class Frame:
         :meth:`bounds`. Extra keys in ``values`` are ignored."""
         if not self.fast_path:
             return _outgoing(self.frame_id, self.is_extended_id, self._encode_by_cantools(values), self.is_fd)
-        word = 0
         try:
-            for name, raw_low, raw_high, offset, scale, identity, mask, shift in self._encode_inline:
-                raw = round(values[name]) if identity else round((values[name] - offset) / scale)
-                if raw < raw_low:
-                    raw = raw_low
-                elif raw > raw_high:
-                    raw = raw_high
-                word |= (raw & mask) << shift
-            for name, to_raw, shift in self._encode_converted:
-                word |= to_raw(values[name]) << shift
+            word = self._encode_word(values)
         except (KeyError, TypeError, ValueError, OverflowError):
             # A missing signal, not a number, NaN, an infinity, or a finite value too large for the
             # float division: the careful path says which, or encodes the huge value clipped.
@@ -395,17 +424,9 @@ class Frame:
         if (msg.arbitration_id != self.frame_id or len(data) != self.length or msg.is_remote_frame
                 or (msg.is_extended_id is not self.is_extended_id and msg.is_extended_id != self.is_extended_id)):
             raise self._refusal(msg)
-        fields = self._decode_plain
-        if fields is None:
+        if self._decode_word is None:
             return self._decode_general(data)
-        word = int.from_bytes(data, self._byteorder)
-        decoded = {}
-        for name, shift, mask, largest, wrap, identity, scale, offset in fields:
-            raw = (word >> shift) & mask
-            if raw > largest:  # a negative signed value (never for an unsigned one)
-                raw -= wrap
-            decoded[name] = raw if identity else raw * scale + offset
-        return decoded
+        return self._decode_word(int.from_bytes(data, self._byteorder))
 
     def _decode_general(self, data: bytearray) -> dict[str, float]:
         """decode() of a message with both byte orders or float signals, or through cantools."""
