@@ -16,14 +16,14 @@ import numpy as np
 
 from harness import resources
 from harness.affinity import pinned, plan_cpus
-from harness.errors import HilError, RunInterrupted
+from harness.errors import HilError, InputError, RunInterrupted
 from harness.kinds import kind_of
 from harness.launch import managed_controller, resolve_mode
 from harness.loop.lockstep import LockstepClock
 from harness.loop.realtime import RealtimeClock
 from harness.loop.side import LoopSide
 from harness.record.frame_log import FrameLogWriter
-from harness.record.trace import Trace
+from harness.record.trace import SpilledColumn, Trace
 from harness.report import StrategyRun, build_report, write_reports
 from harness.view.live import RerunLog
 from harness.view.options import ViewerOptions
@@ -44,7 +44,7 @@ def check_strategies(scenario, strategies: list[str]) -> None:
     allowed = kind_of(scenario).strategies
     for strategy in strategies:
         if strategy not in allowed and strategy != EXTERNAL:
-            raise HilError(f"strategy {strategy!r} is not for {scenario.kind} scenarios; allowed: {', '.join(allowed)}")
+            raise InputError(f"strategy {strategy!r} is not for {scenario.kind} scenarios; allowed: {', '.join(allowed)}")
 
 
 def _clock(mode: str, side: LoopSide, busy_poll: bool) -> LockstepClock | RealtimeClock:
@@ -130,8 +130,10 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     return run, interrupted
 
 
-def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray], rows: int) -> None:
-    """timing_<strategy>.csv, ``rows`` ticks at a time (the columns may be a long run's, memory-mapped)."""
+def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray | SpilledColumn],
+                      rows: int) -> None:
+    """timing_<strategy>.csv, ``rows`` ticks at a time (the columns may be a long run's, read from its spill
+    a slice at a time)."""
     length = len(columns["t_s"])
     with path.open("w") as file:
         file.write("tick,t_s,tick_lateness_s,loop_latency_s\n")
@@ -150,7 +152,7 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
     ``viewer`` says where the rerun recording goes (nowhere by default).
     """
     if mode not in MODES:
-        raise HilError(f"unknown mode {mode!r}; allowed: {', '.join(MODES)}")
+        raise InputError(f"unknown mode {mode!r}; allowed: {', '.join(MODES)}")
     kind = kind_of(scenario)
     check_strategies(scenario, strategies)
     options = options.resolved()

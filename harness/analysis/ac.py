@@ -4,14 +4,20 @@ and the PR controller's responses (Ghoshal & John eq (10) and its realisation (1
 Fundamentals and harmonics are least-squares fits of sines at known
 frequencies (:func:`tone_phasors`): no FFT leakage for windows that are not a
 whole number of samples a cycle (314 rad/s is 200.1 samples at 10 kHz).
+
+A long run's columns (read from the trace's spill) are scanned a chunk at a
+time (``*_chunked``, :func:`window_rows`): the same events and counts, exactly;
+the fits read only their window's rows.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
+
+from harness.analysis.chunks import CHUNK_ROWS, Column, blocks, where_span
 
 TIME_TOLERANCE_S = 1e-12   # tick times are k * T in floating point
 
@@ -74,6 +80,72 @@ def saturation_end_s(t_s: np.ndarray, saturated: np.ndarray, period_s: float, ev
     if hit[-1] == len(t_s) - 1:
         return math.nan
     return float(t_s[hit[-1]] + period_s - t_s[after[0]])
+
+
+def window_rows(condition: Callable[[np.ndarray], np.ndarray], t_s: Column,
+                rows: int = CHUNK_ROWS) -> tuple[slice, np.ndarray]:
+    """The rows of a long ``t_s`` where ``condition(t)`` holds, as (the slice from the first to the last,
+    the condition within it): ``column[s][mask]`` is ``column[condition(t_s)]``, with only the slice read."""
+    span = where_span(condition, t_s, rows=rows)
+    if span is None:
+        return slice(0, 0), np.zeros(0, dtype=bool)
+    rows_slice = slice(span[0], span[1])
+    return rows_slice, condition(np.asarray(t_s[rows_slice]))
+
+
+def analysis_window_rows(t_s: Column, omega_rad_s: float, cycles: int, end_s: float | None,
+                         rows: int = CHUNK_ROWS) -> tuple[slice, np.ndarray] | None:
+    """:func:`analysis_window` of a long ``t_s`` as :func:`window_rows` (memory: the window, which the
+    scenario's cycles set, not the run's length); None if the run is shorter."""
+    end_s = float(t_s[len(t_s) - 1:][0]) if end_s is None else end_s
+    start_s = end_s - cycles * 2 * math.pi / omega_rad_s
+    if start_s < -TIME_TOLERANCE_S:
+        return None
+    return window_rows(lambda t: (t >= start_s - TIME_TOLERANCE_S) & (t <= end_s + TIME_TOLERANCE_S), t_s, rows)
+
+
+def count_rollovers_chunked(y: Column, span: float, rows: int = CHUNK_ROWS) -> tuple[int, int | None]:
+    """:func:`count_rollovers` of the finite samples of a long ``y``, a chunk at a time: the jumps, and the
+    row of ``y`` (not the index among the finite samples) after the first one."""
+    count, first = 0, None
+    previous = np.empty(0)
+    for begin, (block,) in blocks(y, rows=rows):
+        answered = np.flatnonzero(np.isfinite(block))
+        values = np.concatenate([previous, block[answered]])
+        jumps = np.flatnonzero(np.abs(np.diff(values)) > span / 2) + 1 - previous.size
+        count += jumps.size
+        if first is None and jumps.size:
+            first = begin + int(answered[jumps[0]])
+        previous = values[-1:]
+    return count, first
+
+
+def saturation_exit_chunked(t_s: Column, saturated: Column, event_s: float, rows: int = CHUNK_ROWS) -> float:
+    """:func:`saturation_exit_s` of long columns, a chunk at a time."""
+    after = where_span(lambda t: t >= event_s - TIME_TOLERANCE_S, t_s, rows=rows)
+    if after is None or after[0] == 0:
+        return math.nan
+    if saturated[after[0] - 1:after[0]][0] != 1:
+        return 0.0
+    inside = where_span(lambda t, flags: (t >= event_s - TIME_TOLERANCE_S) & (flags == 0), t_s, saturated,
+                        start=after[0], rows=rows)
+    return float(t_s[inside[0]:inside[0] + 1][0] - t_s[after[0]:after[0] + 1][0]) if inside else math.nan
+
+
+def saturation_end_chunked(t_s: Column, saturated: Column, period_s: float, event_s: float,
+                           rows: int = CHUNK_ROWS) -> float:
+    """:func:`saturation_end_s` of long columns, a chunk at a time."""
+    after = where_span(lambda t: t >= event_s - TIME_TOLERANCE_S, t_s, rows=rows)
+    if after is None:
+        return math.nan
+    hit = where_span(lambda t, flags: (t >= event_s - TIME_TOLERANCE_S) & (flags == 1), t_s, saturated,
+                     start=after[0], rows=rows)
+    if hit is None:
+        return 0.0
+    last = hit[1] - 1
+    if last == len(t_s) - 1:
+        return math.nan
+    return float(t_s[last:last + 1][0] + period_s - t_s[after[0]:after[0] + 1][0])
 
 
 def pr_response(omega_rad_s: np.ndarray | float, kp: float, ki_per_s: float, resonant_rad_s: float,

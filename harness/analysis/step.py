@@ -29,6 +29,13 @@ interpolation (the first sample at or beyond a level, the first sample after
 the last one outside the band), so the two agree within one sample period;
 peak time and overshoot use the extreme sample in both.
 
+Long columns (a run longer than the trace's ring, read back from disk) are
+scored a chunk at a time (``*_chunked``, with :mod:`harness.analysis.chunks`):
+extrema, crossings and counts are exactly the whole-array ones; sums differ
+from numpy's pairwise sum of the whole array by rounding only, within
+:func:`~harness.analysis.chunks.chunked_sum_bound`, and up to one chunk they
+are the same sum.
+
 Reference: A. Espina, A. Arias, J. Balcells, C. Ortega, "Speed anti-windup PI
 strategies review for field oriented control of permanent magnet synchronous
 machines", Tables II and III.
@@ -38,18 +45,24 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from collections.abc import Callable
 from typing import Literal, get_args
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from harness.analysis.chunks import CHUNK_ROWS, Column, blocks, median_period_s, where_span
 
 __all__ = [
     "SettlingBandBasis",
     "StepScoreSettings",
     "StepScores",
     "peak_abs",
+    "peak_abs_chunked",
     "score_step",
+    "score_step_chunked",
     "time_where",
+    "time_where_chunked",
 ]
 
 SettlingBandBasis = Literal["final_value", "step"]
@@ -301,6 +314,186 @@ def peak_abs(y: ArrayLike) -> float:
     if not np.all(np.isfinite(values)):
         raise ValueError("y must be finite (no NaN or inf)")
     return float(np.max(np.abs(values)))
+
+
+# --- Long columns, a chunk at a time -------------------------------------------------------------------
+
+
+def _check_instants(t_s: Column, start: int, name: str, rows: int) -> None:
+    """:func:`_time_vector`'s check of rows [start, end), a chunk at a time."""
+    previous = -math.inf
+    for _, (t,) in blocks(t_s, start=start, rows=rows):
+        if not (np.all(np.diff(t) > 0.0) and np.all(np.isfinite(t)) and t[0] > previous):
+            raise ValueError(f"{name} must be finite and strictly increasing")
+        previous = t[-1]
+
+
+def time_where_chunked(t_s: Column, values: Column, predicate: Callable[[NDArray[np.float64]], NDArray[np.bool_]],
+                       *, start: int = 0, hold_last_s: float | None = None, rows: int = CHUNK_ROWS) -> float:
+    """:func:`time_where` of ``t_s[start:]`` and the mask ``predicate(values[start:])``, a chunk of ``rows``
+    at a time; ``hold_last_s``: :func:`median_period_s` of the same rows if already known.
+
+    Bit for bit :func:`time_where`'s up to ``rows`` rows; beyond, its sum is a chunked one
+    (:func:`chunked_sum_bound`).
+
+    Raises:
+        ValueError: as :func:`time_where`.
+    """
+    if len(values) != len(t_s):
+        raise ValueError(f"mask must have the shape of t_s ({len(t_s) - start},), got ({len(values) - start},)")
+    if len(t_s) - start < 2:
+        raise ValueError(f"time_where needs at least 2 samples to know the sample period, got {len(t_s) - start}")
+    _check_instants(t_s, start, "t_s", rows)
+    hold_last_s = median_period_s(t_s, start, rows) if hold_last_s is None else hold_last_s
+    partials = []
+    previous_t: NDArray[np.float64] = np.empty(0)
+    previous_held: NDArray[np.bool_] = np.empty(0, dtype=bool)
+    for begin, (t, value) in blocks(t_s, values, start=start, rows=rows):
+        held = predicate(value)
+        if held.dtype != np.bool_:
+            raise ValueError(f"mask must be a boolean array, got dtype {held.dtype}")
+        # the holds of this block's rows but its last, whose hold is the next row's instant minus its own
+        dt = np.diff(np.concatenate([previous_t, t]))
+        terms = dt[np.concatenate([previous_held, held[:-1]])]
+        if begin + t.size == len(t_s) and held[-1]:
+            terms = np.append(terms, hold_last_s)
+        partials.append(np.sum(terms))
+        previous_t, previous_held = t[-1:], held[-1:]
+    return math.fsum(partials) if len(partials) > 1 else float(partials[0])
+
+
+def peak_abs_chunked(column: Column, rows: int = CHUNK_ROWS) -> float:
+    """The largest absolute value of the column's finite samples (``peak_abs`` of them), nan if none."""
+    peak = -math.inf
+    for _, (block,) in blocks(column, rows=rows):
+        finite = np.abs(block[np.isfinite(block)])
+        if finite.size:
+            peak = max(peak, float(np.max(finite)))
+    return math.nan if peak == -math.inf else peak
+
+
+def score_step_chunked(
+    t_s: Column,
+    y: Column,
+    *,
+    step_time_s: float,
+    start_value: float,
+    target_value: float,
+    reference: Column | None = None,
+    final_value: float | None = None,
+    settings: StepScoreSettings = StepScoreSettings(),
+    rows: int = CHUNK_ROWS,
+) -> StepScores:
+    """:func:`score_step` of long columns, ``rows`` at a time: two passes over the columns (a check, and
+    the scores) and memory for a few chunks, whatever their length.
+
+    Every score but ``iae`` is the one :func:`score_step` gives, to the last bit (extrema, crossings and
+    the settling instant are found row by row, with the row before a chunk carried over). ``iae`` is the
+    same trapezoidal sum added a chunk at a time: within :func:`chunked_sum_bound` of the whole-array sum,
+    equal to it for up to ``rows`` scored rows.
+
+    Raises:
+        ValueError: as :func:`score_step`.
+    """
+    length = len(t_s)
+    if len(y) != length:
+        raise ValueError(f"y must have the length of t_s ({length}), got shape ({len(y)},)")
+    if reference is not None and len(reference) != length:
+        raise ValueError(f"reference must have the length of t_s ({length}), got shape ({len(reference)},)")
+    _check_instants(t_s, 0, "t_s", rows)
+    for name, column in (("y", y), ("reference", reference)):
+        if column is not None and not all(np.all(np.isfinite(block)) for _, (block,) in blocks(column, rows=rows)):
+            raise ValueError(f"{name} must be finite (no NaN or inf)")
+    step_time_s = _finite_scalar(step_time_s, "step_time_s")
+    start_value = _finite_scalar(start_value, "start_value")
+    target_value = _finite_scalar(target_value, "target_value")
+    scored = where_span(lambda t: t >= step_time_s, t_s, rows=rows)
+    first, n_scored = (scored[0], scored[2]) if scored else (length, 0)
+    if n_scored < 2:
+        raise ValueError(
+            f"score_step needs at least 2 samples at or after step_time_s={step_time_s!r}, got {n_scored}"
+        )
+    y_last = float(y[length - 1:length][0])
+    y_final = y_last if final_value is None else _finite_scalar(final_value, "final_value")
+    step = y_final - start_value
+    direction = math.copysign(1.0, step)
+    lo, hi = settings.rise_time_limits
+    basis = y_final if settings.settling_band_basis == "final_value" else step
+    band = settings.settling_band * abs(basis)
+    levels = {"lo": start_value + lo * step, "hi": start_value + hi * step}
+    crossings = {"lo": step_time_s if lo == 0.0 else None, "hi": None}
+
+    partials = []
+    peak_row, peak_score = -1, -math.inf
+    last_outside = -1
+    previous: tuple[NDArray[np.float64], ...] = (np.empty(0),) * 3
+    sources = (t_s, y) if reference is None else (t_s, y, reference)
+    for begin, block in blocks(*sources, start=first, rows=rows):
+        t, y_step = block[0], block[1]
+        ref = target_value if reference is None else block[2]
+        error = np.abs(ref - y_step)
+        # the trapezoid from the previous block's last row to this block's first is this block's
+        f, t_joined = np.concatenate([previous[2], error]), np.concatenate([previous[0], t])
+        partials.append(np.sum((f[1:] + f[:-1]) * np.diff(t_joined)))
+        if step != 0.0:
+            y_joined = np.concatenate([previous[1], y_step])
+            for name, level in levels.items():
+                if crossings[name] is None:
+                    crossings[name] = _first_crossing_after(t_joined, y_joined, level, direction, len(previous[0]))
+            k = int(np.argmax(direction * y_step))
+            if direction * y_step[k] > peak_score:
+                peak_row, peak_score = begin + k, direction * y_step[k]
+            outside = np.flatnonzero(np.abs(y_step - y_final) > band)
+            last_outside = begin + int(outside[-1]) if outside.size else last_outside
+        previous = (t[-1:], y_step[-1:], error[-1:])
+    iae = float(0.5 * (math.fsum(partials) if len(partials) > 1 else partials[0]))
+
+    nan = math.nan
+    if step == 0.0:
+        return StepScores(
+            rise_time_s=nan, peak_time_s=nan, peak_value=nan, overshoot=nan, overshoot_pct=nan,
+            settling_time_s=nan, steady_state_error=target_value - y_last, iae=iae, final_value=y_final,
+            start_value=start_value,
+        )
+    t_lo, t_hi = (nan if crossings[name] is None else crossings[name] for name in ("lo", "hi"))
+    peak_value = float(y[peak_row:peak_row + 1][0])
+    overshoot = max(0.0, direction * (peak_value - y_final))
+    if band <= 0.0 or last_outside == length - 1:
+        settling_s = nan
+    elif last_outside < 0:
+        settling_s = step_time_s
+    else:
+        t_pair, y_pair = t_s[last_outside:last_outside + 2], y[last_outside:last_outside + 2]
+        edge = y_final + math.copysign(band, y_pair[0] - y_final)
+        fraction = (edge - y_pair[0]) / (y_pair[1] - y_pair[0])
+        settling_s = float(t_pair[0] + fraction * (t_pair[1] - t_pair[0]))
+    return StepScores(
+        rise_time_s=t_hi - t_lo,
+        peak_time_s=float(t_s[peak_row:peak_row + 1][0]) - step_time_s,
+        peak_value=peak_value,
+        overshoot=overshoot,
+        overshoot_pct=100.0 * overshoot / abs(step),
+        settling_time_s=settling_s - step_time_s,
+        steady_state_error=target_value - y_last,
+        iae=iae,
+        final_value=y_final,
+        start_value=start_value,
+    )
+
+
+def _first_crossing_after(t: NDArray[np.float64], y: NDArray[np.float64], level: float, direction: float,
+                          carried: int) -> float | None:
+    """:func:`_first_crossing` in a block whose first ``carried`` rows (0 or 1) are the previous block's
+    last: None if not reached in the block's own rows."""
+    reached = direction * (y[carried:] - level) >= 0.0
+    k = int(np.argmax(reached))
+    if not reached[k]:
+        return None
+    k += carried
+    if k == 0:
+        return float(t[0])
+    fraction = (level - y[k - 1]) / (y[k] - y[k - 1])
+    return float(t[k - 1] + fraction * (t[k] - t[k - 1]))
 
 
 def _time_vector(t_s: ArrayLike, name: str) -> NDArray[np.float64]:

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from harness.analysis.chunks import CHUNK_ROWS, Column, blocks, percentiles
+
 NOMINAL_BITRATE_BIT_S = 1_000_000
 
 
@@ -29,12 +31,30 @@ def classic_frame_bits(dlc: int) -> int:
     return 55 + 10 * dlc
 
 
-def _percentiles(values: np.ndarray) -> dict[str, float]:
+def _percentiles(values: Column, rows: int = CHUNK_ROWS) -> dict[str, float]:
+    """The finite samples' median, 99th percentile (``np.percentile``'s, linear) and maximum.
+
+    A column held in memory (an ndarray) is ranked whole; a long run's column (read from the trace's
+    spill) ``rows`` at a time, with the same results to the last bit
+    (``harness.analysis.chunks.percentiles``). Memory bound, whatever the column's length: a chunk, its sort
+    keys and masks, a 65,536-bin histogram and at most a chunk of samples collected for each of the (up to
+    4) ranks: 8 MB at the default 65,536 rows (5 MB measured).
+    """
+    if not isinstance(values, np.ndarray):
+        p50, p99 = percentiles(values, [50, 99], rows)
+        return {"p50": float(p50), "p99": float(p99), "max": peak_chunked(values, rows)}
     values = values[np.isfinite(values)]
     if values.size == 0:
         return {"p50": math.nan, "p99": math.nan, "max": math.nan}
     p50, p99 = np.percentile(values, [50, 99])
     return {"p50": float(p50), "p99": float(p99), "max": float(values.max())}
+
+
+def peak_chunked(values: Column, rows: int = CHUNK_ROWS) -> float:
+    """The largest finite sample of a long column, a chunk at a time; nan if none."""
+    peaks = [float(block[np.isfinite(block)].max()) for _, (block,) in blocks(values, rows=rows)
+             if np.isfinite(block).any()]
+    return max(peaks) if peaks else math.nan
 
 
 @dataclass
@@ -43,7 +63,8 @@ class TimingRecorder:
 
     ``lateness_s`` and ``latency_s`` are the trace's timing columns (rows of
     its ring: tick k at ``k % capacity``), which the rerun recorder also
-    reads; the summary takes the run's whole columns.
+    reads; the summary takes the run's whole columns (a long run's a chunk at a time:
+    :func:`_percentiles`).
     """
 
     period_s: float
@@ -62,8 +83,8 @@ class TimingRecorder:
         self.frames += 1
         self.bits += classic_frame_bits(dlc)
 
-    def summary(self, periods: int, missing_commands: int, bitrate_bit_s: int | None, lateness_s: np.ndarray,
-                latency_s: np.ndarray) -> dict[str, object]:
+    def summary(self, periods: int, missing_commands: int, bitrate_bit_s: int | None, lateness_s: Column,
+                latency_s: Column) -> dict[str, object]:
         simulated_s = periods * self.period_s
         frames_per_s = self.frames / simulated_s if simulated_s else math.nan
         bits_per_s = self.bits / simulated_s if simulated_s else math.nan

@@ -7,6 +7,7 @@ filed under the tick whose feedback counter it echoes.
 
 from __future__ import annotations
 
+import operator
 from multiprocessing import shared_memory
 from pathlib import Path
 from typing import BinaryIO
@@ -35,8 +36,8 @@ class Trace:
     ``SPILL_ROWS`` rows, about 0.1 ms), and the rows are reused: the trace's
     memory is ``(columns + 2) * capacity * 8`` bytes whatever the run's
     length (11 MB for the speed loop's 18 columns at the default capacity).
-    The complete columns are then read back memory-mapped (:meth:`valid`) and
-    the CSV is written in chunks. A run that fits in the ring never touches
+    The complete columns are then read back a slice at a time
+    (:meth:`valid`, :class:`SpilledColumn`) and the CSV is written in chunks. A run that fits in the ring never touches
     the disk.
     """
 
@@ -154,13 +155,14 @@ class Trace:
                 self.shm.unlink()
             self.shm = None
 
-    def valid(self) -> dict[str, np.ndarray]:
-        """Every column's ``length`` valid ticks (after :meth:`finish`: memory-mapped from the spill, so a
-        column costs memory only once it is read)."""
+    def valid(self) -> dict[str, np.ndarray | SpilledColumn]:
+        """Every column's ``length`` valid ticks (after :meth:`finish`): views of the ring for a run that
+        fits in it; for a run that spilled, a :class:`SpilledColumn` each, read from the spill a slice at a
+        time (the scores read them a chunk at a time: ``harness.analysis.chunks.blocks``)."""
         if self.spill_dir is None:
             return {name: column[: self.length] for name, column in self.columns.items()}
-        return {name: np.memmap(self.spill_dir / f"{name}.f64", dtype=np.float64, mode="r", shape=(self.length,))
-                if self.length else np.empty(0) for name in self.names}
+        return {name: SpilledColumn(self.spill_dir / f"{name}.f64", self.length) if self.length else np.empty(0)
+                for name in self.names}
 
     def write_csv(self, path: Path) -> None:
         """The trace file (after :meth:`finish`), a ring's worth of rows at a time (read from the spill, not
@@ -175,7 +177,40 @@ class Trace:
     def _read(self, name: str, start: int, count: int) -> np.ndarray:
         if self.spill_dir is None:
             return self.columns[name][start:start + count]
-        return np.fromfile(self.spill_dir / f"{name}.f64", dtype=np.float64, count=count, offset=8 * start)
+        return SpilledColumn(self.spill_dir / f"{name}.f64", self.length)[start:start + count]
+
+
+class SpilledColumn:
+    """A spilled column of ``length`` float64 ticks in ``path``, read a slice at a time: a slice is a copy
+    read with ``np.fromfile`` (no mapping, so none of the file's pages stays in this process once the
+    slice is dropped); an index reads one value; ``np.asarray(column)`` reads it whole."""
+
+    def __init__(self, path: Path, length: int) -> None:
+        self.path = path
+        self.length = length
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __getitem__(self, index: int | slice) -> np.ndarray | np.float64:
+        if isinstance(index, slice):
+            start, stop, step = index.indices(self.length)
+            if step != 1:
+                raise ValueError(f"a spilled column reads contiguous slices, got a step of {step}")
+            count = max(stop - start, 0)
+            return np.fromfile(self.path, dtype=np.float64, count=count, offset=8 * start) if count else np.empty(0)
+        tick = operator.index(index)
+        tick += self.length if tick < 0 else 0
+        if not 0 <= tick < self.length:
+            raise IndexError(f"tick {index} outside the column's {self.length} ticks")
+        return np.fromfile(self.path, dtype=np.float64, count=1, offset=8 * tick)[0]
+
+    def __array__(self, dtype: np.dtype | None = None, copy: bool | None = None) -> np.ndarray:
+        whole = self[0:self.length]
+        return whole if dtype is None else whole.astype(dtype, copy=False)
+
+    def __repr__(self) -> str:
+        return f"SpilledColumn({str(self.path)!r}, {self.length})"
 
 
 def read_trace_csv(path: Path) -> dict[str, np.ndarray]:

@@ -31,9 +31,11 @@ from typing import Any
 
 import numpy as np
 
-from harness.analysis.ac import (TIME_TOLERANCE_S, analysis_window, count_rollovers, discrete_resonance_rad_s,
-                                 harmonic_phasors, pr_response, saturation_end_s, saturation_exit_s, thd,
-                                 tone_phasors)
+from harness.analysis.ac import (TIME_TOLERANCE_S, analysis_window, analysis_window_rows, count_rollovers,
+                                 count_rollovers_chunked, discrete_resonance_rad_s, harmonic_phasors, pr_response,
+                                 saturation_end_chunked, saturation_end_s, saturation_exit_chunked,
+                                 saturation_exit_s, thd, tone_phasors, window_rows)
+from harness.analysis.chunks import CHUNK_ROWS, Column, blocks, where_span
 from harness.controllers.current import split_strategy
 from harness.controllers.current.arithmetic import FixedPoint
 from harness.kinds.phase_current.layout import PHASES
@@ -49,12 +51,15 @@ PHASE_METRIC_UNITS = {
 MIN_FIT_SAMPLES = 8        # a tone's dwell with fewer answered samples is not fitted
 
 
-def frequency_response(scenario, strategy: str, columns: Mapping[str, np.ndarray]) -> list[dict[str, float]]:
+def frequency_response(scenario, strategy: str, columns: Mapping[str, Column],
+                       chunk_rows: int = CHUNK_ROWS) -> list[dict[str, float]]:
     """e -> y at each tone of a stepped-sine stimulus, measured, with eq (10) and (11)-(13) beside it.
 
     Each tone's dwell is fitted with sines at the tone and at the
     realisation's own resonance w_d: an undamped resonator keeps ringing at
     w_d whatever came before, and the fit separates that ringing exactly.
+    A long run's columns (not ndarrays) are scanned ``chunk_rows`` at a time
+    for each dwell, whose rows alone are read: the same fits.
     """
     waveform, settings, period_s = scenario.waveform, scenario.controller, scenario.control_period_s
     gains = settings.gains
@@ -63,16 +68,25 @@ def frequency_response(scenario, strategy: str, columns: Mapping[str, np.ndarray
         w_t = FixedPoint(settings.fixed_point).coefficient(w_t) / (1 << settings.fixed_point.coefficient_fraction_bits)
     w_d = discrete_resonance_rad_s(w_t, period_s)
     t_s, e, y = columns["t_s"], columns["ea_v"], columns["ya_v"]
+    long_run = not all(isinstance(column, np.ndarray) for column in (t_s, e, y))
     rows = []
     for i, omega in enumerate(waveform.omegas_rad_s):
         start_s = i * waveform.dwell_s
-        window = (t_s >= start_s - TIME_TOLERANCE_S) & (t_s < start_s + waveform.dwell_s - TIME_TOLERANCE_S)
-        window &= np.isfinite(y)
+
+        def in_dwell(t: np.ndarray) -> np.ndarray:
+            return (t >= start_s - TIME_TOLERANCE_S) & (t < start_s + waveform.dwell_s - TIME_TOLERANCE_S)
+
+        if long_run:  # read the dwell's rows only: the same samples, in memory for one dwell
+            dwell, window = window_rows(in_dwell, t_s, chunk_rows)
+            t_dwell, e_dwell, y_dwell = (np.asarray(column[dwell]) for column in (t_s, e, y))
+        else:
+            window, t_dwell, e_dwell, y_dwell = in_dwell(t_s), t_s, e, y
+        window &= np.isfinite(y_dwell)
         if window.sum() < MIN_FIT_SAMPLES:
             continue
-        t = t_s[window] - start_s
+        t = t_dwell[window] - start_s
         tones = [omega] if math.isclose(omega, w_d, rel_tol=1e-6) else [omega, w_d]
-        measured = complex(tone_phasors(t, y[window], tones)[0] / tone_phasors(t, e[window], [omega])[0])
+        measured = complex(tone_phasors(t, y_dwell[window], tones)[0] / tone_phasors(t, e_dwell[window], [omega])[0])
         continuous = complex(pr_response(omega, gains.kp, gains.ki_per_s, gains.resonant_rad_s))
         discrete = complex(pr_response(omega, gains.kp, gains.ki_per_s, gains.resonant_rad_s, period_s, w_t))
         rows.append({
@@ -84,12 +98,16 @@ def frequency_response(scenario, strategy: str, columns: Mapping[str, np.ndarray
     return rows
 
 
-def score_phase_trace(scenario, strategy: str, columns: Mapping[str, np.ndarray],
-                      telemetry_limit_v: float = math.inf) -> dict[str, object]:
+def score_phase_trace(scenario, strategy: str, columns: Mapping[str, Column],
+                      telemetry_limit_v: float = math.inf, chunk_rows: int = CHUNK_ROWS) -> dict[str, object]:
     """The run's scores from its trace; NaN where a score does not apply or the run is too short.
 
-    ``telemetry_limit_v``: the telemetry frame's range (PhaseControllerTelemetry.OutputA).
+    ``telemetry_limit_v``: the telemetry frame's range (PhaseControllerTelemetry.OutputA). Columns held in
+    memory (ndarrays: a run that fits in the trace's ring) are scored whole; others (a long run's, read
+    from its spill) a chunk of ``chunk_rows`` at a time (:func:`score_long_phase_trace`).
     """
+    if not all(isinstance(column, np.ndarray) for column in columns.values()):
+        return score_long_phase_trace(scenario, strategy, columns, telemetry_limit_v, chunk_rows)
     scores: dict[str, object] = dict.fromkeys(PHASE_METRIC_UNITS, math.nan)
     t_s = columns["t_s"]
     if len(t_s) < 2:
@@ -144,6 +162,92 @@ def score_phase_trace(scenario, strategy: str, columns: Mapping[str, np.ndarray]
     elif window is not None and answered[window].all():
         output = harmonic_phasors(t_s[window], y[window], waveform.omega_rad_s, harmonics)
         scores.update(output_fundamental_v=float(abs(output[0])), output_thd_pct=100 * thd(output))
+    return scores
+
+
+def score_long_phase_trace(scenario, strategy: str, columns: Mapping[str, Column],
+                           telemetry_limit_v: float = math.inf, chunk_rows: int = CHUNK_ROWS) -> dict[str, object]:
+    """:func:`score_phase_trace` a chunk of ``chunk_rows`` at a time, to the last bit: its scores are counts,
+    extrema, events and fits; a fit reads its window's rows only.
+
+    Memory bound, whatever the run's length: at most 8 arrays of ``chunk_rows`` float64 at a time (4 MB at
+    the default 65,536 rows; 3 MB measured), and a fit's window: W rows times (2 H + 1) basis columns of
+    float64, for the last ``window_cycles`` cycles with H harmonics, or a stepped sine's dwell with 2
+    tones; the scenario sets W, not the run's length (5 cycles of 314 rad/s at 10 kHz: 1,000 rows).
+    """
+    scores: dict[str, object] = dict.fromkeys(PHASE_METRIC_UNITS, math.nan)
+    t_s = columns["t_s"]
+    if len(t_s) < 2:
+        return scores
+    rows = chunk_rows
+    period_s = scenario.control_period_s
+
+    def count(name: str, predicate) -> int:
+        return sum(int(np.count_nonzero(predicate(block))) for _, (block,) in blocks(columns[name], rows=rows))
+
+    def largest(names: list[str], keep) -> float | None:
+        """The largest of abs(samples) that ``keep`` keeps in the columns (np.max's NaN if it keeps one)."""
+        peaks = [np.max(np.abs(block[keep(block)]))
+                 for name in names for _, (block,) in blocks(columns[name], rows=rows) if keep(block).any()]
+        return float(np.max(peaks)) if peaks else None
+
+    if not scenario.open_loop:
+        scores.update(voltage_limited_time_s=float(count("voltage_limited_a", lambda flags: flags == 1) * period_s),
+                      peak_current_a=largest(["ia_a"], lambda values: np.ones(values.shape, dtype=bool)))
+    commands = [f"v{p}_command_v" for p in PHASES]
+    if any(count(name, np.isfinite) for name in commands):
+        scores["peak_command_v"] = largest(commands, lambda values: ~np.isnan(values))
+    waveform = scenario.waveform
+    window = None
+    if waveform.shape == "sine":
+        window = analysis_window_rows(t_s, waveform.omega_rad_s, scenario.scoring.window_cycles,
+                                      scenario.scoring.analysis_end_s, rows)
+    harmonics = 0
+    if window is not None:
+        nyquist_harmonic = int(math.pi / (waveform.omega_rad_s * period_s)) - 1
+        harmonics = max(2, min(scenario.scoring.harmonics, nyquist_harmonic))
+
+    def in_window(name: str) -> np.ndarray:
+        rows_slice, mask = window
+        return np.asarray(columns[name][rows_slice])[mask]
+
+    if window is not None and not scenario.open_loop:
+        omega = waveform.omega_rad_s
+        t_window = in_window("t_s")
+        current = harmonic_phasors(t_window, in_window("ia_a"), omega, harmonics)
+        reference = harmonic_phasors(t_window, in_window("ia_ref_a"), omega, 1)[0]
+        scores.update(reference_amplitude_a=float(abs(reference)), current_amplitude_a=float(abs(current[0])),
+                      current_thd_pct=100 * thd(current))
+        if abs(reference):
+            scores.update(amplitude_error_pct=100 * (abs(current[0]) - abs(reference)) / abs(reference),
+                          phase_error_deg=math.degrees(np.angle(current[0] / reference)))
+    y, saturated = columns["ya_v"], columns["saturated_a"]
+    answered = where_span(np.isfinite, y, rows=rows)
+    if answered is None:  # a controller without telemetry: nothing to say about its output
+        return scores
+    fmt = scenario.controller.fixed_point
+    rollovers, first = count_rollovers_chunked(y, (1 << fmt.word_bits) * fmt.lsb_v, rows)
+    last_answered = answered[1] - 1
+    scores.update(
+        peak_output_v=largest([f"y{p}_v" for p in PHASES], np.isfinite),
+        final_output_v=float(y[last_answered:last_answered + 1][0]),
+        saturated_time_s=float(count("saturated_a", lambda flags: flags == 1) * period_s),
+        rollovers=rollovers,
+        first_rollover_s=float(t_s[first:first + 1][0]) if first is not None else math.nan,
+        telemetry_clipped_time_s=float(
+            count("ya_v", lambda values: np.isfinite(values) & (np.abs(values) >= telemetry_limit_v)) * period_s),
+    )
+    event_s = scenario.scoring.event_time_s
+    if event_s is not None:
+        scores.update(saturation_exit_s=saturation_exit_chunked(t_s, saturated, event_s, rows),
+                      saturation_end_s=saturation_end_chunked(t_s, saturated, period_s, event_s, rows))
+    if waveform.shape == "stepped_sine":
+        scores["frequency_response"] = frequency_response(scenario, strategy, columns, rows)
+    elif window is not None:
+        y_window = in_window("ya_v")
+        if np.isfinite(y_window).all():
+            output = harmonic_phasors(in_window("t_s"), y_window, waveform.omega_rad_s, harmonics)
+            scores.update(output_fundamental_v=float(abs(output[0])), output_thd_pct=100 * thd(output))
     return scores
 
 

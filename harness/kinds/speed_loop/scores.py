@@ -8,7 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from harness.analysis.step import peak_abs, score_step, time_where
+from harness.analysis.chunks import CHUNK_ROWS, Column, blocks, median_period_s, where_span
+from harness.analysis.step import (peak_abs, peak_abs_chunked, score_step, score_step_chunked, time_where,
+                                   time_where_chunked)
 from harness.report import cell
 
 #: Every strategy's result has all of these keys (null when a score cannot be had), and their units.
@@ -28,8 +30,14 @@ TABLE_ROWS = (
 )
 
 
-def score_trace(scenario, columns: Mapping[str, np.ndarray]) -> dict[str, float]:
-    """The run's scores from its trace (Tables II/III plus what a bench reports); NaN where undefined."""
+def score_trace(scenario, columns: Mapping[str, Column], chunk_rows: int = CHUNK_ROWS) -> dict[str, float]:
+    """The run's scores from its trace (Tables II/III plus what a bench reports); NaN where undefined.
+
+    Columns held in memory (ndarrays: a run that fits in the trace's ring) are scored whole; others (a
+    long run's, read from its spill) a chunk of ``chunk_rows`` at a time (:func:`score_long_trace`).
+    """
+    if not all(isinstance(column, np.ndarray) for column in columns.values()):
+        return score_long_trace(scenario, columns, chunk_rows)
     scores = dict.fromkeys(METRIC_UNITS, math.nan)
     t_s = columns["t_s"]
     in_window = t_s >= scenario.step_time_s
@@ -52,6 +60,48 @@ def score_trace(scenario, columns: Mapping[str, np.ndarray]) -> dict[str, float]
         voltage_limited_time_s=float(np.nansum(columns["voltage_limited_s"][in_window])),
         saturated_time_s=math.nan if np.isnan(saturated).all() else time_where(t_s[in_window], saturated == 1),
         peak_integrator_nm=peak_of(columns["integrator_nm"]),
+    )
+    return scores
+
+
+def score_long_trace(scenario, columns: Mapping[str, Column], chunk_rows: int = CHUNK_ROWS) -> dict[str, float]:
+    """:func:`score_trace` a chunk of ``chunk_rows`` at a time (``harness.analysis.step``'s chunked scores).
+
+    Memory bound, whatever the run's length: at most 16 arrays of ``chunk_rows`` float64 at a time (the
+    blocks of up to 3 columns and their temporaries; a median's 64-bit keys and 65,536-bin histogram),
+    8 MB at the default 65,536 rows. Measured (``benchmarks/memory.py --scoring-only``): 5 MB over the
+    process's 61 MB for 600 s at 10 kHz (6,000,001 ticks), against 561 MB for the whole columns.
+
+    Every score is the whole-column one to the last bit, but the sums (``iae``, the ``*_time_s``), which
+    are added a chunk at a time and differ from numpy's sum of the whole column by rounding only
+    (``harness.analysis.chunks.chunked_sum_bound``); up to ``chunk_rows`` ticks they are the same sums.
+    """
+    rows = chunk_rows
+    scores = dict.fromkeys(METRIC_UNITS, math.nan)
+    t_s = columns["t_s"]
+    in_window = where_span(lambda t: t >= scenario.step_time_s, t_s, rows=rows)
+    if in_window is None or in_window[2] < 2:
+        return scores
+    first = in_window[0]
+    scores.update(score_step_chunked(
+        t_s, columns["speed_rad_s"], step_time_s=scenario.step_time_s, start_value=scenario.step_start_rad_s,
+        target_value=scenario.step_target_rad_s, reference=columns["speed_ref_rad_s"], settings=scenario.scoring,
+        final_value=scenario.step_target_rad_s if scenario.final_value_is_target else None, rows=rows,
+    ).as_dict())
+    hold_last_s = median_period_s(t_s, first, rows)
+
+    def time_at_one(name: str) -> float:
+        return time_where_chunked(t_s, columns[name], lambda flags: flags == 1, start=first,
+                                  hold_last_s=hold_last_s, rows=rows)
+
+    voltage_limited = [np.nansum(block) for _, (block,) in blocks(columns["voltage_limited_s"], start=first, rows=rows)]
+    never_saturated = where_span(lambda flags: ~np.isnan(flags), columns["saturated"], start=first, rows=rows) is None
+    scores.update(
+        peak_torque_nm=peak_abs_chunked(columns["torque_nm"], rows),
+        torque_limited_time_s=time_at_one("torque_limited"),
+        voltage_limited_time_s=math.fsum(voltage_limited) if len(voltage_limited) > 1 else float(voltage_limited[0]),
+        saturated_time_s=math.nan if never_saturated else time_at_one("saturated"),
+        peak_integrator_nm=peak_abs_chunked(columns["integrator_nm"], rows),
     )
     return scores
 
