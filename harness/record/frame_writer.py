@@ -18,18 +18,20 @@ of the group reaches the bench too, which takes Ctrl-C's path (it stops its
 controller, then closes the log and this process), and multiprocessing
 sends it to a daemon it stops at exit; ``TERM_GRACE_S`` later, whatever the
 bench is doing, this process writes what it has and ends.
+
+python-can is imported once the process has said it is ready (~0.3 s of its
+start-up, while the bench goes on starting its rerun recorder).
 """
 
 from __future__ import annotations
 
+import importlib
 import multiprocessing
 import signal
 import struct
 import time
 from multiprocessing import shared_memory
 from multiprocessing.connection import Connection, wait
-
-import can
 
 _new_message = object.__new__  # a can.Message whose slots the writer fills
 
@@ -44,7 +46,10 @@ class _Log:
     """One open ``can.Logger``; a writer that fails stops writing and says why at the end."""
 
     def __init__(self, path: str, options: dict) -> None:
+        import can
+
         self.writer = can.Logger(path, **options)
+        self.message_type = can.Message
         self.frames = 0
         self.error: str | None = None
 
@@ -55,7 +60,7 @@ class _Log:
             return
         # The message can.Message(timestamp=..., ..., channel=None, dlc=dlc, data=data[:length]) would be, its
         # slots filled directly: 1.4 us instead of 3.9 (harness.wire.codec builds frames the same way).
-        msg = _new_message(can.Message)
+        msg = _new_message(self.message_type)
         msg.timestamp = timestamp_s
         msg.arbitration_id = arbitration_id
         msg.is_extended_id = is_extended_id
@@ -107,6 +112,7 @@ class _Writer:
         sources = [self.conn, parent.sentinel]  # the sentinel is readable once the parent is gone
         self.conn.send(("ready",))
         try:
+            importlib.import_module("can")
             while self.stop_at_s is None or time.monotonic() < self.stop_at_s:
                 timeout_s = self.drain_interval_s
                 if self.stop_at_s is not None:

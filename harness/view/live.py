@@ -3,10 +3,14 @@
 Logging is kept off the control path, and out of the loop's process: the
 trace the loop fills anyway lives in shared memory, and a recorder *process*
 (:mod:`harness.view.recording`, spawned, with a GIL of its own; this module
-never imports rerun) sends the rows that are final every ``FLUSH_S``. A
-streamer thread in the loop's process was tried first: its ~2 ms of GIL per
-flush made a 1 kHz realtime loop miss 500-1300 deadlines in 5 s
-(benchmarks/streaming_cost.py).
+never imports rerun) sends the rows that are final (every ``FLUSH_S`` to a
+viewer, in batches to a file alone). A streamer thread in the loop's process
+was tried first: its ~2 ms of GIL per flush made a 1 kHz realtime loop miss
+500-1300 deadlines in 5 s (benchmarks/streaming_cost.py).
+
+The recorder is told the scenario as plain data (:class:`RecordingPlan`),
+and a run's end-of-run marks are worked out here, once the run is over: the
+recorder imports rerun, numpy and the trace, not the kinds.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from pathlib import Path
 from harness.affinity import plan_cpus
 from harness.record.trace import Trace
 from harness.view.options import ViewerOptions, warn
+from harness.view.series import RecordingPlan, views_of
 
 
 def _record(*args) -> None:
@@ -32,8 +37,8 @@ class RerunLog:
     """The loop's side of the recording: a recorder process, told what to follow.
 
     ``new_trace`` makes a run's trace in shared memory, ``follow`` hands it to
-    the recorder, ``log_run_end`` gives it the run's scores; ``close`` waits
-    for it to write everything, then frees the shared memory.
+    the recorder, ``log_run_end`` gives it the marks of the run's scores;
+    ``close`` waits for it to write everything, then frees the shared memory.
     """
 
     START_TIMEOUT_S = 30.0
@@ -41,11 +46,17 @@ class RerunLog:
     INTERRUPTED_TIMEOUT_S = 5.0   # after Ctrl-C: the user wants out
 
     def __init__(self, options: ViewerOptions, scenario, strategies: list[str], warn=warn) -> None:
+        from harness.kinds import kind_of  # here, not at the top: the recorder process imports this module
+
+        self._scenario = scenario
+        self._kind = kind_of(scenario)
+        plan = RecordingPlan(scenario_name=scenario.name, control_period_s=scenario.control_period_s,
+                             strategies=tuple(strategies), views=views_of(self._kind, scenario),
+                             marks=tuple(self._kind.marks(scenario)))
         context = multiprocessing.get_context("spawn")
         self._commands = context.Queue()
         ready = context.Event()
-        self._process = context.Process(target=_record,
-                                        args=(self._commands, ready, options, scenario, strategies),
+        self._process = context.Process(target=_record, args=(self._commands, ready, options, plan),
                                         name="hil-rerun", daemon=True)
         # A terminal's Ctrl-C reaches the whole process group: the recorder ignores it and finishes
         # what the bench tells it to (the setting is inherited across the spawn).
@@ -58,6 +69,7 @@ class RerunLog:
         if cpus:  # never on the CPU a realtime plant's loop will have to itself
             os.sched_setaffinity(self._process.pid, cpus.controller)
         self._traces: list[Trace] = []
+        self._followed: dict[str, Trace] = {}
         self.warn = warn
         # Its start-up (importing rerun, opening sinks: ~1-2 s of CPU) must not overlap a run.
         if not ready.wait(self.START_TIMEOUT_S):
@@ -76,11 +88,24 @@ class RerunLog:
         command come before the next feedback); in realtime a late command
         can still fill its row, so the lag covers the 8-bit counter's reach.
         """
+        self._followed[strategy] = trace
         self._commands.put(("stream", strategy, trace.shm.name, trace.ticks, trace.capacity, trace.data_columns,
                             lag_rows))
 
     def log_run_end(self, strategy: str, metrics: dict) -> None:
-        self._commands.put(("end", strategy, metrics))
+        """The run of ``strategy`` is over: the recorder sends its last rows, then the kind's marks of ``metrics``
+        (its limits, its scores' instants); a kind whose marks fail is a warning, the recording goes on."""
+        trace = self._followed.pop(strategy, None)
+        if trace is None:  # never followed (the run failed before it began): nothing was recorded
+            return
+        marks: dict = {}
+        if trace.length:
+            t_end_s = (trace.length - 1) * self._scenario.control_period_s
+            try:
+                marks = self._kind.mark_values(self._scenario, metrics, t_end_s)
+            except Exception as err:  # a kind's bug must not cost the run its report
+                self.warn(f"hil: warning: the rerun marks of {strategy} are left out ({type(err).__name__}: {err})")
+        self._commands.put(("end", strategy, marks))
 
     def close(self, interrupted: bool = False) -> None:
         try:

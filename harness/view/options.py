@@ -11,7 +11,10 @@ time plus the tick's measured lateness).
 
 Logging is kept off the control path, and out of the loop's process
 (:mod:`harness.view.live` starts the recorder process,
-:mod:`harness.view.recording` is that process).
+:mod:`harness.view.recording` is that process). With a viewer on the
+recording, the recorder sends the final rows every ``FLUSH_S``; to a file
+alone, a batch of rows at a time (each send costs the same whatever its
+length, so a lockstep run's 50 ms of rows cost twenty times more a row).
 
 Sinks: an .rrd file (``--rrd``, ``DIR/trace.rrd`` by default), a spawned
 viewer (``--view``), an already running viewer (``--connect URL``), and a web
@@ -60,5 +63,10 @@ class ViewerOptions:
     @property
     def enabled(self) -> bool:
         return bool(self.rrd_path or self.spawn or self.connect_url or self.serve_web_bind)
+
+    @property
+    def live(self) -> bool:
+        """A viewer follows the run as it goes (spawned, connected to, or served on the web), not only a file."""
+        return bool(self.spawn or self.connect_url or self.serve_web_bind)
 
 

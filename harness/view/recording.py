@@ -1,12 +1,18 @@
 """The rerun recording, in the recorder process (:mod:`harness.view.live` starts it).
 
 Everything that imports rerun lives here, so the loop's own process never
-loads it. The recorder follows the shared traces it is told about, sends each
-final row with one ``rr.send_columns`` per series every ``FLUSH_S``, and logs
-what a run knows at its end (its kind's marks: the torque limit, the score
-markers and the settling band of a speed loop; a phase-current controller's
-output limits). What is logged, and how the blueprint lays it out, is the
-kind's (``LoopKind.views`` and ``marks``); the bus's timing is every kind's.
+loads it; the recorder is told the scenario as plain data
+(:class:`~harness.view.series.RecordingPlan`) and never imports the kinds.
+It follows the shared traces it is told about and sends their final rows,
+one ``rr.send_columns`` per series: every ``FLUSH_S`` when a viewer watches
+the recording, :data:`BATCH_ROWS` at a time when it only goes to a file (a
+send costs ~0.7 ms whatever its length: a lockstep run's 50 ms of rows,
+~60, cost ~190 us a row, a batch of 8192 ~8 us; benchmarks/demo_time.py).
+A run's last rows go at its end, with what the run knows then (its kind's
+marks, worked out by the bench: the torque limit, the score markers and
+the settling band of a speed loop; a phase-current controller's output
+limits). What is logged, and how the blueprint lays it out, is the kind's
+(``LoopKind.views`` and ``marks``); the bus's timing is every kind's.
 """
 
 from __future__ import annotations
@@ -18,35 +24,62 @@ import socket
 import subprocess
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from harness.kinds import kind_of
-from harness.loop.kind import LoopKind
 from harness.record.trace import Trace
 from harness.view.options import (FLUSH_S, GRPC_PORT, SERVE_WEB_GRPC_PORT, WEB_VIEWER_PORT, ViewerOptions,
                                   rerun_binary, warn)
-from harness.view.series import Mark, Series
+from harness.view.series import Mark, RecordingPlan, Series
 
 SCENARIO_TIMELINE = "scenario_time"
 WALL_TIMELINE = "wall_time"
 FLUSH_TIMEOUT_S = 5.0   # a viewer that never answers must not hold the run's end
 PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
            (227, 119, 194), (127, 127, 127))  # one colour per strategy, the same in every view
-
-#: What the clock and the bus did, for every kind (the trace's timing columns).
-BUS_VIEW = "bus (s)"
-BUS_SERIES = (
-    Series("bus/latency", "loop_latency_s", "loop latency", "s"),
-    Series("bus/tick_lateness", "tick_lateness_s", "tick lateness", "s"),
-)
+BATCH_ROWS = 2 * Trace.SPILL_ROWS  # rows a send, to a file alone
 
 
-def views_of(kind: LoopKind, scenario) -> dict[str, tuple[Series, ...]]:
-    """The kind's views of the scenario, then the bus's."""
-    return {**{name: tuple(group) for name, group in kind.views(scenario).items()}, BUS_VIEW: BUS_SERIES}
+@dataclass(frozen=True)
+class FlushPolicy:
+    """When the recorder sends a run's final rows: once ``batch_rows`` of them wait, or, with a viewer on
+    the recording, once ``latency_s`` has passed since the last send (None: full batches only; the rest at
+    the run's end)."""
+
+    batch_rows: int
+    latency_s: float | None
+
+    @classmethod
+    def of(cls, options: ViewerOptions) -> FlushPolicy:
+        return cls(BATCH_ROWS, FLUSH_S if options.live else None)
+
+    def for_trace(self, trace: Trace) -> FlushPolicy:
+        """The policy for ``trace``: a ring that is reused gets batches of at most a quarter of it (the loop
+        clears a row ``capacity - SPILL_ROWS`` ticks after it wrote it; rows cleared before they are sent are
+        left out of the recording)."""
+        if trace.capacity >= trace.ticks:
+            return self
+        return replace(self, batch_rows=min(self.batch_rows, trace.capacity // 4))
+
+    def due(self, waiting_rows: int, waited_s: float) -> bool:
+        """Whether ``waiting_rows`` final rows go now, ``waited_s`` after the run's last send."""
+        if waiting_rows <= 0:
+            return False
+        return waiting_rows >= self.batch_rows or (self.latency_s is not None and waited_s >= self.latency_s)
+
+
+class _Stream:
+    """A run the recorder follows: its trace, how many rows are not final yet (``lag_rows``), what is sent."""
+
+    def __init__(self, trace: Trace, lag_rows: int, policy: FlushPolicy) -> None:
+        self.trace = trace
+        self.lag_rows = lag_rows
+        self.policy = policy.for_trace(trace)
+        self.sent = 0
+        self.sent_at_s = time.monotonic()
 
 
 def _ns(seconds: np.ndarray) -> np.ndarray:
@@ -91,16 +124,14 @@ def _style(style: str, name: str, colour: tuple[int, int, int]):
 class _Recording:
     """The rerun recording itself: sinks, styling, rows, end-of-run marks."""
 
-    def __init__(self, options: ViewerOptions, scenario, strategies: list[str]) -> None:
-        self.scenario = scenario
-        self.kind = kind_of(scenario)
-        self.period_ns = round(scenario.control_period_s * 1e9)
+    def __init__(self, options: ViewerOptions, plan: RecordingPlan) -> None:
+        self.period_ns = round(plan.control_period_s * 1e9)
         self.recording = rr.RecordingStream("hil-bench")
-        self.recording.send_recording_name(scenario.name)
-        views = views_of(self.kind, scenario)
-        self.series = tuple(s for group in views.values() for s in group)
-        self.marks = tuple(self.kind.marks(scenario))
-        self._blueprint = blueprint(strategies, views, self.marks)
+        self.recording.send_recording_name(plan.scenario_name)
+        self.series = plan.series
+        self.marks = plan.marks
+        strategies = list(plan.strategies)
+        self._blueprint = blueprint(strategies, plan.views, self.marks)
         sinks: list = []
         if options.rrd_path:
             options.rrd_path.parent.mkdir(parents=True, exist_ok=True)
@@ -158,23 +189,30 @@ class _Recording:
         times = (np.arange(start, end, dtype=np.int64) * self.period_ns).astype("timedelta64[ns]")
         lateness = trace.rows("tick_lateness_s", start, end)
         wall = times + _ns(lateness) if np.isfinite(lateness).all() else None
+
+        def indexes_at(keep: np.ndarray | slice) -> list[rr.TimeColumn]:
+            indexes = [rr.TimeColumn(SCENARIO_TIMELINE, duration=times[keep])]
+            if wall is not None:
+                indexes.append(rr.TimeColumn(WALL_TIMELINE, duration=wall[keep]))
+            return indexes
+
+        every_row = None  # the time columns of the series with a value at every row, made once for all of them
         for series in self.series:
             values = np.array(trace.rows(series.column, start, end))  # a copy: the loop may reuse the rows
             keep = np.isfinite(values)
-            if keep.any():
-                indexes = [rr.TimeColumn(SCENARIO_TIMELINE, duration=times[keep])]
-                if wall is not None:
-                    indexes.append(rr.TimeColumn(WALL_TIMELINE, duration=wall[keep]))
-                self.recording.send_columns(f"/{strategy}/{series.path}", indexes=indexes,
-                                            columns=rr.Scalars.columns(scalars=values[keep]))
+            if keep.all():
+                every_row = every_row or indexes_at(slice(None))
+                indexes = every_row
+            elif keep.any():
+                indexes, values = indexes_at(keep), values[keep]
+            else:
+                continue
+            self.recording.send_columns(f"/{strategy}/{series.path}", indexes=indexes,
+                                        columns=rr.Scalars.columns(scalars=values))
 
-    def log_run_end(self, strategy: str, trace: Trace, metrics: dict) -> None:
-        """The kind's marks, once a run has ended (its limits, its scores' instants)."""
-        length = trace.length
-        if length == 0:
-            return
-        t_end_s = (length - 1) * self.scenario.control_period_s
-        for path, (t_s, values) in self.kind.mark_values(self.scenario, metrics, t_end_s).items():
+    def send_marks(self, strategy: str, marks: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> None:
+        """A run's marks, once it has ended (its limits, its scores' instants): (times in s, values) by path."""
+        for path, (t_s, values) in marks.items():
             self._send(f"/{strategy}/{path}", t_s, values)
 
     def _send(self, path: str, t_s: np.ndarray, values: np.ndarray) -> None:
@@ -188,16 +226,20 @@ class _Recording:
             self.recording.disconnect()  # writes the .rrd's footer
 
 
-def record(commands: multiprocessing.Queue, ready, options: ViewerOptions, scenario,
-           strategies: list[str]) -> None:
-    """The recorder process: follow the shared traces it is told about until "close" (or its parent dies)."""
+def record(commands: multiprocessing.Queue, ready, options: ViewerOptions, plan: RecordingPlan) -> None:
+    """The recorder process: follow the shared traces it is told about until "close" (or its parent dies).
+
+    A run cut short (the bench interrupted, or gone) keeps the rows it had: they are sent before the
+    recording is closed.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        recording = _Recording(options, scenario, strategies)
+        recording = _Recording(options, plan)
     finally:
         ready.set()
+    policy = FlushPolicy.of(options)
     parent = multiprocessing.parent_process()
-    streams: dict[str, list] = {}  # strategy: [trace, lag_rows, rows sent]
+    streams: dict[str, _Stream] = {}
     try:
         while parent is None or parent.is_alive():
             try:
@@ -208,21 +250,26 @@ def record(commands: multiprocessing.Queue, ready, options: ViewerOptions, scena
                 break
             if command is not None and command[0] == "stream":
                 _, strategy, name, ticks, capacity, columns, lag_rows = command
-                streams[strategy] = [Trace.attach(name, ticks, capacity, columns), lag_rows, 0]
-            for strategy, state in streams.items():
-                trace, lag_rows, sent = state
-                end = trace.length - lag_rows
-                if end > sent:
-                    recording.send_rows(strategy, trace, sent, end)
-                    state[2] = end
+                trace = Trace.attach(name, ticks, capacity, columns)
+                streams[strategy] = _Stream(trace, lag_rows, policy)
+            now_s = time.monotonic()
+            for strategy, stream in streams.items():
+                final = stream.trace.length - stream.lag_rows
+                if stream.policy.due(final - stream.sent, now_s - stream.sent_at_s):
+                    recording.send_rows(strategy, stream.trace, stream.sent, final)
+                    stream.sent, stream.sent_at_s = final, now_s
             if command is not None and command[0] == "end":
-                _, strategy, metrics = command
+                _, strategy, marks = command
                 if strategy in streams:
-                    trace, _, sent = streams.pop(strategy)
-                    recording.send_rows(strategy, trace, sent, trace.length)
-                    recording.log_run_end(strategy, trace, metrics)
-                    trace.release()
+                    stream = streams.pop(strategy)
+                    recording.send_rows(strategy, stream.trace, stream.sent, stream.trace.length)
+                    recording.send_marks(strategy, marks)
+                    stream.trace.release()
     finally:
-        for trace, _, _ in streams.values():
-            trace.release()
-        recording.close()
+        try:
+            for strategy, stream in streams.items():
+                recording.send_rows(strategy, stream.trace, stream.sent, stream.trace.length)
+        finally:
+            for stream in streams.values():
+                stream.trace.release()
+            recording.close()
