@@ -15,7 +15,7 @@ each frame sent), on ``udp_multicast`` in a process of its own.
 
 The floor: the same three 8-byte frames a period and nothing else (no codec,
 no plant, no log) between two python-can buses opened as the bench opens its
-own (interface, channel, and a filter on the frames each side takes): the
+own (interface, channel, classic CAN, and a filter on the frames each side takes): the
 "bench" sends a ``Feedback``-id frame carrying the period's counter and waits
 for the two frames that echo it (``ControllerTelemetry`` and ``Command`` ids)
 before the next period. (a) both buses in one thread of a fresh process, the
@@ -303,7 +303,7 @@ def require_private_namespace() -> None:
 
 
 def udp_bus(*frame_ids: int) -> can.BusABC:
-    return can.Bus(interface="udp_multicast", channel=UDP_CHANNEL, can_filters=only_ids(*frame_ids))
+    return can.Bus(interface="udp_multicast", channel=UDP_CHANNEL, fd=False, can_filters=only_ids(*frame_ids))
 
 
 def udp_floor(periods: int) -> dict[str, float]:

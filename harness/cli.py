@@ -3,44 +3,40 @@
 Bus options mirror python-can's tools (``-i``, ``-c``, ``-b``, ``--fd``); the
 default needs no root, no kernel CAN and no network (python-can's ``virtual``
 bus, the reference controller in this process).
+
+The bench's modules are imported in the functions that use them: each
+process the bench spawns (its frame-log writer, its rerun recorder) imports
+this module again as its ``__main__``, and needs none of them (they were
+~0.6 s of every such start).
 """
 
 from __future__ import annotations
 
 import argparse
-import gc
-import importlib.metadata
 import signal
 import sys
-import tomllib
 from pathlib import Path
 
-import harness
+from harness.errors import HilError, InputError, RunInterrupted, ScenarioError
 
-from harness import resources
-from harness.analysis import tuning
-from harness.bench import EXTERNAL, MODES, check_strategies, default_strategies, run_scenario
-from harness.errors import HilError, RunInterrupted, ScenarioError
-from harness.kinds import DEFAULT_KIND, all_strategies, kind_of, load_scenario
-from harness.launch import CONTROLLER_MODES, make_node, open_node_bus
-from harness.report import comparison_table
-from harness.view.options import ViewerOptions
-from harness.wire.bus import BusOptions, add_bus_arguments
-from harness.wire.codec import Codec
-from plant.presets import load_preset
-
-EXIT_FAILED, EXIT_INCOMPLETE, EXIT_FAULT, EXIT_INTERRUPTED = 1, 3, 4, 130
+#: hil's exit statuses besides 0: a failure (the bus, the controller, the frame log), bad input (an
+#: InputError, as argparse's own usage errors), a run left incomplete, a plant fault, an interruption.
+EXIT_FAILED, EXIT_USAGE, EXIT_INCOMPLETE, EXIT_FAULT, EXIT_INTERRUPTED = 1, 2, 3, 4, 130
 
 
 def _version() -> str:
-    """The installed distribution's version; harness.__version__ when run from a tree that is not installed."""
-    try:
-        return importlib.metadata.version("hil-bench")
-    except importlib.metadata.PackageNotFoundError:
-        return harness.__version__
+    """The version of the code running (the distribution's too: pyproject.toml reads harness.__version__)."""
+    import harness
+
+    return harness.__version__
 
 
 def _parser() -> argparse.ArgumentParser:
+    from harness.bench import MODES
+    from harness.kinds import all_strategies
+    from harness.launch import CONTROLLER_MODES
+    from harness.wire.bus import add_bus_arguments
+
     parser = argparse.ArgumentParser(prog="hil", description="HIL bench for motor-drive controllers over CAN")
     parser.add_argument("--version", action="version", version=f"hil-bench {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -111,20 +107,26 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from harness.bench import EXTERNAL, default_strategies, run_scenario
+    from harness.kinds import kind_of, load_scenario
+    from harness.report import comparison_table
+    from harness.view.options import ViewerOptions
+    from harness.wire.bus import BusOptions
+
     if args.command == "plant":
         args.mode, args.controller, args.strategy = "realtime", "external", None
     scenario = load_scenario(args.scenario)
     options = BusOptions.from_args(args).resolved()
     if args.controller == "external":
         if args.command == "compare":
-            raise HilError("compare starts each strategy's controller itself; use 'hil run --controller external'")
+            raise InputError("compare starts each strategy's controller itself; use 'hil run --controller external'")
         if options.interface == "virtual":
-            raise HilError("an external controller cannot reach a virtual bus, which lives inside this process; "
+            raise InputError("an external controller cannot reach a virtual bus, which lives inside this process; "
                            "use -i socketcan, udp_multicast, pcan, ...")
         strategies = [args.strategy or EXTERNAL]
     elif args.command == "run":
         if args.strategy is None:
-            raise HilError("--strategy is required unless --controller external")
+            raise InputError("--strategy is required unless --controller external")
         strategies = [args.strategy]
     else:
         strategies = default_strategies(scenario)
@@ -132,7 +134,7 @@ def _run(args: argparse.Namespace) -> int:
                            spawn=args.view, connect_url=args.connect, serve_web_bind=args.serve_web)
     rrd_folder = viewer.rrd_path.parent if viewer.rrd_path else None
     if rrd_folder is not None and rrd_folder.exists() and not rrd_folder.is_dir():
-        raise HilError(f"--rrd {viewer.rrd_path}: {rrd_folder} is not a folder")
+        raise InputError(f"--rrd {viewer.rrd_path}: {rrd_folder} is not a folder")
     report = run_scenario(scenario, strategies, args.out, options, args.controller, args.mode,
                           progress=lambda line: print(line, file=sys.stderr, flush=True), viewer=viewer)
     kind = kind_of(scenario)
@@ -149,6 +151,15 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _controller(args: argparse.Namespace) -> int:
+    import gc
+
+    from harness import resources
+    from harness.bench import check_strategies
+    from harness.kinds import load_scenario
+    from harness.launch import make_node, open_node_bus
+    from harness.wire.bus import BusOptions
+    from harness.wire.codec import Codec
+
     scenario = load_scenario(args.scenario)
     check_strategies(scenario, [args.strategy])
     codec = Codec(resources.dbc_path())
@@ -168,11 +179,13 @@ def _controller(args: argparse.Namespace) -> int:
 
 
 def _tune(args: argparse.Namespace) -> int:
+    from harness.analysis import tuning
+    from plant.presets import load_preset
 
     try:
         params = load_preset(args.preset)
     except ValueError as err:
-        raise HilError(str(err)) from err
+        raise InputError(str(err)) from err
     motor = params.motor
     if args.loop == "speed":
         storage, loss, unit = motor.inertia_kg_m2, motor.viscous_friction_nm_s, ("N.m.s/rad", "N.m/rad")
@@ -191,7 +204,7 @@ def _tune(args: argparse.Namespace) -> int:
             kp, ki, wn = tuning.pi_for_delayed_loop(args.zeta, storage, loss, delay_s)
             how = f"{args.period * 1e3:g} ms period, {args.delay_periods} period(s) of delay ({delay_s * 1e3:g} ms)"
     except ValueError as err:
-        raise HilError(str(err)) from err
+        raise InputError(str(err)) from err
     print(f"{args.loop} loop of {args.preset} ({how}): zeta {args.zeta:g}, wn {wn:.1f} rad/s")
     print(f"Kp = {kp:.6g} {unit[0]}")
     print(f"Ki = {ki:.6g} {unit[1]}")
@@ -199,6 +212,11 @@ def _tune(args: argparse.Namespace) -> int:
 
 
 def _scenarios(args: argparse.Namespace) -> int:
+    import tomllib
+
+    from harness import resources
+    from harness.kinds import DEFAULT_KIND
+
     resources.scenario_folder()  # ResourceError if the scenarios are not installed
     rows = []
     for name in resources.scenario_names():
@@ -234,6 +252,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("hil: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except InputError as err:
+        print(f"hil: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
     except HilError as err:
         print(f"hil: error: {err}", file=sys.stderr)
         return EXIT_FAILED

@@ -1,8 +1,9 @@
 """The harness's one error hierarchy (after cantools' ``Error`` root).
 
 Every error a user can cause or meet at the bench is a :class:`HilError`; the
-CLI prints it as one line and exits non-zero. Programming errors stay ordinary
-exceptions and keep their tracebacks.
+CLI prints it as one line and exits non-zero: 2 for an :class:`InputError`
+(bad input, as argparse's own usage errors), 1 for the others. Programming
+errors stay ordinary exceptions and keep their tracebacks.
 """
 
 
@@ -10,7 +11,11 @@ class HilError(Exception):
     """Root of every error the bench reports to its user."""
 
 
-class ScenarioError(HilError):
+class InputError(HilError):
+    """Bad input: an option, a name or a file the bench cannot use (the CLI exits 2)."""
+
+
+class ScenarioError(InputError):
     """A scenario file is missing, malformed or out of range (names file and key)."""
 
 
@@ -18,7 +23,11 @@ class BusError(HilError):
     """A CAN bus could not be opened or used."""
 
 
-class DbcError(HilError):
+class BusOptionError(BusError, InputError):
+    """Bus options that name no bus: an unknown interface, a channel without an interface."""
+
+
+class DbcError(InputError):
     """A DBC file that cannot be loaded, or a message, signal or choice it does not have (names them)."""
 
 

@@ -21,7 +21,7 @@ import sys
 import threading
 from pathlib import Path
 
-from harness.errors import ControllerError, HilError
+from harness.errors import ControllerError, InputError
 from harness.kinds import kind_of
 from harness.loop.node import NodeBase
 from harness.wire.bus import BusOptions, open_bus
@@ -157,17 +157,17 @@ class ProcessController(ExternalController):
 
 
 def resolve_mode(mode: str, options: BusOptions, timing: str = "lockstep") -> str:
-    """``auto`` made concrete for these (resolved) bus options; HilError if they cannot work together."""
+    """``auto`` made concrete for these (resolved) bus options; InputError if they cannot work together."""
     if mode not in CONTROLLER_MODES:
-        raise HilError(f"unknown controller mode {mode!r}; allowed: {', '.join(CONTROLLER_MODES)}")
+        raise InputError(f"unknown controller mode {mode!r}; allowed: {', '.join(CONTROLLER_MODES)}")
     if mode == "auto":
         if options.interface != "virtual":
             return "process"
         return "inline" if timing == "lockstep" else "thread"
     if mode in ("inline", "thread") and options.interface != "virtual":
-        raise HilError(f"--controller {mode} needs the virtual interface (it shares this process's bus)")
+        raise InputError(f"--controller {mode} needs the virtual interface (it shares this process's bus)")
     if mode == "process" and options.interface == "virtual":
-        raise HilError("--controller process cannot reach a virtual bus, which lives inside one process; "
+        raise InputError("--controller process cannot reach a virtual bus, which lives inside one process; "
                        "use udp_multicast or socketcan")
     return mode
 

@@ -50,7 +50,7 @@ def _one_line_error(result) -> str:
 )
 def test_user_mistakes_get_one_line(tmp_path, args, expected):
     result = run_hil(*[a.replace("{tmp}", str(tmp_path / "out")) for a in args])
-    assert result.returncode == 1
+    assert result.returncode == 2  # bad input, as argparse's usage errors
     assert expected in _one_line_error(result)
 
 
@@ -128,7 +128,7 @@ def test_tune_prints_the_papers_gains_and_the_1khz_retune():
     assert scenario.controller.gains.kp_nm_s_per_rad == pytest.approx(0.220925, abs=5e-5)
     assert scenario.controller.gains.ki_nm_per_rad == pytest.approx(25.2824, abs=5e-3)
     impossible = run_hil("tune", "--wn", "10", "--zeta", "0.1", "--friction", "0.05")
-    assert impossible.returncode == 1 and "the plant alone is more damped" in _one_line_error(impossible)
+    assert impossible.returncode == 2 and "the plant alone is more damped" in _one_line_error(impossible)
 
 
 def test_a_run_stopped_with_sigterm_keeps_its_data_like_ctrl_c(tmp_path, scenario_variant):

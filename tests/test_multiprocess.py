@@ -10,7 +10,8 @@ import sys
 
 import pytest
 
-from conftest import NETNS_RUN, processes_naming, run_against_hil_controller, run_hil, signal_mid_run, virtual_report
+from conftest import (NETNS_RUN, processes_naming, run_against_hil_controller, run_hil, run_process, signal_mid_run,
+                      virtual_report)
 
 pytestmark = pytest.mark.multiprocess
 
@@ -93,3 +94,17 @@ def test_sigterm_stops_the_controller_process_too(namespace, tmp_path, scenario_
     report = json.loads((out / "report.json").read_text())
     assert report["complete"] is False and report["results"]["conditioned"]["error"] == "interrupted (signal SIGTERM)"
     assert (out / "trace_conditioned.csv").is_file() and (out / "frames_conditioned.blf").is_file()
+
+
+def test_udp_multicast_opens_in_the_mode_the_report_names(namespace):
+    """python-can's udp_multicast defaults to CAN FD; the bench opens it classic unless --fd says so."""
+    probe = ("import sys\n"
+             "from harness.wire.bus import BusOptions, open_bus\n"
+             "for fd in (False, True):\n"
+             "    options = BusOptions(interface='udp_multicast', fd=fd).resolved()\n"
+             "    bus = open_bus(options)\n"
+             "    print(options.describe()['fd'], bus.protocol.name)\n"
+             "    bus.shutdown()\n")
+    result = run_process([str(NETNS_RUN), sys.executable, "-c", probe], 60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split("\n")[:2] == ["False CAN_20", "True CAN_FD"]

@@ -10,6 +10,7 @@ the checkout. The reference for the scores is the same ``hil compare`` run by th
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import shutil
@@ -33,7 +34,11 @@ NOT_INSTALLED = {"tests", "benchmarks", "examples", "scripts", "docs", "dbc", "s
 
 
 def _version() -> str:
-    return tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    """harness.__version__, read from the source (pyproject.toml takes the version from there)."""
+    assert tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dynamic"] == ["version"]
+    tree = ast.parse((ROOT / "harness" / "__init__.py").read_text())
+    return next(node.value.value for node in tree.body
+                if isinstance(node, ast.Assign) and node.targets[0].id == "__version__")
 
 
 def _start(command: list[str], cwd: Path, env: dict[str, str]) -> subprocess.Popen:

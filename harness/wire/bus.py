@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 
 import can
 
-from harness.errors import BusError
+from harness.errors import BusError, BusOptionError
 
 #: python-can's own IPv4 default group; the namespace recipe routes 224.0.0.0/4 on lo.
 UDP_MULTICAST_DEFAULT_CHANNEL = "239.74.163.2"
@@ -41,9 +41,9 @@ class BusOptions:
             config = can.util.load_config(config=given)
         except can.CanInterfaceNotImplementedError as err:
             if "interface" in given:
-                raise BusError(f"unknown CAN interface {self.interface!r}: {err}") from err
+                raise BusOptionError(f"unknown CAN interface {self.interface!r}: {err}") from err
             if "channel" in given:
-                raise BusError(f"channel {self.channel!r} needs an interface: give -i/--interface "
+                raise BusOptionError(f"channel {self.channel!r} needs an interface: give -i/--interface "
                                "(socketcan, udp_multicast, pcan, ...) or set one in python-can's configuration")
             config = {"interface": "virtual"}
         interface = config["interface"]
@@ -89,8 +89,7 @@ def open_bus(options: BusOptions, accepted: Iterable | None = None) -> can.BusAB
     kwargs: dict[str, object] = {"interface": options.interface, "channel": options.channel}
     if options.bitrate:
         kwargs["bitrate"] = options.bitrate
-    if options.fd:
-        kwargs["fd"] = True
+    kwargs["fd"] = options.fd  # always: python-can's udp_multicast opens in FD mode unless told otherwise
     if accepted is not None:
         kwargs["can_filters"] = [{"can_id": f.frame_id, "can_mask": 0x1FFFFFFF if f.is_extended_id else 0x7FF,
                                   "extended": f.is_extended_id} for f in accepted]
