@@ -37,8 +37,14 @@ class Trace:
     memory is ``(columns + 2) * capacity * 8`` bytes whatever the run's
     length (11 MB for the speed loop's 18 columns at the default capacity).
     The complete columns are then read back a slice at a time
-    (:meth:`valid`, :class:`SpilledColumn`) and the CSV is written in chunks. A run that fits in the ring never touches
-    the disk.
+    (:meth:`valid`, :class:`SpilledColumn`) and the CSV is written ``SPILL_ROWS`` rows at a time. A run
+    that fits in the ring never touches the disk.
+
+    A run's memory is therefore bounded whatever its length: this ring, the frame log's ring
+    (:mod:`harness.record.frame_log`, 65,536 frames, 5.6 MB) and a few chunks while it is scored
+    (:mod:`harness.analysis.chunks`). Measured (``benchmarks/memory.py``, 10 kHz speed loop): the
+    bench's process peaks at about 70 MB, 61 MB of it before the run starts (the interpreter,
+    numpy, cantools, python-can).
     """
 
     CAPACITY = 1 << 16     # rows: 6.5 s at 10 kHz
@@ -165,12 +171,13 @@ class Trace:
                 for name in self.names}
 
     def write_csv(self, path: Path) -> None:
-        """The trace file (after :meth:`finish`), a ring's worth of rows at a time (read from the spill, not
-        mapped: the file's pages do not stay in this process)."""
+        """The trace file (after :meth:`finish`), ``SPILL_ROWS`` rows at a time (read from the spill, not
+        mapped: the file's pages do not stay in this process; savetxt formats row by row, so the file is
+        the same whatever the block)."""
         with path.open("w") as file:
             file.write(",".join(self.data_columns) + "\n")
-            for start in range(0, self.length, self.capacity):
-                count = min(self.capacity, self.length - start)
+            for start in range(0, self.length, self.SPILL_ROWS):
+                count = min(self.SPILL_ROWS, self.length - start)
                 data = np.column_stack([self._read(name, start, count) for name in self.data_columns])
                 np.savetxt(file, data, delimiter=",", fmt="%.17g")
 
