@@ -98,6 +98,20 @@ def frequency_response(scenario, strategy: str, columns: Mapping[str, Column],
     return rows
 
 
+def _tracking_scores(t_s: np.ndarray, current_a: np.ndarray, reference_a: np.ndarray, omega_rad_s: float,
+                     harmonics: int) -> dict[str, float]:
+    """Phase a's tracking over the analysis window (Fig. 13): the reference's and the current's fundamental
+    amplitudes, the current's THD, and the amplitude and phase errors of its fundamental."""
+    current = harmonic_phasors(t_s, current_a, omega_rad_s, harmonics)
+    reference = harmonic_phasors(t_s, reference_a, omega_rad_s, 1)[0]
+    scores = {"reference_amplitude_a": float(abs(reference)), "current_amplitude_a": float(abs(current[0])),
+              "current_thd_pct": 100 * thd(current)}
+    if abs(reference):
+        scores.update(amplitude_error_pct=100 * (abs(current[0]) - abs(reference)) / abs(reference),
+                      phase_error_deg=math.degrees(np.angle(current[0] / reference)))
+    return scores
+
+
 def score_phase_trace(scenario, strategy: str, columns: Mapping[str, Column],
                       telemetry_limit_v: float = math.inf, chunk_rows: int = CHUNK_ROWS) -> dict[str, object]:
     """The run's scores from its trace; NaN where a score does not apply or the run is too short.
@@ -129,14 +143,8 @@ def score_phase_trace(scenario, strategy: str, columns: Mapping[str, Column],
         nyquist_harmonic = int(math.pi / (waveform.omega_rad_s * period_s)) - 1
         harmonics = max(2, min(scenario.scoring.harmonics, nyquist_harmonic))
     if window is not None and not scenario.open_loop:
-        omega = waveform.omega_rad_s
-        current = harmonic_phasors(t_s[window], columns["ia_a"][window], omega, harmonics)
-        reference = harmonic_phasors(t_s[window], columns["ia_ref_a"][window], omega, 1)[0]
-        scores.update(reference_amplitude_a=float(abs(reference)), current_amplitude_a=float(abs(current[0])),
-                      current_thd_pct=100 * thd(current))
-        if abs(reference):
-            scores.update(amplitude_error_pct=100 * (abs(current[0]) - abs(reference)) / abs(reference),
-                          phase_error_deg=math.degrees(np.angle(current[0] / reference)))
+        scores.update(_tracking_scores(t_s[window], columns["ia_a"][window], columns["ia_ref_a"][window],
+                                       waveform.omega_rad_s, harmonics))
     y, saturated = columns["ya_v"], columns["saturated_a"]
     answered = np.isfinite(y)
     if not answered.any():  # a controller without telemetry: nothing to say about its output
@@ -212,15 +220,8 @@ def score_long_phase_trace(scenario, strategy: str, columns: Mapping[str, Column
         return np.asarray(columns[name][rows_slice])[mask]
 
     if window is not None and not scenario.open_loop:
-        omega = waveform.omega_rad_s
-        t_window = in_window("t_s")
-        current = harmonic_phasors(t_window, in_window("ia_a"), omega, harmonics)
-        reference = harmonic_phasors(t_window, in_window("ia_ref_a"), omega, 1)[0]
-        scores.update(reference_amplitude_a=float(abs(reference)), current_amplitude_a=float(abs(current[0])),
-                      current_thd_pct=100 * thd(current))
-        if abs(reference):
-            scores.update(amplitude_error_pct=100 * (abs(current[0]) - abs(reference)) / abs(reference),
-                          phase_error_deg=math.degrees(np.angle(current[0] / reference)))
+        scores.update(_tracking_scores(in_window("t_s"), in_window("ia_a"), in_window("ia_ref_a"),
+                                       waveform.omega_rad_s, harmonics))
     y, saturated = columns["ya_v"], columns["saturated_a"]
     answered = where_span(np.isfinite, y, rows=rows)
     if answered is None:  # a controller without telemetry: nothing to say about its output
