@@ -17,18 +17,12 @@ import signal
 import sys
 from pathlib import Path
 
+import harness
 from harness.errors import HilError, InputError, RunInterrupted, ScenarioError
 
 #: hil's exit statuses besides 0: a failure (the bus, the controller, the frame log), bad input (an
 #: InputError, as argparse's own usage errors), a run left incomplete, a plant fault, an interruption.
 EXIT_FAILED, EXIT_USAGE, EXIT_INCOMPLETE, EXIT_FAULT, EXIT_INTERRUPTED = 1, 2, 3, 4, 130
-
-
-def _version() -> str:
-    """The version of the code running (the distribution's too: pyproject.toml reads harness.__version__)."""
-    import harness
-
-    return harness.__version__
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -38,7 +32,7 @@ def _parser() -> argparse.ArgumentParser:
     from harness.wire.bus import add_bus_arguments
 
     parser = argparse.ArgumentParser(prog="hil", description="HIL bench for motor-drive controllers over CAN")
-    parser.add_argument("--version", action="version", version=f"hil-bench {_version()}")
+    parser.add_argument("--version", action="version", version=f"hil-bench {harness.__version__}")  # pyproject's too
     sub = parser.add_subparsers(dest="command", required=True)
 
     def scenario_command(name: str, help_text: str) -> argparse.ArgumentParser:
