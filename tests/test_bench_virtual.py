@@ -155,6 +155,33 @@ class DyingControllerNode(SpeedControllerNode):
         return super()._on_feedback(feedback)
 
 
+class MuteAtTheEndNode(SpeedControllerNode):
+    """Answers 25 feedback frames, then sends the 26th's telemetry and never its Command."""
+
+    lives = 25
+
+    def _on_feedback(self, feedback):
+        frames = super()._on_feedback(feedback)
+        if self.lives == 0:
+            return frames[:1]
+        self.lives -= 1
+        return frames
+
+
+class MalformedTelemetryNode(SpeedControllerNode):
+    """From the 11th feedback frame on, its telemetry frame is 3 bytes long instead of the DBC's 8."""
+
+    lives = 10
+
+    def _on_feedback(self, feedback):
+        telemetry, command = super()._on_feedback(feedback)
+        if self.lives == 0:
+            telemetry.data, telemetry.dlc = telemetry.data[:3], 3
+        else:
+            self.lives -= 1
+        return [telemetry, command]
+
+
 def run_against_external_node(node_class, scenario, out, period_s=None):
     """Run ``scenario`` (conditioned) against ``node_class`` served in a thread on its own virtual channel."""
     options = BusOptions(interface="virtual", channel=f"external-{node_class.__name__}")
@@ -191,9 +218,32 @@ def test_a_controller_that_dies_leaves_a_frame_log_and_an_incomplete_report(tmp_
     # ticks 0..24 answered; tick 25's feedback went out (its state is recorded) and was never answered
     assert len(trace["t_s"]) == 26
     assert np.isfinite(trace["torque_command_nm"][:25]).all() and np.isnan(trace["torque_command_nm"][25])
+    assert np.isfinite(trace["integrator_nm"][:25]).all() and np.isnan(trace["integrator_nm"][25])
     frames = list(can.LogReader(str(tmp_path / "frames_conditioned.blf")))
     assert sum(f.arbitration_id == codec.frame("Command").frame_id for f in frames) == 26  # START ack + 25 answers
     assert json.loads((tmp_path / "report.json").read_text())["complete"] is False
+
+
+def test_a_failed_run_keeps_the_telemetry_that_came_without_its_answer(tmp_path, scenario_variant):
+    """Lockstep files telemetry after the next feedback goes out; a run that fails first still files it."""
+    path = scenario_variant("espina_table2_no_load", duration_s="0.01", command_delay_periods="1\nanswer_timeout_s = 0.5")
+    report, _ = run_against_external_node(MuteAtTheEndNode, load_scenario(path), tmp_path)
+    assert "no Command answering Feedback counter 25 (tick 25" in report["results"]["conditioned"]["error"]
+    trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
+    assert len(trace["t_s"]) == 26 and np.isnan(trace["torque_command_nm"][25])
+    assert np.isfinite(trace["integrator_nm"]).all() and np.isfinite(trace["saturated"]).all()
+
+
+def test_a_malformed_telemetry_frame_ends_the_run_with_a_controller_error(tmp_path, scenario_variant):
+    path = scenario_variant("espina_table2_no_load", duration_s="0.01")
+    report, _ = run_against_external_node(MalformedTelemetryNode, load_scenario(path), tmp_path)
+    result = report["results"]["conditioned"]
+    assert result["complete"] is False
+    assert result["error"].startswith("malformed frame from the controller: ") and "ControllerTelemetry" in result["error"]
+    trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
+    # ticks 0..9 filed; tick 10's telemetry is the malformed one, found once feedback 11 has gone out
+    assert len(trace["t_s"]) == 12
+    assert np.isfinite(trace["integrator_nm"][:10]).all() and np.isnan(trace["integrator_nm"][10:]).all()
 
 
 def test_no_controller_on_the_bus_times_out_with_a_clear_error(tmp_path, scenario_variant):

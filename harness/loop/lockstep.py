@@ -7,8 +7,10 @@ sees when the controller answers within the period and the drive applies the
 newest command at its next tick). With d >= 1 the command of the period
 [k, k+1) is known before answer k comes, so the plant steps while it waits, as
 the realtime clock does: across processes the plant's work overlaps the
-controller's instead of adding to the round trip. With d = 0 it steps once
-answer k is in. No answer within ``answer_timeout_s`` ends the run with an
+controller's instead of adding to the round trip, and feedback k + 1 is
+encoded before answer k comes. With d = 0 it steps once answer k is in.
+Whatever is not needed to send the next feedback (filing answer k's telemetry,
+spilling the trace) comes after that send, while the controller works. No answer within ``answer_timeout_s`` ends the run with an
 error listing the last frames seen.
 """
 
@@ -33,6 +35,7 @@ class LockstepClock:
     def run(self) -> None:
         side = self.side
         side.handshake()
+        side.telemetry_deferred = True  # filed after the next feedback goes out (see below)
         pending = deque([side.idle_command] * side.scenario.command_delay_periods)
         ahead = side.scenario.command_delay_periods >= 1  # step before answer k comes (see above)
         keep = side.trace.keep
@@ -41,12 +44,18 @@ class LockstepClock:
             interrupted = False
             try:
                 for k in range(side.ticks):
-                    keep(k, k)  # every tick before k is final
                     side.send_feedback(k)
-                    side.record_tick(k)
+                    # From an answer to the next feedback is the loop's critical path: what is not needed
+                    # to send the feedback comes after it, while the controller works.
+                    try:
+                        side.file_received_telemetry()  # answer k - 1's
+                    finally:  # tick k's state is recorded even if that telemetry was malformed
+                        keep(k, k)  # every tick before k is final
+                        side.record_tick(k)
                     last = k == side.ticks - 1
                     if ahead and not last:
                         side.step(k, pending.popleft())
+                        side.prepare_feedback(k + 1)
                     command = side.command_value(self._await_answer(k))
                     side.record_command(k, command)
                     if last:
@@ -54,11 +63,13 @@ class LockstepClock:
                     pending.append(command)
                     if not ahead:
                         side.step(k, pending.popleft())
+                side.file_received_telemetry()
             except KeyboardInterrupt:
                 interrupted = True
                 raise
             finally:
                 side.timing.wall_s = time.perf_counter() - started
+                side.file_received_telemetry(best_effort=True)  # a failed run's last telemetry
                 if not interrupted:  # a signal may have left a bus call's lock held: no STOP (see LoopSide.stop)
                     side.stop()
 

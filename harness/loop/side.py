@@ -94,6 +94,10 @@ class LoopSide:
         self.counter_modulus = int(high - low) + 1
         self._sent_s = [math.nan] * self.counter_modulus   # perf_counter stamps of the newest ticks
         self._recent: deque[can.Message] = deque(maxlen=RECENT_FRAMES)
+        #: set by a clock that files telemetry itself (:meth:`file_received_telemetry`) instead of as it comes
+        self.telemetry_deferred = False
+        self._unfiled: deque[can.Message] = deque()
+        self._feedback_ahead: tuple[int, can.Message] | None = None
         self._sequence = 0
         self._answer_id = self._answer.frame_id
         self._telemetry_id = self._telemetry.frame_id if self._telemetry else None
@@ -112,8 +116,8 @@ class LoopSide:
         raise NotImplementedError
 
     def send_feedback(self, k: int) -> None:
-        """Tick k's frames; the feedback itself through :meth:`send_tick`."""
-        self.send_tick(k, self.feedback_frame(k % self.counter_modulus))
+        """Tick k's frames; the feedback itself (:meth:`feedback_of`) through :meth:`send_tick`."""
+        self.send_tick(k, self.feedback_of(k))
 
     def command_value(self, answer: dict[str, float]) -> Any:
         """What the plant applies, from a decoded answer."""
@@ -181,6 +185,18 @@ class LoopSide:
         self.tick = k
         self._sent_s[k % self.counter_modulus] = self.send(feedback)
 
+    def prepare_feedback(self, k: int) -> None:
+        """Encode tick k's feedback frame ahead, once the plant is at tick k: :meth:`feedback_of` then
+        hands it over, and the send the controller waits for costs only the send."""
+        self._feedback_ahead = (k, self.feedback_frame(k % self.counter_modulus))
+
+    def feedback_of(self, k: int) -> can.Message:
+        """Tick k's feedback frame: the one prepared ahead for k, or encoded now."""
+        ahead, self._feedback_ahead = self._feedback_ahead, None
+        if ahead is not None and ahead[0] == k:
+            return ahead[1]
+        return self.feedback_frame(k % self.counter_modulus)
+
     def send_bench_control(self, command: int) -> int:
         sequence = self._sequence
         self.send(self._control.encode(
@@ -206,7 +222,8 @@ class LoopSide:
     def receive(self, timeout_s: float) -> tuple[float, dict[str, float]] | None:
         """The next answer frame (when it was received, perf_counter, and its signals), or None after ``timeout_s``.
 
-        Telemetry met on the way is filed in the trace.
+        Telemetry met on the way is filed in the trace, or kept for :meth:`file_received_telemetry`
+        if ``telemetry_deferred``.
         """
         deadline = time.monotonic() + timeout_s
         while True:
@@ -223,7 +240,21 @@ class LoopSide:
             if msg.arbitration_id == self._answer_id:
                 return received_s, self._decode(self._answer, msg)
             if msg.arbitration_id == self._telemetry_id:
-                self.file_telemetry(self._decode(self._telemetry, msg))
+                if self.telemetry_deferred:
+                    self._unfiled.append(msg)
+                else:
+                    self.file_telemetry(self._decode(self._telemetry, msg))
+
+    def file_received_telemetry(self, best_effort: bool = False) -> None:
+        """File the telemetry frames kept since the last call (decoded now); ``best_effort`` skips
+        malformed ones instead of raising (a run that is failing already)."""
+        unfiled = self._unfiled
+        while unfiled:
+            try:
+                self.file_telemetry(self._decode(self._telemetry, unfiled.popleft()))
+            except ControllerError:
+                if not best_effort:
+                    raise
 
     def _decode(self, frame: Frame, msg: can.Message) -> dict[str, float]:
         try:

@@ -74,7 +74,7 @@ class PhaseCurrentSide(LoopSide):
 
     def send_feedback(self, k: int) -> None:
         reference = self._send_reference(k)
-        currents = self.feedback_frame(k % self.counter_modulus)
+        currents = self.feedback_of(k)
         self.send_tick(k, currents)
         self._sent = (reference, currents)
 

@@ -85,7 +85,7 @@ class SpeedPlantSide(LoopSide):
         changed = k == 0 or reference != previous
         if changed:
             self.send_reference(reference)
-        self.send_tick(k, self.feedback_frame(k % self.counter_modulus))
+        self.send_tick(k, self.feedback_of(k))
         if not changed and k % self._reference_every == 0:
             self.send_reference(reference)
 
