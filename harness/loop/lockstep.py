@@ -9,9 +9,10 @@ newest command at its next tick). With d >= 1 the command of the period
 the realtime clock does: across processes the plant's work overlaps the
 controller's instead of adding to the round trip, and feedback k + 1 is
 encoded before answer k comes. With d = 0 it steps once answer k is in.
-Whatever is not needed to send the next feedback (filing answer k's telemetry,
-spilling the trace) comes after that send, while the controller works. No answer within ``answer_timeout_s`` ends the run with an
-error listing the last frames seen.
+Whatever else the next feedback does not need (filing answer k's telemetry,
+spilling the trace) comes after that feedback is sent, while the controller
+works. No answer within ``answer_timeout_s`` ends the run with an error
+listing the last frames seen.
 """
 
 from __future__ import annotations
