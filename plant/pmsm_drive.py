@@ -82,7 +82,7 @@ class PmsmDrive:
         self.torque_limited = False
         self.voltage_limited_s = 0.0
         self._kinetic_at_reset_j = 0.5 * self.params.motor.inertia_kg_m2 * self.speed_rad_s**2
-        self._energy = [0.0, 0.0, 0.0, 0.0]
+        self._energy = (0.0, 0.0, 0.0, 0.0)
         self._update_outputs()
 
     @property
@@ -129,7 +129,7 @@ class PmsmDrive:
                 state = stepped
                 limited_s += h if limited_at_start else 0.0
         self.id_a, self.iq_a, self._xd, self._xq, self.speed_rad_s, self.angle_rad = state[:6]
-        self._energy = list(state[6:])
+        self._energy = state[6:]
         self.voltage_limited_s = limited_s
         self._update_outputs()
 
