@@ -168,11 +168,11 @@ def measure(tree: Path, scenario: str, skip: int, timeout_s: float, base: Path) 
                       "-i", "udp_multicast", "--no-rrd", "--out", bench_dir / "run"],
                      tree, f"{hook}:{tree}", bench_dir, timeout_s)
     periods = json.loads((bench_dir / "run" / "report.json").read_text())["results"][STRATEGY]["timing"]["periods"]
+    if periods <= skip + 10:
+        raise FloorError(f"{scenario} has {periods} periods: fewer than --skip {skip} + 10")
     floor_dir = base / "floor"
     run_instrumented([VENV_PYTHON, SCRIPT, "--role", "floor-udp_multicast", "--periods", str(periods)],
                      ROOT, str(hook), floor_dir, timeout_s)
-    if periods <= skip + 10:
-        raise FloorError(f"{scenario} has {periods} periods: fewer than --skip {skip} + 10")
     return {
         "bench": segments(plant_periods(read_stamps(bench_dir / "bench.txt")),
                           controller_periods(read_stamps(bench_dir / "controller.txt")), skip),
@@ -206,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.skip < 0:
         parser.error("--skip must be at least 0")
+    if args.out and args.out.exists() and (not args.out.is_dir() or any(args.out.iterdir())):
+        parser.error(f"--out {args.out}: not an empty folder")
     print(machine_line(), flush=True)
     with tempfile.TemporaryDirectory(prefix="bench-critical-path-") as tmp:
         base = args.out.resolve() if args.out else Path(tmp)

@@ -4,6 +4,7 @@ python-can's virtual bus."""
 
 from __future__ import annotations
 
+import copy
 import json
 import subprocess
 import sys
@@ -169,17 +170,21 @@ class MuteAtTheEndNode(SpeedControllerNode):
 
 
 class MalformedTelemetryNode(SpeedControllerNode):
-    """From the 11th feedback frame on, its telemetry frame is 3 bytes long instead of the DBC's 8."""
+    """At the 11th feedback frame it sends a 3-byte telemetry frame (the DBC's is 8 bytes) before the
+    good one and the Command, then answers no more."""
 
     lives = 10
 
     def _on_feedback(self, feedback):
         telemetry, command = super()._on_feedback(feedback)
-        if self.lives == 0:
-            telemetry.data, telemetry.dlc = telemetry.data[:3], 3
-        else:
-            self.lives -= 1
-        return [telemetry, command]
+        if self.lives < 0:
+            return []
+        self.lives -= 1
+        if self.lives >= 0:
+            return [telemetry, command]
+        malformed = copy.copy(telemetry)
+        malformed.data, malformed.dlc = telemetry.data[:3], 3
+        return [malformed, telemetry, command]
 
 
 def run_against_external_node(node_class, scenario, out, period_s=None):
@@ -241,9 +246,10 @@ def test_a_malformed_telemetry_frame_ends_the_run_with_a_controller_error(tmp_pa
     assert result["complete"] is False
     assert result["error"].startswith("malformed frame from the controller: ") and "ControllerTelemetry" in result["error"]
     trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
-    # ticks 0..9 filed; tick 10's telemetry is the malformed one, found once feedback 11 has gone out
+    # feedback 11 went out before tick 10's telemetry was filed: the good copy is filed, then the malformed
+    # one ends the run
     assert len(trace["t_s"]) == 12
-    assert np.isfinite(trace["integrator_nm"][:10]).all() and np.isnan(trace["integrator_nm"][10:]).all()
+    assert np.isfinite(trace["integrator_nm"][:11]).all() and np.isnan(trace["integrator_nm"][11])
 
 
 def test_no_controller_on_the_bus_times_out_with_a_clear_error(tmp_path, scenario_variant):

@@ -27,7 +27,9 @@ from harness.loop.side import POLL_S, LoopSide
 
 class LockstepClock:
     mode = "lockstep"
-    settled_ticks = 1  #: a trace row is final one tick later (its telemetry and answer come before the next)
+    #: a trace row is final one tick later: its answer comes before the next feedback is sent, its
+    #: telemetry is filed right after that send, before the next row is recorded
+    settled_ticks = 1
 
     def __init__(self, side: LoopSide) -> None:
         self.side = side

@@ -112,7 +112,10 @@ class LoopSide:
         """The reference in force before the run, sent before each START."""
 
     def feedback_frame(self, counter: int) -> can.Message:
-        """The feedback frame of the plant's present state, with ``counter``."""
+        """The feedback frame of the plant's present state, with ``counter``.
+
+        Lockstep may call it for tick k + 1 before answer k is in (:meth:`prepare_feedback`): it must
+        depend on the plant's state after its step only."""
         raise NotImplementedError
 
     def send_feedback(self, k: int) -> None:
@@ -246,15 +249,23 @@ class LoopSide:
                     self.file_telemetry(self._decode(self._telemetry, msg))
 
     def file_received_telemetry(self, best_effort: bool = False) -> None:
-        """File the telemetry frames kept since the last call (decoded now); ``best_effort`` skips
-        malformed ones instead of raising (a run that is failing already)."""
+        """File the telemetry frames kept since the last call (decoded now), each under the newest tick
+        with its counter as the kind's :meth:`file_telemetry` finds it.
+
+        Every frame that decodes is filed; then the first malformed one raises, unless ``best_effort``
+        (a run that is failing already). Called once the next feedback is out, a frame is placed
+        against that tick: the answer's own telemetry lands where it did, and only a frame echoing a
+        counter the controller has not been sent yet lands on the tick just sent.
+        """
         unfiled = self._unfiled
+        error: ControllerError | None = None
         while unfiled:
             try:
                 self.file_telemetry(self._decode(self._telemetry, unfiled.popleft()))
-            except ControllerError:
-                if not best_effort:
-                    raise
+            except ControllerError as err:
+                error = error or err
+        if error is not None and not best_effort:
+            raise error
 
     def _decode(self, frame: Frame, msg: can.Message) -> dict[str, float]:
         try:

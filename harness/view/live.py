@@ -84,9 +84,10 @@ class RerunLog:
     def follow(self, strategy: str, trace: Trace, lag_rows: int) -> None:
         """Follow ``trace`` (from :meth:`new_trace`) live; rows older than ``lag_rows`` are final.
 
-        In lockstep a row is final one tick later (the period's telemetry and
-        command come before the next feedback); in realtime a late command
-        can still fill its row, so the lag covers the 8-bit counter's reach.
+        In lockstep a row is final one tick later (the period's command comes
+        before the next feedback is sent, its telemetry is filed before the
+        next row is recorded); in realtime a late command can still fill its
+        row, so the lag covers the 8-bit counter's reach.
         """
         self._followed[strategy] = trace
         self._commands.put(("stream", strategy, trace.shm.name, trace.ticks, trace.capacity, trace.data_columns,

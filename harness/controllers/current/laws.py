@@ -81,7 +81,7 @@ class LawOutput(NamedTuple):
     """One sample, in volts: ``output_v`` (y', what is commanded) and ``unsaturated_v`` (y).
 
     A NamedTuple, not a frozen dataclass: three are made every period on the loop's path, and a
-    frozen dataclass's ``__init__`` costs 2.3x a NamedTuple's here.
+    frozen dataclass's ``__init__`` costs about twice as much (benchmarks/README.md, issue 10).
     """
 
     output_v: float

@@ -37,7 +37,7 @@ class PiOutput(NamedTuple):
     """One sample of a strategy: what goes on the bus as Command and Telemetry.
 
     A NamedTuple, not a frozen dataclass: one is made every period on the loop's path, and a
-    frozen dataclass's ``__init__`` costs 2.3x a NamedTuple's here (1.0 against 2.3 us).
+    frozen dataclass's ``__init__`` costs about twice as much (benchmarks/README.md, issue 10).
     """
 
     output: float               # saturated output, the torque reference (N.m)
