@@ -308,18 +308,23 @@ def _compiled(name: str, source: str, namespace: dict[str, object]) -> Callable:
 def _word_encoder(layouts: tuple[_SignalLayout, ...]) -> Callable[[Mapping[str, float]], int]:
     """``encode_word(values)``: the payload word, each integer signal ``round((value - offset) / scale)``
     clipped to its raw range (or ``round(value)`` for an identity conversion), the others through their
-    ``to_raw``. A missing name, a non-number, NaN or an infinity raises as the arithmetic does."""
+    ``to_raw``. A missing name, a non-number, NaN or an infinity raises as the arithmetic does. An
+    offset of 0 and a shift of 0 are left out of the source: the same integers (``round`` makes -0.0
+    and 0.0 both 0)."""
     lines, namespace = ["def encode_word(values):", "    word = 0"], {}
     for n, f in enumerate(layouts):
+        shifted = f" << {f.shift}" if f.shift else ""
         if f.to_raw is not None:
             namespace[f"to_raw_{n}"] = f.to_raw
-            lines.append(f"    word |= to_raw_{n}(values[{f.name!r}]) << {f.shift}")
+            lines.append(f"    word |= to_raw_{n}(values[{f.name!r}]){shifted}")
             continue
         value = f"values[{f.name!r}]"
-        to_raw = f"round({value})" if f.identity else f"round(({value} - {f.offset!r}) / {f.scale!r})"
+        if f.offset:
+            value = f"({value} - {f.offset!r})"
+        to_raw = f"round({value})" if f.identity else f"round({value} / {f.scale!r})"
         lines += [f"    raw = {to_raw}", f"    if raw < {f.raw_low}:", f"        raw = {f.raw_low}",
                   f"    elif raw > {f.raw_high}:", f"        raw = {f.raw_high}",
-                  f"    word |= (raw & {f.mask}) << {f.shift}"]
+                  f"    word |= (raw & {f.mask}){shifted}"]
     lines.append("    return word")
     return _compiled("encode_word", "\n".join(lines), namespace)
 
