@@ -7,6 +7,7 @@ A run longer than the trace's ring is read back from its spill files
 length. :func:`blocks` and :func:`where_span` walk the columns;
 :func:`order_statistics` and :func:`percentiles` give exact order statistics
 (medians, percentiles: the same values as numpy's whole-array ones);
+:func:`finite_peak` is a maximum;
 :func:`chunked_sum_bound` says how far a sum added a chunk at a time may be
 from numpy's pairwise sum of the whole column (up to one chunk they are the
 same sum).
@@ -21,8 +22,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["CHUNK_ROWS", "Column", "blocks", "chunked_sum_bound", "median_period_s", "order_statistics",
-           "pairwise_depth", "percentiles", "where_span"]
+__all__ = ["CHUNK_ROWS", "Column", "blocks", "chunked_sum_bound", "finite_peak", "median_period_s",
+           "order_statistics", "pairwise_depth", "percentiles", "where_span"]
 
 #: Rows read at a time from a long column: the trace's ring (``Trace.CAPACITY``), 512 KB of float64.
 CHUNK_ROWS = 1 << 16
@@ -54,6 +55,17 @@ def blocks(*columns: Column, start: int = 0, stop: int | None = None,
     for begin in range(start, stop, rows):
         end = min(begin + rows, stop)
         yield begin, tuple(np.asarray(column[begin:end], dtype=float) for column in columns)
+
+
+def finite_peak(column: Column, *, magnitude: bool = False, rows: int = CHUNK_ROWS) -> float:
+    """The largest finite sample of ``column`` (of its absolute values if ``magnitude``), a chunk of
+    ``rows`` at a time; nan if it has none."""
+    peak = -math.inf
+    for _, (block,) in blocks(column, rows=rows):
+        finite = block[np.isfinite(block)]
+        if finite.size:
+            peak = max(peak, float(np.max(np.abs(finite) if magnitude else finite)))
+    return math.nan if peak == -math.inf else peak
 
 
 def where_span(predicate: Callable[..., NDArray[np.bool_]], *columns: Column, start: int = 0,

@@ -58,7 +58,6 @@ __all__ = [
     "StepScoreSettings",
     "StepScores",
     "peak_abs",
-    "peak_abs_chunked",
     "score_step",
     "score_step_chunked",
     "time_where",
@@ -360,16 +359,6 @@ def time_where_chunked(t_s: Column, values: Column, predicate: Callable[[NDArray
         partials.append(np.sum(terms))
         previous_t, previous_held = t[-1:], held[-1:]
     return math.fsum(partials) if len(partials) > 1 else float(partials[0])
-
-
-def peak_abs_chunked(column: Column, rows: int = CHUNK_ROWS) -> float:
-    """The largest absolute value of the column's finite samples (``peak_abs`` of them), nan if none."""
-    peak = -math.inf
-    for _, (block,) in blocks(column, rows=rows):
-        finite = np.abs(block[np.isfinite(block)])
-        if finite.size:
-            peak = max(peak, float(np.max(finite)))
-    return math.nan if peak == -math.inf else peak
 
 
 def score_step_chunked(

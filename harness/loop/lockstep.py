@@ -72,9 +72,7 @@ class LockstepClock:
                 raise
             finally:
                 side.timing.wall_s = time.perf_counter() - started
-                side.file_received_telemetry(best_effort=True)  # a failed run's last telemetry
-                if not interrupted:  # a signal may have left a bus call's lock held: no STOP (see LoopSide.stop)
-                    side.stop()
+                side.end_run(interrupted)
 
     def missing_commands(self) -> int:
         """Lockstep waits for every answer: none is ever missing."""

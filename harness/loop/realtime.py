@@ -114,8 +114,7 @@ class RealtimeClock:
                 raise
             finally:
                 side.timing.wall_s = clock() - start
-                if not interrupted:  # a signal may have left a bus call's lock held: no STOP (see LoopSide.stop)
-                    side.stop()
+                side.end_run(interrupted)
 
     def _warm_up(self) -> None:
         """Exchange WARM_UP_PERIODS feedback frames of the initial state at the run's pace; answers discarded."""

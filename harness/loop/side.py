@@ -207,6 +207,13 @@ class LoopSide:
         self._sequence = (self._sequence + 1) & 0xFF
         return sequence
 
+    def end_run(self, interrupted: bool) -> None:
+        """The run is over, however it ended: the telemetry still kept is filed (best effort), then STOP
+        and a final status, unless a signal ended it (see :meth:`stop`)."""
+        self.file_received_telemetry(best_effort=True)
+        if not interrupted:
+            self.stop()
+
     def stop(self) -> None:
         """STOP to the controller and a final status; best effort (the run may be failing).
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harness.analysis.chunks import CHUNK_ROWS, Column, blocks, percentiles
+from harness.analysis.chunks import CHUNK_ROWS, Column, finite_peak, percentiles
 
 NOMINAL_BITRATE_BIT_S = 1_000_000
 
@@ -42,19 +42,12 @@ def _percentiles(values: Column, rows: int = CHUNK_ROWS) -> dict[str, float]:
     """
     if not isinstance(values, np.ndarray):
         p50, p99 = percentiles(values, [50, 99], rows)
-        return {"p50": float(p50), "p99": float(p99), "max": peak_chunked(values, rows)}
+        return {"p50": float(p50), "p99": float(p99), "max": finite_peak(values, rows=rows)}
     values = values[np.isfinite(values)]
     if values.size == 0:
         return {"p50": math.nan, "p99": math.nan, "max": math.nan}
     p50, p99 = np.percentile(values, [50, 99])
     return {"p50": float(p50), "p99": float(p99), "max": float(values.max())}
-
-
-def peak_chunked(values: Column, rows: int = CHUNK_ROWS) -> float:
-    """The largest finite sample of a long column, a chunk at a time; nan if none."""
-    peaks = [float(block[np.isfinite(block)].max()) for _, (block,) in blocks(values, rows=rows)
-             if np.isfinite(block).any()]
-    return max(peaks) if peaks else math.nan
 
 
 @dataclass

@@ -8,9 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from harness.analysis.chunks import CHUNK_ROWS, Column, blocks, median_period_s, where_span
-from harness.analysis.step import (peak_abs, peak_abs_chunked, score_step, score_step_chunked, time_where,
-                                   time_where_chunked)
+from harness.analysis.chunks import CHUNK_ROWS, Column, blocks, finite_peak, median_period_s, where_span
+from harness.analysis.step import score_step, score_step_chunked, time_where, time_where_chunked
 from harness.report import cell
 
 #: Every strategy's result has all of these keys (null when a score cannot be had), and their units.
@@ -49,17 +48,13 @@ def score_trace(scenario, columns: Mapping[str, Column], chunk_rows: int = CHUNK
         final_value=scenario.step_target_rad_s if scenario.final_value_is_target else None,
     ).as_dict())
 
-    def peak_of(column: np.ndarray) -> float:
-        finite = column[np.isfinite(column)]
-        return peak_abs(finite) if finite.size else math.nan
-
     saturated = columns["saturated"][in_window]
     scores.update(
-        peak_torque_nm=peak_of(columns["torque_nm"]),
+        peak_torque_nm=finite_peak(columns["torque_nm"], magnitude=True),
         torque_limited_time_s=time_where(t_s[in_window], columns["torque_limited"][in_window] == 1),
         voltage_limited_time_s=float(np.nansum(columns["voltage_limited_s"][in_window])),
         saturated_time_s=math.nan if np.isnan(saturated).all() else time_where(t_s[in_window], saturated == 1),
-        peak_integrator_nm=peak_of(columns["integrator_nm"]),
+        peak_integrator_nm=finite_peak(columns["integrator_nm"], magnitude=True),
     )
     return scores
 
@@ -97,11 +92,11 @@ def score_long_trace(scenario, columns: Mapping[str, Column], chunk_rows: int = 
     voltage_limited = [np.nansum(block) for _, (block,) in blocks(columns["voltage_limited_s"], start=first, rows=rows)]
     never_saturated = where_span(lambda flags: ~np.isnan(flags), columns["saturated"], start=first, rows=rows) is None
     scores.update(
-        peak_torque_nm=peak_abs_chunked(columns["torque_nm"], rows),
+        peak_torque_nm=finite_peak(columns["torque_nm"], magnitude=True, rows=rows),
         torque_limited_time_s=time_at_one("torque_limited"),
         voltage_limited_time_s=math.fsum(voltage_limited) if len(voltage_limited) > 1 else float(voltage_limited[0]),
         saturated_time_s=math.nan if never_saturated else time_at_one("saturated"),
-        peak_integrator_nm=peak_abs_chunked(columns["integrator_nm"], rows),
+        peak_integrator_nm=finite_peak(columns["integrator_nm"], magnitude=True, rows=rows),
     )
     return scores
 
