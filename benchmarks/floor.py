@@ -15,7 +15,8 @@ each frame sent), on ``udp_multicast`` in a process of its own.
 
 The floor: the same three 8-byte frames a period and nothing else (no codec,
 no plant, no log) between two python-can buses opened as the bench opens its
-own (interface, channel, classic CAN, and a filter on the frames each side takes): the
+own (interface, channel, classic CAN, and a filter on the frames each side takes, on
+``udp_multicast`` in the kernel too, ``harness.wire.udp_filter``): the
 "bench" sends a ``Feedback``-id frame carrying the period's counter and waits
 for the two frames that echo it (``ControllerTelemetry`` and ``Command`` ids)
 before the next period. (a) both buses in one thread of a fresh process, the
@@ -57,6 +58,7 @@ import can
 
 from _common import NETNS_RUN, REPORTED_EXITS, ROOT, spread, verdict
 from harness.errors import HilError
+from harness.wire.bus import BusOptions, open_bus
 
 SCRIPT = Path(__file__).resolve()
 VENV_PYTHON = ROOT / ".venv" / "bin" / "python"
@@ -233,6 +235,14 @@ def measure_floor(path: BusPath, periods: int, plan: Plan, out_dir: Path) -> Rat
 # -- the floor itself (run as --role children) ---------------------------------------
 
 
+@dataclass(frozen=True)
+class AcceptedFrame:
+    """A standard frame id a floor bus takes (what ``open_bus`` reads of the bench's frames)."""
+
+    frame_id: int
+    is_extended_id: bool = False
+
+
 def only_ids(*frame_ids: int) -> list[dict[str, int | bool]]:
     """python-can filters that pass these standard ids only (as the bench's buses have)."""
     return [{"can_id": frame_id, "can_mask": 0x7FF, "extended": False} for frame_id in frame_ids]
@@ -303,7 +313,10 @@ def require_private_namespace() -> None:
 
 
 def udp_bus(*frame_ids: int) -> can.BusABC:
-    return can.Bus(interface="udp_multicast", channel=UDP_CHANNEL, fd=False, can_filters=only_ids(*frame_ids))
+    """A udp_multicast bus taking these standard ids only, opened as the bench opens its own
+    (``harness.wire.bus.open_bus``: python-can's filters, and the same filter in the kernel)."""
+    accepted = [AcceptedFrame(frame_id) for frame_id in frame_ids]
+    return open_bus(BusOptions(interface="udp_multicast", channel=UDP_CHANNEL), accepted)
 
 
 def udp_floor(periods: int) -> dict[str, float]:

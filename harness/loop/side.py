@@ -94,6 +94,7 @@ class LoopSide:
         self.counter_modulus = int(high - low) + 1
         self._sent_s = [math.nan] * self.counter_modulus   # perf_counter stamps of the newest ticks
         self._recent: deque[can.Message] = deque(maxlen=RECENT_FRAMES)
+        self._arrived: deque[can.Message] = deque()  # received, not yet logged (:meth:`_log_arrivals`)
         #: set by a clock that files telemetry itself (:meth:`file_received_telemetry`) instead of as it comes
         self.telemetry_deferred = False
         self._unfiled: deque[can.Message] = deque()
@@ -175,6 +176,7 @@ class LoopSide:
             self.bus.send(msg)
         except can.CanError as err:
             raise BusError(f"cannot send {self.codec.describe(msg)}: {err}") from err
+        self._log_arrivals()
         self.frame_log.sent(msg)
         self.timing.count_frame(msg.dlc)
         try:
@@ -210,6 +212,7 @@ class LoopSide:
     def end_run(self, interrupted: bool) -> None:
         """The run is over, however it ended: the telemetry still kept is filed (best effort), then STOP
         and a final status, unless a signal ended it (see :meth:`stop`)."""
+        self._log_arrivals()
         self.file_received_telemetry(best_effort=True)
         if not interrupted:
             self.stop()
@@ -233,7 +236,8 @@ class LoopSide:
         """The next answer frame (when it was received, perf_counter, and its signals), or None after ``timeout_s``.
 
         Telemetry met on the way is filed in the trace, or kept for :meth:`file_received_telemetry`
-        if ``telemetry_deferred``.
+        if ``telemetry_deferred``. Every frame received is logged once the next frame has been sent
+        (:meth:`_log_arrivals`).
         """
         deadline = time.monotonic() + timeout_s
         while True:
@@ -244,9 +248,7 @@ class LoopSide:
             if msg is None:
                 return None
             received_s = time.perf_counter()
-            self.frame_log.received(msg)
-            self.timing.count_frame(msg.dlc)
-            self._recent.append(msg)
+            self._arrived.append(msg)
             if msg.arbitration_id == self._answer_id:
                 return received_s, self._decode(self._answer, msg)
             if msg.arbitration_id == self._telemetry_id:
@@ -315,13 +317,31 @@ class LoopSide:
                     raise ControllerError(
                         f"the controller answered START in state {int(command[self._state])} instead of "
                         f"RUNNING: does it run the scenario's {self.scenario.control_period_us} us control period?")
+                self._log_arrivals()
                 self.timing.frames = self.timing.bits = 0  # bus load counts the run, not the handshake
                 self.on_start()
                 return
             self.liveness()
         raise LockstepTimeout(f"no controller acknowledged BenchControl START within {timeout_s:g} s{self.seen()}")
 
+    def _log_arrivals(self) -> None:
+        """Log and count the frames received since the last call, and keep the newest for :meth:`seen`.
+
+        Called once the next frame has gone out (before that frame is logged, so the log keeps the bus's
+        order and the same stamps) and at the end of a run: from an answer to the next feedback, a
+        received frame costs only its decode.
+        """
+        arrived = self._arrived
+        if arrived:
+            log, count, recent = self.frame_log.received, self.timing.count_frame, self._recent.append
+            while arrived:
+                msg = arrived.popleft()
+                log(msg)
+                count(msg.dlc)
+                recent(msg)
+
     def seen(self) -> str:
+        self._log_arrivals()
         if not self._recent:
             return "; no frame from the controller was seen"
         return "; last frames seen: " + "; ".join(self.codec.describe(m) for m in self._recent)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 import can
 
 from harness.errors import BusError, BusOptionError
+from harness.wire import udp_filter
 
 #: python-can's own IPv4 default group; the namespace recipe routes 224.0.0.0/4 on lo.
 UDP_MULTICAST_DEFAULT_CHANNEL = "239.74.163.2"
@@ -84,16 +85,21 @@ def open_bus(options: BusOptions, accepted: Iterable | None = None) -> can.BusAB
     ``frame_id`` and ``is_extended_id``, e.g. :class:`harness.wire.codec.Frame`.
 
     The filter also drops the echo of a node's own frames on interfaces that
-    return them to the sender (udp_multicast).
+    return them to the sender (udp_multicast). On udp_multicast it is also
+    given to the kernel (:mod:`harness.wire.udp_filter`), as SocketCAN's is.
     """
     kwargs: dict[str, object] = {"interface": options.interface, "channel": options.channel}
     if options.bitrate:
         kwargs["bitrate"] = options.bitrate
     kwargs["fd"] = options.fd  # always: python-can's udp_multicast opens in FD mode unless told otherwise
     if accepted is not None:
+        accepted = list(accepted)
         kwargs["can_filters"] = [{"can_id": f.frame_id, "can_mask": 0x1FFFFFFF if f.is_extended_id else 0x7FF,
                                   "extended": f.is_extended_id} for f in accepted]
     try:
-        return can.Bus(**kwargs)
+        bus = can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as err:
         raise BusError(f"cannot open CAN bus {options.interface}:{options.channel}: {err}") from err
+    if accepted is not None and options.interface == "udp_multicast":
+        udp_filter.attach(bus, accepted)
+    return bus
