@@ -70,13 +70,14 @@ class InlineController(ExternalController):
     def __enter__(self) -> InlineController:
         codec, scenario, _ = self._args
         self._node = make_node(open_node_bus(self._options, codec, scenario), *self._args)
+        self._waiting = self._node.bus.queue.qsize  # inline runs on python-can's VirtualBus only
         return self
 
     def __exit__(self, *exc: object) -> None:
         self._node.bus.shutdown()
 
     def pump(self) -> None:
-        self._node.pump()
+        self._node.pump(self._waiting)
 
 
 class ThreadController(ExternalController):

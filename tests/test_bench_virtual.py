@@ -300,3 +300,34 @@ def test_overspeed_trips_the_plant_to_zero_torque(tmp_path, scenario_variant):
     trip = round(result["fault_t_s"] / 1e-4)
     assert trace["speed_rad_s"][trip] > 50.0 >= trace["speed_rad_s"][trip - 1]  # the first tick beyond the limit
     assert (trace["torque_applied_nm"][trip:-1] == 0).all() and trace["torque_applied_nm"][trip - 1] > 0
+
+
+def test_the_inline_pump_answers_every_waiting_frame_filtered_or_not():
+    """NodeBase.pump answers whatever waits, frames its bus's filter drops among them (PlantStatus),
+    and leaves nothing (a receive that gives None for a filtered frame does not end it)."""
+    codec = Codec(resources.dbc_path())
+    options = BusOptions(interface="virtual", channel="inline-pump").resolved()
+    bench = open_bus(options)
+    node_bus = open_bus(options, SpeedControllerNode.accepted_frames(codec))
+    try:
+        scenario = load_scenario("espina_table2_no_load")
+        controller = SpeedLoopController.from_settings("conditioned", scenario.controller)
+        node = SpeedControllerNode(node_bus, codec, controller, 3, scenario.control_period_s)
+        start = codec.choice("BenchControl", "BenchCommand", "START")
+        bench.send(codec.frame("BenchControl").encode(
+            {"BenchCommand": start, "ControlPeriod": scenario.control_period_us, "Sequence": 5}))
+        node.pump(node_bus.queue.qsize)  # as InlineController pumps
+        assert codec.frame("Command").decode(bench.recv(timeout=1))["CounterEcho"] == 5
+        status = codec.frame("PlantStatus")
+        for counter in range(3):
+            bench.send(status.encode({name: 0 for name in status.signal_names}))  # not the node's
+            bench.send(codec.frame("SpeedReference").encode({"SpeedRef": 50.0, "Sequence": counter}))
+            bench.send(codec.frame("Feedback").encode({"Speed": 0.0, "Iq": 0.0, "Id": 0.0, "Counter": counter}))
+            bench.send(status.encode({name: 0 for name in status.signal_names}))
+        node.pump(node_bus.queue.qsize)  # as InlineController pumps
+        answers = [codec.frame_for(msg).name for msg in iter(lambda: bench.recv(timeout=0), None)]
+        assert answers == ["ControllerTelemetry", "Command"] * 3
+        assert node_bus.queue.qsize() == 0 and node.speed_ref_rad_s == 50.0
+    finally:
+        bench.shutdown()
+        node_bus.shutdown()

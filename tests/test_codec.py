@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from harness.errors import DbcError, FrameError, HilError
-from harness.wire.codec import Codec, FastMessage
+from harness.wire.codec import Codec, FastMessage, hand_over
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = Path(__file__).resolve().parent / "fixtures" / "dbc"
@@ -415,3 +415,26 @@ def test_a_deep_copy_of_a_fast_message_is_independent(codec):
     assert bytes(original.data) == kept and original.arbitration_id == 0x100
     built = FastMessage(arbitration_id=0x10, data=[1, 2, 3], is_extended_id=False)
     assert copy.deepcopy(built).equals(built, timestamp_delta=None)
+
+
+def test_a_handed_over_frame_is_the_first_receivers_and_a_copy_for_the_next(codec):
+    """hand_over: python-can's VirtualBus.send takes one deep copy a receiver; the first is the frame
+    itself (timestamp, channel and is_rx set on it by the bus), the second an independent copy. A frame
+    not handed over is copied for every receiver, and so is a handed-over frame sent again."""
+    channel = f"test_codec-{uuid.uuid4()}"
+    frame = codec.frame("Feedback")
+    with (can.Bus(interface="virtual", channel=channel) as sender,
+          can.Bus(interface="virtual", channel=channel) as first,
+          can.Bus(interface="virtual", channel=channel) as second):
+        sent = hand_over(frame.encode({"Speed": 1.5, "Iq": 2.0, "Id": -3.0, "Counter": 9}))
+        sender.send(sent)
+        got = [first.recv(timeout=5.0), second.recv(timeout=5.0)]
+        assert sum(msg is sent for msg in got) == 1
+        other = next(msg for msg in got if msg is not sent)
+        assert other.data is not sent.data and other.equals(sent, timestamp_delta=None)
+        assert all(msg.is_rx and msg.channel == channel for msg in got)
+        assert [frame.decode(msg) for msg in got] == [frame.decode(sent)] * 2
+        sender.send(sent)  # sent again: no longer handed over, both receivers get copies
+        assert all(msg is not sent for msg in (first.recv(timeout=5.0), second.recv(timeout=5.0)))
+        plain = can.Message(arbitration_id=0x10, data=[1], is_extended_id=False)
+        assert hand_over(plain) is plain and not hasattr(plain, "handed_over")

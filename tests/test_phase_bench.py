@@ -233,14 +233,14 @@ def test_the_phase_node_answers_and_start_rearms_method1(scenario_variant):
             command = codec.choice("BenchControl", "BenchCommand", "START")
             bench.send(codec.frame("BenchControl").encode({"BenchCommand": command, "ControlPeriod": scenario.control_period_us,
                                                    "Sequence": sequence}))
-            node.pump()
+            node.pump(node_bus.queue.qsize)
             return codec.frame("PhaseVoltageCommand").decode(bench.recv(timeout=1))
 
         assert start(7) == pytest.approx({"Va": 0, "Vb": 0, "Vc": 0, "ControllerState": running, "CounterEcho": 7})
         for k in range(3000):   # 10 A of error = 5 V: y leaves the +-2.5 V range, Method 1 withdraws
             bench.send(codec.frame("PhaseCurrentReference").encode({"IaRef": 10.0, "IbRef": 0.0, "IcRef": 0.0, "Sequence": k & 0xFF}))
             bench.send(codec.frame("PhaseCurrents").encode({"Ia": 0.0, "Ib": 0.0, "Ic": 0.0, "Counter": k & 0xFF}))
-            node.pump()
+            node.pump(node_bus.queue.qsize)
             telemetry = codec.frame("PhaseControllerTelemetry").decode(bench.recv(timeout=1))
             command = codec.frame("PhaseVoltageCommand").decode(bench.recv(timeout=1))
             assert telemetry["CounterEcho"] == command["CounterEcho"] == k & 0xFF

@@ -26,14 +26,14 @@ from __future__ import annotations
 import sys
 import threading
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from types import MappingProxyType
 from typing import ClassVar, TextIO
 
 import can
 
 from harness.loop.roles import FrameRoles
-from harness.wire.codec import Codec, Frame
+from harness.wire.codec import Codec, Frame, hand_over
 
 POLL_S = 0.1  # how often a blocked recv looks at the stop event
 
@@ -94,10 +94,17 @@ class NodeBase:
             if msg is not None and self.handle(msg) == self._stop and exit_on_stop:
                 return
 
-    def pump(self) -> None:
-        """Answer every frame already waiting, without blocking (the bench's inline scheduling)."""
-        while (msg := self.bus.recv(timeout=0)) is not None:
-            self.handle(msg)
+    def pump(self, waiting: Callable[[], int]) -> None:
+        """Answer every frame already waiting, without blocking (the bench's inline scheduling).
+
+        ``waiting`` says how many frames the bus holds, filtered or not (python-can's ``VirtualBus``:
+        its queue's ``qsize``). A receive with no timeout cannot tell a frame the bus's filter dropped
+        from an empty bus (both give None), and it is also dearer than asking.
+        """
+        recv, handle = self.bus.recv, self.handle
+        while waiting():
+            if (msg := recv(timeout=0)) is not None:  # None: a frame the bus's filter dropped
+                handle(msg)
 
     def handle(self, msg: can.Message) -> int | None:
         """Act on one frame; returns the BenchCommand for BenchControl frames."""
@@ -136,7 +143,7 @@ class NodeBase:
         self._held.append(frames)
         while len(self._held) > self.answer_lag_periods:
             for msg in self._held.popleft():
-                self.bus.send(msg)
+                self.bus.send(hand_over(msg))
 
     def _bench_control(self, frame: dict[str, float]) -> int:
         command = frame["BenchCommand"]
@@ -156,7 +163,7 @@ class NodeBase:
                           file=self.log, flush=True)
         elif command == self._stop:
             self.state = self._idle
-        self.bus.send(self._command(self.idle_answer, frame["Sequence"]))
+        self.bus.send(hand_over(self._command(self.idle_answer, frame["Sequence"])))
         return command
 
     def _command(self, values: Mapping[str, float], counter: float) -> can.Message:

@@ -30,7 +30,7 @@ from harness.loop.roles import FrameRoles
 from harness.record.frame_log import FrameLog
 from harness.record.timing import TimingRecorder
 from harness.record.trace import Trace
-from harness.wire.codec import Codec, Frame
+from harness.wire.codec import Codec, Frame, hand_over
 
 POLL_S = 0.25  # a blocked wait looks at the controller's liveness, and START is repeated, this often
 RECENT_FRAMES = 6  # frames quoted by a timeout error
@@ -173,7 +173,7 @@ class LoopSide:
         msg.timestamp = time.time()
         sent_s = time.perf_counter()  # before: an answer can arrive before send() returns
         try:
-            self.bus.send(msg)
+            self.bus.send(hand_over(msg))  # never touched again here but to log it
         except can.CanError as err:
             raise BusError(f"cannot send {self.codec.describe(msg)}: {err}") from err
         self._log_arrivals()

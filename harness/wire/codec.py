@@ -58,7 +58,7 @@ from cantools.database.conversion import BaseConversion, IdentityConversion
 
 from harness.errors import DbcError, FrameError
 
-__all__ = ["Codec", "FastMessage", "Frame"]
+__all__ = ["Codec", "FastMessage", "Frame", "hand_over"]
 
 FLOAT32_MAX = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]  # 3.4028234663852886e38
 FLOAT64_MAX = sys.float_info.max
@@ -78,18 +78,31 @@ _new_message = object.__new__  # an instance whose slots the caller fills
 
 class FastMessage(can.Message):
     """A can.Message whose ``__deepcopy__`` is cheap (copies data with ``bytearray(...)``, the other
-    slots by assignment).
+    slots by assignment), and which its sender may hand over to the bus.
 
     python-can's ``VirtualBus.send`` deep-copies every frame it delivers, and ``copy.deepcopy``
     of a can.Message's bytearray goes through ``copyreg`` (benchmarks/codec_cost.py measures
     both). A FastMessage is accepted by the virtual bus and leaves what a receiver sees
     identical. ``Frame.encode`` builds them by assigning the slots, without the keyword handling
     of ``can.Message.__init__``.
+
+    :func:`hand_over` is for a sender that never touches the frame again once it is sent (the
+    bench's own sides and nodes): the bus's first copy of it is then the frame itself, and
+    ``VirtualBus.send`` sets that receiver's timestamp, channel and ``is_rx`` on it; any further
+    copy (a second receiver's) is a real one. A frame not handed over is always copied, so a
+    sender may change and resend it as it may a can.Message.
     """
 
-    __slots__ = ()
+    __slots__ = ("handed_over",)
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.handed_over = False
 
     def __deepcopy__(self, memo: dict[int, object] | None = None) -> FastMessage:
+        if self.handed_over:
+            self.handed_over = False
+            return self
         copy = _new_message(type(self))
         copy.timestamp = self.timestamp
         copy.arbitration_id = self.arbitration_id
@@ -103,8 +116,16 @@ class FastMessage(can.Message):
         copy.is_rx = self.is_rx
         copy.bitrate_switch = self.bitrate_switch
         copy.error_state_indicator = self.error_state_indicator
+        copy.handed_over = False
         return copy
 
+
+def hand_over(msg: can.Message) -> can.Message:
+    """``msg``, handed over to the bus it is sent on next if it is a :class:`FastMessage` (its sender
+    will not touch it again), unchanged otherwise."""
+    if msg.__class__ is FastMessage:
+        msg.handed_over = True
+    return msg
 
 
 def _outgoing(arbitration_id: int, is_extended_id: bool, data: bytearray, is_fd: bool) -> FastMessage:
@@ -123,6 +144,7 @@ def _outgoing(arbitration_id: int, is_extended_id: bool, data: bytearray, is_fd:
     msg.is_rx = True
     msg.bitrate_switch = False
     msg.error_state_indicator = False
+    msg.handed_over = False
     return msg
 
 
