@@ -58,7 +58,7 @@ import can
 
 from _common import NETNS_RUN, REPORTED_EXITS, ROOT, spread, verdict
 from harness.errors import HilError
-from harness.wire.bus import BusOptions, open_bus
+from harness.wire.bus import BusOptions, FrameId, open_bus
 
 SCRIPT = Path(__file__).resolve()
 VENV_PYTHON = ROOT / ".venv" / "bin" / "python"
@@ -235,17 +235,10 @@ def measure_floor(path: BusPath, periods: int, plan: Plan, out_dir: Path) -> Rat
 # -- the floor itself (run as --role children) ---------------------------------------
 
 
-@dataclass(frozen=True)
-class AcceptedFrame:
-    """A standard frame id a floor bus takes (what ``open_bus`` reads of the bench's frames)."""
-
-    frame_id: int
-    is_extended_id: bool = False
-
-
-def only_ids(*frame_ids: int) -> list[dict[str, int | bool]]:
-    """python-can filters that pass these standard ids only (as the bench's buses have)."""
-    return [{"can_id": frame_id, "can_mask": 0x7FF, "extended": False} for frame_id in frame_ids]
+def opened(options: BusOptions, *frame_ids: int) -> can.BusABC:
+    """A bus taking these standard ids only, opened as the bench opens its own (``open_bus``:
+    python-can's filters, and on udp_multicast the same filter in the kernel)."""
+    return open_bus(options, [FrameId(frame_id) for frame_id in frame_ids])
 
 
 def frame(frame_id: int, counter: int) -> can.Message:
@@ -289,8 +282,9 @@ def timed_periods(bench: can.BusABC, periods: int, pump=lambda: None) -> dict[st
 def virtual_floor(periods: int) -> dict[str, float]:
     """Two ``virtual`` buses in one thread; the controller's polled after each send (the bench's inline pump)."""
     channel = f"floor-{uuid.uuid4().hex[:12]}"
-    bench = can.Bus(interface="virtual", channel=channel, can_filters=only_ids(TELEMETRY_ID, COMMAND_ID))
-    controller = can.Bus(interface="virtual", channel=channel, can_filters=only_ids(FEEDBACK_ID))
+    options = BusOptions(interface="virtual", channel=channel)
+    bench = opened(options, TELEMETRY_ID, COMMAND_ID)
+    controller = opened(options, FEEDBACK_ID)
 
     def pump() -> None:
         while (msg := controller.recv(timeout=0)) is not None:
@@ -313,10 +307,7 @@ def require_private_namespace() -> None:
 
 
 def udp_bus(*frame_ids: int) -> can.BusABC:
-    """A udp_multicast bus taking these standard ids only, opened as the bench opens its own
-    (``harness.wire.bus.open_bus``: python-can's filters, and the same filter in the kernel)."""
-    accepted = [AcceptedFrame(frame_id) for frame_id in frame_ids]
-    return open_bus(BusOptions(interface="udp_multicast", channel=UDP_CHANNEL), accepted)
+    return opened(BusOptions(interface="udp_multicast", channel=UDP_CHANNEL), *frame_ids)
 
 
 def udp_floor(periods: int) -> dict[str, float]:

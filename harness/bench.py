@@ -96,7 +96,11 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
         files["error"] = f"error_{strategy}.txt"
     finally:
         try:
-            frame_log.close()
+            try:
+                if side is not None:
+                    side.log_frames()  # what came before a failure outside the clock's loop (a START refused)
+            finally:
+                frame_log.close()
         except HilError as err:  # the log may be incomplete: say so, and keep the trace all the same
             error = error or str(err)
         trace.finish()

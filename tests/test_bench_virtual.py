@@ -263,9 +263,14 @@ def test_no_controller_on_the_bus_times_out_with_a_clear_error(tmp_path, scenari
 
 def test_a_controller_on_another_control_period_is_refused(tmp_path, scenario_variant):
     scenario = load_scenario(scenario_variant("espina_table2_no_load", duration_s="0.01"))
-    report, _ = run_against_external_node(SpeedControllerNode, scenario, tmp_path, period_s=1e-3)
+    report, codec = run_against_external_node(SpeedControllerNode, scenario, tmp_path, period_s=1e-3)
     error = report["results"]["conditioned"]["error"]
     assert "answered START in state 2 instead of RUNNING" in error and "100 us control period" in error
+    # the frames of a run refused before its first tick are logged too: the START and its FAULT answer
+    frames = [(codec.frame_for(f).name, codec.frame_for(f).decode(f), f.is_rx)
+              for f in can.LogReader(str(tmp_path / "frames_conditioned.blf"))]
+    assert [(name, rx) for name, _, rx in frames][-2:] == [("BenchControl", False), ("Command", True)]
+    assert frames[-1][1]["ControllerState"] == codec.choice("Command", "ControllerState", "FAULT")
 
 
 def test_realtime_in_process_applies_what_came_in_time(tmp_path, scenario_variant):

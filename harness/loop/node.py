@@ -98,8 +98,8 @@ class NodeBase:
         """Answer every frame already waiting, without blocking (the bench's inline scheduling).
 
         ``waiting`` says how many frames the bus holds, filtered or not (python-can's ``VirtualBus``:
-        its queue's ``qsize``). A receive with no timeout cannot tell a frame the bus's filter dropped
-        from an empty bus (both give None), and it is also dearer than asking.
+        its queue's ``qsize``). A receive that does not wait (``timeout=0``) cannot tell a frame the
+        bus's filter dropped from an empty bus (both give None), and it is also dearer than asking.
         """
         recv, handle = self.bus.recv, self.handle
         while waiting():

@@ -30,7 +30,7 @@ from harness.loop.roles import FrameRoles
 from harness.record.frame_log import FrameLog
 from harness.record.timing import TimingRecorder
 from harness.record.trace import Trace
-from harness.wire.codec import Codec, Frame, hand_over
+from harness.wire.codec import Codec, Frame
 
 POLL_S = 0.25  # a blocked wait looks at the controller's liveness, and START is repeated, this often
 RECENT_FRAMES = 6  # frames quoted by a timeout error
@@ -94,7 +94,8 @@ class LoopSide:
         self.counter_modulus = int(high - low) + 1
         self._sent_s = [math.nan] * self.counter_modulus   # perf_counter stamps of the newest ticks
         self._recent: deque[can.Message] = deque(maxlen=RECENT_FRAMES)
-        self._arrived: deque[can.Message] = deque()  # received, not yet logged (:meth:`_log_arrivals`)
+        #: frames sent (True) and received (False) since the last :meth:`log_frames`, in the bus's order
+        self._unlogged: deque[tuple[can.Message, bool]] = deque()
         #: set by a clock that files telemetry itself (:meth:`file_received_telemetry`) instead of as it comes
         self.telemetry_deferred = False
         self._unfiled: deque[can.Message] = deque()
@@ -173,12 +174,10 @@ class LoopSide:
         msg.timestamp = time.time()
         sent_s = time.perf_counter()  # before: an answer can arrive before send() returns
         try:
-            self.bus.send(hand_over(msg))  # never touched again here but to log it
+            self.bus.send(msg)
         except can.CanError as err:
             raise BusError(f"cannot send {self.codec.describe(msg)}: {err}") from err
-        self._log_arrivals()
-        self.frame_log.sent(msg)
-        self.timing.count_frame(msg.dlc)
+        self._unlogged.append((msg, True))
         try:
             self.pump()
         except (can.CanError, ValueError) as err:
@@ -189,10 +188,11 @@ class LoopSide:
         """Tick k's feedback frame: from now on k is the newest tick, and answers to it are timed."""
         self.tick = k
         self._sent_s[k % self.counter_modulus] = self.send(feedback)
+        self.log_frames()
 
     def prepare_feedback(self, k: int) -> None:
         """Encode tick k's feedback frame ahead, once the plant is at tick k: :meth:`feedback_of` then
-        hands it over, and the send the controller waits for costs only the send."""
+        gives it, and the send the controller waits for costs only the send."""
         self._feedback_ahead = (k, self.feedback_frame(k % self.counter_modulus))
 
     def feedback_of(self, k: int) -> can.Message:
@@ -211,11 +211,13 @@ class LoopSide:
 
     def end_run(self, interrupted: bool) -> None:
         """The run is over, however it ended: the telemetry still kept is filed (best effort), then STOP
-        and a final status, unless a signal ended it (see :meth:`stop`)."""
-        self._log_arrivals()
-        self.file_received_telemetry(best_effort=True)
-        if not interrupted:
-            self.stop()
+        and a final status, unless a signal ended it (see :meth:`stop`); then every frame is logged."""
+        try:
+            self.file_received_telemetry(best_effort=True)
+            if not interrupted:
+                self.stop()
+        finally:
+            self.log_frames()
 
     def stop(self) -> None:
         """STOP to the controller and a final status; best effort (the run may be failing).
@@ -236,8 +238,7 @@ class LoopSide:
         """The next answer frame (when it was received, perf_counter, and its signals), or None after ``timeout_s``.
 
         Telemetry met on the way is filed in the trace, or kept for :meth:`file_received_telemetry`
-        if ``telemetry_deferred``. Every frame received is logged once the next frame has been sent
-        (:meth:`_log_arrivals`).
+        if ``telemetry_deferred``. Frames are logged later (:meth:`log_frames`).
         """
         deadline = time.monotonic() + timeout_s
         while True:
@@ -248,7 +249,7 @@ class LoopSide:
             if msg is None:
                 return None
             received_s = time.perf_counter()
-            self._arrived.append(msg)
+            self._unlogged.append((msg, False))
             if msg.arbitration_id == self._answer_id:
                 return received_s, self._decode(self._answer, msg)
             if msg.arbitration_id == self._telemetry_id:
@@ -317,31 +318,36 @@ class LoopSide:
                     raise ControllerError(
                         f"the controller answered START in state {int(command[self._state])} instead of "
                         f"RUNNING: does it run the scenario's {self.scenario.control_period_us} us control period?")
-                self._log_arrivals()
+                self.log_frames()
                 self.timing.frames = self.timing.bits = 0  # bus load counts the run, not the handshake
                 self.on_start()
                 return
             self.liveness()
         raise LockstepTimeout(f"no controller acknowledged BenchControl START within {timeout_s:g} s{self.seen()}")
 
-    def _log_arrivals(self) -> None:
-        """Log and count the frames received since the last call, and keep the newest for :meth:`seen`.
+    def log_frames(self) -> None:
+        """Log and count the frames sent and received since the last call, in the order they were.
 
-        Called once the next frame has gone out (before that frame is logged, so the log keeps the bus's
-        order and the same stamps) and at the end of a run: from an answer to the next feedback, a
-        received frame costs only its decode.
+        Called once each tick's feedback is out, at the end of a run, and by the bench before it
+        closes the frame log (a run that failed before its first tick): from an answer to the next
+        feedback a frame costs only its send or its decode. The sent frames keep the bench's own
+        stamp (:meth:`send`).
         """
-        arrived = self._arrived
-        if arrived:
-            log, count, recent = self.frame_log.received, self.timing.count_frame, self._recent.append
-            while arrived:
-                msg = arrived.popleft()
-                log(msg)
+        unlogged = self._unlogged
+        if unlogged:
+            sent, received, count, recent = (self.frame_log.sent, self.frame_log.received, self.timing.count_frame,
+                                             self._recent.append)
+            while unlogged:
+                msg, outgoing = unlogged.popleft()
                 count(msg.dlc)
-                recent(msg)
+                if outgoing:
+                    sent(msg)
+                else:
+                    recent(msg)
+                    received(msg)
 
     def seen(self) -> str:
-        self._log_arrivals()
-        if not self._recent:
+        recent = [*self._recent, *(msg for msg, outgoing in self._unlogged if not outgoing)][-RECENT_FRAMES:]
+        if not recent:
             return "; no frame from the controller was seen"
-        return "; last frames seen: " + "; ".join(self.codec.describe(m) for m in self._recent)
+        return "; last frames seen: " + "; ".join(self.codec.describe(m) for m in recent)

@@ -80,9 +80,17 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--fd", action="store_true", help="open the bus in CAN FD mode")
 
 
+@dataclass(frozen=True)
+class FrameId:
+    """A frame a bus accepts, by id alone (``open_bus`` takes a :class:`harness.wire.codec.Frame` as well)."""
+
+    frame_id: int
+    is_extended_id: bool = False
+
+
 def open_bus(options: BusOptions, accepted: Iterable | None = None) -> can.BusABC:
     """Open a resolved bus that delivers only the ``accepted`` frames (all if None): anything with
-    ``frame_id`` and ``is_extended_id``, e.g. :class:`harness.wire.codec.Frame`.
+    ``frame_id`` and ``is_extended_id``, e.g. :class:`harness.wire.codec.Frame` or :class:`FrameId`.
 
     The filter also drops the echo of a node's own frames on interfaces that
     return them to the sender (udp_multicast). On udp_multicast it is also

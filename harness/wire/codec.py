@@ -87,10 +87,11 @@ class FastMessage(can.Message):
     of ``can.Message.__init__``.
 
     :func:`hand_over` is for a sender that never touches the frame again once it is sent (the
-    bench's own sides and nodes): the bus's first copy of it is then the frame itself, and
+    bench's reference nodes): the bus's first copy of it is then the frame itself, and
     ``VirtualBus.send`` sets that receiver's timestamp, channel and ``is_rx`` on it; any further
-    copy (a second receiver's) is a real one. A frame not handed over is always copied, so a
-    sender may change and resend it as it may a can.Message.
+    copy (a second receiver's) is a real one. Receivers then share what they are given, read-only,
+    as every receiver in the bench does. A frame not handed over is always copied, so a sender may
+    change and resend it as it may a can.Message.
     """
 
     __slots__ = ("handed_over",)
@@ -122,7 +123,8 @@ class FastMessage(can.Message):
 
 def hand_over(msg: can.Message) -> can.Message:
     """``msg``, handed over to the bus it is sent on next if it is a :class:`FastMessage` (its sender
-    will not touch it again), unchanged otherwise."""
+    will not touch it again), unchanged otherwise. A bus that does not copy it (any but ``virtual``)
+    leaves it marked: hand a frame over only for its last send."""
     if msg.__class__ is FastMessage:
         msg.handed_over = True
     return msg
