@@ -165,7 +165,8 @@ class LoopSide:
     # -- frames out -----------------------------------------------------------
 
     def send(self, msg: can.Message) -> float:
-        """Send and log a frame; returns its send time (perf_counter, taken before the send).
+        """Send a frame (logged by the next :meth:`log_frames`); returns its send time (perf_counter, taken
+        before the send).
 
         Loop latencies are measured on this process's own clock, never against
         an interface's timestamps (a device clock may drift from ours); the
