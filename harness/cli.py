@@ -38,7 +38,7 @@ def _parser() -> argparse.ArgumentParser:
     def scenario_command(name: str, help_text: str) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.add_argument("scenario", help="scenario file, or the name of a bundled one (scenarios/NAME.toml)")
-        p.add_argument("--out", type=Path, required=True, help="output directory (created if missing)")
+        p.add_argument("--out", type=_folder, required=True, help="output directory (created if missing)")
         add_bus_arguments(p)
         return p
 
@@ -203,6 +203,13 @@ def _tune(args: argparse.Namespace) -> int:
     print(f"Kp = {kp:.6g} {unit[0]}")
     print(f"Ki = {ki:.6g} {unit[1]}")
     return 0
+
+
+def _folder(text: str) -> Path:
+    """--out: a folder's path; an empty one would write into the current folder."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path: give the output folder")
+    return Path(text)
 
 
 def _scenarios(args: argparse.Namespace) -> int:

@@ -169,6 +169,8 @@ def read_scenario_file(path: str | Path) -> tuple[Path, dict[str, Any], str]:
         raw = tomllib.loads(data.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ScenarioError(f"{path}: not valid TOML: {err}") from err
+    except RecursionError as err:  # tomllib parses nested arrays and tables recursively
+        raise ScenarioError(f"{path}: not valid TOML here: nested too deep") from err
     if not isinstance(raw.get("scenario", {}), dict):
         raise ScenarioError(f"{path}: [scenario]: expected a table")
     return path, raw, hashlib.sha256(data).hexdigest()

@@ -46,12 +46,34 @@ def _one_line_error(result) -> str:
          "strategy 'pr_fixed' is not for speed_loop scenarios; allowed: none, clamp"),
         (["controller", "--scenario", "ghoshal_fig2_pi_rollover", "--strategy", "tracking"],
          "strategy 'tracking' is not for open_loop scenarios"),
+        (["run", "espina_table2_no_load", "--strategy", "clamp", "--out", "{tmp}", "-b", "-5"],
+         "argument -b/--bitrate: '-5' is not a bitrate (a positive number of bit/s)"),
+        (["run", "espina_table2_no_load", "--strategy", "clamp", "--out="],
+         "argument --out: an empty path: give the output folder"),
     ],
 )
 def test_user_mistakes_get_one_line(tmp_path, args, expected):
     result = run_hil(*[a.replace("{tmp}", str(tmp_path / "out")) for a in args])
     assert result.returncode == 2  # bad input, as argparse's usage errors
     assert expected in _one_line_error(result)
+
+
+def test_an_unknown_interface_in_python_cans_configuration_is_an_error_not_virtual(tmp_path, monkeypatch):
+    """CAN_INTERFACE=bogus once fell back to the virtual bus without a word."""
+    monkeypatch.setenv("CAN_INTERFACE", "bogus")
+    result = run_hil("run", "espina_table2_no_load", "--strategy", "clamp", "--out", str(tmp_path / "out"))
+    assert result.returncode == 2
+    assert "unknown CAN interface 'bogus' in CAN_INTERFACE" in _one_line_error(result)
+    assert not (tmp_path / "out" / "report.json").exists()
+
+
+def test_a_scenario_nested_too_deep_for_the_toml_parser_is_one_line(tmp_path):
+    """tomllib parses nested arrays recursively: 600 levels were a RecursionError's traceback."""
+    deep = tmp_path / "deep.toml"
+    deep.write_text("a = " + "[" * 600 + "]" * 600 + "\n")
+    result = run_hil("run", str(deep), "--strategy", "clamp", "--out", str(tmp_path / "out"))
+    assert result.returncode == 2
+    assert f"{deep}: not valid TOML here: nested too deep" in _one_line_error(result)
 
 
 def test_unknown_strategy_is_a_usage_error(tmp_path):

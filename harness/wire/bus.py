@@ -43,6 +43,10 @@ class BusOptions:
         except can.CanInterfaceNotImplementedError as err:
             if "interface" in given:
                 raise BusOptionError(f"unknown CAN interface {self.interface!r}: {err}") from err
+            configured = _configured_interface()
+            if configured is not None:
+                name, source = configured
+                raise BusOptionError(f"unknown CAN interface {name!r} in {source}: {err}") from err
             if "channel" in given:
                 raise BusOptionError(f"channel {self.channel!r} needs an interface: give -i/--interface "
                                "(socketcan, udp_multicast, pcan, ...) or set one in python-can's configuration")
@@ -72,11 +76,33 @@ class BusOptions:
         return {"interface": self.interface, "channel": self.channel, "bitrate": self.bitrate, "fd": self.fd}
 
 
+def _configured_interface() -> tuple[str, str] | None:
+    """The interface python-can's configuration names, and where (its ``CAN_INTERFACE`` variable or
+    its config files), if any: an unknown one there is an error, not the ``virtual`` default."""
+    for source, load in (("CAN_INTERFACE", can.util.load_environment_config),
+                         ("python-can's config file", can.util.load_file_config)):
+        interface = load().get("interface")
+        if interface:
+            return interface, source
+    return None
+
+
+def _bitrate(text: str) -> int:
+    """-b/--bitrate: a positive number of bit/s."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a bitrate (a positive number of bit/s)")
+    return value
+
+
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("CAN bus (as python-can's tools; default: python-can config, else virtual)")
     group.add_argument("-i", "--interface", help="python-can interface: virtual, socketcan, udp_multicast, pcan, ...")
     group.add_argument("-c", "--channel", help="channel: vcan0, can0, a multicast group, PCAN_USBBUS1, ...")
-    group.add_argument("-b", "--bitrate", type=int, help="bitrate in bit/s (hardware interfaces)")
+    group.add_argument("-b", "--bitrate", type=_bitrate, help="bitrate in bit/s (hardware interfaces)")
     group.add_argument("--fd", action="store_true", help="open the bus in CAN FD mode")
 
 
