@@ -90,9 +90,9 @@ def _parser() -> argparse.ArgumentParser:
     ctl.add_argument("--busy-poll", action="store_true",
                      help="poll the bus without sleeping (realtime, on a CPU of its own)")
     faults = ctl.add_argument_group("fault injection (to test a bench's timing reports)")
-    faults.add_argument("--answer-lag", type=int, default=0, metavar="PERIODS",
+    faults.add_argument("--answer-lag", type=_periods, default=0, metavar="PERIODS",
                         help="hold each answer until this many later feedback frames have arrived")
-    faults.add_argument("--silent-after", type=int, metavar="PERIODS", help="stop answering after this many")
+    faults.add_argument("--silent-after", type=_periods, metavar="PERIODS", help="stop answering after this many")
     add_bus_arguments(ctl)
 
     sub.add_parser("scenarios", help="list the bundled scenarios: name, kind and description",
@@ -203,6 +203,17 @@ def _tune(args: argparse.Namespace) -> int:
     print(f"Kp = {kp:.6g} {unit[0]}")
     print(f"Ki = {ki:.6g} {unit[1]}")
     return 0
+
+
+def _periods(text: str) -> int:
+    """--answer-lag, --silent-after: a whole number of periods, 0 or more."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of periods (0 or more)")
+    return value
 
 
 def _folder(text: str) -> Path:

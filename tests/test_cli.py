@@ -50,6 +50,8 @@ def _one_line_error(result) -> str:
          "argument -b/--bitrate: '-5' is not a bitrate (a positive number of bit/s)"),
         (["run", "espina_table2_no_load", "--strategy", "clamp", "--out="],
          "argument --out: an empty path: give the output folder"),
+        (["controller", "--scenario", "espina_table2_no_load", "--strategy", "clamp", "--answer-lag", "-3"],
+         "argument --answer-lag: '-3' is not a number of periods (0 or more)"),
     ],
 )
 def test_user_mistakes_get_one_line(tmp_path, args, expected):
