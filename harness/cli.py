@@ -45,7 +45,8 @@ def _parser() -> argparse.ArgumentParser:
     def viewer_arguments(p: argparse.ArgumentParser) -> None:
         group = p.add_argument_group("rerun viewer")
         group.add_argument("--view", action="store_true", help="spawn the rerun viewer and stream to it")
-        group.add_argument("--connect", metavar="URL", help="stream to a running viewer (rerun+http://HOST:PORT/proxy)")
+        group.add_argument("--connect", metavar="URL", type=_viewer_url,
+                           help="stream to a running viewer (rerun+http://HOST:PORT/proxy)")
         files = group.add_mutually_exclusive_group()
         files.add_argument("--rrd", type=Path, metavar="FILE", help="save the recording here (default OUT/trace.rrd)")
         files.add_argument("--no-rrd", action="store_true", help="save no recording")
@@ -214,6 +215,15 @@ def _periods(text: str) -> int:
     if value < 0:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number of periods (0 or more)")
     return value
+
+
+def _viewer_url(text: str) -> str:
+    from harness.view.options import viewer_url
+
+    try:
+        return viewer_url(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from err
 
 
 def _folder(text: str) -> Path:

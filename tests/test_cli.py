@@ -50,6 +50,8 @@ def _one_line_error(result) -> str:
          "argument -b/--bitrate: '-5' is not a bitrate (a positive number of bit/s)"),
         (["run", "espina_table2_no_load", "--strategy", "clamp", "--out="],
          "argument --out: an empty path: give the output folder"),
+        (["run", "espina_table2_no_load", "--strategy", "clamp", "--out", "{tmp}", "--connect", "not-a-url"],
+         "argument --connect: 'not-a-url' is not a viewer URL (rerun+http://HOST:PORT/proxy)"),
         (["controller", "--scenario", "espina_table2_no_load", "--strategy", "clamp", "--answer-lag", "-3"],
          "argument --answer-lag: '-3' is not a number of periods (0 or more)"),
     ],
@@ -171,3 +173,14 @@ def test_a_run_stopped_with_sigterm_keeps_its_data_like_ctrl_c(tmp_path, scenari
     feedback = sum(f.arbitration_id == 0x100 for f in can.LogReader(str(out / "frames_tracking.blf")))
     assert ticks < 30001 and feedback in (ticks, ticks + 1)  # the signal may come before the first tick
     assert not (out / ".trace_tracking").exists()
+
+
+def test_viewer_urls_are_those_rerun_takes():
+    """rerun 0.41's connect_grpc: scheme rerun://, rerun+http:// or rerun+https://, a host, the path /proxy."""
+    from harness.view.options import viewer_url
+
+    for good in ("rerun+http://127.0.0.1:9876/proxy", "rerun://localhost:9876/proxy", "rerun+https://host/proxy"):
+        assert viewer_url(good) == good
+    for bad in ("not-a-url", "http://127.0.0.1:9876/proxy", "rerun+http://127.0.0.1:9876", "rerun+http:///proxy"):
+        with pytest.raises(ValueError, match="is not a viewer URL"):
+            viewer_url(bad)

@@ -30,6 +30,7 @@ import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import urlsplit
 
 FLUSH_S = 0.05
 GRPC_PORT = 9876            # a viewer spawned with --view
@@ -39,6 +40,16 @@ WEB_VIEWER_PORT = 9090
 
 def warn(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
+
+
+def viewer_url(text: str) -> str:
+    """--connect: a running viewer's gRPC URL as rerun 0.41 takes it (its scheme ``rerun://``,
+    ``rerun+http://`` or ``rerun+https://``, a host, the path ``/proxy``); ValueError otherwise, before
+    a recorder that could not connect stops, its .rrd with it."""
+    parts = urlsplit(text)
+    if parts.scheme not in ("rerun", "rerun+http", "rerun+https") or not parts.netloc or parts.path != "/proxy":
+        raise ValueError(f"{text!r} is not a viewer URL (rerun+http://HOST:PORT/proxy)")
+    return text
 
 
 def rerun_binary() -> str:
