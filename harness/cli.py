@@ -29,7 +29,7 @@ def _parser() -> argparse.ArgumentParser:
     from harness.bench import MODES
     from harness.kinds import all_strategies
     from harness.launch import CONTROLLER_MODES
-    from harness.wire.bus import add_bus_arguments
+    from harness.wire.bus import add_bus_arguments, whole_number
 
     parser = argparse.ArgumentParser(prog="hil", description="HIL bench for motor-drive controllers over CAN")
     parser.add_argument("--version", action="version", version=f"hil-bench {harness.__version__}")  # pyproject's too
@@ -91,9 +91,10 @@ def _parser() -> argparse.ArgumentParser:
     ctl.add_argument("--busy-poll", action="store_true",
                      help="poll the bus without sleeping (realtime, on a CPU of its own)")
     faults = ctl.add_argument_group("fault injection (to test a bench's timing reports)")
-    faults.add_argument("--answer-lag", type=_periods, default=0, metavar="PERIODS",
+    periods = whole_number(0, "a number of periods (0 or more)")
+    faults.add_argument("--answer-lag", type=periods, default=0, metavar="PERIODS",
                         help="hold each answer until this many later feedback frames have arrived")
-    faults.add_argument("--silent-after", type=_periods, metavar="PERIODS", help="stop answering after this many")
+    faults.add_argument("--silent-after", type=periods, metavar="PERIODS", help="stop answering after this many")
     add_bus_arguments(ctl)
 
     sub.add_parser("scenarios", help="list the bundled scenarios: name, kind and description",
@@ -204,17 +205,6 @@ def _tune(args: argparse.Namespace) -> int:
     print(f"Kp = {kp:.6g} {unit[0]}")
     print(f"Ki = {ki:.6g} {unit[1]}")
     return 0
-
-
-def _periods(text: str) -> int:
-    """--answer-lag, --silent-after: a whole number of periods, 0 or more."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of periods (0 or more)")
-    return value
 
 
 def _viewer_url(text: str) -> str:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 import uuid
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 
 import can
@@ -87,22 +87,26 @@ def _configured_interface() -> tuple[str, str] | None:
     return None
 
 
-def _bitrate(text: str) -> int:
-    """-b/--bitrate: a positive number of bit/s."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a bitrate (a positive number of bit/s)")
-    return value
+def whole_number(minimum: int, what: str) -> Callable[[str], int]:
+    """An argparse ``type``: an int of at least ``minimum``, else "'TEXT' is not WHAT"."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = minimum - 1
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}")
+        return value
+
+    return parse
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("CAN bus (as python-can's tools; default: python-can config, else virtual)")
     group.add_argument("-i", "--interface", help="python-can interface: virtual, socketcan, udp_multicast, pcan, ...")
     group.add_argument("-c", "--channel", help="channel: vcan0, can0, a multicast group, PCAN_USBBUS1, ...")
-    group.add_argument("-b", "--bitrate", type=_bitrate, help="bitrate in bit/s (hardware interfaces)")
+    group.add_argument("-b", "--bitrate", type=whole_number(1, "a bitrate (a positive number of bit/s)"),
+                       help="bitrate in bit/s (hardware interfaces)")
     group.add_argument("--fd", action="store_true", help="open the bus in CAN FD mode")
 
 
