@@ -71,7 +71,7 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     busy_poll = cpus is not None and controller_mode != "thread"
     frame_log = frame_writer.open(out_dir / files["frames"])
     try:
-        bus = open_bus(options, [codec.frame(name) for name in kind.frames.plant_receives()])
+        bus = open_bus(options, own=[codec.frame(name) for name in kind.frames.plant_sends()])
         try:
             with managed_controller(controller_mode, scenario, strategy, options, codec, controller_log,
                                     cpus.controller if cpus else None) as controller:
@@ -115,6 +115,8 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
         if mode == "realtime":
             files["timing"] = f"timing_{strategy}.csv"
             _write_timing_csv(out_dir / files["timing"], scenario.control_period_s, columns, trace.capacity)
+    if side is not None:
+        timing["frame_checks"] = side.checks.summary()
     timing["frames_logged"] = frame_log.frames
     timing["frame_log_stalls"] = frame_log.stalls
     if cpus:

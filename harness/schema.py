@@ -21,6 +21,7 @@ import numpy as np
 
 from harness import resources
 from harness.errors import ScenarioError
+from harness.loop.checks import FrameBudget
 
 # A check returns None when the value is fine, else what was expected.
 Check = Callable[[Any], str | None]
@@ -87,6 +88,9 @@ COMMON_SCENARIO_KEYS: dict[str, Key] = {
     "answer_timeout_s": Key(POSITIVE),
     "startup_timeout_s": Key(POSITIVE),
     "watchdog_periods": Key(integer(1, 100000)),
+    # the frame budget (harness.loop.checks): bad frames tolerated, in all and in a row
+    "bad_frames_pct": Key(number(0, 100)),
+    "bad_frames_in_a_row": Key(integer(0, 1_000_000)),
 }
 
 
@@ -142,6 +146,8 @@ class ScenarioHead:
     answer_timeout_s: float
     startup_timeout_s: float
     watchdog_periods: int
+    bad_frames_pct: float
+    bad_frames_in_a_row: int
     plant_preset: str
     sha256: str
     raw: Mapping[str, Any]
@@ -260,5 +266,7 @@ class TableParser:
             "answer_timeout_s": float(head.get("answer_timeout_s", 5.0)),
             "startup_timeout_s": float(head.get("startup_timeout_s", 30.0)),
             "watchdog_periods": head.get("watchdog_periods", 10),
+            "bad_frames_pct": float(head.get("bad_frames_pct", FrameBudget.percent_of_periods)),
+            "bad_frames_in_a_row": head.get("bad_frames_in_a_row", FrameBudget.in_a_row),
             "plant_preset": plant_preset, "sha256": self.sha256, "raw": self.raw,
         }

@@ -4,7 +4,6 @@ python-can's virtual bus."""
 
 from __future__ import annotations
 
-import copy
 import json
 import subprocess
 import sys
@@ -169,24 +168,6 @@ class MuteAtTheEndNode(SpeedControllerNode):
         return frames
 
 
-class MalformedTelemetryNode(SpeedControllerNode):
-    """At the 11th feedback frame it sends a 3-byte telemetry frame (the DBC's is 8 bytes) before the
-    good one and the Command, then answers no more."""
-
-    lives = 10
-
-    def _on_feedback(self, feedback):
-        telemetry, command = super()._on_feedback(feedback)
-        if self.lives < 0:
-            return []
-        self.lives -= 1
-        if self.lives >= 0:
-            return [telemetry, command]
-        malformed = copy.copy(telemetry)
-        malformed.data, malformed.dlc = telemetry.data[:3], 3
-        return [malformed, telemetry, command]
-
-
 def run_against_external_node(node_class, scenario, out, period_s=None):
     """Run ``scenario`` (conditioned) against ``node_class`` served in a thread on its own virtual channel."""
     options = BusOptions(interface="virtual", channel=f"external-{node_class.__name__}")
@@ -237,19 +218,6 @@ def test_a_failed_run_keeps_the_telemetry_that_came_without_its_answer(tmp_path,
     trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
     assert len(trace["t_s"]) == 26 and np.isnan(trace["torque_command_nm"][25])
     assert np.isfinite(trace["integrator_nm"]).all() and np.isfinite(trace["saturated"]).all()
-
-
-def test_a_malformed_telemetry_frame_ends_the_run_with_a_controller_error(tmp_path, scenario_variant):
-    path = scenario_variant("espina_table2_no_load", duration_s="0.01")
-    report, _ = run_against_external_node(MalformedTelemetryNode, load_scenario(path), tmp_path)
-    result = report["results"]["conditioned"]
-    assert result["complete"] is False
-    assert result["error"].startswith("malformed frame from the controller: ") and "ControllerTelemetry" in result["error"]
-    trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
-    # feedback 11 went out before tick 10's telemetry was filed: the good copy is filed, then the malformed
-    # one ends the run
-    assert len(trace["t_s"]) == 12
-    assert np.isfinite(trace["integrator_nm"][:11]).all() and np.isnan(trace["integrator_nm"][11])
 
 
 def test_no_controller_on_the_bus_times_out_with_a_clear_error(tmp_path, scenario_variant):

@@ -94,7 +94,7 @@ ENUMS = {
     ("BenchControl", "BenchCommand"): {0: "NONE", 1: "RESET", 2: "START", 3: "STOP"},
     ("PlantStatus", "PlantMode"): {0: "IDLE", 1: "RUNNING", 2: "STOPPED", 3: "FAULT"},
     ("PlantStatus", "PlantFault"): {0: "NONE", 1: "CONTROLLER_TIMEOUT", 2: "OVERSPEED",
-                                    3: "OVERCURRENT", 4: "BAD_COMMAND"},
+                                    3: "OVERCURRENT", 4: "BAD_COMMAND", 5: "BAD_FRAMES"},
     ("Command", "ControllerState"): {0: "IDLE", 1: "RUNNING", 2: "FAULT"},
     ("ControllerTelemetry", "Strategy"): {0: "none", 1: "clamp", 2: "dead_zone",
                                           3: "conditioned", 4: "tracking",

@@ -56,9 +56,11 @@ def test_on_time_late_duplicate_and_out_of_order(clock):
     answer(clock, 0, torque(0.1), sent_at_tick=0, decided=-1)   # before tick 1 decides: on time
     answer(clock, 2, torque(0.3), sent_at_tick=2, decided=1)    # on time
     answer(clock, 1, torque(0.2), sent_at_tick=2, decided=2)    # tick 2 already decided without it: late, out of order
-    answer(clock, 2, torque(0.9), sent_at_tick=3, decided=2)    # a second answer to tick 2: duplicate, ignored
+    answer(clock, 2, torque(0.3), sent_at_tick=3, decided=2)    # tick 2's answer again: duplicate, ignored
+    answer(clock, 2, torque(0.9), sent_at_tick=3, decided=2)    # another command for tick 2: a second node's
     timing = clock.side.timing
     assert (timing.late_commands, timing.out_of_order_commands, timing.duplicate_commands) == (1, 1, 1)
+    assert clock.side.checks.bad == {"conflicting": 1}
     assert list(commands[:3]) == [0.1, 0.2, 0.3]
     assert timing.latency_s[2] == pytest.approx(1e-3)
 
@@ -93,10 +95,12 @@ def test_the_phase_current_side_files_its_answers_the_same_way(tmp_path, scenari
     try:
         answer(clock, 0, {"Va": 10.0, "Vb": -5.0, "Vc": -5.0}, sent_at_tick=0, decided=-1)
         answer(clock, 1, {"Va": 11.0, "Vb": -6.0, "Vc": -5.0}, sent_at_tick=2, decided=2)   # late
-        answer(clock, 1, {"Va": 99.0, "Vb": 0.0, "Vc": 0.0}, sent_at_tick=2, decided=2)     # duplicate
+        answer(clock, 1, {"Va": 11.0, "Vb": -6.0, "Vc": -5.0}, sent_at_tick=2, decided=2)   # duplicate
+        answer(clock, 1, {"Va": 99.0, "Vb": 0.0, "Vc": 0.0}, sent_at_tick=2, decided=2)     # conflicting
         columns = clock.side.trace.columns
         assert [columns[f"v{p}_command_v"][1] for p in "abc"] == [11.0, -6.0, -5.0]
-        assert clock._answer[1] == (11.0, -6.0, -5.0)
+        assert clock.side.answer_command[1] == (11.0, -6.0, -5.0)
+        assert clock.side.checks.bad == {"conflicting": 1}
         timing = clock.side.timing
         assert (timing.late_commands, timing.duplicate_commands) == (1, 1)
     finally:

@@ -12,7 +12,8 @@ encoded before answer k comes. With d = 0 it steps once answer k is in.
 Whatever else the next feedback does not need (filing answer k's telemetry,
 spilling the trace) comes after that feedback is sent, while the controller
 works. No answer within ``answer_timeout_s`` ends the run with an error
-listing the last frames seen.
+listing the last frames seen. An answer to an earlier tick is a duplicate, or
+a second node's if it disagrees (:meth:`LoopSide.file_answer`).
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ class LockstepClock:
                         side.step(k, pending.popleft())
                         side.prepare_feedback(k + 1)
                     command = side.command_value(self._await_answer(k))
+                    side.file_answer(k, command)
                     side.record_command(k, command)
                     if last:
                         break
@@ -89,7 +91,13 @@ class LockstepClock:
                 side.liveness()
                 continue
             received_s, command = answer
-            if side.echo_of(command) != counter:
+            echo = side.echo_of(command)
+            if echo != counter:  # not the awaited answer: a repeat, or not from our controller
+                tick = side.tick_of(echo)
+                if tick < 0:
+                    side.unexpected_echo(command)
+                else:
+                    side.file_answer(tick, side.command_value(command))
                 continue
             side.check_running(k, command)
             side.record_latency(k, received_s)

@@ -14,6 +14,10 @@ by the roles of its kind's :class:`~harness.loop.roles.FrameRoles`:
   stops. Each is acknowledged with an answer whose counter echo is the
   BenchControl ``Sequence`` and whose controller state is the new state.
 
+A frame it cannot read (a wrong length, a datagram that is not a frame) is
+counted in ``bad_frames`` and dropped, never raised: the first is named in
+the node's log.
+
 Two fault injections make the node a deliberately bad controller for testing
 a bench's timing reports: ``answer_lag_periods`` holds each answer back until
 that many later feedback frames have arrived (a late controller, with no
@@ -32,6 +36,7 @@ from typing import ClassVar, TextIO
 
 import can
 
+from harness.errors import FrameError
 from harness.loop.roles import FrameRoles
 from harness.wire.codec import Codec, Frame, hand_over
 
@@ -75,6 +80,7 @@ class NodeBase:
         self._control_id = self._control.frame_id
         self.state = self._idle
         self.answered = 0
+        self.bad_frames = 0
         self._held: deque[list[can.Message]] = deque()
 
     @classmethod
@@ -90,9 +96,25 @@ class NodeBase:
         """
         timeout_s = 0.0 if busy_poll else POLL_S
         while stop is None or not stop.is_set():
-            msg = self.bus.recv(timeout=timeout_s)
+            msg = self._receive(timeout_s)
             if msg is not None and self.handle(msg) == self._stop and exit_on_stop:
                 return
+
+    def _receive(self, timeout_s: float) -> can.Message | None:
+        """The bus's next frame, or None; a datagram the interface cannot unpack is a bad frame."""
+        try:
+            return self.bus.recv(timeout=timeout_s)
+        except can.CanOperationError as err:
+            if isinstance(err.__cause__, OSError) or err.__cause__ is None:
+                raise
+            self._bad_frame(f"{err}: {err.__cause__!r}")
+            return None
+
+    def _bad_frame(self, what: str) -> None:
+        self.bad_frames += 1
+        if self.bad_frames == 1:
+            print(f"hil controller: dropping a frame it cannot read ({what}); later ones are only counted",
+                  file=self.log, flush=True)
 
     def pump(self, waiting: Callable[[], int]) -> None:
         """Answer every frame already waiting, without blocking (the bench's inline scheduling).
@@ -110,16 +132,25 @@ class NodeBase:
         """Act on one frame; returns the BenchCommand for BenchControl frames."""
         frame_id = msg.arbitration_id
         if frame_id == self._feedback_id:
-            feedback = self._feedback.decode(msg)
-            if self.state != self._running:
-                self._send([self._command(self.idle_answer, feedback[self._counter])])
-            else:
-                self._send(self._on_feedback(feedback))
+            if (feedback := self._decoded(self._feedback, msg)) is not None:
+                if self.state != self._running:
+                    self._send([self._command(self.idle_answer, feedback[self._counter])])
+                else:
+                    self._send(self._on_feedback(feedback))
         elif frame_id == self._reference_id:
-            self._on_reference(self._reference.decode(msg))
+            if (reference := self._decoded(self._reference, msg)) is not None:
+                self._on_reference(reference)
         elif frame_id == self._control_id:
-            return self._bench_control(self._control.decode(msg))
+            if (control := self._decoded(self._control, msg)) is not None:
+                return self._bench_control(control)
         return None
+
+    def _decoded(self, frame: Frame, msg: can.Message) -> dict[str, float] | None:
+        try:
+            return frame.decode(msg)
+        except FrameError as err:
+            self._bad_frame(str(err))
+            return None
 
     def _on_feedback(self, feedback: dict[str, float]) -> list[can.Message]:
         """One controller sample: the frames that answer it (telemetry first, then the answer)."""

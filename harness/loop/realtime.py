@@ -55,9 +55,6 @@ class RealtimeClock:
         if trace.capacity < trace.ticks and self.settled_ticks + 2 * trace.SPILL_ROWS > trace.capacity:
             raise HilError(f"a feedback counter of {modulus} values needs a trace ring of at least "
                            f"{self.settled_ticks + 2 * trace.SPILL_ROWS} rows in realtime, not {trace.capacity}")
-        # The answers of the newest ``modulus`` ticks (all a counter can name): slot tick % modulus.
-        self._answer_tick = [-1] * modulus
-        self._answer = [side.idle_command] * modulus
         self._answered = 0       # ticks answered (once each)
         self._decided = -1       # the newest tick whose applied command has been chosen
         self._newest = -1        # the newest tick answered so far
@@ -74,7 +71,7 @@ class RealtimeClock:
         side.handshake()  # START again: the controller forgets the warm-up; its answers are drained
         watchdog = side.scenario.watchdog_periods
         lateness, keep, rows = side.timing.lateness_s, side.trace.keep, side.trace.capacity
-        answer_tick, answers, modulus = self._answer_tick, self._answer, side.counter_modulus
+        answer_tick, answers, modulus = side.answer_tick, side.answer_command, side.counter_modulus
         period_s, ticks, settled = side.period_s, side.ticks, self.settled_ticks
         clock = time.perf_counter
         applied, applied_tick = side.idle_command, -1
@@ -131,7 +128,7 @@ class RealtimeClock:
         side = self.side
         length = side.trace.length
         due = max(length - 1 - side.scenario.command_delay_periods, 0)
-        answered_later = sum(self._answer_tick[t % side.counter_modulus] == t for t in range(due, length))
+        answered_later = sum(side.answer_tick[t % side.counter_modulus] == t for t in range(due, length))
         return due - (self._answered - answered_later)
 
     def _serve_until(self, until: float, blocking: bool) -> None:
@@ -151,20 +148,18 @@ class RealtimeClock:
         side = self.side
         tick = side.tick_of(side.echo_of(answer))
         if tick < 0:
+            side.unexpected_echo(answer)
             return
         side.check_running(tick, answer)
         self._last_heard = side.tick
-        slot = tick % side.counter_modulus
-        if self._answer_tick[slot] == tick:
-            side.timing.duplicate_commands += 1
+        command = side.command_value(answer)
+        if not side.file_answer(tick, command):  # a duplicate, or a second node's
             return
         if tick < self._newest:
             side.timing.out_of_order_commands += 1
         self._newest = max(self._newest, tick)
         if tick + side.scenario.command_delay_periods <= self._decided:
             side.timing.late_commands += 1
-        command = side.command_value(answer)
-        self._answer_tick[slot], self._answer[slot] = tick, command
         self._answered += 1
         side.record_command(tick, command)
         side.record_latency(tick, received_s)

@@ -28,9 +28,10 @@ class FrameRoles:
     counter_echo: str = "CounterEcho"
     state: str = "ControllerState"
 
-    def plant_receives(self) -> tuple[str, ...]:
-        """What the plant's bus accepts (which also drops udp_multicast's echo of its own frames)."""
-        return tuple(name for name in (self.answer, self.telemetry) if name)
-
     def controller_receives(self) -> tuple[str, ...]:
         return self.control, self.reference, self.feedback
+
+    def plant_sends(self) -> tuple[str, ...]:
+        """What the bench's side sends (on udp_multicast its bus drops their echo; anywhere else a frame on
+        one of these ids comes from another node)."""
+        return tuple(name for name in (self.control, self.reference, self.feedback, self.status) if name)

@@ -11,7 +11,8 @@ that drive it.
 The controller's side of the contract is in ``docs/protocol.md``: it
 acknowledges START with its answer frame echoing the BenchControl
 ``Sequence``, and answers every feedback frame with an answer echoing its
-counter (its telemetry, if any, goes first).
+counter (its telemetry, if any, goes first). Every other frame the side meets
+is counted, logged and never applied (:mod:`harness.loop.checks`).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from typing import Any, ClassVar
 import can
 
 from harness.errors import BusError, ControllerError, FrameError, LockstepTimeout
+from harness.loop.checks import FrameBudget, FrameChecks
 from harness.loop.roles import FrameRoles
 from harness.record.frame_log import FrameLog
 from harness.record.timing import TimingRecorder
@@ -93,6 +95,16 @@ class LoopSide:
         #: ticks are told apart modulo this (the feedback counter's range: 256 for an 8-bit counter)
         self.counter_modulus = int(high - low) + 1
         self._sent_s = [math.nan] * self.counter_modulus   # perf_counter stamps of the newest ticks
+        #: the answer filed for each of the newest ``counter_modulus`` ticks (slot tick % modulus)
+        self.answer_tick = [-1] * self.counter_modulus
+        self.answer_command: list[Any] = [self.idle_command] * self.counter_modulus
+        self.checks = FrameChecks(FrameBudget(scenario.bad_frames_pct, scenario.bad_frames_in_a_row),
+                                  scenario.periods, lambda code, message: self.trip(code, max(self.tick, 0), message),
+                                  codec.describe)
+        #: udp_multicast returns a node's own frames: there a frame on an id this side sends is its echo
+        self._echoes_own = type(bus).__name__ == "UdpMulticastBus"
+        self._own_ids = frozenset(codec.frame(name).frame_id for name in roles.plant_sends())
+        self._last_answer: can.Message | None = None
         self._recent: deque[can.Message] = deque(maxlen=RECENT_FRAMES)
         #: frames sent (True) and received (False) since the last :meth:`log_frames`, in the bus's order
         self._unlogged: deque[tuple[can.Message, bool]] = deque()
@@ -214,7 +226,7 @@ class LoopSide:
         """The run is over, however it ended: the telemetry still kept is filed (best effort), then STOP
         and a final status, unless a signal ended it (see :meth:`stop`); then every frame is logged."""
         try:
-            self.file_received_telemetry(best_effort=True)
+            self.file_received_telemetry()
             if not interrupted:
                 self.stop()
         finally:
@@ -239,50 +251,83 @@ class LoopSide:
         """The next answer frame (when it was received, perf_counter, and its signals), or None after ``timeout_s``.
 
         Telemetry met on the way is filed in the trace, or kept for :meth:`file_received_telemetry`
-        if ``telemetry_deferred``. Frames are logged later (:meth:`log_frames`).
+        if ``telemetry_deferred``; any other frame is counted (:attr:`checks`) and dropped. Frames are
+        logged later (:meth:`log_frames`).
         """
         deadline = time.monotonic() + timeout_s
+        answer_id, telemetry_id, checks = self._answer_id, self._telemetry_id, self.checks
         while True:
             try:
                 msg = self.bus.recv(timeout=max(0.0, deadline - time.monotonic()))
+            except can.CanOperationError as err:
+                if isinstance(err.__cause__, OSError) or err.__cause__ is None:
+                    raise BusError(f"cannot receive: {err}") from err
+                checks.bad_frame("undecodable", self.tick, None, f"{err}: {err.__cause__!r}")
+                continue
             except can.CanError as err:
                 raise BusError(f"cannot receive: {err}") from err
             if msg is None:
                 return None
             received_s = time.perf_counter()
             self._unlogged.append((msg, False))
-            if msg.arbitration_id == self._answer_id:
-                return received_s, self._decode(self._answer, msg)
-            if msg.arbitration_id == self._telemetry_id:
+            frame_id = msg.arbitration_id
+            if frame_id == answer_id and not msg.is_extended_id:
+                try:
+                    answer = self._answer.decode(msg)
+                except FrameError as err:
+                    checks.bad_frame("malformed", self.tick, msg, str(err))
+                    continue
+                self._last_answer = msg
+                return received_s, answer
+            if frame_id == telemetry_id and not msg.is_extended_id:
                 if self.telemetry_deferred:
                     self._unfiled.append(msg)
                 else:
-                    self.file_telemetry(self._decode(self._telemetry, msg))
+                    self._file_telemetry_frame(msg)
+            elif frame_id in self._own_ids and not msg.is_extended_id:
+                if not self._echoes_own:
+                    checks.bad_frame("foreign_sender", self.tick, msg)
+            else:
+                checks.ignore(msg)
 
-    def file_received_telemetry(self, best_effort: bool = False) -> None:
+    def file_received_telemetry(self) -> None:
         """File the telemetry frames kept since the last call (decoded now), each under the newest tick
-        with its counter as the kind's :meth:`file_telemetry` finds it.
+        with its counter as the kind's :meth:`file_telemetry` finds it; a malformed one is counted.
 
-        Every frame that decodes is filed; then the first malformed one raises, unless ``best_effort``
-        (a run that is failing already). Called once the next feedback is out, a frame is placed
-        against that tick: the answer's own telemetry lands where it did, and only a frame echoing a
-        counter the controller has not been sent yet lands on the tick just sent.
+        Called once the next feedback is out, a frame is placed against that tick: the answer's own
+        telemetry lands where it did, and only a frame echoing a counter the controller has not been
+        sent yet lands on the tick just sent.
         """
         unfiled = self._unfiled
-        error: ControllerError | None = None
         while unfiled:
-            try:
-                self.file_telemetry(self._decode(self._telemetry, unfiled.popleft()))
-            except ControllerError as err:
-                error = error or err
-        if error is not None and not best_effort:
-            raise error
+            self._file_telemetry_frame(unfiled.popleft())
 
-    def _decode(self, frame: Frame, msg: can.Message) -> dict[str, float]:
+    def _file_telemetry_frame(self, msg: can.Message) -> None:
         try:
-            return frame.decode(msg)
+            telemetry = self._telemetry.decode(msg)
         except FrameError as err:
-            raise ControllerError(f"malformed frame from the controller: {err}") from err
+            self.checks.bad_frame("malformed", self.tick, msg, str(err))
+            return
+        self.file_telemetry(telemetry)
+
+    def file_answer(self, tick: int, command: Any) -> bool:
+        """File the answer to ``tick``: True if it is its first. A repeat is a duplicate if it carries the
+        same command (counted in the timing report), else a second node's (a bad frame, ``conflicting``)."""
+        slot = tick % self.counter_modulus
+        if self.answer_tick[slot] != tick:
+            self.answer_tick[slot], self.answer_command[slot] = tick, command
+            self.checks.good()
+            return True
+        if command == self.answer_command[slot]:
+            self.timing.duplicate_commands += 1
+        else:
+            self.checks.bad_frame("conflicting", self.tick, self._last_answer,
+                                  f"tick {tick} was answered with {self.answer_command[slot]!r}")
+        return False
+
+    def unexpected_echo(self, answer: dict[str, float]) -> None:
+        """An answer echoing a counter no tick of the run has had yet: counted, never applied."""
+        self.checks.bad_frame("unexpected_echo", self.tick, self._last_answer)
 
     def echo_of(self, answer: dict[str, float]) -> int:
         return int(answer[self._echo])

@@ -118,13 +118,17 @@ class FrameId:
     is_extended_id: bool = False
 
 
-def open_bus(options: BusOptions, accepted: Iterable | None = None) -> can.BusABC:
+def open_bus(options: BusOptions, accepted: Iterable | None = None, *, own: Iterable | None = None) -> can.BusABC:
     """Open a resolved bus that delivers only the ``accepted`` frames (all if None): anything with
     ``frame_id`` and ``is_extended_id``, e.g. :class:`harness.wire.codec.Frame` or :class:`FrameId`.
 
     The filter also drops the echo of a node's own frames on interfaces that
     return them to the sender (udp_multicast). On udp_multicast it is also
     given to the kernel (:mod:`harness.wire.udp_filter`), as SocketCAN's is.
+
+    ``own`` (instead of ``accepted``): the frames this node sends. The bus delivers every frame, but on
+    udp_multicast the kernel drops those ids (their echo), so that the node sees, and can count, every
+    other node's frames.
     """
     kwargs: dict[str, object] = {"interface": options.interface, "channel": options.channel}
     if options.bitrate:
@@ -138,6 +142,9 @@ def open_bus(options: BusOptions, accepted: Iterable | None = None) -> can.BusAB
         bus = can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as err:
         raise BusError(f"cannot open CAN bus {options.interface}:{options.channel}: {err}") from err
-    if accepted is not None and options.interface == "udp_multicast":
-        udp_filter.attach(bus, accepted)
+    if options.interface == "udp_multicast":
+        if accepted is not None:
+            udp_filter.attach(bus, accepted)
+        elif own is not None:
+            udp_filter.attach(bus, own, reject=True)
     return bus

@@ -106,14 +106,15 @@ def layout() -> Layout | None:
     return found.pop() if len(found) == 1 else None
 
 
-def program(accepted: Iterable, found: Layout) -> list[tuple[int, int, int, int]]:
+def program(accepted: Iterable, found: Layout, reject: bool = False) -> list[tuple[int, int, int, int]]:
     """The filter's instructions (code, jump if true, jump if false, k).
 
     First the layout's prefix: a datagram without it passes. Then, for each accepted frame, its id's
     bytes compared in turn (a mismatch jumps to the next frame's checks) and its is_extended_id: the
     frame's own value passes, the other bool goes on to the next frame, anything else passes. No frame
-    matched: drop.
+    matched: drop. With ``reject`` the frames given are the ones dropped: a match drops, no match passes.
     """
+    matched, unmatched = (_DROP, _PASS) if reject else (_PASS, _DROP)
     code: list[tuple[int, int, int, int]] = []
     checks = len(found.prefix)
     for n, (at, value) in enumerate(found.prefix):  # each mismatch jumps to the PASS right after them
@@ -128,28 +129,30 @@ def program(accepted: Iterable, found: Layout) -> list[tuple[int, int, int, int]
             size = next(s for s in (4, 2, 1) if len(encoded) - offset >= s)
             pieces.append((found.id_at + offset, size, int.from_bytes(encoded[offset:offset + size], "big")))
             offset += size
-        next_frame = len(code) + 2 * len(pieces) + 4
+        next_frame = len(code) + 2 * len(pieces) + 5
         for at, size, value in pieces:
             code.append((_LOADS[size], 0, 0, UDP_HEADER_BYTES + at))
             code.append((_JEQ_K, 0, next_frame - len(code) - 1, value))
         own, other = (_TRUE, _FALSE) if frame.is_extended_id else (_FALSE, _TRUE)
         code.append((_LD_B_ABS, 0, 0, UDP_HEADER_BYTES + found.id_at + len(encoded) + found.format_gap))
-        code.append((_JEQ_K, 1, 0, own))       # the frame's format: to the PASS
-        code.append((_JEQ_K, 1, 0, other))     # the other format: the next frame; not a bool: PASS
+        code.append((_JEQ_K, 2, 0, own))       # the frame's format: to the match
+        code.append((_JEQ_K, 2, 0, other))     # the other format: the next frame; not a bool: PASS
         code.append((_RET_K, 0, 0, _PASS))
-    code.append((_RET_K, 0, 0, _DROP))
+        code.append((_RET_K, 0, 0, matched))
+    code.append((_RET_K, 0, 0, unmatched))
     return code
 
 
-def attach(bus: can.BusABC, accepted: Iterable) -> bool:
+def attach(bus: can.BusABC, accepted: Iterable, reject: bool = False) -> bool:
     """Give ``bus``'s socket the kernel filter for the ``accepted`` frames (anything with
-    ``frame_id`` and ``is_extended_id``); False, and nothing attached, where that cannot be done
-    (not Linux, python-can's format not the one above, no frames, or more than one program holds)."""
+    ``frame_id`` and ``is_extended_id``), or with ``reject`` the filter that drops those and passes the
+    rest; False, and nothing attached, where that cannot be done (not Linux, python-can's format not the
+    one above, no frames, or more than one program holds)."""
     accepted = list(accepted)
     found = layout() if sys.platform.startswith("linux") and accepted else None
     if found is None:
         return False
-    code = program(accepted, found)
+    code = program(accepted, found, reject)
     if len(code) > MAX_INSTRUCTIONS:
         return False
     instructions = ctypes.create_string_buffer(b"".join(_INSTRUCTION.pack(*i) for i in code))

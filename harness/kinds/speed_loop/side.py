@@ -41,7 +41,7 @@ class SpeedPlantSide(LoopSide):
         self._mode_stopped = status.choice("PlantMode", "STOPPED")
         self._mode_fault = status.choice("PlantMode", "FAULT")
         self._fault_values = {name: status.choice("PlantFault", name)
-                              for name in ("NONE", "CONTROLLER_TIMEOUT", "OVERSPEED")}
+                              for name in ("NONE", "CONTROLLER_TIMEOUT", "OVERSPEED", "BAD_FRAMES")}
         self._reference_every = max(1, round(codec.cycle_time_s("SpeedReference") / self.period_s))
         self._status_every = max(1, round(codec.cycle_time_s("PlantStatus") / self.period_s))
         columns = trace.columns
