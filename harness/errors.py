@@ -36,6 +36,10 @@ class FrameError(HilError):
     encoded into it (a missing signal, a value that is not a number); names the message and signal."""
 
 
+class CrcError(FrameError):
+    """A protected frame whose E2E CRC is not its payload's (``harness.wire.e2e``)."""
+
+
 class LockstepTimeout(HilError):
     """The controller did not answer a feedback frame in time (lists what was seen)."""
 

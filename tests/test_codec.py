@@ -24,7 +24,7 @@ import cantools
 import numpy as np
 import pytest
 
-from harness.errors import DbcError, FrameError, HilError
+from harness.errors import CrcError, DbcError, FrameError, HilError
 from harness.wire.codec import Codec, FastMessage, hand_over
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -200,7 +200,7 @@ def test_a_multiplexed_message_decodes_every_branch_as_cantools_does(codecs):
     ("vesc", "CAN_PACKET_SET_RPM", "Rpm", 1e10, 2**31 - 1),  # [0|0], signed, big-endian
     ("vesc", "CAN_PACKET_SET_RPM", "Rpm", -1e10, -(2**31)),
     ("vesc", "CAN_PACKET_SET_CURRENT", "Current", 250.0, 200_000),  # the DBC's range: 200 A
-    ("hil_bench", "Feedback", "Iq", 40.0, 32767),
+    ("hil_bench", "Feedback", "Iq", 40.0, 2047),  # 12 bits: the DBC range 20.47 A
 ])
 def test_an_out_of_range_value_saturates_on_the_wire(codecs, dbc, message, signal, value, expected_raw):
     frame = codecs[dbc].frame(message)
@@ -340,17 +340,18 @@ def test_a_multiplexer_value_that_selects_nothing_is_refused(codecs):
 
 def test_a_huge_finite_value_saturates(codecs):
     frame = codecs["hil_bench"].frame("Command")
-    msg = frame.encode({"TorqueRef": FLOAT64_MAX, "ControllerState": 10**400, "CounterEcho": -1e308})
-    assert bytes(msg.data) == frame.message.encode({"TorqueRef": 21474.83647, "ControllerState": 15, "CounterEcho": 0})
+    msg = frame.encode({"TorqueRef": FLOAT64_MAX, "ControllerState": 10**400, "CounterEcho": -1e308, "Crc": 0x5A})
+    assert bytes(msg.data) == frame.message.encode({"TorqueRef": 21474.83647, "ControllerState": 15, "CounterEcho": 0,
+                                                   "Crc": 0x5A})
 
 
 def test_unknown_messages_and_signals_are_named(codec, codecs):
     with pytest.raises(DbcError, match=r"hil_bench.dbc has no message 'Feedbak'; did you mean Feedback\? "
                                        r"its 10 messages: Feedback, .*"):
         codec.frame("Feedbak")
-    with pytest.raises(DbcError, match=r"Feedback has no signal 'Sped'; did you mean Speed\? its 4 signals: Speed, "):
+    with pytest.raises(DbcError, match=r"Feedback has no signal 'Sped'; did you mean Speed\? its 5 signals: Speed, "):
         codec.bounds("Feedback", "Sped")
-    with pytest.raises(DbcError, match=r"Feedback has no signal 'Torque'; its 4 signals: Speed, Iq, Id, Counter"):
+    with pytest.raises(DbcError, match=r"Feedback has no signal 'Torque'; its 5 signals: Speed, Iq, Id, Crc, Counter"):
         codec.frame("Feedback").choice("Torque", "HIGH")
     with pytest.raises(DbcError, match="has no message 'Nope'"):
         codecs["vesc"].cycle_time_s("Nope")
@@ -376,7 +377,7 @@ def test_a_dbc_that_cannot_be_loaded_is_named_with_the_reason(tmp_path, text, re
 def test_describe_names_the_message_or_gives_the_raw_frame(codec):
     command = codec.frame("Command")
     msg = command.encode({"TorqueRef": 0.5, "ControllerState": 1, "CounterEcho": 7})
-    assert codec.describe(msg) == "Command(TorqueRef=0.5, ControllerState=RUNNING, CounterEcho=7)"
+    assert codec.describe(msg) == f"Command(TorqueRef=0.5, ControllerState=RUNNING, Crc={msg.data[6]}, CounterEcho=7)"
     assert codec.describe(can.Message(arbitration_id=0x123, data=b"\x00\x11", is_extended_id=False)) == "0x123 [0011]"
     assert codec.describe(can.Message(arbitration_id=0x101, data=b"\x00\x11", is_extended_id=False)) == "0x101 [0011]"
     assert codec.describe(can.Message(arbitration_id=0x101, data=b"", is_extended_id=True)) == "0x00000101 []"
@@ -438,3 +439,56 @@ def test_a_handed_over_frame_is_the_first_receivers_and_a_copy_for_the_next(code
         assert all(msg is not sent for msg in (first.recv(timeout=5.0), second.recv(timeout=5.0)))
         plain = can.Message(arbitration_id=0x10, data=[1], is_extended_id=False)
         assert hand_over(plain) is plain and not hasattr(plain, "handed_over")
+
+
+def _crc8_bitwise(data: bytes) -> int:
+    """CRC-8/SAE-J1850 bit by bit, as the CRC catalogue defines it (width 8, poly 0x1D, init 0xFF, no
+    reflection, xorout 0xFF): the reference harness.wire.e2e's table-driven CRC is checked against."""
+    crc = 0xFF
+    for byte in data:
+        for bit in range(7, -1, -1):
+            top = (crc >> 7) ^ ((byte >> bit) & 1)
+            crc = ((crc << 1) & 0xFF) ^ (0x1D if top else 0)
+    return crc ^ 0xFF
+
+
+def test_the_e2e_crc_is_crc8_sae_j1850():
+    from harness.wire import e2e
+
+    assert e2e.crc8(b"123456789") == 0x4B == _crc8_bitwise(b"123456789")  # the catalogue's check value
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        data = rng.integers(0, 256, size=int(rng.integers(0, 12)), dtype=np.uint8).tobytes()
+        assert e2e.crc8(data) == _crc8_bitwise(data)
+
+
+@pytest.mark.parametrize("name", ["BenchControl", "PlantStatus", "SpeedReference", "Feedback", "Command",
+                                  "PhaseCurrentReference", "PhaseCurrents", "PhaseVoltageCommand"])
+def test_every_applied_frame_carries_its_crc_and_a_bad_one_is_refused(codec, name):
+    """Byte 6 holds the CRC of the id (low byte, high byte) and bytes 0-5 and 7; any one bit flipped, or
+    the payload on another id, is refused by accept() (decode() still reads the layout, as cantools)."""
+    frame = codec.frame(name)
+    values = {signal: frame.bounds(signal)[1] / 3 for signal in frame.signal_names if signal != "Crc"}
+    msg = frame.encode(values)
+    data = bytes(msg.data)
+    assert data[6] == _crc8_bitwise(bytes([frame.frame_id & 0xFF, frame.frame_id >> 8]) + data[:6] + data[7:])
+    assert frame.accept(msg) == frame.decode(msg)
+    for byte in range(8):
+        for bit in range(8):
+            corrupted = can.Message(arbitration_id=frame.frame_id, is_extended_id=False,
+                                    data=data[:byte] + bytes([data[byte] ^ (1 << bit)]) + data[byte + 1:])
+            with pytest.raises(CrcError, match=rf"{name} \(0x[0-9A-F]+\): CRC 0x[0-9a-f]+ is not the payload's"):
+                frame.accept(corrupted)
+    moved = codec.frame("Feedback" if name != "Feedback" else "Command")
+    with pytest.raises(FrameError):  # another id: another frame, whatever the bytes say
+        moved.accept(can.Message(arbitration_id=moved.frame_id, is_extended_id=False, data=data))
+
+
+def test_a_crc_given_is_sent_as_given(codec):
+    """What a fault injection needs: a frame with a wrong CRC, on purpose."""
+    frame = codec.frame("Command")
+    msg = frame.encode({"TorqueRef": 0.5, "ControllerState": 1, "CounterEcho": 7, "Crc": 0})
+    assert msg.data[6] == 0 and msg.data[6] != frame.encode({"TorqueRef": 0.5, "ControllerState": 1,
+                                                             "CounterEcho": 7}).data[6]
+    with pytest.raises(CrcError):
+        frame.accept(msg)

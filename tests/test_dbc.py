@@ -25,6 +25,7 @@ EXPECTED = {
     "BenchControl": (0x010, "Bench", 0, "Event", {
         "BenchCommand": (0, 4, False, 1, ""),
         "ControlPeriod": (8, 16, False, 1, "us"),
+        "Crc": (48, 8, False, 1, ""),
         "Sequence": (56, 8, False, 1, ""),
     }),
     "PlantStatus": (0x020, "Plant", 10, "CyclicAndEvent", {
@@ -33,21 +34,25 @@ EXPECTED = {
         "TorqueLimited": (8, 1, False, 1, ""),
         "VoltageLimited": (9, 1, False, 1, ""),
         "TorqueLimit": (16, 16, False, 0.0001, "N.m"),
+        "Crc": (48, 8, False, 1, ""),
         "Counter": (56, 8, False, 1, ""),
     }),
     "SpeedReference": (0x0F0, "Bench", 10, "CyclicAndEvent", {
         "SpeedRef": (0, 24, True, 0.001, "rad/s"),
+        "Crc": (48, 8, False, 1, ""),
         "Sequence": (56, 8, False, 1, ""),
     }),
     "Feedback": (0x100, "Plant", 1, "Cyclic", {
         "Speed": (0, 24, True, 0.001, "rad/s"),
-        "Iq": (24, 16, True, 0.001, "A"),
-        "Id": (40, 16, True, 0.001, "A"),
+        "Iq": (24, 12, True, 0.01, "A"),
+        "Id": (36, 12, True, 0.01, "A"),
+        "Crc": (48, 8, False, 1, ""),
         "Counter": (56, 8, False, 1, ""),
     }),
     "Command": (0x101, "Controller", 1, "Event", {
         "TorqueRef": (0, 32, True, 0.00001, "N.m"),
         "ControllerState": (32, 4, False, 1, ""),
+        "Crc": (48, 8, False, 1, ""),
         "CounterEcho": (56, 8, False, 1, ""),
     }),
     "ControllerTelemetry": (0x180, "Controller", 1, "Event", {
@@ -62,19 +67,22 @@ EXPECTED = {
         "IaRef": (0, 16, True, 0.001, "A"),
         "IbRef": (16, 16, True, 0.001, "A"),
         "IcRef": (32, 16, True, 0.001, "A"),
+        "Crc": (48, 8, False, 1, ""),
         "Sequence": (56, 8, False, 1, ""),
     }),
     "PhaseCurrents": (0x110, "Plant", 1, "Cyclic", {
         "Ia": (0, 16, True, 0.001, "A"),
         "Ib": (16, 16, True, 0.001, "A"),
         "Ic": (32, 16, True, 0.001, "A"),
+        "Crc": (48, 8, False, 1, ""),
         "Counter": (56, 8, False, 1, ""),
     }),
     "PhaseVoltageCommand": (0x111, "Controller", 1, "Event", {
-        "Va": (0, 16, True, 0.01, "V"),
-        "Vb": (16, 16, True, 0.01, "V"),
-        "Vc": (32, 16, True, 0.01, "V"),
-        "ControllerState": (48, 4, False, 1, ""),
+        "Va": (0, 15, True, 0.02, "V"),
+        "Vb": (15, 15, True, 0.02, "V"),
+        "Vc": (30, 15, True, 0.02, "V"),
+        "ControllerState": (45, 3, False, 1, ""),
+        "Crc": (48, 8, False, 1, ""),
         "CounterEcho": (56, 8, False, 1, ""),
     }),
     "PhaseControllerTelemetry": (0x181, "Controller", 1, "Event", {
@@ -104,7 +112,7 @@ ENUMS = {
                                           4: "pr_method1", 5: "pr_method2", 7: "external"},
 }
 
-COUNTERS = {"Sequence", "Counter", "CounterEcho"}
+COUNTERS = {"Sequence", "Counter", "CounterEcho", "Crc"}
 FLAGS = {"TorqueLimited", "VoltageLimited", "Saturated", "SaturatedA", "SaturatedB", "SaturatedC", "FixedPoint"}
 
 MESSAGES = list(EXPECTED)

@@ -49,7 +49,10 @@ class StrayFramesNode(SpeedControllerNode):
         feedback_from_us = CODEC.frame("Feedback").encode({"Speed": 5.0, "Iq": 0.0, "Id": 0.0, "Counter": 11})
         others = can.Message(arbitration_id=0x555, data=bytes(8), is_extended_id=False)
         extended = can.Message(arbitration_id=command.arbitration_id, data=bytes(command.data), is_extended_id=True)
-        return [short, echo_ahead, feedback_from_us, others, extended, telemetry, command]
+        corrupted = copy.copy(command)
+        corrupted.data = bytearray(command.data)
+        corrupted.data[0] ^= 0x04  # a bit of TorqueRef flipped on the way: the CRC no longer matches
+        return [short, echo_ahead, feedback_from_us, others, extended, corrupted, telemetry, command]
 
 
 class SecondNode:
@@ -125,7 +128,7 @@ def test_stray_frames_are_counted_by_kind_and_never_applied(clean_and_stray):
     folder, clean, stray = clean_and_stray
     assert stray["complete"] and stray["fault"] is None, stray
     checks = stray["timing"]["frame_checks"]
-    assert checks["bad"] == {"malformed": 1, "unexpected_echo": 1, "foreign_sender": 1}
+    assert checks["bad"] == {"malformed": 1, "unexpected_echo": 1, "foreign_sender": 1, "crc": 1}
     assert checks["ignored_by_id"] == {"0x555": 1, "0x00000101x": 1}
     assert checks["first"]["malformed"].startswith(f"tick {STRAY_AT_COUNTER}: 0x101 [")
     assert clean["timing"]["frame_checks"]["bad_total"] == 0
@@ -144,6 +147,8 @@ def test_every_frame_the_bench_ignored_is_in_the_frame_log(clean_and_stray):
     assert sum(f.arbitration_id == 0x101 and f.is_extended_id for f in received) == 1
     assert sum(f.arbitration_id == 0x101 and f.dlc == 3 for f in received) == 1
     assert sum(f.arbitration_id == 0x100 for f in received) == 1  # the Feedback another node sent
+    # 501 answers, the START's acknowledgement, and the echo ahead and the corrupted one
+    assert sum(f.arbitration_id == 0x101 and not f.is_extended_id and f.dlc == 8 for f in received) == 501 + 1 + 2
     assert stray["timing"]["frames_logged"] == len(frames)
 
 
@@ -176,7 +181,8 @@ def test_a_second_node_answering_the_bench_is_found_and_named(tmp_path, scenario
 
 def test_a_malformed_frame_never_stops_the_controller_node():
     """The issue: the reference controller died with a traceback on a short SpeedReference. Now it counts
-    it (and a BenchControl of the wrong length), and still acknowledges the START that follows."""
+    it (and a BenchControl of the wrong length, one with a bad CRC) and acknowledges the START that
+    follows; a repeated feedback counter is dropped, a jump (a lost frame) is answered and counted."""
     options = BusOptions(interface="virtual", channel="checks-node")
     scenario = load_scenario("espina_table2_no_load")
     controller = SpeedLoopController.from_settings("clamp", scenario.controller)
@@ -185,13 +191,26 @@ def test_a_malformed_frame_never_stops_the_controller_node():
         node = SpeedControllerNode(node_bus, CODEC, controller, 1, scenario.control_period_s)
         reference = CODEC.frame("SpeedReference").encode({"SpeedRef": 100.0, "Sequence": 0})
         start = CODEC.frame("BenchControl").encode({"BenchCommand": 2, "ControlPeriod": 100, "Sequence": 4})
+        corrupted = bytearray(start.data)
+        corrupted[1] ^= 0x01  # ControlPeriod 101 us: it would refuse START, were the frame believed
         for msg, length in ((reference, 3), (start, 2), (start, 8)):
             bench.send(can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False,
-                                   data=bytes(msg.data)[:length]))
+                                   data=(corrupted if length == 2 else bytes(msg.data))[:length]))
+        bench.send(can.Message(arbitration_id=start.arbitration_id, is_extended_id=False, data=corrupted))
+        bench.send(start)
         node.pump(node_bus.queue.qsize)
-        assert node.bad_frames == 2
-        ack = CODEC.frame("Command").decode(bench.recv(timeout=1.0))
-        assert (ack["ControllerState"], ack["CounterEcho"]) == (1, 4)  # RUNNING, the START's Sequence
+        assert node.bad_frames == {"malformed": 2, "crc": 1}
+        for _ in range(2):  # the good START, twice (a BenchControl is acknowledged whatever its Sequence)
+            ack = CODEC.frame("Command").accept(bench.recv(timeout=1.0))
+            assert (ack["ControllerState"], ack["CounterEcho"]) == (1, 4)  # RUNNING, the START's Sequence
+        feedback = CODEC.frame("Feedback").encode({"Speed": 1.0, "Iq": 0.0, "Id": 0.0, "Counter": 0})
+        for msg in (feedback, feedback, CODEC.frame("Feedback").encode({"Speed": 1.0, "Iq": 0.0, "Id": 0.0,
+                                                                          "Counter": 2})):
+            bench.send(msg)
+        node.pump(node_bus.queue.qsize)
+        answers = [CODEC.frame_for(m).name for m in iter(lambda: bench.recv(timeout=0), None)]
+        assert answers == ["ControllerTelemetry", "Command"] * 2  # the repeat dropped, the jump answered
+        assert node.bad_frames["repeated"] == 1 and node.skipped == 1
     finally:
         node_bus.shutdown()
         bench.shutdown()
@@ -234,7 +253,7 @@ def test_stray_datagrams_on_udp_multicast_are_counted_and_the_run_completes(name
     assert set(checks["bad"]) == {"undecodable"} and 1 <= strays <= 9
     assert checks["ignored_by_id"] == {"0x555": pytest.approx(strays, abs=1)}
     assert (out / "trace_conditioned.csv").read_bytes() == (tmp_path / "virtual" / "trace_conditioned.csv").read_bytes()
-    assert "dropping a frame it cannot read" in (out / "controller_conditioned.log").read_text()
+    assert "dropping a frame it cannot trust (undecodable" in (out / "controller_conditioned.log").read_text()
 
 
 @pytest.mark.multiprocess

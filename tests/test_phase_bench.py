@@ -37,7 +37,7 @@ pytestmark = pytest.mark.bus
 
 GHOSHAL = sorted(p.stem for p in SCENARIOS.glob("ghoshal_*.toml"))
 TELEMETRY_V = 0.001        # PhaseControllerTelemetry resolution
-COMMAND_V = 0.01           # PhaseVoltageCommand resolution
+COMMAND_V = 0.02           # PhaseVoltageCommand resolution
 
 
 def quiet(_line: str) -> None:
@@ -234,7 +234,9 @@ def test_the_phase_node_answers_and_start_rearms_method1(scenario_variant):
             bench.send(codec.frame("BenchControl").encode({"BenchCommand": command, "ControlPeriod": scenario.control_period_us,
                                                    "Sequence": sequence}))
             node.pump(node_bus.queue.qsize)
-            return codec.frame("PhaseVoltageCommand").decode(bench.recv(timeout=1))
+            answer = codec.frame("PhaseVoltageCommand").accept(bench.recv(timeout=1))  # its CRC checked
+            del answer["Crc"]
+            return answer
 
         assert start(7) == pytest.approx({"Va": 0, "Vb": 0, "Vc": 0, "ControllerState": running, "CounterEcho": 7})
         for k in range(3000):   # 10 A of error = 5 V: y leaves the +-2.5 V range, Method 1 withdraws

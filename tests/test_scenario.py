@@ -115,7 +115,7 @@ def test_profile_steps_apply_from_the_first_tick_at_or_after_their_time():
         ("ghoshal_fig13_current_tracking", {"amplitude_rms_a": "40.0"},
          r"\[reference\] amplitude_rms_a: the reference reaches 56.57 A, beyond PhaseCurrentReference's \+-32.767 A"),
         ("ghoshal_fig13_current_tracking", {"preset": '"ghoshal_rl_load"\n[plant.rl_load]\ndc_bus_v = 1000.0'},
-         r"\[controller\] voltage_base_v: the output limit commands 500 V, beyond PhaseVoltageCommand's \+-327.67 V"),
+         r"\[controller\] voltage_base_v: the output limit commands 500 V, beyond PhaseVoltageCommand's \+-327.66 V"),
         ("ghoshal_fig13_current_tracking", {"preset": '"ghoshal_rl_load"\n[plant.rl_load]\nresistance_ohm = 5.0'},
          r"\[plant\]: the load can carry 60 A \(Vdc / 2R\), beyond PhaseCurrents' \+-32.767 A"),
         ("ghoshal_fig13_current_tracking", {"omega_rad_s": "1e9"},

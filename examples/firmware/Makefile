@@ -69,15 +69,15 @@ $(OBJ)/hil_bench.o: $(GEN)/hil_bench.c $(GEN)/hil_bench.h
 	@mkdir -p $(OBJ)
 	$(CC) $(ALL_CFLAGS) -c $< -o $@
 
-$(OBJ)/test_control_law.o: | $(BUILD)/vectors.h
+$(OBJ)/test_control_law.o $(OBJ)/test_node.o: | $(BUILD)/vectors.h
 
-$(FIRMWARE): $(OBJ)/main.o $(OBJ)/node.o $(OBJ)/control_law.o $(OBJ)/hil_bench.o
+$(FIRMWARE): $(OBJ)/main.o $(OBJ)/node.o $(OBJ)/e2e.o $(OBJ)/control_law.o $(OBJ)/hil_bench.o
 	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
 
 $(BUILD)/test_control_law: $(OBJ)/test_control_law.o $(OBJ)/control_law.o
 	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
 
-$(BUILD)/test_node: $(OBJ)/test_node.o $(OBJ)/node.o $(OBJ)/control_law.o $(OBJ)/hil_bench.o
+$(BUILD)/test_node: $(OBJ)/test_node.o $(OBJ)/node.o $(OBJ)/e2e.o $(OBJ)/control_law.o $(OBJ)/hil_bench.o
 	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
 
 -include $(wildcard $(OBJ)/*.d)

@@ -32,6 +32,7 @@ import can
 #: what makes a frame bad
 BAD_KINDS = {
     "malformed": "a frame of the loop that does not fit its DBC message (length, remote, id format)",
+    "crc": "a protected frame whose E2E CRC is not its payload's (harness.wire.e2e)",
     "undecodable": "a datagram the interface could not unpack into a frame",
     "foreign_sender": "a frame on an id only the bench sends, from another node",
     "unexpected_echo": "an answer echoing a counter the bench has not sent",

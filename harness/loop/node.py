@@ -14,9 +14,13 @@ by the roles of its kind's :class:`~harness.loop.roles.FrameRoles`:
   stops. Each is acknowledged with an answer whose counter echo is the
   BenchControl ``Sequence`` and whose controller state is the new state.
 
-A frame it cannot read (a wrong length, a datagram that is not a frame) is
-counted in ``bad_frames`` and dropped, never raised: the first is named in
-the node's log.
+A frame it cannot trust is counted in ``bad_frames`` by kind and dropped,
+never raised (the first of each kind is named in the node's log): one that
+does not fit its DBC message (``malformed``), a datagram that is not a frame
+(``undecodable``), a CRC that is not its payload's (``crc``,
+:mod:`harness.wire.e2e`), and a feedback counter or reference sequence equal
+to the last one (``repeated``). A counter or sequence that jumps (frames
+lost) is applied and counted in ``skipped``.
 
 Two fault injections make the node a deliberately bad controller for testing
 a bench's timing reports: ``answer_lag_periods`` holds each answer back until
@@ -29,18 +33,23 @@ from __future__ import annotations
 
 import sys
 import threading
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Mapping
 from types import MappingProxyType
 from typing import ClassVar, TextIO
 
 import can
 
-from harness.errors import FrameError
+from harness.errors import CrcError, FrameError
 from harness.loop.roles import FrameRoles
 from harness.wire.codec import Codec, Frame, hand_over
 
 POLL_S = 0.1  # how often a blocked recv looks at the stop event
+
+
+def _modulus(codec: Codec, message: str, signal: str) -> int:
+    low, high = codec.bounds(message, signal)
+    return int(high - low) + 1
 
 
 class NodeBase:
@@ -80,7 +89,13 @@ class NodeBase:
         self._control_id = self._control.frame_id
         self.state = self._idle
         self.answered = 0
-        self.bad_frames = 0
+        self.bad_frames: Counter[str] = Counter()
+        self.skipped = 0
+        self._last_counter: float | None = None    # of the newest feedback since START
+        self._last_sequence: float | None = None   # of the newest reference
+        self._sequence = roles.sequence
+        self._counter_modulus = _modulus(codec, roles.feedback, roles.counter)
+        self._sequence_modulus = _modulus(codec, roles.reference, roles.sequence)
         self._held: deque[list[can.Message]] = deque()
 
     @classmethod
@@ -107,14 +122,24 @@ class NodeBase:
         except can.CanOperationError as err:
             if isinstance(err.__cause__, OSError) or err.__cause__ is None:
                 raise
-            self._bad_frame(f"{err}: {err.__cause__!r}")
+            self._bad_frame("undecodable", f"{err}: {err.__cause__!r}")
             return None
 
-    def _bad_frame(self, what: str) -> None:
-        self.bad_frames += 1
-        if self.bad_frames == 1:
-            print(f"hil controller: dropping a frame it cannot read ({what}); later ones are only counted",
-                  file=self.log, flush=True)
+    def _bad_frame(self, kind: str, what: str) -> None:
+        self.bad_frames[kind] += 1
+        if self.bad_frames[kind] == 1:
+            print(f"hil controller: dropping a frame it cannot trust ({kind}: {what}); later ones are only "
+                  "counted", file=self.log, flush=True)
+
+    def _in_sequence(self, value: float, last: float | None, modulus: int, what: str) -> bool:
+        """False for a repeat of the last counter or sequence (counted, dropped); a jump is counted."""
+        if last is not None:
+            if value == last:
+                self._bad_frame("repeated", f"{what} {int(value)} again")
+                return False
+            if value != (last + 1) % modulus:
+                self.skipped += 1
+        return True
 
     def pump(self, waiting: Callable[[], int]) -> None:
         """Answer every frame already waiting, without blocking (the bench's inline scheduling).
@@ -132,13 +157,20 @@ class NodeBase:
         """Act on one frame; returns the BenchCommand for BenchControl frames."""
         frame_id = msg.arbitration_id
         if frame_id == self._feedback_id:
-            if (feedback := self._decoded(self._feedback, msg)) is not None:
+            feedback = self._decoded(self._feedback, msg)
+            if feedback is not None and self._in_sequence(counter := feedback[self._counter], self._last_counter,
+                                                          self._counter_modulus, self.roles.feedback):
+                self._last_counter = counter
                 if self.state != self._running:
                     self._send([self._command(self.idle_answer, feedback[self._counter])])
                 else:
                     self._send(self._on_feedback(feedback))
         elif frame_id == self._reference_id:
-            if (reference := self._decoded(self._reference, msg)) is not None:
+            reference = self._decoded(self._reference, msg)
+            if reference is not None and self._in_sequence(sequence := reference[self._sequence],
+                                                           self._last_sequence, self._sequence_modulus,
+                                                           self.roles.reference):
+                self._last_sequence = sequence
                 self._on_reference(reference)
         elif frame_id == self._control_id:
             if (control := self._decoded(self._control, msg)) is not None:
@@ -147,10 +179,12 @@ class NodeBase:
 
     def _decoded(self, frame: Frame, msg: can.Message) -> dict[str, float] | None:
         try:
-            return frame.decode(msg)
+            return frame.accept(msg)
+        except CrcError as err:
+            self._bad_frame("crc", str(err))
         except FrameError as err:
-            self._bad_frame(str(err))
-            return None
+            self._bad_frame("malformed", str(err))
+        return None
 
     def _on_feedback(self, feedback: dict[str, float]) -> list[can.Message]:
         """One controller sample: the frames that answer it (telemetry first, then the answer)."""
@@ -182,6 +216,7 @@ class NodeBase:
             self._reset_controller()
             self._held.clear()
             self.answered = 0
+            self._last_counter = None
             self.state = self._idle
             if command == self._start:
                 if frame["ControlPeriod"] == self.period_us:

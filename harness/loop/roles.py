@@ -27,6 +27,7 @@ class FrameRoles:
     counter: str = "Counter"
     counter_echo: str = "CounterEcho"
     state: str = "ControllerState"
+    sequence: str = "Sequence"  # the reference's
 
     def controller_receives(self) -> tuple[str, ...]:
         return self.control, self.reference, self.feedback

@@ -26,7 +26,7 @@ from typing import Any, ClassVar
 
 import can
 
-from harness.errors import BusError, ControllerError, FrameError, LockstepTimeout
+from harness.errors import BusError, ControllerError, CrcError, FrameError, LockstepTimeout
 from harness.loop.checks import FrameBudget, FrameChecks
 from harness.loop.roles import FrameRoles
 from harness.record.frame_log import FrameLog
@@ -273,7 +273,10 @@ class LoopSide:
             frame_id = msg.arbitration_id
             if frame_id == answer_id and not msg.is_extended_id:
                 try:
-                    answer = self._answer.decode(msg)
+                    answer = self._answer.accept(msg)
+                except CrcError as err:
+                    checks.bad_frame("crc", self.tick, msg, str(err))
+                    continue
                 except FrameError as err:
                     checks.bad_frame("malformed", self.tick, msg, str(err))
                     continue

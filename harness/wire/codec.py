@@ -56,7 +56,8 @@ import cantools
 from cantools.database.can.signal import Signal
 from cantools.database.conversion import BaseConversion, IdentityConversion
 
-from harness.errors import DbcError, FrameError
+from harness.errors import CrcError, DbcError, FrameError
+from harness.wire.e2e import CRC_SIGNAL, Protection
 
 __all__ = ["Codec", "FastMessage", "Frame", "hand_over"]
 
@@ -242,6 +243,18 @@ def _wide_to_raw(conversion: BaseConversion, low: int | float, high: int | float
     return to_raw
 
 
+def _protection(message: cantools.database.Message) -> Protection | None:
+    """The E2E protection of a message with a ``Crc`` signal: one whole Intel byte, unsigned, raw."""
+    signal = next((s for s in message.signals if s.name == CRC_SIGNAL), None)
+    if signal is None:
+        return None
+    if (signal.length != 8 or signal.start % 8 or signal.byte_order != "little_endian" or signal.is_signed
+            or signal.scale != 1 or signal.offset != 0 or signal.multiplexer_ids):
+        raise DbcError(f"{message.name}.{CRC_SIGNAL}: an E2E CRC must be one whole byte (8 bits from a "
+                       f"multiple of 8, Intel, unsigned, scale 1, offset 0, not multiplexed)")
+    return Protection.for_frame(message.frame_id, message.length, signal.start // 8)
+
+
 def _clip_range(signal: Signal, conversion: BaseConversion, message: str) -> tuple[int | float, int | float]:
     """The physical (low, high) the signal carries: its DBC range within what its raw bits hold.
 
@@ -329,12 +342,12 @@ def _compiled(name: str, source: str, namespace: dict[str, object]) -> Callable:
     return namespace[name]
 
 
-def _word_encoder(layouts: tuple[_SignalLayout, ...]) -> Callable[[Mapping[str, float]], int]:
+def _word_encoder(layouts: tuple[_SignalLayout, ...], optional: str | None = None) -> Callable[[Mapping[str, float]], int]:
     """``encode_word(values)``: the payload word, each integer signal ``round((value - offset) / scale)``
     clipped to its raw range (or ``round(value)`` for an identity conversion), the others through their
     ``to_raw``. A missing name, a non-number, NaN or an infinity raises as the arithmetic does. An
     offset of 0 and a shift of 0 are left out of the source: the same integers (``round`` makes -0.0
-    and 0.0 both 0)."""
+    and 0.0 both 0). The ``optional`` signal (the E2E CRC) is 0 when not given."""
     lines, namespace = ["def encode_word(values):", "    word = 0"], {}
     for n, f in enumerate(layouts):
         shifted = f" << {f.shift}" if f.shift else ""
@@ -342,7 +355,7 @@ def _word_encoder(layouts: tuple[_SignalLayout, ...]) -> Callable[[Mapping[str, 
             namespace[f"to_raw_{n}"] = f.to_raw
             lines.append(f"    word |= to_raw_{n}(values[{f.name!r}]){shifted}")
             continue
-        value = f"values[{f.name!r}]"
+        value = f"values.get({f.name!r}, 0)" if f.name == optional else f"values[{f.name!r}]"
         if f.offset:
             value = f"({value} - {f.offset!r})"
         to_raw = f"round({value})" if f.identity else f"round({value} / {f.scale!r})"
@@ -373,7 +386,7 @@ class Frame:
     """
 
     __slots__ = ("name", "frame_id", "is_extended_id", "length", "message", "signal_names", "cycle_time_s",
-                 "is_fd", "fast_path", "_id", "_signals", "_bounds", "_layouts", "_byteorder", "_mixed_bits",
+                 "is_fd", "fast_path", "protection", "_id", "_signals", "_bounds", "_layouts", "_byteorder", "_mixed_bits",
                  "_encode_word", "_decode_word")
 
     def __init__(self, message: cantools.database.Message) -> None:
@@ -401,7 +414,9 @@ class Frame:
             _layout(signal, conversions[signal.name], *self._bounds[signal.name], message_length=self.length,
                     big_endian_at=self._mixed_bits)
             for signal in message.signals) if self.fast_path else ()
-        self._encode_word = _word_encoder(self._layouts) if self.fast_path else None
+        #: the E2E protection (:mod:`harness.wire.e2e`) of a message with a ``Crc`` signal, else None
+        self.protection: Protection | None = _protection(message)
+        self._encode_word = _word_encoder(self._layouts, CRC_SIGNAL) if self.fast_path else None
         # One byte order and integers only: the decode of the control path (else _decode_general).
         plain = self.fast_path and not self._mixed_bits and all(f.from_raw is None for f in self._layouts)
         self._decode_word = _word_decoder(self._layouts) if plain else None
@@ -430,9 +445,13 @@ class Frame:
 
     def encode(self, values: Mapping[str, float]) -> FastMessage:
         """A data frame of the message with the signals' physical ``values``, each clipped to
-        :meth:`bounds`. Extra keys in ``values`` are ignored."""
+        :meth:`bounds`. Extra keys in ``values`` are ignored. A protected message's ``Crc`` is computed
+        unless ``values`` gives one (which is then sent as given: a fault injection's bad CRC)."""
         if not self.fast_path:
-            return _outgoing(self.frame_id, self.is_extended_id, self._encode_by_cantools(values), self.is_fd)
+            data = self._encode_by_cantools(values)
+            if self.protection is not None and CRC_SIGNAL not in values:
+                self.protection.seal(data)
+            return _outgoing(self.frame_id, self.is_extended_id, data, self.is_fd)
         try:
             word = self._encode_word(values)
         except (KeyError, TypeError, ValueError, OverflowError):
@@ -445,7 +464,19 @@ class Frame:
             data = bytearray(word.to_bytes(self.length, "big"))
         else:
             data = bytearray(word.to_bytes(self.length, self._byteorder))
+        if self.protection is not None and CRC_SIGNAL not in values:
+            self.protection.seal(data)
         return _outgoing(self.frame_id, self.is_extended_id, data, self.is_fd)
+
+    def accept(self, msg: can.Message) -> dict[str, float]:
+        """:meth:`decode` of a frame received, and its E2E check: CrcError if a protected frame's CRC
+        is not its payload's."""
+        values = self.decode(msg)
+        protection = self.protection
+        if protection is not None and not protection.intact(msg.data):
+            raise CrcError(f"{self.name} ({self._id}): CRC {msg.data[protection.crc_byte]:#04x} is not the "
+                           f"payload's {protection.crc(msg.data):#04x}")
+        return values
 
     def decode(self, msg: can.Message) -> dict[str, float]:
         """The message's physical values in ``msg`` (numbers, not choice names)."""
@@ -485,7 +516,7 @@ class Frame:
         clipped = {}
         for name, (low, high) in self._bounds.items():
             if name not in values:
-                if all_signals:
+                if all_signals and not (name == CRC_SIGNAL and self.protection is not None):
                     raise FrameError(f"{self.name}: no value for signal {name!r}; "
                                      f"it needs {', '.join(self.signal_names)}")
                 continue
@@ -511,7 +542,7 @@ class Frame:
         clipped = self._checked_values(values, all_signals=True)
         word = 0
         for field in self._layouts:
-            value = clipped[field.name]
+            value = clipped.get(field.name, 0)  # only a protected message's Crc may be missing
             if field.to_raw is not None:
                 raw = field.to_raw(value)
             else:

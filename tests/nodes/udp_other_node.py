@@ -3,7 +3,7 @@ frames the bench did not expect.
 
 ``stray``: at the first ``Feedback`` it sees and every 100th after it, a datagram that is not a frame
 (``b"x"``) and a frame on an id nobody uses (0x555). ``rogue``: it answers every ``Feedback`` with a ``Command`` of its own (-1 N.m,
-the feedback's counter), as the issue's second node did. It prints ``ready`` once its bus is open, and
+the feedback's counter, a valid CRC), as the issue's second node did. It prints ``ready`` once its bus is open, and
 serves until killed.
 """
 
@@ -14,10 +14,12 @@ import sys
 
 import can
 
+from harness import resources
 from harness.wire.bus import BusOptions, FrameId, open_bus
+from harness.wire.codec import Codec
 
 GROUP, PORT = "239.74.163.2", 43113  # python-can's udp_multicast defaults (IPv4)
-FEEDBACK, COMMAND = 0x100, 0x101
+FEEDBACK = 0x100
 
 
 def main(mode: str) -> None:
@@ -26,6 +28,7 @@ def main(mode: str) -> None:
         sys.exit(f"udp_other_node: refusing to start outside scripts/netns-run (interfaces: {interfaces})")
     # the kernel filter too: a node that reads every datagram of the group in Python falls behind the bench
     bus = open_bus(BusOptions(interface="udp_multicast", channel=GROUP), [FrameId(FEEDBACK)])
+    command = Codec(resources.dbc_path()).frame("Command")
     raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     print("ready", flush=True)
     seen = 0
@@ -35,10 +38,8 @@ def main(mode: str) -> None:
             if msg is None or msg.dlc != 8:
                 continue
             seen += 1
-            if mode == "rogue":
-                torque = (-100_000).to_bytes(4, "little", signed=True)  # -1 N.m at 1e-5 N.m a bit
-                bus.send(can.Message(arbitration_id=COMMAND, is_extended_id=False,
-                                     data=torque + bytes([1, 0, 0, msg.data[7]])))
+            if mode == "rogue":  # it knows the protocol: its frames carry the right CRC
+                bus.send(command.encode({"TorqueRef": -1.0, "ControllerState": 1, "CounterEcho": msg.data[7]}))
             elif seen % 100 == 1:
                 raw.sendto(b"x", (GROUP, PORT))
                 bus.send(can.Message(arbitration_id=0x555, is_extended_id=False, data=bytes(8)))

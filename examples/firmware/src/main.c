@@ -280,8 +280,9 @@ int main(int argc, char **argv)
         }
     }
     close(s);
-    if (n.send_errors || n.ignored) {
-        fprintf(stderr, PROGRAM ": %lu failed writes, %lu malformed frames ignored\n", n.send_errors, n.ignored);
+    if (n.send_errors || n.ignored || n.crc_errors || n.repeated) {
+        fprintf(stderr, PROGRAM ": %lu failed writes; frames dropped: %lu malformed, %lu with a bad CRC, %lu repeated\n",
+                n.send_errors, n.ignored, n.crc_errors, n.repeated);
     }
     return status;
 }

@@ -12,6 +12,10 @@
  *                   ControllerTelemetry then Command (CounterEcho = Counter);
  *                   otherwise a Command of TorqueRef 0 in the current state.
  *
+ * A frame whose E2E CRC is wrong (e2e.h) is dropped and counted, and so is a
+ * Feedback repeating the last Counter (since START) or a SpeedReference
+ * repeating the last Sequence; Command carries its CRC.
+ *
  * No I/O here: frames come in as struct can_frame and go out through the
  * send function given to node_init (a SocketCAN write in main.c, a recorder
  * in tests/test_node.c).  Pack/unpack is the code cantools generates from
@@ -42,6 +46,10 @@ typedef struct {
     unsigned bench_period_us;    /* ControlPeriod of the last START (for the FAULT message) */
     unsigned long send_errors;   /* sends that failed */
     unsigned long ignored;       /* frames of our ids that are not 8-byte standard data frames */
+    unsigned long crc_errors;    /* frames of our ids whose E2E CRC is wrong */
+    unsigned long repeated;      /* a Feedback Counter or SpeedReference Sequence equal to the last */
+    int last_counter;            /* the last Feedback Counter since START, -1 for none */
+    int last_sequence;           /* the last SpeedReference Sequence, -1 for none */
 } node;
 
 /* IDLE, reference 0, the law reset. */

@@ -1,4 +1,4 @@
-"""Test vectors for tests/test_control_law.c, made by the Python reference controller.
+"""Test vectors for tests/test_control_law.c and tests/test_node.c, made by the Python reference.
 
 Run by ``make test`` with the repository root on PYTHONPATH:
 
@@ -13,6 +13,9 @@ speed sequence that keeps the output at +e_sat, lets it come out of
 saturation, overshoots into -e_sat and settles unsaturated. The speeds go
 through the bench's codec (Feedback.Speed, 0.001 rad/s) so that they are
 exactly the values the firmware decodes from the bus.
+
+The E2E vectors are frames the bench's codec encodes (its CRC, harness.wire.e2e):
+the firmware must find each intact and compute the same CRC byte.
 
 Every double is written as a C99 hexadecimal literal (float.hex()): exact.
 """
@@ -35,6 +38,17 @@ STEP_RAD_S = 100.0
 # +e_sat), catching up (unsaturated), overshoot to 106 rad/s (-e_sat), back to
 # 100 rad/s (unsaturated) and a small ripple around it.
 KNOTS = ((0, 0.0), (150, 60.0), (230, 96.0), (260, 106.0), (300, 106.0), (340, 100.0), (SAMPLES, 100.2))
+
+
+#: frames whose bytes (and CRC) the bench's codec makes, for the firmware's E2E check
+E2E_FRAMES = (
+    ("Feedback", {"Speed": 12.345, "Iq": 1.5, "Id": -0.25, "Counter": 7}),
+    ("Feedback", {"Speed": -100.0, "Iq": -5.8, "Id": 0.0, "Counter": 255}),
+    ("SpeedReference", {"SpeedRef": 100.0, "Sequence": 3}),
+    ("BenchControl", {"BenchCommand": 2, "ControlPeriod": 100, "Sequence": 42}),
+    ("Command", {"TorqueRef": 1.6, "ControllerState": 1, "CounterEcho": 7}),
+    ("Command", {"TorqueRef": -0.123456, "ControllerState": 2, "CounterEcho": 0}),
+)
 
 
 def speed_at(k: int) -> float:
@@ -114,6 +128,11 @@ def main(out_path: str) -> int:
         ]
         print(f"make_vectors: {name}: {SAMPLES} samples, saturation phases {phases}, "
               f"{sum(1 for s in saturations if s)} saturated", file=sys.stderr)
+    lines += ["};", "", "typedef struct { unsigned frame_id; unsigned char data[8]; } e2e_vector;",
+              "static const e2e_vector E2E_VECTORS[] = {"]
+    for name, values in E2E_FRAMES:
+        msg = codec.frame(name).encode(values)
+        lines.append(f"    {{{msg.arbitration_id:#x}, {{{', '.join(f'{b:#04x}' for b in msg.data)}}}}}, /* {name} */")
     lines += ["};", "", "#endif", ""]
     out = Path(out_path)
     tmp = out.with_suffix(".tmp")

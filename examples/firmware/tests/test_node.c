@@ -6,8 +6,10 @@
 
 #include "check.h"
 #include "control_law.h"
+#include "e2e.h"
 #include "hil_bench.h"
 #include "node.h"
+#include "vectors.h"
 
 #define MAX_SENT 8
 
@@ -30,6 +32,7 @@ static int record(void *context, const struct can_frame *frame)
     return 0;
 }
 
+/* An 8-byte frame with its E2E CRC, as the bench sends it. */
 static struct can_frame frame_of(uint32_t id, const uint8_t data[8])
 {
     struct can_frame f;
@@ -37,6 +40,7 @@ static struct can_frame frame_of(uint32_t id, const uint8_t data[8])
     f.can_id = id;
     f.can_dlc = 8;
     memcpy(f.data, data, 8);
+    e2e_seal(id, f.data);
     return f;
 }
 
@@ -84,6 +88,7 @@ static struct hil_bench_command_t command_at(const recorder *r, int i)
     CHECK(i < r->count);
     CHECK(r->frames[i].can_id == HIL_BENCH_COMMAND_FRAME_ID); /* standard id, no flags */
     CHECK(r->frames[i].can_dlc == HIL_BENCH_COMMAND_LENGTH);
+    CHECK(e2e_intact(HIL_BENCH_COMMAND_FRAME_ID, r->frames[i].data));
     CHECK(hil_bench_command_unpack(&m, r->frames[i].data, r->frames[i].can_dlc) == 0);
     return m;
 }
@@ -285,6 +290,53 @@ static void test_ignored_frames(void)
     CHECK(n.send_errors == 1 && n.state == RUNNING);
 }
 
+/* The CRC is the bench's (the frames of vectors.h, encoded by its codec); a frame whose CRC is wrong, and a
+ * repeated Feedback Counter or SpeedReference Sequence, are dropped and counted. */
+static void test_e2e(void)
+{
+    static const uint8_t check[] = "123456789";
+    control_law law = make_law(CONTROL_LAW_CONDITIONED);
+    recorder r = {{{0}}, 0, 0};
+    node n;
+    struct can_frame f;
+    struct hil_bench_command_t packed;
+    uint8_t data[8];
+    size_t i;
+
+    CHECK(e2e_crc8(check, 9) == 0x4B); /* CRC-8/SAE-J1850's check value */
+    for (i = 0; i < sizeof E2E_VECTORS / sizeof E2E_VECTORS[0]; i++) {
+        CHECK(e2e_intact(E2E_VECTORS[i].frame_id, E2E_VECTORS[i].data));
+        memcpy(data, E2E_VECTORS[i].data, 8);
+        data[0] ^= 0x01;
+        CHECK(!e2e_intact(E2E_VECTORS[i].frame_id, data));            /* one bit flipped */
+        CHECK(!e2e_intact(E2E_VECTORS[i].frame_id ^ 0x1, E2E_VECTORS[i].data)); /* another id */
+    }
+    /* the generated code puts the DBC's Crc signal in byte E2E_CRC_BYTE */
+    hil_bench_command_init(&packed);
+    packed.crc = 0xA5;
+    memset(data, 0, sizeof data);
+    hil_bench_command_pack(data, &packed, sizeof data);
+    CHECK(data[E2E_CRC_BYTE] == 0xA5);
+
+    node_init(&n, &law, 100, record, &r);
+    CHECK(handle(&n, &r, bench_control(START, 100, 1)) == START && n.state == RUNNING);
+    f = feedback(10.0, 5);
+    f.data[E2E_CRC_BYTE] ^= 0xFF;
+    CHECK(handle(&n, &r, f) == NODE_NOT_BENCH_CONTROL && r.count == 0 && n.crc_errors == 1);
+    f = bench_control(STOP, 0, 2);
+    f.data[0] ^= 0x10; /* a bit of ControlPeriod: the CRC no longer matches */
+    CHECK(handle(&n, &r, f) == NODE_NOT_BENCH_CONTROL && n.crc_errors == 2 && n.state == RUNNING);
+    CHECK(handle(&n, &r, feedback(10.0, 5)) == NODE_NOT_BENCH_CONTROL && r.count == 2);
+    CHECK(handle(&n, &r, feedback(10.0, 5)) == NODE_NOT_BENCH_CONTROL && r.count == 0 && n.repeated == 1);
+    CHECK(handle(&n, &r, feedback(10.0, 6)) == NODE_NOT_BENCH_CONTROL && r.count == 2);
+    CHECK(handle(&n, &r, speed_reference(50.0, 9)) == NODE_NOT_BENCH_CONTROL && n.speed_ref_rad_s == 50.0);
+    CHECK(handle(&n, &r, speed_reference(70.0, 9)) == NODE_NOT_BENCH_CONTROL && n.speed_ref_rad_s == 50.0);
+    CHECK(n.repeated == 2);
+    /* START clears the counter: the bench starts its run at Counter 0 again */
+    CHECK(handle(&n, &r, bench_control(START, 100, 3)) == START);
+    CHECK(handle(&n, &r, feedback(10.0, 6)) == NODE_NOT_BENCH_CONTROL && r.count == 2 && n.repeated == 2);
+}
+
 int main(void)
 {
     /* the DBC's strategy ids are the Python classes' telemetry_id (strategies.py) */
@@ -294,5 +346,6 @@ int main(void)
     test_session(CONTROL_LAW_TRACKING, HIL_BENCH_CONTROLLER_TELEMETRY_STRATEGY_TRACKING_CHOICE);
     test_clipping();
     test_ignored_frames();
+    test_e2e();
     return CHECK_EXIT("test_node");
 }
