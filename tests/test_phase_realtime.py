@@ -1,6 +1,8 @@
 """The phase-current loop in realtime (Ghoshal & John's Fig. 13 at 1 kHz): the same clock as the speed
-loop's, so the same guarantees. Assertions are on what the bench recorded (which answers came, when
-they were applied, what tripped), never on wall-clock thresholds."""
+loop's, so the same guarantees, checked the same way against the run's own record
+(tests/realtime_record.py): the answers as the frame log shows them, the phase voltages applied over every
+period as the protocol says, the load's currents as a replay of what was applied, a fault at the tick the
+record puts it. What timing the run had is printed, never asserted."""
 
 from __future__ import annotations
 
@@ -11,94 +13,90 @@ import pytest
 
 from harness.bench import run_scenario
 from harness.kinds import load_scenario
-from harness.record.trace import read_trace_csv
 from harness.wire.bus import BusOptions
+from plant.rl_load import RlInverterLoad
 
-from conftest import NETNS_RUN, last_heard_before, run_against_hil_controller, run_hil
+from conftest import NETNS_RUN, run_against_hil_controller, run_hil
+from realtime_record import PHASE_CURRENT, check_run
 
 SCENARIO = "ghoshal_fig13_realtime_1khz"
 STRATEGY = "pr_method2_fixed"
-PHASES = "abc"
+#: longer than any run here: a pause of the machine is not what these tests are about (the watchdog's are)
+NO_WATCHDOG = "100000"
+CURRENT_COLUMNS = ("ia_a", "ib_a", "ic_a")
 
 
 def quiet(_line: str) -> None:
     pass
 
 
-def commands_and_applied(trace: dict) -> tuple[np.ndarray, np.ndarray]:
-    """(ticks x 3) the controller's answers and the voltages the load was given, per phase."""
-    return (np.column_stack([trace[f"v{p}_command_v"] for p in PHASES]),
-            np.column_stack([trace[f"v{p}_applied_v"] for p in PHASES]))
+def clipped_to_the_bus(scenario):
+    """What the load applies of a command (plant/rl_load.py): each phase clipped to +-Vdc / 2."""
+    limit_v = scenario.load.phase_voltage_limit_v
+    return lambda values: tuple(min(max(v, -limit_v), limit_v) for v in values)
 
 
-def assert_applied_one_period_later(trace: dict, timing: dict) -> None:
-    """Each period applies the answer to the tick before (clipped to the bus, as lockstep does), except the
-    periods whose answer was late or missing, which hold the newest earlier answer."""
-    commands, applied = commands_and_applied(trace)
-    limit_v = 300.0  # the load's phase voltage limit, Vdc / 2 (ghoshal_rl_load)
-    on_time = ~np.isnan(commands[:-2]).any(axis=1)
-    expected = np.clip(commands[:-2], -limit_v, limit_v)
-    mismatched = ~(applied[1:-1] == expected).all(axis=1) & on_time
-    assert np.count_nonzero(mismatched) <= timing["late_commands"] + timing["missing_commands"]
+def check_load_replay(scenario, trace: dict[str, np.ndarray]) -> None:
+    """The RL load (plant/rl_load.py) stepped directly, one control period at a time, with the voltages the
+    trace applied, gives the trace's currents at every tick. The same model with the same step on the same
+    inputs gives the same floats, so the tolerance is zero, whatever the timing was."""
+    load = RlInverterLoad(scenario.load, scenario.control_period_s)
+    applied = np.column_stack([trace[f"v{p}_applied_v"] for p in "abc"])
+    replay = np.empty((len(trace["t_s"]), 3))
+    for k in range(len(trace["t_s"])):
+        if k:
+            load.step(tuple(applied[k - 1]))
+        replay[k] = load.currents_a
+    np.testing.assert_array_equal(np.column_stack([trace[c] for c in CURRENT_COLUMNS]), replay)
 
 
 @pytest.mark.bus
-def test_realtime_in_process_applies_what_came_in_time(tmp_path, scenario_variant):
-    path = scenario_variant(SCENARIO, duration_s="0.05")
-    report = run_scenario(load_scenario(path), [STRATEGY], tmp_path, BusOptions(), "auto", mode="realtime",
-                          progress=quiet)
-    result = report["results"][STRATEGY]
-    assert report["mode"] == "realtime" and report["controller"] == "thread" and result["complete"]
-    assert result["timing"]["periods"] == 50 and result["timing"]["tick_lateness_s"]["p50"] is not None
-    trace = read_trace_csv(tmp_path / f"trace_{STRATEGY}.csv")
-    assert (trace["va_applied_v"][0], trace["vb_applied_v"][0], trace["vc_applied_v"][0]) == (0.0, 0.0, 0.0)
-    assert_applied_one_period_later(trace, result["timing"])
+def test_realtime_in_process_applies_what_came_as_the_protocol_says(tmp_path, scenario_variant):
+    """The reference controller in a thread on python-can's virtual bus."""
+    path = scenario_variant(SCENARIO, duration_s="0.05", watchdog_periods=NO_WATCHDOG)
+    scenario = load_scenario(path)
+    report = run_scenario(scenario, [STRATEGY], tmp_path, BusOptions(), "auto", mode="realtime", progress=quiet)
+    assert report["mode"] == "realtime" and report["controller"] == "thread"
+    outcome, trace, run = check_run(tmp_path, STRATEGY, scenario, PHASE_CURRENT, clipped_to_the_bus(scenario))
+    assert outcome["complete"] and outcome["fault"] is None and outcome["timing"]["periods"] == 50
+    assert run.first_answers  # the controller answered
+    check_load_replay(scenario, trace)
     assert (tmp_path / f"timing_{STRATEGY}.csv").is_file()
 
 
 @pytest.mark.multiprocess
-def test_realtime_across_processes_agrees_with_lockstep(namespace, tmp_path):
-    """A controller process on udp_multicast, the plant on the wall clock: every answer that came in time
-    is applied one period later, exactly as in lockstep; when every answer came in time, the two traces
-    and the scores are identical."""
-    lockstep = run_scenario(load_scenario(SCENARIO), [STRATEGY], tmp_path / "lockstep", BusOptions(), "auto",
-                            progress=quiet)
+def test_realtime_across_processes_applies_what_came_as_the_protocol_says(namespace, tmp_path, scenario_variant):
+    """A controller process on udp_multicast, the plant on the wall clock."""
+    path = scenario_variant(SCENARIO, watchdog_periods=NO_WATCHDOG)
+    scenario = load_scenario(path)
     out = tmp_path / "realtime"
-    result = run_hil("run", SCENARIO, "--strategy", STRATEGY, "--mode", "realtime", "--no-rrd",
+    result = run_hil("run", str(path), "--strategy", STRATEGY, "--mode", "realtime", "--no-rrd",
                      "-i", "udp_multicast", "--out", str(out), wrapper=[str(NETNS_RUN)])
     assert result.returncode == 0, result.stderr
     report = json.loads((out / "report.json").read_text())
-    realtime = report["results"][STRATEGY]
     assert report["mode"] == "realtime" and report["controller"] == "process"
-    assert realtime["complete"] and realtime["fault"] is None and realtime["timing"]["periods"] == 400
-    trace = read_trace_csv(out / f"trace_{STRATEGY}.csv")
-    assert_applied_one_period_later(trace, realtime["timing"])
-    if realtime["timing"]["late_commands"] == realtime["timing"]["missing_commands"] == 0:
-        reference = read_trace_csv(tmp_path / "lockstep" / f"trace_{STRATEGY}.csv")
-        for column in ("ia_a", "va_applied_v", "ya_v"):
-            np.testing.assert_array_equal(trace[column], reference[column])
-        assert realtime["amplitude_error_pct"] == lockstep["results"][STRATEGY]["amplitude_error_pct"]
+    outcome, trace, run = check_run(out, STRATEGY, scenario, PHASE_CURRENT, clipped_to_the_bus(scenario))
+    assert outcome["complete"] and outcome["fault"] is None and outcome["timing"]["periods"] == 400
+    assert run.first_answers
+    check_load_replay(scenario, trace)
 
 
 @pytest.mark.multiprocess
 def test_a_silent_phase_controller_trips_the_watchdog(namespace, tmp_path, scenario_variant):
     """``hil plant`` (realtime, external controller) against a phase controller that falls silent after 50
-    answers: the plant latches CONTROLLER_TIMEOUT and applies zero volts from then on."""
+    answers: the plant latches CONTROLLER_TIMEOUT at the tick the frame log says and applies zero volts
+    from then on."""
     path = scenario_variant(SCENARIO, duration_s="0.2", watchdog_periods="10")
+    scenario = load_scenario(path)
     out = tmp_path / "silent"
     result, report = run_against_hil_controller(out, path, ["--strategy", STRATEGY, "--silent-after", "50"],
                                                 ["plant", str(path), "--no-rrd", "--out", str(out)])
     assert result.returncode == 4, result.stderr  # the plant faulted
-    outcome = report["results"]["external"]
-    assert report["mode"] == "realtime" and outcome["complete"] is True
+    assert report["mode"] == "realtime"
+    outcome, trace, run = check_run(out, "external", scenario, PHASE_CURRENT, clipped_to_the_bus(scenario))
+    assert outcome["complete"] is True
     assert outcome["fault"].startswith("controller timeout: no PhaseVoltageCommand for 10 periods at t = ")
     assert outcome["fault"].endswith("zero volts from then on")
-    trace = read_trace_csv(out / "trace_external.csv")
-    commands, applied = commands_and_applied(trace)
-    assert not np.isnan(commands[:50]).any() and np.isnan(commands[50:]).all()  # it answered 50 feedbacks
-    fault_tick = round(outcome["fault_t_s"] / 1e-3)
-    last_heard = last_heard_before(out / "timing_external.csv", fault_tick)
-    # the first tick more than 10 periods after the last answer (+-1: the estimate of when the bench saw it)
-    assert fault_tick - last_heard in (10, 11, 12)
-    assert (applied[fault_tick:-1] == 0).all()
+    assert sorted(a.tick for a in run.answers) == list(range(50))  # it answered 50 feedbacks, then nothing
     assert outcome["timing"]["missing_commands"] == 200 - 1 - 50
+    check_load_replay(scenario, trace)
