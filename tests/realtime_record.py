@@ -16,8 +16,8 @@ The record, read independently of the bench's codec and clock:
 * the bench decides what to apply over [k, k+1) just after it has sent feedback k and read what had come
   meanwhile. So an answer heard before tick k had come by the decision at k, one heard during tick k may
   have (the frames read then are the first few the log shows after feedback k, in order: a prefix), and
-  one heard later had not. The record pins every decision down to one of these prefixes, usually one
-  command, sometimes two: the trace must show one of them, exactly;
+  one heard later had not. The record pins every decision down to one of these prefixes, usually to one
+  command, sometimes to a few: the trace must show one of them, exactly;
 * the trace (``trace_<strategy>.csv``, written with 17 significant digits: every float as it was) holds the
   answer filed under each tick, what was applied over each period and the plant's state at each tick.
 """
@@ -80,6 +80,11 @@ class RunLog:
         return tuple(a for a in self.answers if a.first)
 
 
+def as_sent(values: tuple[float, ...]) -> tuple[float, ...]:
+    """A plant that applies a command as it came (the speed loop's drive limits its current itself)."""
+    return values
+
+
 def read_run_log(blf: Path, frames: LoopFrames) -> RunLog:
     """The run's feedback ticks and answers from the frame log, decoded with the DBC by cantools."""
     db = cantools.database.load_file(DBC)
@@ -125,7 +130,7 @@ def check_commands_recorded(trace: dict[str, np.ndarray], run: RunLog, frames: L
 
 def check_applied(trace: dict[str, np.ndarray], run: RunLog, frames: LoopFrames, delay_periods: int,
                   fault_tick: int | None,
-                  applied_of: Callable[[tuple[float, ...]], tuple[float, ...]] = lambda values: values) -> int:
+                  applied_of: Callable[[tuple[float, ...]], tuple[float, ...]] = as_sent) -> int:
     """Over every period [k, k+1) the trace applied what the protocol says, given what the log says had come
     by the decision at k (the module's docstring); the idle command from ``fault_tick`` on. ``applied_of``:
     the plant's own treatment of a command (the phase loop clips it to the bus). Returns the number of
@@ -208,7 +213,7 @@ def timing_line(timing: dict, undetermined: int) -> str:
 
 
 def check_run(out: Path, name: str, scenario, frames: LoopFrames,
-              applied_of: Callable[[tuple[float, ...]], tuple[float, ...]] = lambda values: values
+              applied_of: Callable[[tuple[float, ...]], tuple[float, ...]] = as_sent
               ) -> tuple[dict, dict[str, np.ndarray], RunLog]:
     """Every check above on run ``name`` in ``out`` (its report.json, trace and frame log), whose only possible
     fault is the watchdog's: latched only at a tick the record allows, the idle command from there on.
