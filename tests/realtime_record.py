@@ -38,6 +38,9 @@ import numpy as np
 from harness.record.trace import read_trace_csv
 
 DBC = Path(__file__).resolve().parents[1] / "dbc" / "hil_bench.dbc"
+#: ``watchdog_periods`` longer than any test's run: for the tests whose subject is not the watchdog, a pause of
+#: the machine must not trip it
+NO_WATCHDOG = "100000"
 
 
 @dataclass(frozen=True)

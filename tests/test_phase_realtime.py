@@ -17,12 +17,10 @@ from harness.wire.bus import BusOptions
 from plant.rl_load import RlInverterLoad
 
 from conftest import NETNS_RUN, run_against_hil_controller, run_hil
-from realtime_record import PHASE_CURRENT, check_run
+from realtime_record import NO_WATCHDOG, PHASE_CURRENT, check_run
 
 SCENARIO = "ghoshal_fig13_realtime_1khz"
 STRATEGY = "pr_method2_fixed"
-#: longer than any run here: a pause of the machine is not what these tests are about (the watchdog's are)
-NO_WATCHDOG = "100000"
 CURRENT_COLUMNS = ("ia_a", "ib_a", "ic_a")
 
 

@@ -22,15 +22,13 @@ from harness.kinds import load_scenario
 from plant.pmsm_drive import PmsmDrive
 
 from conftest import NETNS_RUN, run_against_hil_controller, run_hil
-from realtime_record import DBC, SPEED_LOOP, check_run
+from realtime_record import DBC, NO_WATCHDOG, SPEED_LOOP, check_run
 
 pytestmark = pytest.mark.multiprocess
 
 TIMING_KEYS = {"mode", "periods", "wall_s", "tick_lateness_s", "overruns", "loop_latency_s", "late_commands",
                "missing_commands", "duplicate_commands", "out_of_order_commands", "frames_per_s", "bits_per_s",
                "bus_load_pct", "bitrate_bit_s", "bitrate_assumed", "frames_logged", "frame_log_stalls"}
-#: longer than any run here: a pause of the machine is not what these tests are about (the watchdog's are)
-NO_WATCHDOG = "100000"
 STATE_COLUMNS = ("speed_rad_s", "iq_a", "id_a")
 
 
