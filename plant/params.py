@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from typing import Any, ClassVar
 
 
 def _require_positive(owner: object, *names: str) -> None:
@@ -151,10 +151,23 @@ class IntegrationSettings:
     max_substep_s: float = 100e-6
     kink_refinement: int = 10
 
+    #: Finer steps a kinked sub-step may be redone in: 10 already matches uniform 10 us steps to 1.2 us
+    #: (above); each is a whole RK4 step, so a large value is a period that never ends.
+    MAX_KINK_REFINEMENT: ClassVar[int] = 1000
+
     def __post_init__(self) -> None:
         _require_positive(self, "max_substep_s", "kink_refinement")
         if isinstance(self.kink_refinement, bool) or not isinstance(self.kink_refinement, int):
             raise ValueError(f"IntegrationSettings.kink_refinement must be an integer, got {self.kink_refinement!r}")
+        if self.kink_refinement > self.MAX_KINK_REFINEMENT:
+            raise ValueError(f"IntegrationSettings.kink_refinement must be at most {self.MAX_KINK_REFINEMENT}, "
+                             f"got {self.kink_refinement!r}")
+
+    def substeps(self, period_s: float) -> float:
+        """The RK4 sub-steps of a control period of ``period_s``, as PmsmDrive.step takes them (a float:
+        inf where the count overflows, for the bench's limits to refuse)."""
+        ratio = period_s / self.max_substep_s
+        return float(max(1, math.ceil(ratio - 1e-9))) if math.isfinite(ratio) else math.inf
 
 
 @dataclass(frozen=True)

@@ -12,10 +12,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from harness import resources
 from harness.analysis.step import StepScoreSettings
 from harness.controllers.speed import STRATEGIES, PiGains, SpeedControllerSettings
+from harness.limits import substeps_allowed
 from harness.schema import (COMMON_SCENARIO_KEYS, POSITIVE, Key, Profile, ScenarioHead, TableParser, boolean,
                             choice, fraction_pair, number, text)
+from harness.wire.codec import Codec
 from plant.params import DriveParameters
 from plant.presets import load_preset
 
@@ -86,7 +89,12 @@ class SpeedLoopParser(TableParser):
         except ValueError as err:
             raise self.fail("[plant]", str(err)) from err
 
+        periods = round(duration_s / period_s)
+        too_many = substeps_allowed(periods, plant.integration.substeps(period_s))
+        if too_many:
+            raise self.fail("[plant.integration] max_substep_s", f"{plant.integration.max_substep_s:g} s is {too_many}")
         reference = self.profile("reference", "initial_rad_s", "speed_rad_s", duration_s)
+        self.check_against_the_frame(reference)
         load = self.profile("load", "initial_nm", "torque_nm", duration_s)
         controller = self.controller(plant, period_s)
         scoring_table = self.table("scoring")
@@ -108,6 +116,17 @@ class SpeedLoopParser(TableParser):
             final_value_is_target=scoring_table.get("final_value", "target") == "target",
             paper_table=paper_table, paper_results=paper_results,
         )
+
+    def check_against_the_frame(self, reference: Profile) -> None:
+        """Every reference value fits SpeedReference's SpeedRef (the codec would clip it silently, and
+        the run be scored against a reference the controller never saw)."""
+        low, high = Codec(resources.dbc_path()).bounds("SpeedReference", "SpeedRef")
+        values = [("[reference] initial_rad_s", reference.initial)]
+        values += [(f"[reference] steps[{i}] speed_rad_s", value) for i, (_, value) in enumerate(reference.steps)]
+        for where, value in values:
+            if not low <= value <= high:
+                raise self.fail(where, f"{value:g} rad/s is beyond what SpeedReference's SpeedRef carries "
+                                f"({low:.10g} to {high:.10g} rad/s)")
 
     def controller(self, plant: DriveParameters, period_s: float) -> SpeedControllerSettings:
         table = self.table("controller")
