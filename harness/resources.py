@@ -80,10 +80,12 @@ def scenario_names() -> list[str]:
 
 
 def scenario_path(name: str) -> Path:
-    """The file of the bundled scenario ``name``; ScenarioError listing the bundled ones if there is none."""
+    """The file of the bundled scenario ``name`` (a name, never a path: nothing outside the bundled
+    folder); ScenarioError listing the bundled ones if there is none."""
     files = _scenario_files()
     if name not in files:
-        raise ScenarioError(f"{name}: no such scenario file (bundled scenarios: {', '.join(sorted(files)) or 'none'})")
+        raise ScenarioError(f"{name}: no such bundled scenario (bundled scenarios: {', '.join(sorted(files)) or 'none'}; "
+                            "a scenario file is given by a path with a slash or the .toml suffix)")
     return _real_path(files[name])
 
 

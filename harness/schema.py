@@ -21,6 +21,7 @@ import numpy as np
 
 from harness import resources
 from harness.errors import ScenarioError
+from harness.limits import MAX_PERIODS, MAX_SCENARIO_FILE_BYTES
 
 # A check returns None when the value is fine, else what was expected.
 Check = Callable[[Any], str | None]
@@ -156,15 +157,33 @@ class ScenarioHead:
         return round(self.control_period_s * 1e6)
 
 
+def is_path(text: str) -> bool:
+    """A scenario argument is a file's path if it has a slash or ends in ``.toml``; else it is the name of
+    a bundled scenario, looked up in ``scenarios/`` only (``hil run ./x`` reads the file ``x``)."""
+    return "/" in text or text.endswith(".toml")
+
+
 def read_scenario_file(path: str | Path) -> tuple[Path, dict[str, Any], str]:
-    """A scenario file (or the name of a bundled one): its path, its tables and its sha256."""
-    path = Path(path)
-    if not path.is_file():
-        if path.suffix or len(path.parts) > 1:
-            raise ScenarioError(f"{path}: no such scenario file "
-                                f"(bundled scenarios: {', '.join(resources.scenario_names())})")
-        path = resources.scenario_path(str(path))
-    data = path.read_bytes()
+    """A scenario file (or the name of a bundled one, :func:`is_path`): its path, its tables and its sha256."""
+    text = str(path)
+    if not is_path(text):
+        path = resources.scenario_path(text)
+    else:
+        path = Path(text)
+        if len(path.parts) == 1 and not text.endswith(".toml"):
+            path = path.absolute()  # ./x: a path still, for the controller process that is handed it
+    try:
+        if path.is_dir():
+            raise ScenarioError(f"{path}: a folder, not a scenario file")
+        if not path.is_file():
+            raise ScenarioError(f"{path}: no such scenario file" if not path.exists()
+                                else f"{path}: not a regular file (a scenario is a TOML file)")
+        if path.stat().st_size > MAX_SCENARIO_FILE_BYTES:
+            raise ScenarioError(f"{path}: {path.stat().st_size:,} bytes, more than a scenario file may have "
+                                f"({MAX_SCENARIO_FILE_BYTES:,}, harness/limits.py)")
+        data = path.read_bytes()
+    except OSError as err:  # unreadable (permissions), or a path through a file
+        raise ScenarioError(f"{path}: cannot read the scenario file: {err.strerror or err}") from err
     try:
         raw = tomllib.loads(data.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
@@ -226,6 +245,9 @@ class TableParser:
         if abs(periods - round(periods)) > 1e-6 * periods or round(periods) < 2:
             raise self.fail("[scenario] duration_s", f"must be a whole number (>= 2) of control periods "
                             f"({period_s:g} s), got {duration_s:g} s")
+        if round(periods) > MAX_PERIODS:
+            raise self.fail("[scenario] duration_s", f"{duration_s:g} s of {period_s:g} s periods is {round(periods):,} "
+                            f"periods, more than the {MAX_PERIODS:,} a run may take (harness/limits.py)")
         return head, duration_s, period_s
 
     def profile(self, name: str, initial_key: str, value_key: str, duration_s: float,
