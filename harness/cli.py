@@ -29,6 +29,7 @@ def _parser() -> argparse.ArgumentParser:
     from harness.bench import MODES
     from harness.kinds import all_strategies
     from harness.launch import CONTROLLER_MODES
+    from harness.out_folder import RUN_FILES
     from harness.wire.bus import add_bus_arguments, whole_number
 
     parser = argparse.ArgumentParser(prog="hil", description="HIL bench for motor-drive controllers over CAN")
@@ -38,7 +39,11 @@ def _parser() -> argparse.ArgumentParser:
     def scenario_command(name: str, help_text: str) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.add_argument("scenario", help="scenario file, or the name of a bundled one (scenarios/NAME.toml)")
-        p.add_argument("--out", type=_folder, required=True, help="output directory (created if missing)")
+        p.add_argument("--out", type=_folder, required=True,
+                       help="output folder (created if missing); one that holds another run's files is refused")
+        p.add_argument("--force", action="store_true",
+                       help="delete another run's files in --out first (the bench's own names only: "
+                            + ", ".join(RUN_FILES) + ")")
         add_bus_arguments(p)
         return p
 
@@ -103,8 +108,11 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from harness.bench import EXTERNAL, default_strategies, run_scenario
+    from harness.bench import EXTERNAL, check_strategies, default_strategies, run_scenario
     from harness.kinds import kind_of, load_scenario
+    from harness.launch import resolve_mode
+    from harness.limits import trace_disk_bytes
+    from harness.out_folder import prepare
     from harness.report import comparison_table
     from harness.view.options import ViewerOptions
     from harness.wire.bus import BusOptions
@@ -126,11 +134,14 @@ def _run(args: argparse.Namespace) -> int:
         strategies = [args.strategy]
     else:
         strategies = default_strategies(scenario)
+    check_strategies(scenario, strategies)
+    resolve_mode(args.controller, options, args.mode)
+    if args.rrd is not None:
+        _check_rrd(args.rrd, scenario.path)
     viewer = ViewerOptions(rrd_path=None if args.no_rrd else (args.rrd or args.out / "trace.rrd"),
                            spawn=args.view, connect_url=args.connect, serve_web_bind=args.serve_web)
-    rrd_folder = viewer.rrd_path.parent if viewer.rrd_path else None
-    if rrd_folder is not None and rrd_folder.exists() and not rrd_folder.is_dir():
-        raise InputError(f"--rrd {viewer.rrd_path}: {rrd_folder} is not a folder")
+    ticks = scenario.periods + 1
+    prepare(args.out, args.force, trace_disk_bytes(ticks, len(kind_of(scenario).columns), len(strategies)))
     report = run_scenario(scenario, strategies, args.out, options, args.controller, args.mode,
                           progress=lambda line: print(line, file=sys.stderr, flush=True), viewer=viewer)
     kind = kind_of(scenario)
@@ -214,6 +225,18 @@ def _viewer_url(text: str) -> str:
         return viewer_url(text)
     except ValueError as err:
         raise argparse.ArgumentTypeError(str(err)) from err
+
+
+def _check_rrd(path: Path, scenario_path: Path) -> None:
+    """--rrd: a recording's file, never an input (the scenario, the DBC) nor a file the run writes."""
+    if path.suffix != ".rrd":
+        raise InputError(f"--rrd {path}: expected a file name ending in .rrd (a rerun recording)")
+    if path.is_dir():
+        raise InputError(f"--rrd {path}: a folder, not a file")
+    if path.exists() and path.samefile(scenario_path):
+        raise InputError(f"--rrd {path}: the scenario file itself")
+    if path.parent.exists() and not path.parent.is_dir():
+        raise InputError(f"--rrd {path}: {path.parent} is not a folder")
 
 
 def _folder(text: str) -> Path:
