@@ -12,8 +12,9 @@ import can
 import pytest
 
 from harness.kinds import load_scenario
+from harness.out_folder import run_files
 
-from conftest import ROOT, run_hil, signal_mid_run
+from conftest import ROOT, SCENARIOS, run_hil, signal_mid_run
 
 
 def _one_line_error(result) -> str:
@@ -28,7 +29,8 @@ def _one_line_error(result) -> str:
     ("args", "expected"),
     [
         (["run", "no_such_scenario", "--strategy", "clamp", "--out", "{tmp}"],
-         "no such scenario file (bundled scenarios: espina_table2_1khz, espina_table2_no_load"),
+         "no_such_scenario: no such bundled scenario (bundled scenarios: espina_table2_1khz, espina_table2_no_load"),
+        (["run", "../../x", "--strategy", "clamp", "--out", "{tmp}"], "hil: error: ../../x: no such scenario file"),
         (["run", "espina_table2_no_load", "--strategy", "clamp", "--out", "{tmp}", "-i", "nonsense"],
          "unknown CAN interface 'nonsense'"),
         (["compare", "espina_table2_no_load", "--out", "{tmp}", "--controller", "external"],
@@ -54,12 +56,69 @@ def _one_line_error(result) -> str:
          "argument --connect: 'not-a-url' is not a viewer URL (rerun+http://HOST:PORT/proxy)"),
         (["controller", "--scenario", "espina_table2_no_load", "--strategy", "clamp", "--answer-lag", "-3"],
          "argument --answer-lag: '-3' is not a number of periods (0 or more)"),
+        (["run", "espina_table2_no_load", "--strategy", "clamp", "--out", "{tmp}", "--rrd", "{tmp}.toml"],
+         "--rrd {tmp}.toml: expected a file name ending in .rrd (a rerun recording)"),
+        # /sys refuses a new folder even to root (sysfs; read-only in a container): not writable for whoever runs
+        (["run", "espina_table2_no_load", "--strategy", "clamp", "--out", "/sys/hil-bench-test"],
+         "hil: error: --out /sys/hil-bench-test: cannot write there: "),
     ],
 )
 def test_user_mistakes_get_one_line(tmp_path, args, expected):
     result = run_hil(*[a.replace("{tmp}", str(tmp_path / "out")) for a in args])
     assert result.returncode == 2  # bad input, as argparse's usage errors
-    assert expected in _one_line_error(result)
+    assert expected.replace("{tmp}", str(tmp_path / "out")) in _one_line_error(result)
+    assert not (tmp_path / "out").exists()  # refused before anything was written
+
+
+def test_an_out_folder_that_is_a_file_or_under_one_is_refused(tmp_path):
+    (tmp_path / "f").write_text("mine\n")
+    for out, expected in ((tmp_path / "f", f"--out {tmp_path}/f: a file, not a folder"),
+                          (tmp_path / "f" / "sub", f"--out {tmp_path}/f/sub: {tmp_path}/f is a file, not a folder")):
+        result = run_hil("run", "espina_table2_no_load", "--strategy", "clamp", "--out", str(out))
+        assert result.returncode == 2
+        assert _one_line_error(result) == f"hil: error: {expected}"
+    assert (tmp_path / "f").read_text() == "mine\n"
+
+
+def test_a_scenario_that_is_a_folder_or_the_rrd_itself_is_refused(tmp_path):
+    result = run_hil("run", str(tmp_path), "--strategy", "clamp", "--out", str(tmp_path / "out"))
+    assert result.returncode == 2
+    assert _one_line_error(result) == f"hil: error: {tmp_path}: a folder, not a scenario file"
+    scenario = tmp_path / "s.rrd"  # given by its path: a scenario may be named anything
+    scenario.write_text((SCENARIOS / "espina_table2_1khz.toml").read_text())
+    result = run_hil("run", str(scenario), "--strategy", "clamp", "--out", str(tmp_path / "out"), "--rrd", str(scenario))
+    assert result.returncode == 2
+    assert _one_line_error(result) == f"hil: error: --rrd {scenario}: the scenario file itself"
+    assert scenario.read_text() == (SCENARIOS / "espina_table2_1khz.toml").read_text()
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_reused_out_folder_is_refused_unless_force_which_clears_only_the_benchs_files(tmp_path, scenario_variant):
+    """A second run into a folder once left the first run's traces of other strategies beside a report that did
+    not list them."""
+    path = scenario_variant("espina_table2_1khz", duration_s="0.05")
+    out = tmp_path / "out"
+    assert run_hil("compare", str(path), "--out", str(out)).returncode == 0
+    first = sorted(p.name for p in out.iterdir())
+    assert "trace_none.csv" in first and "frames_tracking_gain.blf" in first and "trace.rrd" in first
+    assert [p.name for p in run_files(out)] == first  # every file a run writes is one of the bench's names
+    (out / ".trace_none").mkdir()  # the spill a killed run leaves
+    (out / "notes.txt").write_text("mine\n")
+    (out / "controller.log").write_text("mine\n")  # not one of the bench's names (controller_*.log)
+    refused = run_hil("run", str(path), "--strategy", "conditioned", "--out", str(out))
+    assert refused.returncode == 2
+    assert _one_line_error(refused) == (f"hil: error: --out {out}: holds another run's files (.trace_none, "
+                                        "frames_clamp.blf, frames_conditioned.blf, frames_dead_zone.blf, ...); give a "
+                                        "new folder, or --force to delete them")
+    assert sorted(p.name for p in out.iterdir()) == sorted([*first, ".trace_none", "notes.txt", "controller.log"])
+    forced = run_hil("run", str(path), "--strategy", "conditioned", "--no-rrd", "--out", str(out), "--force")
+    assert forced.returncode == 0, forced.stderr
+    report = json.loads((out / "report.json").read_text())
+    listed = set(report["results"]["conditioned"]["files"].values())
+    assert listed == {"trace_conditioned.csv", "frames_conditioned.blf"}
+    assert sorted(p.name for p in out.iterdir()) == sorted([*listed, "report.json", "report.md", "notes.txt",
+                                                            "controller.log"])
+    assert (out / "notes.txt").read_text() == "mine\n"
 
 
 def test_an_unknown_interface_in_python_cans_configuration_is_an_error_not_virtual(tmp_path, monkeypatch):

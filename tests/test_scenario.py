@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import cantools
 import numpy as np
 import pytest
 
+from harness import resources
 from harness.errors import ScenarioError
 from harness.kinds import load_scenario
+from harness.limits import MAX_PERIODS, MAX_SCENARIO_FILE_BYTES, MAX_SUBSTEPS_PER_PERIOD, MAX_SUBSTEPS_PER_RUN
 from harness.schema import Profile
+from plant.params import DriveParameters, IntegrationSettings
+from plant.pmsm_drive import PmsmDrive
 
 from conftest import SCENARIOS
 
@@ -74,13 +81,51 @@ def test_missing_required_key_and_table(scenario_variant, tmp_path):
         load_scenario(bare)
 
 
-def test_unreadable_inputs(tmp_path):
-    with pytest.raises(ScenarioError, match="no such scenario file .*bundled scenarios: espina_table2_1khz, espina_table2_no"):
+def test_unreadable_inputs(tmp_path, monkeypatch):
+    with pytest.raises(ScenarioError, match=f"^{tmp_path}/absent.toml: no such scenario file$"):
         load_scenario(tmp_path / "absent.toml")
     broken = tmp_path / "broken.toml"
     broken.write_text("[scenario\nname = 1")
     with pytest.raises(ScenarioError, match="not valid TOML"):
         load_scenario(broken)
+    broken.write_bytes(b'[scenario]\nname = "\xff"\n')
+    with pytest.raises(ScenarioError, match="broken.toml: not valid TOML: 'utf-8' codec can't decode byte 0xff"):
+        load_scenario(broken)
+    with pytest.raises(ScenarioError, match=f"^{tmp_path}: a folder, not a scenario file$"):
+        load_scenario(tmp_path)
+    with pytest.raises(ScenarioError, match="^/dev/null: not a regular file"):  # a device, a FIFO: never read
+        load_scenario("/dev/null")
+    big = tmp_path / "big.toml"
+    big.write_text("# padding\n" * (MAX_SCENARIO_FILE_BYTES // 10 + 1))
+    with pytest.raises(ScenarioError, match=r"big.toml: 1,048,580 bytes, more than a scenario file may have \(1,048,576"):
+        load_scenario(big)
+    # Permissions: root reads a chmod 000 file, so the refusal the OS gives others is made here, for everyone.
+    readable = SCENARIOS / "espina_table2_1khz.toml"
+
+    def denied(path):
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(Path, "read_bytes", denied)
+    with pytest.raises(ScenarioError, match=f"^{readable}: cannot read the scenario file: Permission denied$"):
+        load_scenario(readable)
+
+
+def test_names_are_names_and_paths_are_paths(tmp_path, monkeypatch):
+    """A name is looked up among the bundled scenarios only; a path has a slash or the .toml suffix."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "espina_table2_1khz").write_text("not a scenario")  # a name never reads the working folder
+    assert load_scenario("espina_table2_1khz").path == resources.scenario_path("espina_table2_1khz")
+    for name in ("..", "../scenarios/espina_table2_1khz", "../../x", "espina_table2_1khz/.."):
+        with pytest.raises(ScenarioError, match="no such (bundled scenario|scenario file)"):
+            load_scenario(name)
+    with pytest.raises(ScenarioError, match="no such bundled scenario .*a scenario file is given by a path with a slash"):
+        load_scenario("x")
+    with pytest.raises(ScenarioError, match="espina_table2_1khz: not valid TOML"):  # ./NAME is the file NAME
+        load_scenario("./espina_table2_1khz")
+    (tmp_path / "mine.toml").write_text((SCENARIOS / "espina_table2_1khz.toml").read_text())
+    assert load_scenario("mine.toml").path == Path("mine.toml")
+    (tmp_path / "mine").write_text((SCENARIOS / "espina_table2_1khz.toml").read_text())
+    assert load_scenario("./mine").path == tmp_path / "mine"  # kept a path for the controller process
 
 
 def test_profile_steps_apply_from_the_first_tick_at_or_after_their_time():
@@ -162,3 +207,65 @@ def test_phase_scenarios_carry_the_papers_numbers():
     fig2 = load_scenario("ghoshal_fig2_pi_rollover")
     assert fig2.open_loop and fig2.controller.fixed_point.one_pu_code == 0x3FFF
     assert fig2.controller.error_v(fig2.references_a()[0, 0]) == pytest.approx(1.25)      # e = 1.25
+
+
+def test_a_plant_preset_is_a_name_never_a_path(scenario_variant):
+    for preset in ('"../../scenarios/espina_table2_1khz"', '"/etc/passwd"', '"espina_table1.toml"'):
+        path = scenario_variant("espina_table2_no_load", preset=preset)
+        with pytest.raises(ScenarioError, match=r"\[plant\]: unknown plant preset .*; allowed: espina_table1"):
+            load_scenario(path)
+    path = scenario_variant("ghoshal_fig13_current_tracking", preset='"../../plant/presets/ghoshal_rl_load"')
+    with pytest.raises(ScenarioError, match=r"\[plant\]: unknown plant preset .*; allowed: espina_table1"):
+        load_scenario(path)
+
+
+def test_a_speed_reference_beyond_its_frame_is_refused_with_the_dbcs_range(scenario_variant):
+    """20000 rad/s was sent as 8388.607 and scored against 20000. The range is the DBC's, read here with
+    cantools itself."""
+    signal = cantools.database.load_file(resources.dbc_path()).get_message_by_name("SpeedReference") \
+        .get_signal_by_name("SpeedRef")
+    low, high = signal.minimum, signal.maximum
+    assert load_scenario(scenario_variant("espina_table2_no_load", steps=f"[{{ time_s = 0.05, speed_rad_s = {high} }}]"))
+    for replacements, where in (({"steps": "[{ time_s = 0.05, speed_rad_s = 20000.0 }]"}, "steps\\[0\\] speed_rad_s"),
+                                ({"initial_rad_s": f"{low - 0.001}"}, "initial_rad_s")):
+        path = scenario_variant("espina_table2_no_load", **replacements)
+        with pytest.raises(ScenarioError, match=rf"\[reference\] {where}: .* rad/s is beyond what SpeedReference's "
+                                                rf"SpeedRef carries \({low} to {high} rad/s\)$"):
+            load_scenario(path)
+
+
+def test_what_a_scenario_may_ask_for_is_limited_before_the_run(scenario_variant):
+    """3600 s of 1 us periods (3.6e9 ticks) and max_substep_s = 1e-300 (1e297 sub-steps a period, a hang)."""
+    path = scenario_variant("espina_table2_1khz", duration_s="3600", control_period_s="1e-6")
+    with pytest.raises(ScenarioError, match=rf"duration_s: 3600 s of 1e-06 s periods is 3,600,000,000 periods, more "
+                                            rf"than the {MAX_PERIODS:,} a run may take"):
+        load_scenario(path)
+    path = scenario_variant("ghoshal_fig2_pi_rollover", duration_s="3600", control_period_s="1e-6")
+    with pytest.raises(ScenarioError, match="3,600,000,000 periods"):  # every kind
+        load_scenario(path)
+    integration = '"espina_table1"\n[plant.integration]\nmax_substep_s = {}'
+    for substep, count in (("1e-300", "1e\\+297"), ("5e-324", "inf")):
+        path = scenario_variant("espina_table2_1khz", preset=integration.format(substep))
+        with pytest.raises(ScenarioError, match=rf"\[plant.integration\] max_substep_s: .* s is {count} plant sub-steps a "
+                                                rf"control period, more than the {MAX_SUBSTEPS_PER_PERIOD:,}"):
+            load_scenario(path)
+    # a whole run: an hour at 10 kHz with 100 sub-steps a period
+    path = scenario_variant("espina_table2_no_load", duration_s="3600", preset=integration.format("1e-6"))
+    with pytest.raises(ScenarioError, match=rf"3.6e\+09 plant sub-steps in the run, more than the {MAX_SUBSTEPS_PER_RUN:,}"):
+        load_scenario(path)
+    path = scenario_variant("espina_table2_1khz", preset='"espina_table1"\n[plant.integration]\nkink_refinement = 100000000000')
+    with pytest.raises(ScenarioError, match="kink_refinement must be at most 1000, got 100000000000"):
+        load_scenario(path)
+
+
+@pytest.mark.parametrize("period_s", [1e-4, 1e-3, 1.5e-3, 65.535e-3])
+@pytest.mark.parametrize("max_substep_s", [100e-6, 33e-6, 1e-3])
+def test_the_limits_count_the_sub_steps_the_plant_takes(period_s, max_substep_s):
+    """IntegrationSettings.substeps is what PmsmDrive.step does (its RK4 calls counted, no kink at rest)."""
+    params = DriveParameters(integration=IntegrationSettings(max_substep_s=max_substep_s))
+    drive = PmsmDrive(params)
+    calls = []
+    rk4 = drive._rk4
+    drive._rk4 = lambda *args: calls.append(1) or rk4(*args)
+    drive.step(0.0, 0.0, period_s)
+    assert params.integration.substeps(period_s) == len(calls)
