@@ -67,6 +67,15 @@ def fraction_pair(value: Any) -> str | None:
     return "a pair [low, high] of fractions with 0 <= low < high <= 1"
 
 
+#: What str.splitlines breaks a line at; a key of the file may hold any of them ("a\nb" = 1).
+LINE_BREAKS = "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
+
+
+def one_line(text: str) -> str:
+    """``text`` with every line break escaped as Python writes it (``\\n``), so that an error stays one line."""
+    return text.translate({ord(c): c.encode("unicode_escape").decode() for c in LINE_BREAKS})
+
+
 @dataclass(frozen=True)
 class Key:
     check: Check
@@ -207,7 +216,7 @@ class TableParser:
         self.path, self.raw, self.sha256 = path, raw, sha256
 
     def fail(self, where: str, message: str) -> ScenarioError:
-        return ScenarioError(f"{self.path}: {where}: {message}")
+        return ScenarioError(one_line(f"{self.path}: {where}: {message}"))
 
     def table(self, name: str) -> dict[str, Any]:
         table = self.raw.get(name, {})

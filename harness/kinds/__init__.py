@@ -41,6 +41,6 @@ def load_scenario(path: str | Path) -> ScenarioHead:
     line) if anything is wrong."""
     path, raw, sha256 = read_scenario_file(path)
     name = raw.get("scenario", {}).get("kind", DEFAULT_KIND)
-    if name not in KINDS:
+    if not isinstance(name, str) or name not in KINDS:
         raise ScenarioError(f"{path}: [scenario] kind: expected one of {', '.join(KINDS)}, got {name!r}")
     return KINDS[name].parse(path, raw, sha256)

@@ -239,8 +239,9 @@ class PhaseParser(TableParser):
                 raise self.fail("[controller.fixed_point]", f"{strategy}: a word holds +-{word_v:.6g} V, beyond "
                                 f"PhaseControllerTelemetry's +-{telemetry_v:g} V")
         ticks, chunk = scenario.periods + 1, REFERENCE_CHUNK_TICKS
-        reference_a = max(float(np.max(np.abs(scenario.references_a(start, start + chunk))))
-                          for start in range(0, ticks, chunk))
+        with np.errstate(over="ignore"):  # a reference that overflows to inf is refused below
+            reference_a = max(float(np.max(np.abs(scenario.references_a(start, start + chunk))))
+                              for start in range(0, ticks, chunk))
         frame_a = codec.bounds("PhaseCurrentReference", "IaRef")[1]
         if reference_a > frame_a:
             where = "[reference] amplitude_rms_a" if scenario.kind == "phase_current" else "[stimulus]"
