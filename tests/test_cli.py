@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -12,7 +13,9 @@ import can
 import pytest
 
 from harness.kinds import load_scenario
-from harness.out_folder import run_files
+from harness.errors import InputError
+from harness.limits import trace_disk_bytes
+from harness.out_folder import prepare, run_files
 
 from conftest import ROOT, SCENARIOS, run_hil, signal_mid_run
 
@@ -119,6 +122,8 @@ def test_a_reused_out_folder_is_refused_unless_force_which_clears_only_the_bench
     assert sorted(p.name for p in out.iterdir()) == sorted([*listed, "report.json", "report.md", "notes.txt",
                                                             "controller.log"])
     assert (out / "notes.txt").read_text() == "mine\n"
+    columns = (out / "trace_conditioned.csv").read_text().splitlines()[0].count(",") + 1
+    assert (out / "trace_conditioned.csv").stat().st_size <= trace_disk_bytes(51, columns, 1)  # the estimate bounds it
 
 
 def test_an_unknown_interface_in_python_cans_configuration_is_an_error_not_virtual(tmp_path, monkeypatch):
@@ -243,3 +248,11 @@ def test_viewer_urls_are_those_rerun_takes():
     for bad in ("not-a-url", "http://127.0.0.1:9876/proxy", "rerun+http://127.0.0.1:9876", "rerun+http:///proxy"):
         with pytest.raises(ValueError, match="is not a viewer URL"):
             viewer_url(bad)
+
+
+def test_a_run_whose_traces_would_not_fit_on_the_disk_is_refused(tmp_path):
+    free = shutil.disk_usage(tmp_path).free
+    with pytest.raises(InputError, match=r"--out .*: the run's traces need up to .* GB and 1.07 GB are kept free "
+                                         r"\(harness/limits.py\), but the disk has .* GB free"):
+        prepare(tmp_path / "out", needed_bytes=free)
+    prepare(tmp_path / "out")  # the folder was made and is writable: the next check passes
