@@ -38,7 +38,8 @@ def _parser() -> argparse.ArgumentParser:
 
     def scenario_command(name: str, help_text: str) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text, description=help_text)
-        p.add_argument("scenario", help="scenario file, or the name of a bundled one (scenarios/NAME.toml)")
+        p.add_argument("scenario", help="a scenario file's path (with a slash or the .toml suffix), or the name of a "
+                                        "bundled one (scenarios/NAME.toml)")
         p.add_argument("--out", type=_folder, required=True,
                        help="output folder (created if missing); one that holds another run's files is refused")
         p.add_argument("--force", action="store_true",
@@ -140,8 +141,8 @@ def _run(args: argparse.Namespace) -> int:
         _check_rrd(args.rrd, scenario.path)
     viewer = ViewerOptions(rrd_path=None if args.no_rrd else (args.rrd or args.out / "trace.rrd"),
                            spawn=args.view, connect_url=args.connect, serve_web_bind=args.serve_web)
-    ticks = scenario.periods + 1
-    prepare(args.out, args.force, trace_disk_bytes(ticks, len(kind_of(scenario).columns), len(strategies)))
+    columns = len(kind_of(scenario).columns)
+    prepare(args.out, args.force, trace_disk_bytes(scenario.periods + 1, columns, len(strategies)))
     report = run_scenario(scenario, strategies, args.out, options, args.controller, args.mode,
                           progress=lambda line: print(line, file=sys.stderr, flush=True), viewer=viewer)
     kind = kind_of(scenario)
@@ -228,7 +229,8 @@ def _viewer_url(text: str) -> str:
 
 
 def _check_rrd(path: Path, scenario_path: Path) -> None:
-    """--rrd: a recording's file, never an input (the scenario, the DBC) nor a file the run writes."""
+    """--rrd: a recording's file (``.rrd``: never the DBC, a preset nor another file the run writes), and not
+    the scenario either, whatever its name."""
     if path.suffix != ".rrd":
         raise InputError(f"--rrd {path}: expected a file name ending in .rrd (a rerun recording)")
     if path.is_dir():

@@ -1,4 +1,4 @@
-"""What a scenario may ask of the bench, each limit with its reason (docs/design.md, "Limits").
+"""What a scenario may ask of the bench, each limit with its reason (docs/design.md, "Limits and inputs").
 
 The scenario parsers check the ticks, the plant's sub-steps and the file's size when the file
 is loaded; the CLI checks the disk a run's traces need before the run starts. A scenario past
