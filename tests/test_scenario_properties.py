@@ -59,7 +59,7 @@ PHASE_PATHS = sorted({(table, key) for table, keys in PHASE_SCHEMA.items() for k
 REAL_PATHS = {"espina_table2_1khz": SPEED_PATHS, "ghoshal_fig2_pi_rollover": PHASE_PATHS,
               "ghoshal_fig13_current_tracking": PHASE_PATHS}
 LOAD_SETTINGS = dict(deadline=None, derandomize=True, database=None,
-                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+                     suppress_health_check=[HealthCheck.too_slow])
 
 
 def toml_string(text: str) -> str:
@@ -231,7 +231,7 @@ def test_a_key_with_line_breaks_is_named_in_one_line(scenario_file):
 
 
 def test_the_documents_are_what_tomllib_reads():
-    """The serializer above is an independent writer; tomllib gives back the tables (NaN aside)."""
+    """The serializer above is an independent writer: tomllib reads back the tables it wrote."""
     for tables in BASE_TABLES.values():
         assert tomllib.loads(toml_document(tables)) == tables
     assert {("scenario", "duration_s"), ("plant", "integration", "max_substep_s")} <= set(SPEED_PATHS)
