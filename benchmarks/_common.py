@@ -19,6 +19,20 @@ HIL = ROOT / ".venv" / "bin" / "hil"
 REPORTED_EXITS = (0, 3, 4)
 
 
+def export_commit(rev: str, into: Path) -> None:
+    """``git archive REV`` of this checkout into ``into``, reading its own DBC and scenarios.
+
+    The virtualenv's editable install maps the data packages ``harness.dbc`` and ``harness.scenarios``
+    onto this checkout's ``dbc/`` and ``scenarios/``; an exported tree has neither under ``harness/``,
+    so without the two links it would run its own code on this checkout's DBC (a protocol change
+    between the two commits then breaks the older one).
+    """
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True)
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
+    for data in ("dbc", "scenarios"):
+        (into / "harness" / data).symlink_to(Path("..") / data)
+
+
 def hil_in_netns(args: list[str], out_dir: Path, timeout_s: float) -> dict:
     """``scripts/netns-run .venv/bin/hil ARGS --out OUT_DIR``; returns its report.json.
 

@@ -56,7 +56,7 @@ from pathlib import Path
 
 import can
 
-from _common import NETNS_RUN, REPORTED_EXITS, ROOT, spread, verdict
+from _common import NETNS_RUN, REPORTED_EXITS, ROOT, export_commit, spread, verdict
 from harness.errors import HilError
 from harness.wire.bus import BusOptions, FrameId, open_bus
 
@@ -397,8 +397,7 @@ def export_commit(rev: str, into: Path) -> str:
     if resolved.returncode != 0:
         raise FloorError(f"--before {rev}: not a commit of {ROOT}: {resolved.stderr.strip()}")
     commit = resolved.stdout.strip()
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit], capture_output=True, check=True)
-    subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
+    export_commit(commit, into)
     return commit
 
 

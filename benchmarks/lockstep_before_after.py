@@ -19,7 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from _common import ROOT, spread
+from _common import ROOT, export_commit, spread
 
 MEASURE = """
 import json, sys, tempfile
@@ -60,8 +60,7 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-before-") as tmp:
         before = Path(tmp)
-        archive = subprocess.run(["git", "-C", str(ROOT), "archive", args.commit], capture_output=True, check=True)
-        subprocess.run(["tar", "-x", "-C", str(before)], input=archive.stdout, check=True)
+        export_commit(args.commit, before)
         trees = {f"{args.commit} (before)": before, "this checkout": ROOT}
         rates: dict[str, list[float]] = {name: [] for name in trees}
         for rep in range(args.repeat):
