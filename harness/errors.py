@@ -40,6 +40,10 @@ class CrcError(FrameError):
     """A protected frame whose E2E CRC is not its payload's (``harness.wire.e2e``)."""
 
 
+class PlantDiverged(HilError):
+    """The emulated plant's state is no longer finite: the run ends there (the fault says which trip)."""
+
+
 class LockstepTimeout(HilError):
     """The controller did not answer a feedback frame in time (lists what was seen)."""
 

@@ -84,6 +84,8 @@ class Key:
 
 
 POSITIVE = number(0, low_open=True)
+#: what the plant does with a command beyond what it can apply (harness.loop.side.LoopSide.step)
+BAD_COMMAND_POLICIES = ("clip", "refuse", "fault")
 
 #: The [scenario] keys of every kind (``kind`` itself is checked against the registry of kinds).
 COMMON_SCENARIO_KEYS: dict[str, Key] = {
@@ -101,6 +103,8 @@ COMMON_SCENARIO_KEYS: dict[str, Key] = {
     # the frame budget (harness.loop.checks): bad frames tolerated, in all and in a row
     "bad_frames_pct": Key(number(0, 100)),
     "bad_frames_in_a_row": Key(integer(0, 1_000_000)),
+    # a command beyond what the plant can apply: applied clipped, refused (the last command held) or a fault
+    "bad_command": Key(choice(*BAD_COMMAND_POLICIES)),
 }
 
 
@@ -158,6 +162,7 @@ class ScenarioHead:
     watchdog_periods: int
     bad_frames_pct: float
     bad_frames_in_a_row: int
+    bad_command: str
     plant_preset: str
     sha256: str
     raw: Mapping[str, Any]
@@ -299,5 +304,6 @@ class TableParser:
             "watchdog_periods": head.get("watchdog_periods", 10),
             "bad_frames_pct": float(head.get("bad_frames_pct", FrameBudget.percent_of_periods)),
             "bad_frames_in_a_row": head.get("bad_frames_in_a_row", FrameBudget.in_a_row),
+            "bad_command": head.get("bad_command", BAD_COMMAND_POLICIES[0]),
             "plant_preset": plant_preset, "sha256": self.sha256, "raw": self.raw,
         }

@@ -20,6 +20,8 @@ kp_v_per_a                 V/A        eq (5), Kp = 16.06 (current_loop)
 ki_v_per_a_s               V/(A s)    eq (5), Ki = 20200 (current_loop)
 torque_limit_nm            N m        1.6 = 2.5 x rated (Fig. 5, docs/design.md)
 overspeed_rad_s            rad/s      1.2 x rated speed: the bench trips
+overcurrent_a              A          11.6 = 2 x the iq limit (5.8 A): a drive's over-current trip sits above
+                                      its current limit (the bench's choice)
 input_line_voltage_rms_v   V          120; not in the paper, see ConverterParameters
 max_substep_s              s          100 us RK4 sub-step (IntegrationSettings)
 kink_refinement            -          10 finer steps where the voltage limit toggles
@@ -119,13 +121,14 @@ class ConverterParameters:
 
 @dataclass(frozen=True)
 class DriveLimits:
-    """Limits the drive enforces on what the speed controller commands."""
+    """Limits the drive enforces on what the speed controller commands, and its trips."""
 
     torque_limit_nm: float = 1.6
     overspeed_rad_s: float = 1.2 * 3000 * 2 * math.pi / 60
+    overcurrent_a: float = 11.6   # |i_dq|
 
     def __post_init__(self) -> None:
-        _require_positive(self, "torque_limit_nm", "overspeed_rad_s")
+        _require_positive(self, "torque_limit_nm", "overspeed_rad_s", "overcurrent_a")
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,8 @@ pytestmark = pytest.mark.multiprocess
 
 TIMING_KEYS = {"mode", "periods", "wall_s", "tick_lateness_s", "overruns", "loop_latency_s", "late_commands",
                "missing_commands", "duplicate_commands", "out_of_order_commands", "frames_per_s", "bits_per_s",
-               "bus_load_pct", "bitrate_bit_s", "bitrate_assumed", "frames_logged", "frame_log_stalls", "frame_checks"}
+               "bus_load_pct", "bitrate_bit_s", "bitrate_assumed", "frames_logged", "frame_log_stalls", "frame_checks",
+               "bad_commands"}
 STATE_COLUMNS = ("speed_rad_s", "iq_a", "id_a")
 
 

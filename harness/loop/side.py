@@ -26,7 +26,7 @@ from typing import Any, ClassVar
 
 import can
 
-from harness.errors import BusError, ControllerError, CrcError, FrameError, LockstepTimeout
+from harness.errors import BusError, ControllerError, CrcError, FrameError, LockstepTimeout, PlantDiverged
 from harness.loop.checks import FrameBudget, FrameChecks
 from harness.loop.roles import FrameRoles
 from harness.record.frame_log import FrameLog
@@ -85,6 +85,7 @@ class LoopSide:
         self.timing = TimingRecorder(self.period_s, "", lateness_s=trace.columns["tick_lateness_s"],
                                      latency_s=trace.columns["loop_latency_s"])
         self.fault: Fault | None = None
+        self._applied = self.idle_command  # what the plant applied over the last period
         self.tick = -1                     # the newest tick whose feedback went out
         roles = self.roles
         self.feedback_name, self.answer_name = roles.feedback, roles.answer
@@ -151,7 +152,12 @@ class LoopSide:
         raise NotImplementedError
 
     def check_plant(self, k: int) -> None:
-        """Trip (:meth:`trip`) if the plant is outside its limits at tick k."""
+        """Trip (:meth:`trip`) if the plant is outside its limits at tick k; :meth:`diverged` if its state
+        is not finite."""
+
+    def command_in_range(self, command: Any) -> bool:
+        """Whether the plant can apply ``command`` as it is (beyond it, the scenario's ``bad_command``)."""
+        return True
 
     def advance(self, k: int, command: Any) -> None:
         """Apply ``command`` over the period [k, k+1) and record what was applied."""
@@ -163,9 +169,27 @@ class LoopSide:
     # -- the mechanism --------------------------------------------------------
 
     def step(self, k: int, command: Any) -> None:
-        """The period [k, k+1): the plant's own checks, then ``command`` (the idle command once faulted)."""
-        self.check_plant(k)
-        self.advance(k, self.idle_command if self.fault is not None else command)
+        """The period [k, k+1): ``command`` (the idle command once faulted; one out of range as the scenario's
+        ``bad_command`` says), then the plant's own checks on its state at k + 1, before that tick's
+        feedback is encoded."""
+        if self.fault is not None:
+            command = self.idle_command
+        elif not self.command_in_range(command):
+            self.timing.bad_commands += 1
+            policy = self.scenario.bad_command
+            if policy == "fault":
+                self.trip("BAD_COMMAND", k, f"bad command: {command!r} is beyond what the plant can apply")
+                command = self.idle_command
+            elif policy == "refuse":
+                command = self._applied
+        self._applied = command
+        self.advance(k, command)
+        self.check_plant(k + 1)
+
+    def diverged(self, code: str, k: int, state: str) -> None:
+        """The plant's state at tick k is not finite (NaN or an infinity): trip ``code`` and end the run."""
+        self.trip(code, k, f"the plant's state is not finite ({state}): its integration diverged")
+        raise PlantDiverged(f"the plant's state is not finite at tick {k} ({state}); the run ends there")
 
     def trip(self, code: str, k: int, message: str) -> None:
         """Latch a fault at tick k (the first one stays)."""

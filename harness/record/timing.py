@@ -68,6 +68,7 @@ class TimingRecorder:
     late_commands: int = 0
     duplicate_commands: int = 0
     out_of_order_commands: int = 0
+    bad_commands: int = 0   # beyond what the plant can apply (harness.loop.side.LoopSide.step)
     frames: int = 0
     bits: int = 0
     wall_s: float = math.nan
@@ -93,6 +94,7 @@ class TimingRecorder:
             "missing_commands": missing_commands,
             "duplicate_commands": self.duplicate_commands,
             "out_of_order_commands": self.out_of_order_commands,
+            "bad_commands": self.bad_commands,
             "frames_per_s": frames_per_s,
             "bits_per_s": bits_per_s,
             "bus_load_pct": 100.0 * bits_per_s / bitrate,

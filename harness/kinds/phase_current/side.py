@@ -11,6 +11,7 @@ measured currents are zero, so the controller's error is the stimulus.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import can
@@ -33,6 +34,8 @@ class PhaseCurrentSide(LoopSide):
     def __init__(self, scenario, bus: can.BusABC, codec, frame_log, trace, **hooks: Any) -> None:
         super().__init__(scenario, bus, codec, frame_log, trace, **hooks)
         self.load = None if scenario.open_loop else RlInverterLoad(scenario.load, self.period_s)
+        lsb_v = codec.frame("PhaseVoltageCommand").message.get_signal_by_name("Va").scale
+        self._voltage_limit_v = scenario.load.phase_voltage_limit_v + lsb_v / 2 if self.load else math.inf
         self._references: list[list[float]] = []   # ticks [_references_start, + len) of the references
         self._references_start = 0
         self._reference_sequence = 0
@@ -112,6 +115,14 @@ class PhaseCurrentSide(LoopSide):
             columns["i_a"][n][row] = currents_a[n]
             columns["e_v"][n][row] = settings.error_v(reference_a - measured_a)
         self.trace.length = k + 1
+
+    def check_plant(self, k: int) -> None:
+        if self.load is not None and not all(math.isfinite(i) for i in self.load.currents_a):
+            self.diverged("OVERCURRENT", k, f"phase currents {self.load.currents_a} A")
+
+    def command_in_range(self, command_v: tuple[float, float, float]) -> bool:
+        """Within the inverter's +-Vdc/2 (to the command's half LSB); anything goes in open loop."""
+        return self.load is None or all(abs(v) <= self._voltage_limit_v for v in command_v)
 
     def advance(self, k: int, command_v: tuple[float, float, float]) -> None:
         """Apply the phase voltages over [k, k+1) (nothing to apply in open loop)."""

@@ -4,11 +4,14 @@ Each tick it sends ``Feedback`` (speed, iq, id, the counter), a changed
 ``SpeedReference`` before it and the reference again every DBC cycle after
 it, and ``PlantStatus`` on change and every cycle; it applies the ``Command``'s
 torque reference through the drive's own current loops (``plant/pmsm_drive.py``).
-The drive trips on overspeed (zero torque from then on).
+The drive trips on overspeed and over-current (zero torque from then on);
+a state that is not finite trips too and ends the run. A torque command
+beyond the drive's torque limit is a bad command (``[scenario] bad_command``).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import can
@@ -41,7 +44,10 @@ class SpeedPlantSide(LoopSide):
         self._mode_stopped = status.choice("PlantMode", "STOPPED")
         self._mode_fault = status.choice("PlantMode", "FAULT")
         self._fault_values = {name: status.choice("PlantFault", name)
-                              for name in ("NONE", "CONTROLLER_TIMEOUT", "OVERSPEED", "BAD_FRAMES")}
+                              for name in ("NONE", "CONTROLLER_TIMEOUT", "OVERSPEED", "OVERCURRENT", "BAD_COMMAND", "BAD_FRAMES")}
+        # the drive's torque limit, to the TorqueRef's half LSB (a controller at its limit sends the limit)
+        torque_ref = codec.frame("Command").message.get_signal_by_name("TorqueRef")
+        self._command_limit_nm = scenario.plant.limits.torque_limit_nm + torque_ref.scale / 2
         self._reference_every = max(1, round(codec.cycle_time_s("SpeedReference") / self.period_s))
         self._status_every = max(1, round(codec.cycle_time_s("PlantStatus") / self.period_s))
         columns = trace.columns
@@ -122,10 +128,19 @@ class SpeedPlantSide(LoopSide):
         self.trace.length = k + 1
 
     def check_plant(self, k: int) -> None:
-        limit = self.scenario.plant.limits.overspeed_rad_s
-        speed = self.plant.speed_rad_s
-        if self.fault is None and abs(speed) > limit:
-            self.trip("OVERSPEED", k, f"overspeed: {speed:.1f} rad/s beyond {limit:g} rad/s")
+        limits, plant = self.scenario.plant.limits, self.plant
+        speed, current = plant.speed_rad_s, math.hypot(plant.iq_a, plant.id_a)
+        if not (math.isfinite(speed) and math.isfinite(current)):
+            self.diverged("OVERSPEED" if not math.isfinite(speed) else "OVERCURRENT", k,
+                          f"speed {speed} rad/s, |i_dq| {current} A")
+        if self.fault is None:
+            if abs(speed) > limits.overspeed_rad_s:
+                self.trip("OVERSPEED", k, f"overspeed: {speed:.1f} rad/s beyond {limits.overspeed_rad_s:g} rad/s")
+            elif current > limits.overcurrent_a:
+                self.trip("OVERCURRENT", k, f"over-current: |i_dq| {current:.2f} A beyond {limits.overcurrent_a:g} A")
+
+    def command_in_range(self, torque_nm: float) -> bool:
+        return abs(torque_nm) <= self._command_limit_nm
 
     def advance(self, k: int, torque_nm: float) -> None:
         """Apply ``torque_nm`` over the period [k, k+1) and record it."""
