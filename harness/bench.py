@@ -1,8 +1,10 @@
 """One scenario, one or more strategies: bus, controller, plant, recorder, report.
 
 Whatever happens to a run (a timeout, a dead controller, a bus error, Ctrl-C,
-a bug), its frame log is closed, its trace is written and the report marks it
-incomplete; the strategies already run keep their results.
+SIGTERM, SIGHUP, a bug), its frame log is closed, its trace is written and the
+report marks it incomplete; the strategies already run keep their results. A
+stop signal that comes while a run is written up waits until it is
+(``docs/design.md``, "Stops").
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from harness.affinity import pinned, plan_cpus
 from harness.errors import HilError, InputError, RunInterrupted
 from harness.kinds import kind_of
 from harness.launch import managed_controller, resolve_mode
+from harness.lifeline import stop_signals_held
 from harness.loop.lockstep import LockstepClock
 from harness.loop.realtime import RealtimeClock
 from harness.loop.side import LoopSide
@@ -69,6 +72,7 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     clock: LockstepClock | RealtimeClock | None = None
     cpus = plan_cpus() if mode == "realtime" else None
     busy_poll = cpus is not None and controller_mode != "thread"
+    kept: list[int] = []  # stop signals held back while the run was written up
     frame_log = frame_writer.open(out_dir / files["frames"])
     try:
         bus = open_bus(options, [codec.frame(name) for name in kind.frames.plant_receives()])
@@ -87,51 +91,54 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
             bus.shutdown()
     except HilError as err:
         error = str(err)
-    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM (hil turns it into this)
-        error = f"interrupted ({err})" if str(err) else "interrupted by the user"
+    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM or SIGHUP (hil turns them into this)
+        error = _interruption(err)
         interrupted = True
     except Exception as err:  # a bug or an unexpected library error: keep the data, say what it was
         error = f"unexpected {type(err).__name__}: {err}"
         (out_dir / f"error_{strategy}.txt").write_text(traceback.format_exc())
         files["error"] = f"error_{strategy}.txt"
     finally:
-        try:
+        # From here on a stop (a signal: the first, or another one after it) waits: the run's files and
+        # its result are written first (harness.lifeline); it then ends the compare as Ctrl-C does.
+        with stop_signals_held(kept):
             try:
-                if side is not None:
-                    side.log_frames()  # what came before a failure outside the clock's loop (a START refused)
-            finally:
-                frame_log.close()
-        except HilError as err:  # the log may be incomplete: say so, and keep the trace all the same
-            error = error or str(err)
-        trace.finish()
-        trace.write_csv(out_dir / files["trace"])
-    columns = trace.valid()
-    if controller_log.exists():
-        files["controller_log"] = controller_log.name
-    timing: dict[str, object] = {"mode": mode, "periods": 0}
-    if side is not None and clock is not None:
-        timing = side.timing.summary(max(trace.length - 1, 0), clock.missing_commands(), options.bitrate,
-                                     columns["tick_lateness_s"], columns["loop_latency_s"])
-        if mode == "realtime":
-            files["timing"] = f"timing_{strategy}.csv"
-            _write_timing_csv(out_dir / files["timing"], scenario.control_period_s, columns, trace.capacity)
-    timing["frames_logged"] = frame_log.frames
-    timing["frame_log_stalls"] = frame_log.stalls
-    if cpus:
-        timing["cpus"] = {"plant": sorted(cpus.plant),
-                          "controller": sorted(cpus.controller) if controller_mode == "process" else None}
-        timing["busy_poll"] = busy_poll
-    fault = side.fault if side is not None else None
-    run = StrategyRun(
-        strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
-        fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
-        metrics=kind.score(scenario, strategy, columns, codec), files=files, timing=timing,
-    )
-    del columns
-    shutil.rmtree(spill_dir, ignore_errors=True)
-    if rerun_log is not None:
-        rerun_log.log_run_end(strategy, run.metrics)
-    return run, interrupted
+                try:
+                    if side is not None:
+                        side.log_frames()  # what came before a failure outside the clock's loop (a START refused)
+                finally:
+                    frame_log.close()
+            except HilError as err:  # the log may be incomplete: say so, and keep the trace all the same
+                error = error or str(err)
+            trace.finish()
+            trace.write_csv(out_dir / files["trace"])
+            columns = trace.valid()
+            if controller_log.exists():
+                files["controller_log"] = controller_log.name
+            timing: dict[str, object] = {"mode": mode, "periods": 0}
+            if side is not None and clock is not None:
+                timing = side.timing.summary(max(trace.length - 1, 0), clock.missing_commands(), options.bitrate,
+                                             columns["tick_lateness_s"], columns["loop_latency_s"])
+                if mode == "realtime":
+                    files["timing"] = f"timing_{strategy}.csv"
+                    _write_timing_csv(out_dir / files["timing"], scenario.control_period_s, columns, trace.capacity)
+            timing["frames_logged"] = frame_log.frames
+            timing["frame_log_stalls"] = frame_log.stalls
+            if cpus:
+                timing["cpus"] = {"plant": sorted(cpus.plant),
+                                  "controller": sorted(cpus.controller) if controller_mode == "process" else None}
+                timing["busy_poll"] = busy_poll
+            fault = side.fault if side is not None else None
+            run = StrategyRun(
+                strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
+                fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
+                metrics=kind.score(scenario, strategy, columns, codec), files=files, timing=timing,
+            )
+            del columns
+            shutil.rmtree(spill_dir, ignore_errors=True)
+            if rerun_log is not None:
+                rerun_log.log_run_end(strategy, run.metrics)
+    return run, interrupted or bool(kept)
 
 
 def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray | SpilledColumn],
@@ -166,12 +173,13 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise HilError(f"cannot make the output folder {out_dir}: {err.strerror}") from err
-    codec = Codec(resources.dbc_path())
     runs: list[StrategyRun] = []
-    interrupted = False
-    frame_writer = FrameLogWriter()
-    rerun_log = None
+    stopped: str | None = None  # why the runs ended early, if a stop (Ctrl-C, SIGTERM, SIGHUP) ended them
+    kept: list[int] = []        # stop signals held back while the report was written
+    frame_writer = rerun_log = None
     try:
+        codec = Codec(resources.dbc_path())
+        frame_writer = FrameLogWriter()
         rerun_log = RerunLog(viewer, scenario, strategies, warn=progress) if viewer.enabled else None
         for strategy in strategies:
             started = time.perf_counter()
@@ -183,21 +191,35 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
                 status += f"; PLANT FAULT: {run.fault}"
             progress(f"{scenario.name} / {strategy}: {status} ({time.perf_counter() - started:.1f} s)")
             if interrupted:
+                stopped = run.error if interrupted_run(run) else "interrupted (as the run was written up)"
                 break
-    except KeyboardInterrupt:
-        interrupted = True
+    except KeyboardInterrupt as err:  # between runs, or while the bench's processes started
+        stopped = _interruption(err)
         raise
     finally:
-        frame_writer.close()
-        try:
-            report = build_report(kind, scenario, runs, mode=mode, bus=options.describe(), controller=controller_mode)
-            write_reports(kind, report, out_dir)
-        finally:
-            if rerun_log is not None:
-                rerun_log.close(interrupted)
-    if interrupted:
+        with stop_signals_held(kept):  # a stop now waits for the report and the recording
+            try:
+                if frame_writer is not None:
+                    frame_writer.close()
+                report = build_report(kind, scenario, runs, mode=mode, bus=options.describe(),
+                                      controller=controller_mode, stopped=stopped)
+                write_reports(kind, report, out_dir)
+            finally:
+                if rerun_log is not None:
+                    rerun_log.close(interrupted=stopped is not None)
+    if stopped is not None or kept:
         raise RunInterrupted(f"interrupted; partial results in {out_dir}")
     return report
+
+
+def interrupted_run(run: StrategyRun) -> bool:
+    """Whether a stop ended ``run`` before its end."""
+    return bool(run.error and run.error.startswith("interrupted"))
+
+
+def _interruption(stop: KeyboardInterrupt) -> str:
+    """A run's error when a stop ended it: hil raises KeyboardInterrupt("signal SIGTERM") for each signal."""
+    return f"interrupted ({stop})" if str(stop) else "interrupted by the user"
 
 
 __all__ = ["EXTERNAL", "MODES", "check_strategies", "default_strategies", "run_scenario", "run_strategy"]

@@ -13,12 +13,16 @@ this module again as its ``__main__``, and needs none of them (they were
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
+import threading
+import traceback
 from pathlib import Path
 
 import harness
 from harness.errors import HilError, InputError, RunInterrupted, ScenarioError
+from harness.lifeline import STOP_SIGNALS, die_with_parent
 
 #: hil's exit statuses besides 0: a failure (the bus, the controller, the frame log), bad input (an
 #: InputError, as argparse's own usage errors), a run left incomplete, a plant fault, an interruption.
@@ -33,6 +37,7 @@ def _parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(prog="hil", description="HIL bench for motor-drive controllers over CAN")
     parser.add_argument("--version", action="version", version=f"hil-bench {harness.__version__}")  # pyproject's too
+    parser.add_argument("--debug", action="store_true", help="show an error's traceback instead of one line")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def scenario_command(name: str, help_text: str) -> argparse.ArgumentParser:
@@ -95,6 +100,10 @@ def _parser() -> argparse.ArgumentParser:
     faults.add_argument("--answer-lag", type=periods, default=0, metavar="PERIODS",
                         help="hold each answer until this many later feedback frames have arrived")
     faults.add_argument("--silent-after", type=periods, metavar="PERIODS", help="stop answering after this many")
+    # For the bench that starts it (harness.launch.ProcessController): say "ready" on this pipe once the bus
+    # is open, and end with that process.
+    ctl.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)
+    ctl.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     add_bus_arguments(ctl)
 
     sub.add_parser("scenarios", help="list the bundled scenarios: name, kind and description",
@@ -156,6 +165,8 @@ def _controller(args: argparse.Namespace) -> int:
     from harness.wire.bus import BusOptions
     from harness.wire.codec import Codec
 
+    if args.parent_pid is not None:
+        die_with_parent(args.parent_pid)
     scenario = load_scenario(args.scenario)
     check_strategies(scenario, [args.strategy])
     codec = Codec(resources.dbc_path())
@@ -166,6 +177,9 @@ def _controller(args: argparse.Namespace) -> int:
                          silent_after_periods=args.silent_after)
         print(f"hil controller: {args.strategy} on {options.interface}:{options.channel}, "
               f"period {node.period_us} us", file=sys.stderr, flush=True)
+        if args.ready_fd is not None:
+            os.write(args.ready_fd, b"ready\n")
+            os.close(args.ready_fd)
         gc.collect()
         gc.freeze()  # a full collection over the imported modules would stall an answer by milliseconds
         node.serve(exit_on_stop=args.exit_on_stop, busy_poll=args.busy_poll)
@@ -247,13 +261,34 @@ def _scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
-def _terminated(signum: int, frame: object) -> None:
-    """SIGTERM takes Ctrl-C's path: the run stops, its data is written, its controller is stopped."""
-    raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+class _Stops:
+    """SIGINT (Ctrl-C), SIGTERM and SIGHUP: the first is raised as KeyboardInterrupt (Ctrl-C's own, or one
+    naming the signal), which stops the run and writes what it has (``harness.bench``); the next ones are
+    only noted, so that they never cut that short (``docs/design.md``, "Stops")."""
+
+    def __init__(self) -> None:
+        self.first: str | None = None
+
+    def __call__(self, signum: int, frame: object) -> None:
+        name = signal.Signals(signum).name
+        if signum in signal.pthread_sigmask(signal.SIG_BLOCK, []):
+            # Held back in this thread (harness.lifeline.stop_signals_held) but delivered through another
+            # one: keep it waiting here until the block ends.
+            signal.pthread_kill(threading.get_ident(), signum)
+            return
+        if self.first is None:
+            self.first = name
+            raise KeyboardInterrupt() if signum == signal.SIGINT else KeyboardInterrupt(f"signal {name}")
+        print(f"hil: {name}: stopping already (after {self.first}); writing what the run has", file=sys.stderr,
+              flush=True)
+
+    def install(self) -> None:
+        for signum in STOP_SIGNALS:
+            signal.signal(signum, self)
 
 
 def main(argv: list[str] | None = None) -> int:
-    signal.signal(signal.SIGTERM, _terminated)
+    _Stops().install()
     args = _parser().parse_args(argv)
     commands = {"controller": _controller, "tune": _tune, "scenarios": _scenarios}
     try:
@@ -264,12 +299,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("hil: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except InputError as err:
-        print(f"hil: error: {err}", file=sys.stderr)
-        return EXIT_USAGE
     except HilError as err:
-        print(f"hil: error: {err}", file=sys.stderr)
-        return EXIT_FAILED
+        if args.debug:
+            traceback.print_exc()
+        else:
+            print(f"hil: error: {err}", file=sys.stderr)
+        return EXIT_USAGE if isinstance(err, InputError) else EXIT_FAILED
 
 
 if __name__ == "__main__":

@@ -9,16 +9,19 @@ The node is the scenario's kind's (``LoopKind.make_node``):
 * ``thread``: the node in a thread of this process (the realtime default on
   ``virtual``: a realtime controller must run beside the plant's clock);
 * ``process``: ``hil controller`` as a child process on the same bus options
-  (any other interface); stopped by pid;
+  (any other interface), waited for until its bus is open; stopped by STOP, then by pid, and never
+  left behind;
 * ``external``: nothing is started: someone else's controller is on the bus.
 """
 
 from __future__ import annotations
 
 import os
+import select
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 from harness.errors import ControllerError, InputError
@@ -116,6 +119,17 @@ class ThreadController(ExternalController):
 
 
 class ProcessController(ExternalController):
+    """``hil controller`` in a child process: in a process group of its own (a signal to the bench's group
+    reaches the bench alone, which sends STOP), with a parent-death SIGTERM (it ends with the bench, even a
+    killed one: :mod:`harness.lifeline`). Entered once the controller has said it is ready: its bus is
+    open and its node made (``--ready-fd``), so that the START handshake's ``startup_timeout_s`` times the
+    handshake, not a slow machine's Python start."""
+
+    #: for a controller process to open its bus: a cold Python importing python-can and cantools took
+    #: over 30 s in the vcan lane's emulated guest; a dead process is an error at once
+    READY_TIMEOUT_S = 300.0
+    READY_POLL_S = 0.25  # its liveness is looked at this often meanwhile
+
     def __init__(self, scenario, strategy: str, options: BusOptions, log_path: Path,
                  cpus: frozenset[int] | None = None) -> None:
         self.command = [sys.executable, "-m", "harness.cli", "controller", "--strategy", strategy,
@@ -125,15 +139,44 @@ class ProcessController(ExternalController):
         self._process: subprocess.Popen | None = None
 
     def __enter__(self) -> ProcessController:
-        with self.log_path.open("wb") as log:
-            self._process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=log,
-                                             stderr=subprocess.STDOUT)
-        if self.cpus:
-            try:
-                os.sched_setaffinity(self._process.pid, self.cpus)
-            except OSError:  # the child already exited: check() will say why
-                pass
+        ready_fd, said_ready_fd = os.pipe()
+        entered = False
+        try:
+            with self.log_path.open("wb") as log:
+                self._process = subprocess.Popen(
+                    [*self.command, "--ready-fd", str(said_ready_fd), "--parent-pid", str(os.getpid())],
+                    stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, pass_fds=(said_ready_fd,),
+                    process_group=0)
+            fd, said_ready_fd = said_ready_fd, None
+            os.close(fd)
+            if self.cpus:
+                try:
+                    os.sched_setaffinity(self._process.pid, self.cpus)
+                except OSError:  # the child already exited: check() will say why
+                    pass
+            self._await_ready(ready_fd)
+            entered = True
+        finally:
+            os.close(ready_fd)
+            if said_ready_fd is not None:
+                os.close(said_ready_fd)
+            if not entered:  # a stop or a failure while it started: it must not outlive the bench
+                self.__exit__(KeyboardInterrupt)
         return self
+
+    def _await_ready(self, ready_fd: int) -> None:
+        """Return once the controller has said it is ready; ControllerError if it exits first or takes
+        longer than READY_TIMEOUT_S."""
+        deadline = time.monotonic() + self.READY_TIMEOUT_S
+        while (remaining := deadline - time.monotonic()) > 0:
+            readable, _, _ = select.select([ready_fd], [], [], min(self.READY_POLL_S, remaining))
+            if readable and os.read(ready_fd, 64):
+                return
+            if readable:  # the pipe's end: it closed it without a word, or exited
+                self._process.wait(self.READY_POLL_S)
+            self.check()
+        raise ControllerError(f"the controller process (pid {self._process.pid}) did not open its bus within "
+                              f"{self.READY_TIMEOUT_S:g} s (log: {self.log_path})")
 
     def __exit__(self, exc_type: type | None, *exc: object) -> None:
         process = self._process

@@ -18,7 +18,7 @@ from typing import Any
 
 from harness.loop.kind import LoopKind
 
-REPORT_SCHEMA_VERSION = 2  # 2: "kind", and the phase-current results and "paper"
+REPORT_SCHEMA_VERSION = 3  # 2: "kind", and the phase-current results and "paper"; 3: "stopped"
 
 
 @dataclass
@@ -56,12 +56,13 @@ def _json_safe(value: Any) -> Any:
 
 
 def build_report(kind: LoopKind, scenario, runs: list[StrategyRun], *, mode: str, bus: Mapping[str, Any],
-                 controller: str) -> dict[str, Any]:
-    """report.json's content."""
+                 controller: str, stopped: str | None = None) -> dict[str, Any]:
+    """report.json's content; ``stopped``: why the runs ended early, if a stop (Ctrl-C, a signal) ended them."""
     return _json_safe({
         "schema_version": REPORT_SCHEMA_VERSION,
         "kind": scenario.kind,
-        "complete": bool(runs) and all(r.complete for r in runs),
+        "complete": bool(runs) and all(r.complete for r in runs) and stopped is None,
+        "stopped": stopped,
         "mode": mode,
         "bus": dict(bus),
         "controller": controller,
@@ -140,7 +141,8 @@ def write_reports(kind: LoopKind, report: Mapping[str, Any], out_dir: Path) -> N
         f"- mode: {report['mode']}, control period {scenario['control_period_s'] * 1e6:g} us, "
         f"command delay {scenario['command_delay_periods']} period(s)",
         f"- bus: {report['bus']['interface']} {report['bus']['channel']}; controller: {report['controller']}",
-        f"- complete: {'yes' if report['complete'] else '**no**'}",
+        f"- complete: {'yes' if report['complete'] else '**no**'}"
+        + (f" ({report['stopped']})" if report.get("stopped") else ""),
         "",
         *kind.summary_lines(report, comparison_table(kind, report, markdown=True)),
         "## All scores",

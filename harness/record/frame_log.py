@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import signal
 from dataclasses import dataclass
 from multiprocessing import shared_memory
 from multiprocessing.connection import wait
@@ -44,6 +43,7 @@ import can
 
 from harness.affinity import plan_cpus
 from harness.errors import HilError
+from harness.lifeline import stop_signals_held
 from harness.record.frame_writer import RECORD, serve
 
 
@@ -77,9 +77,10 @@ class FrameLogWriter:
     """The writer process and its ring: one per bench invocation, a :class:`FrameLog` at a time.
 
     A context manager; :meth:`close` ends the process (and closes a log still
-    open). The process ignores Ctrl-C and finishes what the bench tells it;
-    if the bench dies, it writes what is in the ring, closes the log and
-    exits.
+    open). The process runs in a process group of its own, ignores Ctrl-C
+    and SIGHUP and finishes what the bench tells it; if the bench dies (even
+    by SIGKILL), it writes what is in the ring, closes the log, unlinks the
+    ring and its semaphores and exits.
     """
 
     START_TIMEOUT_S = 60.0   # a spawned Python with python-can, on a loaded machine
@@ -101,26 +102,21 @@ class FrameLogWriter:
         self._open: FrameLog | None = None
         self._broken: str | None = None  # why the process cannot be used any more
         self._closed = False
-        # A terminal's Ctrl-C reaches the whole process group: the writer ignores it and finishes
-        # what the bench tells it to (the setting is inherited across the spawn).
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-        started = False
-        try:
-            self._process.start()
-            started = True
-        finally:  # whatever stops the start (Ctrl-C included), the shared memory is released
-            signal.signal(signal.SIGINT, previous)
-            child_conn.close()
-            if not started:
-                self._release()
+        # The writer leaves the bench's process group as it starts (harness.lifeline): a signal to the
+        # group (Ctrl-C, a kill of the group) reaches the bench alone, which closes the log first.
         ready = False
         try:
+            try:
+                with stop_signals_held():
+                    self._process.start()
+            finally:
+                child_conn.close()
             cpus = plan_cpus()
             if cpus:  # never on the CPU a realtime plant's loop will have to itself
                 os.sched_setaffinity(self._process.pid, cpus.controller)
             self._reply("start", self.START_TIMEOUT_S)
             ready = True
-        finally:
+        finally:  # whatever stops the start (Ctrl-C included), the process ends and the ring is released
             if not ready:
                 self._stop()
 

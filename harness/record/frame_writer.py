@@ -12,12 +12,14 @@ It wakes every ``drain_interval_s``, on a command, or when its parent dies:
 ``open``/``close`` a log (each answered), ``drain`` (the loop found the ring
 full), ``exit``. Whatever ends it (``exit``, its parent gone, SIGTERM), it
 first writes what is in the ring and closes the log properly (the BLF
-footer). Ctrl-C is ignored: a terminal sends it to the whole process group,
-and the bench decides what happens next. SIGTERM is a deadline: a ``kill``
-of the group reaches the bench too, which takes Ctrl-C's path (it stops its
-controller, then closes the log and this process), and multiprocessing
-sends it to a daemon it stops at exit; ``TERM_GRACE_S`` later, whatever the
-bench is doing, this process writes what it has and ends.
+footer); a parent gone without a word (killed) leaves it the ring and the
+semaphores to unlink too. It runs in a process group of its own
+(:mod:`harness.lifeline`), so a signal meant for the bench's group never
+reaches it; Ctrl-C and SIGHUP are ignored all the same: the bench decides
+what happens next. SIGTERM is a deadline (multiprocessing sends it to a
+daemon left running at exit, systemd to a whole cgroup): ``TERM_GRACE_S``
+later, whatever the bench is doing, this process writes what it has and
+ends.
 
 python-can is imported once the process has said it is ready (~0.3 s of its
 start-up, while the bench goes on starting its rerun recorder).
@@ -32,6 +34,8 @@ import struct
 import time
 from multiprocessing import shared_memory
 from multiprocessing.connection import Connection, wait
+
+from harness.lifeline import forget_shared_memory, leave_process_group
 
 _new_message = object.__new__  # a can.Message whose slots the writer fills
 
@@ -95,6 +99,7 @@ class _Writer:
     def __init__(self, conn: Connection, ring_name: str, ring_frames: int, free, used,
                  drain_interval_s: float) -> None:
         self.conn = conn
+        self.ring_name = ring_name
         self.shm = shared_memory.SharedMemory(name=ring_name)
         self.ring_bytes = RECORD.size * ring_frames
         self.free, self.used = free, used
@@ -128,6 +133,9 @@ class _Writer:
             if self.log is not None:
                 self.log.close()
             self.shm.close()
+            if not parent.is_alive():  # killed: the bench cannot unlink them any more
+                forget_shared_memory(blocks=(self.ring_name,),
+                                     semaphores=(self.free._semlock.name, self.used._semlock.name))
 
     def obey(self) -> bool:
         """Carry out the bench's next command; False once the process should end."""
@@ -165,7 +173,7 @@ class _Writer:
 
 def serve(conn: Connection, ring_name: str, ring_frames: int, free, used, drain_interval_s: float) -> None:
     """The writer process's entry point (spawned by :class:`harness.record.frame_log.FrameLogWriter`)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
     writer = _Writer(conn, ring_name, ring_frames, free, used, drain_interval_s)
-    signal.signal(signal.SIGTERM, writer.on_sigterm)
+    leave_process_group({signal.SIGINT: signal.SIG_IGN, signal.SIGHUP: signal.SIG_IGN,
+                         signal.SIGTERM: writer.on_sigterm})
     writer.run()

@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import signal
+from multiprocessing.connection import wait
 from pathlib import Path
 
 from harness.affinity import plan_cpus
+from harness.lifeline import stop_signals_held
 from harness.record.trace import Trace
 from harness.view.options import ViewerOptions, warn
 from harness.view.series import RecordingPlan, views_of
@@ -55,25 +56,32 @@ class RerunLog:
                              marks=tuple(self._kind.marks(scenario)))
         context = multiprocessing.get_context("spawn")
         self._commands = context.Queue()
-        ready = context.Event()
-        self._process = context.Process(target=_record, args=(self._commands, ready, options, plan),
+        ready, said_ready = context.Pipe(duplex=False)  # a pipe, not an Event: a stop cannot leave it locked
+        self._process = context.Process(target=_record, args=(self._commands, said_ready, options, plan),
                                         name="hil-rerun", daemon=True)
-        # A terminal's Ctrl-C reaches the whole process group: the recorder ignores it and finishes
-        # what the bench tells it to (the setting is inherited across the spawn).
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-        try:
-            self._process.start()
-        finally:
-            signal.signal(signal.SIGINT, previous)
-        cpus = plan_cpus()
-        if cpus:  # never on the CPU a realtime plant's loop will have to itself
-            os.sched_setaffinity(self._process.pid, cpus.controller)
         self._traces: list[Trace] = []
         self._followed: dict[str, Trace] = {}
         self.warn = warn
-        # Its start-up (importing rerun, opening sinks: ~1-2 s of CPU) must not overlap a run.
-        if not ready.wait(self.START_TIMEOUT_S):
-            warn("hil: warning: the rerun recorder is slow to start; the runs go on")
+        # The recorder leaves the bench's process group as it starts (harness.lifeline): a signal to the
+        # group reaches the bench alone, which closes the recording first.
+        started = False
+        try:
+            try:
+                with stop_signals_held():
+                    self._process.start()
+            finally:
+                said_ready.close()
+            cpus = plan_cpus()
+            if cpus:  # never on the CPU a realtime plant's loop will have to itself
+                os.sched_setaffinity(self._process.pid, cpus.controller)
+            # Its start-up (importing rerun, opening sinks: ~1-2 s of CPU) must not overlap a run.
+            if not wait([ready, self._process.sentinel], self.START_TIMEOUT_S):
+                warn("hil: warning: the rerun recorder is slow to start; the runs go on")
+            started = True
+        finally:  # a stop during the start (Ctrl-C, SIGTERM) ends the recorder too
+            ready.close()
+            if not started:
+                self.close(interrupted=True)
 
     def new_trace(self, ticks: int, columns: tuple[str, ...], spill_dir: Path | None = None) -> Trace:
         """A trace in shared memory that the recorder can follow; freed by :meth:`close`, whatever happens."""
@@ -109,9 +117,12 @@ class RerunLog:
         self._commands.put(("end", strategy, marks))
 
     def close(self, interrupted: bool = False) -> None:
+        """Have the recorder send what is left and close the recording (the .rrd's footer), then free the
+        traces' shared memory; a recorder that does not finish in time is stopped."""
         try:
-            self._commands.put(("close",))
-            self._process.join(self.INTERRUPTED_TIMEOUT_S if interrupted else self.CLOSE_TIMEOUT_S)
+            if self._process.is_alive():
+                self._commands.put(("close",))
+                self._process.join(self.INTERRUPTED_TIMEOUT_S if interrupted else self.CLOSE_TIMEOUT_S)
             if self._process.is_alive():
                 self.warn("hil: warning: the rerun recorder did not finish; stopping it (the .rrd may be cut short)")
                 self._process.terminate()

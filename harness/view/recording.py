@@ -25,11 +25,13 @@ import subprocess
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from multiprocessing.connection import Connection
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from harness.lifeline import forget_shared_memory, leave_process_group
 from harness.record.trace import Trace
 from harness.view.options import (FLUSH_S, GRPC_PORT, SERVE_WEB_GRPC_PORT, WEB_VIEWER_PORT, ViewerOptions,
                                   rerun_binary, warn)
@@ -226,21 +228,33 @@ class _Recording:
             self.recording.disconnect()  # writes the .rrd's footer
 
 
-def record(commands: multiprocessing.Queue, ready, options: ViewerOptions, plan: RecordingPlan) -> None:
+def _terminated(signum: int, frame: object) -> None:
+    """SIGTERM (the bench stopping a recorder that did not finish in time, or systemd's stop of a whole
+    cgroup): close the recording with what it has; a second one does not cut that short."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise SystemExit(f"the rerun recorder was stopped by {signal.Signals(signum).name}")
+
+
+def record(commands: multiprocessing.Queue, ready: Connection, options: ViewerOptions, plan: RecordingPlan) -> None:
     """The recorder process: follow the shared traces it is told about until "close" (or its parent dies).
 
     A run cut short (the bench interrupted, or gone) keeps the rows it had: they are sent before the
-    recording is closed.
+    recording is closed. The process runs in a process group of its own (:mod:`harness.lifeline`), ignores
+    Ctrl-C and SIGHUP (the bench tells it when to close) and closes the recording on SIGTERM; a bench
+    that was killed leaves it the traces' shared memory to unlink.
     """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        recording = _Recording(options, plan)
-    finally:
-        ready.set()
+    leave_process_group({signal.SIGINT: signal.SIG_IGN, signal.SIGHUP: signal.SIG_IGN, signal.SIGTERM: _terminated})
+    recording = _Recording(options, plan)
     policy = FlushPolicy.of(options)
     parent = multiprocessing.parent_process()
     streams: dict[str, _Stream] = {}
+    followed: list[str] = []  # the names of the traces' shared memory blocks
     try:
+        try:
+            ready.send(True)
+            ready.close()
+        except OSError:  # the bench is gone already: what follows closes the recording
+            pass
         while parent is None or parent.is_alive():
             try:
                 command = commands.get(timeout=FLUSH_S)
@@ -252,6 +266,7 @@ def record(commands: multiprocessing.Queue, ready, options: ViewerOptions, plan:
                 _, strategy, name, ticks, capacity, columns, lag_rows = command
                 trace = Trace.attach(name, ticks, capacity, columns)
                 streams[strategy] = _Stream(trace, lag_rows, policy)
+                followed.append(name)
             now_s = time.monotonic()
             for strategy, stream in streams.items():
                 final = stream.trace.length - stream.lag_rows
@@ -272,4 +287,8 @@ def record(commands: multiprocessing.Queue, ready, options: ViewerOptions, plan:
         finally:
             for stream in streams.values():
                 stream.trace.release()
-            recording.close()
+            try:
+                recording.close()
+            finally:
+                if parent is not None and not parent.is_alive():  # killed: the bench cannot unlink them
+                    forget_shared_memory(blocks=tuple(followed))

@@ -1,0 +1,99 @@
+"""The bench's child processes: out of the way of the signals meant for the bench, and never without it.
+
+Every process the bench starts (the controller process, the frame-log
+writer, the rerun recorder, a viewer) runs in a process group of its own,
+so that a signal sent to the bench's group (a terminal's Ctrl-C, ``timeout``,
+``kill -- -PGID``, a CI runner) reaches the bench alone: the bench then
+stops its children in order (STOP to the controller, the frame log written
+out, the .rrd closed) instead of having them die before it. And each child
+ends when the bench does, however the bench ends, SIGKILL included: the
+spawned Python children watch their parent's sentinel (a pipe that
+multiprocessing closes when the parent dies) and finish their files first;
+the others ask the kernel for a parent-death signal (:func:`die_with_parent`).
+``docs/design.md`` ("Stops") says what happens on each kind of stop.
+
+``python -m harness.lifeline PARENT_PID COMMAND...`` runs a command that
+cannot ask for a parent-death signal itself (the rerun viewer binary) with
+one: the signal survives ``execve``.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
+from pathlib import Path
+
+#: What stops the bench (hil turns each into Ctrl-C's KeyboardInterrupt).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+PR_SET_PDEATHSIG = 1      # <linux/prctl.h>
+SHARED_MEMORY = Path("/dev/shm")  # where Linux keeps POSIX shared memory and named semaphores
+
+
+@contextmanager
+def stop_signals_held(kept: list[int] | None = None) -> Iterator[None]:
+    """Hold the stop signals back in this thread for the block: while a child process is started (the
+    child inherits the mask, and lets them through once it has left the bench's process group and set its
+    own handlers: :func:`leave_process_group`; multiprocessing starts its resource tracker the same way),
+    or while the bench writes what a stop must not cut short.
+
+    A stop signal that comes meanwhile is raised as the block ends; given ``kept``, it is appended to it
+    instead, for the caller to act on.
+    """
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        if kept is not None:
+            while (info := signal.sigtimedwait(STOP_SIGNALS, 0)) is not None:
+                kept.append(info.si_signo)
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def leave_process_group(handlers: dict[int, object]) -> None:
+    """In a child started under :func:`stop_signals_held`: a process group of its own, ``handlers`` for
+    the stop signals (``signal.SIG_IGN`` or a function), then the signals let through."""
+    os.setpgid(0, 0)
+    for signum, handler in handlers.items():
+        signal.signal(signum, handler)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+
+
+def die_with_parent(parent_pid: int, signum: int = signal.SIGTERM) -> None:
+    """Have the kernel send ``signum`` to this process when its parent ends (Linux's
+    ``prctl(PR_SET_PDEATHSIG)``); at once if ``parent_pid`` has already ended (it is no longer the parent).
+
+    The parent is the thread that started this process: the bench starts its children from its main thread.
+    """
+    import ctypes  # here: every spawned child imports this module, and only a few need it
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, signum, 0, 0, 0) != 0:
+        error = ctypes.get_errno()
+        raise OSError(error, f"prctl(PR_SET_PDEATHSIG): {os.strerror(error)}")
+    if os.getppid() != parent_pid:  # it ended before the prctl: nobody will send the signal
+        os.kill(os.getpid(), signum)
+
+
+def forget_shared_memory(blocks: tuple[str, ...] = (), semaphores: tuple[str, ...] = ()) -> None:
+    """Unlink POSIX shared memory ``blocks`` and named ``semaphores`` by name (those already gone are
+    skipped): what a child does for a parent that died without doing it. (multiprocessing's own unlink
+    would start a resource tracker of its own in the child.)"""
+    paths = [SHARED_MEMORY / name.lstrip("/") for name in blocks]
+    paths += [SHARED_MEMORY / f"sem.{name.lstrip('/')}" for name in semaphores]
+    for path in paths:
+        with suppress(FileNotFoundError):
+            os.unlink(path)
+
+
+def main(argv: list[str]) -> None:
+    """``PARENT_PID COMMAND...``: exec COMMAND with a parent-death SIGTERM."""
+    parent_pid, *command = argv
+    die_with_parent(int(parent_pid))
+    os.execvp(command[0], command)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
