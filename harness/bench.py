@@ -35,6 +35,7 @@ from harness.wire.codec import Codec
 
 MODES = ("lockstep", "realtime")
 EXTERNAL = "external"  # the result label of a controller the bench did not start
+UNFINISHED = "unfinished: the bench is still running, or it was killed"  # the report's "stopped" until the end
 
 
 def default_strategies(scenario) -> list[str]:
@@ -174,6 +175,11 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
     except OSError as err:
         raise HilError(f"cannot make the output folder {out_dir}: {err.strerror}") from err
     runs: list[StrategyRun] = []
+    describe = {"mode": mode, "bus": options.describe(), "controller": controller_mode}
+    try:  # until the runs are written up, the report says that they are not: what a SIGKILL leaves
+        write_reports(kind, build_report(kind, scenario, runs, **describe, stopped=UNFINISHED), out_dir)
+    except OSError as err:
+        raise HilError(f"cannot write into the output folder {out_dir}: {err.strerror}") from err
     stopped: str | None = None  # why the runs ended early, if a stop (Ctrl-C, SIGTERM, SIGHUP) ended them
     kept: list[int] = []        # stop signals held back while the report was written
     frame_writer = rerun_log = None
@@ -201,8 +207,7 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
             try:
                 if frame_writer is not None:
                     frame_writer.close()
-                report = build_report(kind, scenario, runs, mode=mode, bus=options.describe(),
-                                      controller=controller_mode, stopped=stopped)
+                report = build_report(kind, scenario, runs, **describe, stopped=stopped)
                 write_reports(kind, report, out_dir)
             finally:
                 if rerun_log is not None:

@@ -289,7 +289,11 @@ class _Stops:
 
 def main(argv: list[str] | None = None) -> int:
     _Stops().install()
-    args = _parser().parse_args(argv)
+    try:
+        args = _parser().parse_args(argv)
+    except KeyboardInterrupt:  # a stop while the modules load (a controller process stopped as it starts)
+        print("hil: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     commands = {"controller": _controller, "tune": _tune, "scenarios": _scenarios}
     try:
         return commands.get(args.command, _run)(args)

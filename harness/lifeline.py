@@ -52,13 +52,16 @@ def stop_signals_held(kept: list[int] | None = None) -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
-def leave_process_group(handlers: dict[int, object]) -> None:
+def leave_process_group(handlers: dict[int, object]) -> int:
     """In a child started under :func:`stop_signals_held`: a process group of its own, ``handlers`` for
-    the stop signals (``signal.SIG_IGN`` or a function), then the signals let through."""
+    the stop signals (``signal.SIG_IGN`` or a function), then the signals let through. Returns the
+    bench's process group (for :func:`forget_shared_memory`)."""
+    bench_group = os.getpgid(0)
     os.setpgid(0, 0)
     for signum, handler in handlers.items():
         signal.signal(signum, handler)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+    return bench_group
 
 
 def die_with_parent(parent_pid: int, signum: int = signal.SIGTERM) -> None:
@@ -77,15 +80,31 @@ def die_with_parent(parent_pid: int, signum: int = signal.SIGTERM) -> None:
         os.kill(os.getpid(), signum)
 
 
-def forget_shared_memory(blocks: tuple[str, ...] = (), semaphores: tuple[str, ...] = ()) -> None:
-    """Unlink POSIX shared memory ``blocks`` and named ``semaphores`` by name (those already gone are
-    skipped): what a child does for a parent that died without doing it. (multiprocessing's own unlink
-    would start a resource tracker of its own in the child.)"""
+def forget_shared_memory(bench_group: int, blocks: tuple[str, ...] = (), semaphores: tuple[str, ...] = ()) -> None:
+    """In a child whose bench was killed: unlink the POSIX shared memory ``blocks`` and named
+    ``semaphores`` it shared (by name; those already gone are skipped), unless someone of the bench's
+    process group is left. That is multiprocessing's resource tracker, which unlinks what the bench made
+    once the bench and its children have all ended; a kill of the whole group took the tracker too.
+    (multiprocessing's own unlink would start a tracker of its own in the child.)"""
+    if _group_lives(bench_group):
+        return
     paths = [SHARED_MEMORY / name.lstrip("/") for name in blocks]
     paths += [SHARED_MEMORY / f"sem.{name.lstrip('/')}" for name in semaphores]
     for path in paths:
         with suppress(FileNotFoundError):
             os.unlink(path)
+
+
+def _group_lives(group: int) -> bool:
+    """Whether a process of ``group`` is still running (not a zombie, which ``killpg(group, 0)`` counts)."""
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            state, _, pgrp = stat.read_text().rpartition(")")[2].split()[:3]
+        except OSError:  # gone meanwhile
+            continue
+        if int(pgrp) == group and state not in "ZX":
+            return True
+    return False
 
 
 def main(argv: list[str]) -> None:

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import importlib
 import multiprocessing
+import os
 import signal
 import struct
 import time
@@ -107,6 +108,7 @@ class _Writer:
         self.offset = 0
         self.log: _Log | None = None
         self.stop_at_s: float | None = None  # monotonic; set by SIGTERM
+        self.bench_group = os.getpgid(0)  # the bench's: serve() leaves it once this is made
 
     def on_sigterm(self, signum, frame) -> None:
         if self.stop_at_s is None:
@@ -134,7 +136,7 @@ class _Writer:
                 self.log.close()
             self.shm.close()
             if not parent.is_alive():  # killed: the bench cannot unlink them any more
-                forget_shared_memory(blocks=(self.ring_name,),
+                forget_shared_memory(self.bench_group, blocks=(self.ring_name,),
                                      semaphores=(self.free._semlock.name, self.used._semlock.name))
 
     def obey(self) -> bool:

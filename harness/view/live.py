@@ -55,9 +55,10 @@ class RerunLog:
                              strategies=tuple(strategies), views=views_of(self._kind, scenario),
                              marks=tuple(self._kind.marks(scenario)))
         context = multiprocessing.get_context("spawn")
-        self._commands = context.Queue()
-        ready, said_ready = context.Pipe(duplex=False)  # a pipe, not an Event: a stop cannot leave it locked
-        self._process = context.Process(target=_record, args=(self._commands, said_ready, options, plan),
+        # Pipes, not a Queue and an Event: no semaphore to leak, no lock a stop could leave held, no thread.
+        commands, self._commands = context.Pipe(duplex=False)
+        ready, said_ready = context.Pipe(duplex=False)
+        self._process = context.Process(target=_record, args=(commands, said_ready, options, plan),
                                         name="hil-rerun", daemon=True)
         self._traces: list[Trace] = []
         self._followed: dict[str, Trace] = {}
@@ -70,6 +71,7 @@ class RerunLog:
                 with stop_signals_held():
                     self._process.start()
             finally:
+                commands.close()
                 said_ready.close()
             cpus = plan_cpus()
             if cpus:  # never on the CPU a realtime plant's loop will have to itself
@@ -98,8 +100,7 @@ class RerunLog:
         row, so the lag covers the 8-bit counter's reach.
         """
         self._followed[strategy] = trace
-        self._commands.put(("stream", strategy, trace.shm.name, trace.ticks, trace.capacity, trace.data_columns,
-                            lag_rows))
+        self._tell(("stream", strategy, trace.shm.name, trace.ticks, trace.capacity, trace.data_columns, lag_rows))
 
     def log_run_end(self, strategy: str, metrics: dict) -> None:
         """The run of ``strategy`` is over: the recorder sends its last rows, then the kind's marks of ``metrics``
@@ -114,14 +115,21 @@ class RerunLog:
                 marks = self._kind.mark_values(self._scenario, metrics, t_end_s)
             except Exception as err:  # a kind's bug must not cost the run its report
                 self.warn(f"hil: warning: the rerun marks of {strategy} are left out ({type(err).__name__}: {err})")
-        self._commands.put(("end", strategy, marks))
+        self._tell(("end", strategy, marks))
+
+    def _tell(self, command: tuple) -> None:
+        """Send the recorder a command; one that has died hears nothing (:meth:`close` says it failed)."""
+        try:
+            self._commands.send(command)
+        except OSError:
+            pass
 
     def close(self, interrupted: bool = False) -> None:
         """Have the recorder send what is left and close the recording (the .rrd's footer), then free the
         traces' shared memory; a recorder that does not finish in time is stopped."""
         try:
             if self._process.is_alive():
-                self._commands.put(("close",))
+                self._tell(("close",))
                 self._process.join(self.INTERRUPTED_TIMEOUT_S if interrupted else self.CLOSE_TIMEOUT_S)
             if self._process.is_alive():
                 self.warn("hil: warning: the rerun recorder did not finish; stopping it (the .rrd may be cut short)")
@@ -131,7 +139,6 @@ class RerunLog:
                 self.warn(f"hil: warning: the rerun recorder failed (exit code {self._process.exitcode}); "
                           "see its message above")
         finally:
-            self._commands.cancel_join_thread()  # what it did not read must not hold our exit
             self._commands.close()
             for trace in self._traces:
                 trace.release(unlink=True)

@@ -18,7 +18,6 @@ limits). What is logged, and how the blueprint lays it out, is the kind's
 from __future__ import annotations
 
 import multiprocessing
-import queue
 import signal
 import socket
 import subprocess
@@ -235,7 +234,7 @@ def _terminated(signum: int, frame: object) -> None:
     raise SystemExit(f"the rerun recorder was stopped by {signal.Signals(signum).name}")
 
 
-def record(commands: multiprocessing.Queue, ready: Connection, options: ViewerOptions, plan: RecordingPlan) -> None:
+def record(commands: Connection, ready: Connection, options: ViewerOptions, plan: RecordingPlan) -> None:
     """The recorder process: follow the shared traces it is told about until "close" (or its parent dies).
 
     A run cut short (the bench interrupted, or gone) keeps the rows it had: they are sent before the
@@ -243,7 +242,8 @@ def record(commands: multiprocessing.Queue, ready: Connection, options: ViewerOp
     Ctrl-C and SIGHUP (the bench tells it when to close) and closes the recording on SIGTERM; a bench
     that was killed leaves it the traces' shared memory to unlink.
     """
-    leave_process_group({signal.SIGINT: signal.SIG_IGN, signal.SIGHUP: signal.SIG_IGN, signal.SIGTERM: _terminated})
+    bench_group = leave_process_group({signal.SIGINT: signal.SIG_IGN, signal.SIGHUP: signal.SIG_IGN,
+                                       signal.SIGTERM: _terminated})
     recording = _Recording(options, plan)
     policy = FlushPolicy.of(options)
     parent = multiprocessing.parent_process()
@@ -257,9 +257,9 @@ def record(commands: multiprocessing.Queue, ready: Connection, options: ViewerOp
             pass
         while parent is None or parent.is_alive():
             try:
-                command = commands.get(timeout=FLUSH_S)
-            except queue.Empty:
-                command = None
+                command = commands.recv() if commands.poll(FLUSH_S) else None
+            except EOFError:  # the bench is gone
+                break
             if command is not None and command[0] == "close":
                 break
             if command is not None and command[0] == "stream":
@@ -291,4 +291,4 @@ def record(commands: multiprocessing.Queue, ready: Connection, options: ViewerOp
                 recording.close()
             finally:
                 if parent is not None and not parent.is_alive():  # killed: the bench cannot unlink them
-                    forget_shared_memory(blocks=tuple(followed))
+                    forget_shared_memory(bench_group, blocks=tuple(followed))
