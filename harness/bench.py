@@ -10,6 +10,7 @@ stop signal that comes while a run is written up waits until it is
 from __future__ import annotations
 
 import shutil
+import signal
 import time
 import traceback
 from pathlib import Path
@@ -21,7 +22,7 @@ from harness.affinity import pinned, plan_cpus
 from harness.errors import HilError, InputError, RunInterrupted
 from harness.kinds import kind_of
 from harness.launch import managed_controller, resolve_mode
-from harness.lifeline import stop_signals_held
+from harness.lifeline import start_resource_tracker, stop_signals_held
 from harness.loop.lockstep import LockstepClock
 from harness.loop.realtime import RealtimeClock
 from harness.loop.side import LoopSide
@@ -57,9 +58,9 @@ def _clock(mode: str, side: LoopSide, busy_poll: bool) -> LockstepClock | Realti
 
 def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, controller_mode: str,
                  codec: Codec, frame_writer: FrameLogWriter, mode: str = "lockstep", progress=print,
-                 rerun_log: RerunLog | None = None) -> tuple[StrategyRun, bool]:
-    """Run one strategy (its frame log through ``frame_writer``); returns its result and whether the user
-    interrupted it."""
+                 rerun_log: RerunLog | None = None) -> tuple[StrategyRun, str | None]:
+    """Run one strategy (its frame log through ``frame_writer``); returns its result and, if a stop (Ctrl-C,
+    SIGTERM, SIGHUP) came during the run or as it was written up, why the bench must stop."""
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
     kind = kind_of(scenario)
@@ -68,7 +69,7 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     trace = (rerun_log.new_trace(ticks, kind.columns, spill_dir) if rerun_log
              else Trace(ticks, kind.columns, spill_dir=spill_dir))
     error: str | None = None
-    interrupted = False
+    stopped: str | None = None
     side: LoopSide | None = None
     clock: LockstepClock | RealtimeClock | None = None
     cpus = plan_cpus() if mode == "realtime" else None
@@ -86,15 +87,21 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
                 clock = _clock(mode, side, busy_poll)
                 if rerun_log is not None:
                     rerun_log.follow(strategy, trace, clock.settled_ticks)
-                with pinned(cpus.plant if cpus else None):
-                    clock.run()
+                try:
+                    with pinned(cpus.plant if cpus else None):
+                        clock.run()
+                except KeyboardInterrupt:
+                    # The loop sends no STOP after a signal (a virtual bus's lock may be held); a controller
+                    # process is on another bus, with no lock to hold: it gets STOP and leaves on it.
+                    if controller_mode == "process":
+                        side.stop()
+                    raise
         finally:
             bus.shutdown()
     except HilError as err:
         error = str(err)
     except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM or SIGHUP (hil turns them into this)
-        error = _interruption(err)
-        interrupted = True
+        error = stopped = _interruption(err)
     except Exception as err:  # a bug or an unexpected library error: keep the data, say what it was
         error = f"unexpected {type(err).__name__}: {err}"
         (out_dir / f"error_{strategy}.txt").write_text(traceback.format_exc())
@@ -139,7 +146,7 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
             shutil.rmtree(spill_dir, ignore_errors=True)
             if rerun_log is not None:
                 rerun_log.log_run_end(strategy, run.metrics)
-    return run, interrupted or bool(kept)
+    return run, stopped or (_held_stop(kept[0]) if kept else None)
 
 
 def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray | SpilledColumn],
@@ -185,19 +192,19 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
     frame_writer = rerun_log = None
     try:
         codec = Codec(resources.dbc_path())
+        start_resource_tracker()  # before any shared memory
         frame_writer = FrameLogWriter()
         rerun_log = RerunLog(viewer, scenario, strategies, warn=progress) if viewer.enabled else None
         for strategy in strategies:
             started = time.perf_counter()
-            run, interrupted = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec,
-                                            frame_writer, mode, progress, rerun_log)
+            run, stopped = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec,
+                                        frame_writer, mode, progress, rerun_log)
             runs.append(run)
             status = "ok" if run.complete else f"INCOMPLETE: {run.error}"
             if run.fault:
                 status += f"; PLANT FAULT: {run.fault}"
             progress(f"{scenario.name} / {strategy}: {status} ({time.perf_counter() - started:.1f} s)")
-            if interrupted:
-                stopped = run.error if interrupted_run(run) else "interrupted (as the run was written up)"
+            if stopped is not None:
                 break
     except KeyboardInterrupt as err:  # between runs, or while the bench's processes started
         stopped = _interruption(err)
@@ -217,14 +224,15 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
     return report
 
 
-def interrupted_run(run: StrategyRun) -> bool:
-    """Whether a stop ended ``run`` before its end."""
-    return bool(run.error and run.error.startswith("interrupted"))
-
-
 def _interruption(stop: KeyboardInterrupt) -> str:
-    """A run's error when a stop ended it: hil raises KeyboardInterrupt("signal SIGTERM") for each signal."""
+    """Why a stop ended the runs: hil raises Ctrl-C's KeyboardInterrupt for SIGINT, KeyboardInterrupt("signal
+    SIGTERM") for the others."""
     return f"interrupted ({stop})" if str(stop) else "interrupted by the user"
+
+
+def _held_stop(signum: int) -> str:
+    """The same for a stop signal held back as a run was written up (:func:`_interruption`'s words)."""
+    return "interrupted by the user" if signum == signal.SIGINT else f"interrupted (signal {signal.Signals(signum).name})"
 
 
 __all__ = ["EXTERNAL", "MODES", "check_strategies", "default_strategies", "run_scenario", "run_strategy"]

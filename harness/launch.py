@@ -161,7 +161,7 @@ class ProcessController(ExternalController):
             if said_ready_fd is not None:
                 os.close(said_ready_fd)
             if not entered:  # a stop or a failure while it started: it must not outlive the bench
-                self.__exit__(KeyboardInterrupt)
+                self.__exit__(ControllerError)
         return self
 
     def _await_ready(self, ready_fd: int) -> None:
@@ -182,8 +182,9 @@ class ProcessController(ExternalController):
         process = self._process
         if process is None:
             return
-        try:  # the bench sent STOP; after a failure the child may not be listening any more
-            process.wait(timeout=STOP_GRACE_S if exc_type is None else FAILED_GRACE_S)
+        stopped = exc_type is None or issubclass(exc_type, KeyboardInterrupt)  # the bench sent STOP (harness.bench)
+        try:  # after a failure the child may not be listening any more
+            process.wait(timeout=STOP_GRACE_S if stopped else FAILED_GRACE_S)
         except subprocess.TimeoutExpired:
             process.terminate()
             try:

@@ -64,6 +64,17 @@ def leave_process_group(handlers: dict[int, object]) -> int:
     return bench_group
 
 
+def start_resource_tracker() -> None:
+    """Start multiprocessing's resource tracker (what unlinks the shared memory of a bench that was killed)
+    with the stop signals held, if it is not running yet. It ignores SIGINT and SIGTERM itself and stays in
+    the bench's process group; held, SIGHUP stays blocked in it too: a SIGHUP to the group killed it, and the
+    bench's next unlink started another one, which knew nothing of the blocks and said so in tracebacks."""
+    from multiprocessing import resource_tracker
+
+    with stop_signals_held():
+        resource_tracker.ensure_running()
+
+
 def die_with_parent(parent_pid: int, signum: int = signal.SIGTERM) -> None:
     """Have the kernel send ``signum`` to this process when its parent ends (Linux's
     ``prctl(PR_SET_PDEATHSIG)``); at once if ``parent_pid`` has already ended (it is no longer the parent).

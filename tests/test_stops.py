@@ -1,0 +1,406 @@
+"""Nothing lost on any stop (issue 11, item 5), with real processes, real signals and real files.
+
+SIGTERM, SIGHUP and a second Ctrl-C take the first Ctrl-C's path: STOP sent, the frame log and the trace
+so far written, the .rrd closed with its footer (rerun's own reader says so), report.json marked incomplete
+with the reason. No child process (the controller process, the frame-log writer, the rerun recorder)
+outlives the bench, even a bench killed with SIGKILL, alone or with its whole process group; a signal to
+the group never reaches the children before the bench has closed them; no shared memory block or
+semaphore the bench mapped is left in /dev/shm (checked by inode: other runs on this machine make their
+own). A controller process slow to start is waited for before the START handshake's timeout starts.
+What the bench does on each kind of stop is in docs/design.md, "Stops".
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+import rerun as rr
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import strategies as st
+
+from harness.bench import UNFINISHED
+
+from conftest import NETNS_RUN, ROOT
+
+FEEDBACK_ID = 0x100  # the speed loop's Feedback (dbc/hil_bench.dbc)
+SHARED_MEMORY = Path("/dev/shm")
+EXIT_INTERRUPTED = 130
+BLF_HEADER_BYTES = 144  # python-can's BLF writer writes its header first, its containers as they fill
+
+
+@dataclass(frozen=True)
+class Child:
+    """A descendant of the bench, seen while the bench ran: its pid, command line and a pidfd to wait on."""
+
+    pid: int
+    command: str
+    pidfd: int | None  # None: gone already
+
+
+def _processes() -> dict[int, tuple[int, str]]:
+    """Every process of this machine: pid -> (parent pid, command line)."""
+    found = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            parent = int(stat.read_text().rpartition(")")[2].split()[1])
+            command = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except (OSError, IndexError):  # gone meanwhile
+            continue
+        found[int(stat.parent.name)] = (parent, command)
+    return found
+
+
+class Bench:
+    """``hil ARGS`` in a session of its own (its process group is its pid), its stderr read line by line:
+    the run's events."""
+
+    def __init__(self, args: list[str], wrapper: list[str] | None = None, env: dict[str, str] | None = None) -> None:
+        self.process = subprocess.Popen(
+            [*(wrapper or []), sys.executable, "-m", "harness.cli", *args], stderr=subprocess.PIPE,
+            stdout=subprocess.DEVNULL, text=True, cwd=ROOT, start_new_session=True,
+            env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})})
+        self.lines: list[str] = []
+        self.children: list[Child] = []
+        self.shared_memory: set[int] = set()
+
+    def wait_for_line(self, prefix: str) -> None:
+        """Read stderr until a line starts with ``prefix``."""
+        for line in self.process.stderr:
+            self.lines.append(line)
+            if line.startswith(prefix):
+                return
+        pytest.fail(f"the bench ended before a line {prefix!r}:\n{''.join(self.lines)}")
+
+    def next_line(self) -> None:
+        line = self.process.stderr.readline()
+        self.lines.append(line)
+
+    def wait_for_children(self, spawned: int) -> None:
+        """Until ``spawned`` multiprocessing children (the frame-log writer, then the recorder) exist."""
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and self.process.poll() is None:
+            if len([c for c in self.descendants() if "spawn_main" in c[1]]) >= spawned:
+                return
+            time.sleep(0.005)  # a process appearing has no event to wait on: /proc is looked at again
+        pytest.fail(f"the bench never had {spawned} spawned children:\n{''.join(self.lines)}")
+
+    def descendants(self) -> list[tuple[int, str]]:
+        processes = _processes()
+        found, parents = [], {self.process.pid}
+        while parents:
+            children = [(pid, command) for pid, (parent, command) in processes.items() if parent in parents]
+            found += children
+            parents = {pid for pid, _ in children}
+        return found
+
+    def look(self) -> None:
+        """Note the bench's children and the shared memory they and the bench map, before a stop."""
+        for pid, command in self.descendants():
+            try:
+                pidfd = os.pidfd_open(pid)
+            except ProcessLookupError:
+                pidfd = None
+            self.children.append(Child(pid, command, pidfd))
+        for pid in [self.process.pid, *(c.pid for c in self.children)]:
+            try:
+                maps = Path(f"/proc/{pid}/maps").read_text()
+            except OSError:
+                continue
+            self.shared_memory |= {int(line.split()[4]) for line in maps.splitlines() if " /dev/shm/" in line}
+
+    def send(self, signum: int, group: bool = False) -> None:
+        if group:
+            os.killpg(self.process.pid, signum)
+        else:
+            self.process.send_signal(signum)
+
+    def finish(self, timeout_s: float = 180) -> tuple[int, str]:
+        """Its exit status and its stderr, once it and every child noted by :meth:`look` have ended."""
+        try:
+            rest = self.process.communicate(timeout=timeout_s)[1]
+        finally:
+            if self.process.poll() is None:
+                os.killpg(self.process.pid, signal.SIGKILL)
+                self.process.wait()
+        stderr = "".join(self.lines) + rest
+        left = self._children_left(timeout_s)
+        assert not left, f"children outlived the bench: {left}\n{stderr}"
+        return self.process.returncode, stderr
+
+    def _children_left(self, timeout_s: float) -> list[Child]:
+        """The children still running ``timeout_s`` after the bench ended (each waited on by its pidfd)."""
+        waiting = [c for c in self.children if c.pidfd is not None]
+        deadline = time.monotonic() + timeout_s
+        while waiting and (remaining := deadline - time.monotonic()) > 0:
+            ended, _, _ = select.select([c.pidfd for c in waiting], [], [], remaining)
+            waiting = [c for c in waiting if c.pidfd not in ended]
+        for child in self.children:
+            if child.pidfd is not None:
+                os.close(child.pidfd)
+        return waiting
+
+    def leaked_shared_memory(self) -> list[str]:
+        """What the bench had mapped from /dev/shm and is still there."""
+        return [entry.name for entry in SHARED_MEMORY.iterdir() if entry.stat().st_ino in self.shared_memory]
+
+
+def recorded_speed_rows(rrd: Path, strategy: str) -> int:
+    """The rows of ``strategy``'s speed in the recording, read with rerun's reader; it fails on a file
+    without its footer (rerun warns that it has none) or cut short."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "RRD file has no footer/manifest"
+        reader = rr.chunk.RrdReader(rrd)
+    rows = 0
+    for chunk in reader.stream():
+        if not chunk.is_static and str(chunk.entity_path) == f"/{strategy}/plant/speed":
+            rows += chunk.to_record_batch().num_rows
+    return rows
+
+
+def assert_nothing_lost(out: Path, reason: str, *, recording: bool = True) -> dict:
+    """report.json marked incomplete with ``reason`` (its start); each run's trace, frame log and recording
+    readable and consistent with one another. Returns the report."""
+    report = json.loads((out / "report.json").read_text())
+    assert report["complete"] is False
+    assert report["stopped"].startswith(reason), report["stopped"]
+    for strategy, result in report["results"].items():
+        ticks = len((out / f"trace_{strategy}.csv").read_text().splitlines()) - 1
+        frames = list(can.LogReader(str(out / f"frames_{strategy}.blf")))
+        assert len(frames) == result["timing"]["frames_logged"]
+        feedback = sum(f.arbitration_id == FEEDBACK_ID for f in frames)
+        assert feedback in (ticks, ticks + 1), (strategy, feedback, ticks)  # a stop may come before tick 0 is in
+        if result["complete"]:
+            assert ticks == round(report["scenario"]["duration_s"] / report["scenario"]["control_period_s"]) + 1
+        if recording:
+            assert recorded_speed_rows(out / "trace.rrd", strategy) == ticks
+        assert not (out / f".trace_{strategy}").exists()
+    return report
+
+
+def _long_run(scenario_variant, **replacements: str) -> Path:
+    return scenario_variant("espina_table2_no_load", duration_s="5.0", **replacements)  # 50,001 ticks
+
+
+@pytest.mark.bus
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
+def test_sigterm_and_sighup_keep_everything_like_ctrl_c(tmp_path, scenario_variant, signum):
+    path = _long_run(scenario_variant)
+    out = tmp_path / "out"
+    bench = Bench(["run", str(path), "--strategy", "tracking", "--out", str(out)])
+    bench.wait_for_line("espina_table2_no_load / tracking: running")
+    bench.look()
+    bench.send(signum)
+    returncode, stderr = bench.finish()
+    assert returncode == EXIT_INTERRUPTED, stderr
+    assert "Traceback" not in stderr
+    name = signal.Signals(signum).name
+    report = assert_nothing_lost(out, f"interrupted (signal {name})")
+    assert report["results"]["tracking"]["error"] == f"interrupted (signal {name})"
+    assert f"complete: **no** (interrupted (signal {name}))" in (out / "report.md").read_text()
+    assert bench.leaked_shared_memory() == []
+
+
+@pytest.mark.bus
+def test_two_ctrl_c_in_a_row_keep_the_run(tmp_path, scenario_variant):
+    """The second Ctrl-C once cut the first one's clean-up short: a report with empty results."""
+    path = _long_run(scenario_variant)
+    out = tmp_path / "out"
+    bench = Bench(["run", str(path), "--strategy", "tracking", "--out", str(out)])
+    bench.wait_for_line("espina_table2_no_load / tracking: running")
+    bench.look()
+    bench.send(signal.SIGINT)
+    bench.send(signal.SIGINT)
+    bench.next_line()  # the first one's INCOMPLETE line: the run's files are written, the report is next
+    bench.send(signal.SIGINT)
+    returncode, stderr = bench.finish()
+    assert returncode == EXIT_INTERRUPTED and "Traceback" not in stderr, stderr
+    report = assert_nothing_lost(out, "interrupted by the user")
+    assert list(report["results"]) == ["tracking"]
+    assert bench.leaked_shared_memory() == []
+
+
+@pytest.mark.bus
+def test_a_sigterm_while_the_recorder_starts_stops_it_too(tmp_path, scenario_variant):
+    """It once left the recorder orphaned, deadlocked on an Event the bench held."""
+    path = _long_run(scenario_variant)
+    out = tmp_path / "out"
+    bench = Bench(["run", str(path), "--strategy", "tracking", "--out", str(out)])
+    bench.wait_for_children(spawned=2)  # the frame-log writer, then the recorder, importing rerun
+    bench.look()
+    bench.send(signal.SIGTERM)
+    returncode, stderr = bench.finish()
+    assert returncode == EXIT_INTERRUPTED and "Traceback" not in stderr, stderr
+    report = assert_nothing_lost(out, "interrupted (signal SIGTERM)")
+    assert len([c for c in bench.children if "spawn_main" in c.command]) == 2
+    assert bench.leaked_shared_memory() == []
+    assert report["results"] == {}
+    if (out / "trace.rrd").exists():  # the recorder had opened its file: it was closed with its footer
+        assert recorded_speed_rows(out / "trace.rrd", "tracking") == 0
+
+
+@pytest.mark.multiprocess
+def test_a_sigterm_to_the_whole_process_group_lets_the_bench_close_its_children(namespace, tmp_path,
+                                                                               scenario_variant):
+    """``kill -- -PGID`` (timeout, systemd, CI): the controller process still gets STOP and leaves on it,
+    the BLF and the .rrd are complete. It once left a 0-byte BLF and an .rrd without a footer."""
+    path = _long_run(scenario_variant)
+    out = tmp_path / "out"
+    bench = Bench(["run", str(path), "--strategy", "conditioned", "-i", "udp_multicast", "--out", str(out)],
+                  wrapper=[str(NETNS_RUN)])
+    bench.wait_for_line("espina_table2_no_load / conditioned: running")
+    bench.look()
+    bench.send(signal.SIGTERM, group=True)
+    returncode, stderr = bench.finish()
+    assert returncode == EXIT_INTERRUPTED and "Traceback" not in stderr, stderr
+    assert_nothing_lost(out, "interrupted (signal SIGTERM)")
+    controller = [c for c in bench.children if "harness.cli controller" in c.command]
+    assert len(controller) == 1
+    log = (out / "controller_conditioned.log").read_text().splitlines()
+    assert len(log) == 1 and log[0].startswith("hil controller: conditioned on udp_multicast"), log  # left on STOP
+    assert bench.leaked_shared_memory() == []
+
+
+@pytest.mark.multiprocess
+@pytest.mark.parametrize("group", [False, True], ids=["the bench", "its process group"])
+def test_sigkill_leaves_no_child_no_shared_memory_and_readable_files(namespace, tmp_path, scenario_variant, group):
+    """A SIGKILL cannot be handled: the bench writes nothing more. Its children end with it (the controller
+    by its parent-death signal, the writer and the recorder once their parent's pipe closes), and they
+    finish their files first: the BLF and the .rrd read back whole. The report is the one written before the
+    runs, marked unfinished; the shared memory goes (multiprocessing's resource tracker unlinks it, or, with
+    the whole group killed, the tracker with it, the children)."""
+    path = _long_run(scenario_variant)
+    out = tmp_path / "out"
+    bench = Bench(["run", str(path), "--strategy", "conditioned", "-i", "udp_multicast", "--out", str(out)],
+                  wrapper=[str(NETNS_RUN)])
+    bench.wait_for_line("espina_table2_no_load / conditioned: running")
+    blf = out / "frames_conditioned.blf"
+    while blf.stat().st_size <= BLF_HEADER_BYTES and bench.process.poll() is None:
+        time.sleep(0.01)  # until the writer's first container is in the file (a file's size has no event)
+    bench.look()
+    assert len(bench.children) >= 3 and any("harness.cli controller" in c.command for c in bench.children)
+    bench.send(signal.SIGKILL, group=group)
+    returncode, _ = bench.finish()
+    assert returncode == -signal.SIGKILL
+    report = json.loads((out / "report.json").read_text())
+    assert report["complete"] is False and report["stopped"] == UNFINISHED and report["results"] == {}
+    feedback = sum(f.arbitration_id == FEEDBACK_ID for f in can.LogReader(str(blf)))
+    rows = recorded_speed_rows(out / "trace.rrd", "conditioned")  # the trace's rows when the bench died
+    assert feedback > 0 and abs(rows - feedback) <= 1, (rows, feedback)
+    assert bench.leaked_shared_memory() == []
+
+
+SLOW_START = """
+import os, sys, time
+if "controller" in sys.orig_argv:  # only the controller process the bench starts
+    if os.environ.get("HIL_TEST_CONTROLLER") == "slow":
+        time.sleep(float(os.environ["HIL_TEST_START_S"]))  # a slow machine: Python takes this long to start
+    elif os.environ.get("HIL_TEST_CONTROLLER") == "dead":
+        os._exit(7)
+"""
+
+
+def _controller_starting(tmp_path: Path, how: str, start_s: float = 0.0) -> dict[str, str]:
+    """The environment of a bench whose controller process is slow to start, or dies as it starts."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(SLOW_START)
+    return {"PYTHONPATH": f"{ROOT}{os.pathsep}{site}", "HIL_TEST_CONTROLLER": how, "HIL_TEST_START_S": str(start_s)}
+
+
+@pytest.mark.multiprocess
+def test_the_bench_waits_for_a_slow_controller_process_before_the_start_handshake(namespace, tmp_path,
+                                                                                 scenario_variant):
+    """The vcan lane failed twice with "no controller acknowledged BenchControl START within 30 s" when the
+    guest was slow to start Python: the handshake's timeout now starts once the controller says its bus is
+    open. Here the controller takes 3 s to start, six times the scenario's startup_timeout_s."""
+    path = scenario_variant("espina_table2_no_load", duration_s="0.02",
+                            command_delay_periods="1\nstartup_timeout_s = 0.5")
+    out = tmp_path / "out"
+    bench = Bench(["run", str(path), "--strategy", "conditioned", "-i", "udp_multicast", "--no-rrd", "--out", str(out)],
+                  wrapper=[str(NETNS_RUN)], env=_controller_starting(tmp_path, "slow", 3.0))
+    returncode, stderr = bench.finish()
+    assert returncode == 0, stderr
+    assert json.loads((out / "report.json").read_text())["results"]["conditioned"]["complete"] is True
+
+
+@pytest.mark.multiprocess
+def test_a_controller_process_that_dies_as_it_starts_is_an_error_at_once(namespace, tmp_path, scenario_variant):
+    path = scenario_variant("espina_table2_no_load", duration_s="0.02")
+    out = tmp_path / "out"
+    bench = Bench(["run", str(path), "--strategy", "conditioned", "-i", "udp_multicast", "--no-rrd", "--out", str(out)],
+                  wrapper=[str(NETNS_RUN)], env=_controller_starting(tmp_path, "dead"))
+    returncode, stderr = bench.finish()
+    assert returncode == 3, stderr
+    error = json.loads((out / "report.json").read_text())["results"]["conditioned"]["error"]
+    assert "the controller process" in error and "exited with code 7" in error, error
+
+
+@pytest.mark.bus
+def test_debug_shows_the_traceback_instead_of_one_line(tmp_path):
+    """``hil --debug``: the error's traceback, the same exit status."""
+    args = ["run", "no_such_scenario", "--strategy", "clamp", "--out", str(tmp_path / "out")]
+    plain, debug = Bench(args).finish(), Bench(["--debug", *args]).finish()
+    assert plain[0] == debug[0] == 2
+    assert "Traceback" not in plain[1] and plain[1].startswith("hil: error: ")
+    assert "Traceback (most recent call last)" in debug[1] and "ScenarioError" in debug[1]
+
+
+#: The events of a compare's run a stop may come at: the frame-log writer started (the bench is starting
+#: its processes), the first strategy running, the first strategy over, the second running.
+EVENTS = ("writer", "none: running", "none: ok", "clamp: running")
+SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+@pytest.mark.bus
+@settings(max_examples=8, deadline=None, database=None, phases=(Phase.explicit, Phase.generate),
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(event=st.sampled_from(EVENTS),
+       stops=st.lists(st.tuples(st.sampled_from(SIGNALS), st.booleans(), st.booleans()), min_size=1, max_size=3))
+def test_any_sequence_of_stops_loses_nothing(tmp_path_factory, scenario_variant, event, stops):
+    """Property: one to three stop signals (SIGINT, SIGTERM, SIGHUP; each to the bench or to its process
+    group), the first at an event of a ``hil compare`` (:data:`EVENTS`), each next one at once or at the
+    bench's next stderr line. Each example is a bench process of its own: 8 examples (about a minute here, at a
+    load of 2-4), and no shrinking (a failing example is reported as it was found: shrinking took minutes).
+    Whatever the sequence: exit 130, report.json marked incomplete with the first stop's reason, every run's
+    trace, BLF and recording readable and consistent, no child left, nothing left in /dev/shm."""
+    path = scenario_variant("espina_table2_no_load", duration_s="1.0")  # 10,001 ticks a strategy
+    out = tmp_path_factory.mktemp("stops") / "out"
+    bench = Bench(["compare", str(path), "--out", str(out)])
+    if event == "writer":
+        bench.wait_for_children(spawned=1)
+    else:
+        bench.wait_for_line(f"espina_table2_no_load / {event}")
+    bench.look()
+    for i, (signum, group, at_next_line) in enumerate(stops):
+        if i and at_next_line and bench.process.poll() is None:
+            bench.next_line()
+        bench.send(signum, group)
+    returncode, stderr = bench.finish()
+    assert returncode == EXIT_INTERRUPTED and "Traceback" not in stderr, stderr
+    # Signals sent together are taken in the kernel's order (the lowest number first), not the sending order:
+    # the reason is any of those sent with the first one.
+    together = [stops[0][0]]
+    for signum, _, at_next_line in stops[1:]:
+        if at_next_line:
+            break
+        together.append(signum)
+    report = assert_nothing_lost(out, "interrupted")
+    assert report["stopped"] in {_reason(signum) for signum in together}, (report["stopped"], together)
+    assert bench.leaked_shared_memory() == []
+
+
+def _reason(signum: int) -> str:
+    """The report's "stopped" when this signal stopped the bench."""
+    return "interrupted by the user" if signum == signal.SIGINT else f"interrupted (signal {signal.Signals(signum).name})"
