@@ -221,6 +221,8 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
                     rerun_log.close(interrupted=stopped is not None)
     if stopped is not None or kept:
         raise RunInterrupted(f"interrupted; partial results in {out_dir}")
+    if rerun_log is not None:
+        rerun_log.wait_for_viewers()
     return report
 
 

@@ -2,8 +2,8 @@
 
 SIGTERM, SIGHUP and a second Ctrl-C take the first Ctrl-C's path: STOP sent, the frame log and the trace
 so far written, the .rrd closed with its footer (rerun's own reader says so), report.json marked incomplete
-with the reason. No child process (the controller process, the frame-log writer, the rerun recorder)
-outlives the bench, even a bench killed with SIGKILL, alone or with its whole process group; a signal to
+with the reason. No child process (the controller process, the frame-log writer, the rerun recorder, the
+rerun binary serving a viewer) outlives the bench, even a bench killed with SIGKILL, alone or with its whole process group; a signal to
 the group never reaches the children before the bench has closed them; no shared memory block or
 semaphore the bench mapped is left in /dev/shm (checked by inode: other runs on this machine make their
 own). A controller process slow to start is waited for before the START handshake's timeout starts.
@@ -298,6 +298,38 @@ def test_sigkill_leaves_no_child_no_shared_memory_and_readable_files(namespace, 
     feedback = sum(f.arbitration_id == FEEDBACK_ID for f in can.LogReader(str(blf)))
     rows = recorded_speed_rows(out / "trace.rrd", "conditioned")  # the trace's rows when the bench died
     assert feedback > 0 and abs(rows - feedback) <= 1, (rows, feedback)
+    assert bench.leaked_shared_memory() == []
+
+
+@pytest.mark.multiprocess
+def test_a_web_viewer_stays_open_until_ctrl_c_then_closes_with_the_bench(namespace, tmp_path, scenario_variant):
+    """``--serve-web`` (the rerun binary, headless; in a network namespace, so its ports are its own): after
+    the runs the bench waits while the viewer shows the recording; Ctrl-C ends both, and the run is kept."""
+    path = scenario_variant("espina_table2_no_load", duration_s="0.05")
+    out = tmp_path / "out"
+    bench = Bench(["run", str(path), "--strategy", "clamp", "--serve-web", "--out", str(out)], wrapper=[str(NETNS_RUN)])
+    bench.wait_for_line("hil: the rerun viewer")
+    bench.look()
+    assert any("--serve-web" in c.command for c in bench.children)
+    bench.send(signal.SIGINT)
+    returncode, stderr = bench.finish()
+    assert returncode == 0 and "Traceback" not in stderr, stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["complete"] is True and report["stopped"] is None
+    assert recorded_speed_rows(out / "trace.rrd", "clamp") == 501
+
+
+@pytest.mark.multiprocess
+def test_a_killed_bench_takes_its_web_viewer_with_it(namespace, tmp_path, scenario_variant):
+    path = _long_run(scenario_variant)
+    out = tmp_path / "out"
+    bench = Bench(["run", str(path), "--strategy", "clamp", "--serve-web", "--out", str(out)], wrapper=[str(NETNS_RUN)])
+    bench.wait_for_line("espina_table2_no_load / clamp: running")
+    bench.look()
+    assert any("--serve-web" in c.command for c in bench.children)
+    bench.send(signal.SIGKILL)
+    returncode, _ = bench.finish()  # every child noted, the viewer's server included, has ended
+    assert returncode == -signal.SIGKILL
     assert bench.leaked_shared_memory() == []
 
 

@@ -45,6 +45,7 @@ class RerunLog:
     START_TIMEOUT_S = 30.0
     CLOSE_TIMEOUT_S = 60.0        # to write out what is left of a long compare
     INTERRUPTED_TIMEOUT_S = 5.0   # after Ctrl-C: the user wants out
+    EXIT_TIMEOUT_S = 5.0          # from its last word to its exit
 
     def __init__(self, options: ViewerOptions, scenario, strategies: list[str], warn=warn) -> None:
         from harness.kinds import kind_of  # here, not at the top: the recorder process imports this module
@@ -57,11 +58,12 @@ class RerunLog:
         context = multiprocessing.get_context("spawn")
         # Pipes, not a Queue and an Event: no semaphore to leak, no lock a stop could leave held, no thread.
         commands, self._commands = context.Pipe(duplex=False)
-        ready, said_ready = context.Pipe(duplex=False)
-        self._process = context.Process(target=_record, args=(commands, said_ready, options, plan),
+        self._replies, replies = context.Pipe(duplex=False)  # "ready", then "closed" or "viewing"
+        self._process = context.Process(target=_record, args=(commands, replies, options, plan),
                                         name="hil-rerun", daemon=True)
         self._traces: list[Trace] = []
         self._followed: dict[str, Trace] = {}
+        self._viewers: list[int] = []  # the pids of the viewers it started, once it has closed the recording
         self.warn = warn
         # The recorder leaves the bench's process group as it starts (harness.lifeline): a signal to the
         # group reaches the bench alone, which closes the recording first.
@@ -72,16 +74,15 @@ class RerunLog:
                     self._process.start()
             finally:
                 commands.close()
-                said_ready.close()
+                replies.close()
             cpus = plan_cpus()
             if cpus:  # never on the CPU a realtime plant's loop will have to itself
                 os.sched_setaffinity(self._process.pid, cpus.controller)
             # Its start-up (importing rerun, opening sinks: ~1-2 s of CPU) must not overlap a run.
-            if not wait([ready, self._process.sentinel], self.START_TIMEOUT_S):
+            if self._reply(self.START_TIMEOUT_S) is None and self._process.is_alive():
                 warn("hil: warning: the rerun recorder is slow to start; the runs go on")
             started = True
         finally:  # a stop during the start (Ctrl-C, SIGTERM) ends the recorder too
-            ready.close()
             if not started:
                 self.close(interrupted=True)
 
@@ -124,21 +125,55 @@ class RerunLog:
         except OSError:
             pass
 
+    def _reply(self, timeout_s: float) -> tuple | None:
+        """The recorder's next word, or None if it has none within ``timeout_s`` (or has ended)."""
+        try:
+            if wait([self._replies, self._process.sentinel], timeout_s) and self._replies.poll():
+                return self._replies.recv()
+        except (EOFError, OSError):
+            pass
+        return None
+
     def close(self, interrupted: bool = False) -> None:
         """Have the recorder send what is left and close the recording (the .rrd's footer), then free the
-        traces' shared memory; a recorder that does not finish in time is stopped."""
+        traces' shared memory; a recorder that does not finish in time is stopped. The viewers it started
+        stay open unless the runs were ``interrupted`` (:meth:`wait_for_viewers`)."""
         try:
             if self._process.is_alive():
-                self._tell(("close",))
-                self._process.join(self.INTERRUPTED_TIMEOUT_S if interrupted else self.CLOSE_TIMEOUT_S)
-            if self._process.is_alive():
-                self.warn("hil: warning: the rerun recorder did not finish; stopping it (the .rrd may be cut short)")
-                self._process.terminate()
-                self._process.join()
-            elif self._process.exitcode:
-                self.warn(f"hil: warning: the rerun recorder failed (exit code {self._process.exitcode}); "
-                          "see its message above")
+                self._tell(("close", not interrupted))
+                reply = self._reply(self.INTERRUPTED_TIMEOUT_S if interrupted else self.CLOSE_TIMEOUT_S)
+                if reply is not None and reply[0] == "viewing":
+                    self._viewers = reply[1]
+                    return
+                self._process.join(self.EXIT_TIMEOUT_S)
+            self._stop()
         finally:
             self._commands.close()
             for trace in self._traces:
                 trace.release(unlink=True)
+
+    def wait_for_viewers(self) -> None:
+        """With a viewer open (``--view``, ``--serve-web``): wait until the user closes it, or stops the bench
+        (Ctrl-C, a signal), which closes it: the viewers never outlive the bench (:mod:`harness.lifeline`)."""
+        if not self._viewers:
+            return
+        pids = ", ".join(str(pid) for pid in self._viewers)
+        self.warn(f"hil: the rerun viewer (pid {pids}) shows the recording: close it, or press Ctrl-C, to end")
+        try:
+            self._process.join()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self._stop()
+
+    def _stop(self) -> None:
+        """The recorder's end: stopped if it is still running (its viewers end with it)."""
+        if self._process.is_alive():
+            if not self._viewers:
+                self.warn("hil: warning: the rerun recorder did not finish; stopping it (the .rrd may be cut short)")
+            self._process.terminate()
+            self._process.join()
+        elif self._process.exitcode:
+            self.warn(f"hil: warning: the rerun recorder failed (exit code {self._process.exitcode}); "
+                      "see its message above")
+        self._replies.close()

@@ -20,7 +20,9 @@ Sinks: an .rrd file (``--rrd``, ``DIR/trace.rrd`` by default), a spawned
 viewer (``--view``), an already running viewer (``--connect URL``), and a web
 viewer served by the ``rerun`` binary (``--serve-web [ADDRESS]``); the bench's
 servers bind 127.0.0.1 unless told otherwise. A viewer that cannot start or
-answer is one warning; the run and its .rrd go on.
+answer is one warning; the run and its .rrd go on. A viewer the bench starts
+closes with it: after the runs the bench waits until the user closes the
+viewer or presses Ctrl-C (:meth:`harness.view.live.RerunLog.wait_for_viewers`).
 """
 
 from __future__ import annotations

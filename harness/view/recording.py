@@ -18,13 +18,16 @@ limits). What is logged, and how the blueprint lays it out, is the kind's
 from __future__ import annotations
 
 import multiprocessing
+import os
+import shutil
 import signal
 import socket
 import subprocess
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from multiprocessing.connection import Connection
+from multiprocessing.connection import Connection, wait
 
 import numpy as np
 import rerun as rr
@@ -134,6 +137,7 @@ class _Recording:
         strategies = list(plan.strategies)
         self._blueprint = blueprint(strategies, plan.views, self.marks)
         sinks: list = []
+        self.viewers: list[subprocess.Popen] = []  # the rerun binaries started for a viewer
         if options.rrd_path:
             options.rrd_path.parent.mkdir(parents=True, exist_ok=True)
             sinks.append(rr.FileSink(str(options.rrd_path)))
@@ -151,12 +155,15 @@ class _Recording:
 
     def _start_viewer(self, arguments: list[str], port: int, what: str) -> str | None:
         """Start the ``rerun`` binary (a viewer window, or the web viewer) and return its gRPC URL, or None."""
-        try:
-            server = subprocess.Popen([rerun_binary(), *arguments, "--port", str(port)], stdin=subprocess.DEVNULL,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-        except OSError as err:
-            warn(f"hil: warning: the {what} could not start ({err}); the run goes on without it")
+        binary = rerun_binary()
+        if shutil.which(binary) is None:
+            warn(f"hil: warning: the {what} could not start (no program {binary}); the run goes on without it")
             return None
+        # Through harness.lifeline: it ends with this process, which ends with the bench.
+        server = subprocess.Popen([sys.executable, "-m", "harness.lifeline", str(os.getpid()), binary, *arguments,
+                                   "--port", str(port)], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL, start_new_session=True)
+        self.viewers.append(server)
         deadline = time.monotonic() + FLUSH_TIMEOUT_S
         while server.poll() is None and time.monotonic() < deadline:
             try:
@@ -164,7 +171,7 @@ class _Recording:
             except OSError:
                 time.sleep(0.1)  # waiting for a server to listen
                 continue
-            warn(f"hil: {what} (pid {server.pid}; it keeps running after the run)")
+            warn(f"hil: {what} (pid {server.pid}; it closes with the bench)")
             return f"rerun+http://127.0.0.1:{port}/proxy"
         warn(f"hil: warning: the {what} could not start (exit code {server.poll()}: no display, or port {port} "
              "taken?); the run goes on without it")
@@ -231,11 +238,13 @@ def _terminated(signum: int, frame: object) -> None:
     """SIGTERM (the bench stopping a recorder that did not finish in time, or systemd's stop of a whole
     cgroup): close the recording with what it has; a second one does not cut that short."""
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    raise SystemExit(f"the rerun recorder was stopped by {signal.Signals(signum).name}")
+    raise SystemExit()
 
 
-def record(commands: Connection, ready: Connection, options: ViewerOptions, plan: RecordingPlan) -> None:
-    """The recorder process: follow the shared traces it is told about until "close" (or its parent dies).
+def record(commands: Connection, replies: Connection, options: ViewerOptions, plan: RecordingPlan) -> None:
+    """The recorder process: follow the shared traces it is told about until "close" (or its parent dies);
+    it says "ready", then "closed", or "viewing" if a viewer it started is open and the bench wants to keep it
+    open: it then waits for the viewers to close (or for SIGTERM, or its parent's end), and they end with it.
 
     A run cut short (the bench interrupted, or gone) keeps the rows it had: they are sent before the
     recording is closed. The process runs in a process group of its own (:mod:`harness.lifeline`), ignores
@@ -249,18 +258,16 @@ def record(commands: Connection, ready: Connection, options: ViewerOptions, plan
     parent = multiprocessing.parent_process()
     streams: dict[str, _Stream] = {}
     followed: list[str] = []  # the names of the traces' shared memory blocks
+    keep_viewers = False
     try:
-        try:
-            ready.send(True)
-            ready.close()
-        except OSError:  # the bench is gone already: what follows closes the recording
-            pass
+        _say(replies, ("ready",))
         while parent is None or parent.is_alive():
             try:
                 command = commands.recv() if commands.poll(FLUSH_S) else None
             except EOFError:  # the bench is gone
                 break
             if command is not None and command[0] == "close":
+                keep_viewers = command[1]
                 break
             if command is not None and command[0] == "stream":
                 _, strategy, name, ticks, capacity, columns, lag_rows = command
@@ -292,3 +299,17 @@ def record(commands: Connection, ready: Connection, options: ViewerOptions, plan
             finally:
                 if parent is not None and not parent.is_alive():  # killed: the bench cannot unlink them
                     forget_shared_memory(bench_group, blocks=tuple(followed))
+    viewers = [viewer for viewer in recording.viewers if viewer.poll() is None] if keep_viewers else []
+    _say(replies, ("viewing", [viewer.pid for viewer in viewers]) if viewers else ("closed",))
+    running = [os.pidfd_open(viewer.pid) for viewer in viewers]  # readable once the viewer has ended
+    while running and parent.is_alive():
+        ended = wait([*running, parent.sentinel])
+        running = [fd for fd in running if fd not in ended]
+
+
+def _say(replies: Connection, reply: tuple) -> None:
+    """Tell the bench; one that is gone hears nothing."""
+    try:
+        replies.send(reply)
+    except OSError:
+        pass
