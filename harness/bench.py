@@ -106,46 +106,45 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
         error = f"unexpected {type(err).__name__}: {err}"
         (out_dir / f"error_{strategy}.txt").write_text(traceback.format_exc())
         files["error"] = f"error_{strategy}.txt"
-    finally:
-        # From here on a stop (a signal: the first, or another one after it) waits: the run's files and
-        # its result are written first (harness.lifeline); it then ends the compare as Ctrl-C does.
-        with stop_signals_held(kept):
+    # Every error is caught above. From here on a stop (a signal: the first, or one after it) waits: the
+    # run's files and its result are written first (harness.lifeline); it then ends the compare as Ctrl-C does.
+    with stop_signals_held(kept):
+        try:
             try:
-                try:
-                    if side is not None:
-                        side.log_frames()  # what came before a failure outside the clock's loop (a START refused)
-                finally:
-                    frame_log.close()
-            except HilError as err:  # the log may be incomplete: say so, and keep the trace all the same
-                error = error or str(err)
-            trace.finish()
-            trace.write_csv(out_dir / files["trace"])
-            columns = trace.valid()
-            if controller_log.exists():
-                files["controller_log"] = controller_log.name
-            timing: dict[str, object] = {"mode": mode, "periods": 0}
-            if side is not None and clock is not None:
-                timing = side.timing.summary(max(trace.length - 1, 0), clock.missing_commands(), options.bitrate,
-                                             columns["tick_lateness_s"], columns["loop_latency_s"])
-                if mode == "realtime":
-                    files["timing"] = f"timing_{strategy}.csv"
-                    _write_timing_csv(out_dir / files["timing"], scenario.control_period_s, columns, trace.capacity)
-            timing["frames_logged"] = frame_log.frames
-            timing["frame_log_stalls"] = frame_log.stalls
-            if cpus:
-                timing["cpus"] = {"plant": sorted(cpus.plant),
-                                  "controller": sorted(cpus.controller) if controller_mode == "process" else None}
-                timing["busy_poll"] = busy_poll
-            fault = side.fault if side is not None else None
-            run = StrategyRun(
-                strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
-                fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
-                metrics=kind.score(scenario, strategy, columns, codec), files=files, timing=timing,
-            )
-            del columns
-            shutil.rmtree(spill_dir, ignore_errors=True)
-            if rerun_log is not None:
-                rerun_log.log_run_end(strategy, run.metrics)
+                if side is not None:
+                    side.log_frames()  # what came before a failure outside the clock's loop (a START refused)
+            finally:
+                frame_log.close()
+        except HilError as err:  # the log may be incomplete: say so, and keep the trace all the same
+            error = error or str(err)
+        trace.finish()
+        trace.write_csv(out_dir / files["trace"])
+        columns = trace.valid()
+        if controller_log.exists():
+            files["controller_log"] = controller_log.name
+        timing: dict[str, object] = {"mode": mode, "periods": 0}
+        if side is not None and clock is not None:
+            timing = side.timing.summary(max(trace.length - 1, 0), clock.missing_commands(), options.bitrate,
+                                         columns["tick_lateness_s"], columns["loop_latency_s"])
+            if mode == "realtime":
+                files["timing"] = f"timing_{strategy}.csv"
+                _write_timing_csv(out_dir / files["timing"], scenario.control_period_s, columns, trace.capacity)
+        timing["frames_logged"] = frame_log.frames
+        timing["frame_log_stalls"] = frame_log.stalls
+        if cpus:
+            timing["cpus"] = {"plant": sorted(cpus.plant),
+                              "controller": sorted(cpus.controller) if controller_mode == "process" else None}
+            timing["busy_poll"] = busy_poll
+        fault = side.fault if side is not None else None
+        run = StrategyRun(
+            strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
+            fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
+            metrics=kind.score(scenario, strategy, columns, codec), files=files, timing=timing,
+        )
+        del columns
+        shutil.rmtree(spill_dir, ignore_errors=True)
+        if rerun_log is not None:
+            rerun_log.log_run_end(strategy, run.metrics)
     return run, stopped or (_held_stop(kept[0]) if kept else None)
 
 
@@ -234,7 +233,9 @@ def _interruption(stop: KeyboardInterrupt) -> str:
 
 def _held_stop(signum: int) -> str:
     """The same for a stop signal held back as a run was written up (:func:`_interruption`'s words)."""
-    return "interrupted by the user" if signum == signal.SIGINT else f"interrupted (signal {signal.Signals(signum).name})"
+    if signum == signal.SIGINT:
+        return "interrupted by the user"
+    return f"interrupted (signal {signal.Signals(signum).name})"
 
 
 __all__ = ["EXTERNAL", "MODES", "check_strategies", "default_strategies", "run_scenario", "run_strategy"]

@@ -172,8 +172,12 @@ class ProcessController(ExternalController):
             readable, _, _ = select.select([ready_fd], [], [], min(self.READY_POLL_S, remaining))
             if readable and os.read(ready_fd, 64):
                 return
-            if readable:  # the pipe's end: it closed it without a word, or exited
-                self._process.wait(self.READY_POLL_S)
+            if readable:  # the pipe's end without a word: it is exiting
+                try:
+                    self._process.wait(self.READY_POLL_S)
+                except subprocess.TimeoutExpired:
+                    raise ControllerError(f"the controller process (pid {self._process.pid}) closed its ready pipe "
+                                          f"without a word (log: {self.log_path})") from None
             self.check()
         raise ControllerError(f"the controller process (pid {self._process.pid}) did not open its bus within "
                               f"{self.READY_TIMEOUT_S:g} s (log: {self.log_path})")

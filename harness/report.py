@@ -142,7 +142,7 @@ def write_reports(kind: LoopKind, report: Mapping[str, Any], out_dir: Path) -> N
         f"command delay {scenario['command_delay_periods']} period(s)",
         f"- bus: {report['bus']['interface']} {report['bus']['channel']}; controller: {report['controller']}",
         f"- complete: {'yes' if report['complete'] else '**no**'}"
-        + (f" ({report['stopped']})" if report.get("stopped") else ""),
+        + (f"; stopped: {report['stopped']}" if report["stopped"] else ""),
         "",
         *kind.summary_lines(report, comparison_table(kind, report, markdown=True)),
         "## All scores",

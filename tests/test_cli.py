@@ -158,7 +158,8 @@ def test_tune_prints_the_papers_gains_and_the_1khz_retune():
 
 
 def test_a_run_stopped_with_sigterm_keeps_its_data_like_ctrl_c(tmp_path, scenario_variant):
-    """SIGTERM takes Ctrl-C's path: the trace so far, the frame log and a report marked incomplete."""
+    """SIGTERM takes Ctrl-C's path: the trace so far, the frame log and a report marked incomplete with the
+    reason (tests/test_stops.py has every other kind of stop)."""
     path = scenario_variant("espina_table2_no_load", duration_s="3.0")
     out = tmp_path / "out"
     returncode, stderr = signal_mid_run([sys.executable, "-m", "harness.cli", "run", str(path), "--strategy",
@@ -167,7 +168,7 @@ def test_a_run_stopped_with_sigterm_keeps_its_data_like_ctrl_c(tmp_path, scenari
     assert returncode == 130, stderr
     assert "Traceback" not in stderr
     report = json.loads((out / "report.json").read_text())
-    assert report["complete"] is False
+    assert report["complete"] is False and report["stopped"] == "interrupted (signal SIGTERM)"
     assert report["results"]["tracking"]["error"] == "interrupted (signal SIGTERM)"
     ticks = len((out / "trace_tracking.csv").read_text().splitlines()) - 1
     feedback = sum(f.arbitration_id == 0x100 for f in can.LogReader(str(out / "frames_tracking.blf")))

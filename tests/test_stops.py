@@ -3,11 +3,11 @@
 SIGTERM, SIGHUP and a second Ctrl-C take the first Ctrl-C's path: STOP sent, the frame log and the trace
 so far written, the .rrd closed with its footer (rerun's own reader says so), report.json marked incomplete
 with the reason. No child process (the controller process, the frame-log writer, the rerun recorder, the
-rerun binary serving a viewer) outlives the bench, even a bench killed with SIGKILL, alone or with its whole process group; a signal to
-the group never reaches the children before the bench has closed them; no shared memory block or
-semaphore the bench mapped is left in /dev/shm (checked by inode: other runs on this machine make their
-own). A controller process slow to start is waited for before the START handshake's timeout starts.
-What the bench does on each kind of stop is in docs/design.md, "Stops".
+rerun binary serving a viewer) outlives the bench, even a bench killed with SIGKILL, alone or with its
+whole process group; a signal to the group never reaches the children before the bench has closed them;
+no shared memory block or semaphore the bench mapped is left in /dev/shm (checked by inode: other runs on
+this machine make their own). A controller process slow to start is waited for before the START
+handshake's timeout starts. What the bench does on each kind of stop is in docs/design.md, "Stops".
 """
 
 from __future__ import annotations
@@ -24,7 +24,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import can
-import numpy as np
 import pytest
 import rerun as rr
 from hypothesis import HealthCheck, Phase, given, settings
@@ -153,7 +152,14 @@ class Bench:
 
     def leaked_shared_memory(self) -> list[str]:
         """What the bench had mapped from /dev/shm and is still there."""
-        return [entry.name for entry in SHARED_MEMORY.iterdir() if entry.stat().st_ino in self.shared_memory]
+        left = []
+        for entry in SHARED_MEMORY.iterdir():
+            try:
+                if entry.stat().st_ino in self.shared_memory:
+                    left.append(entry.name)
+            except FileNotFoundError:  # another run's, gone meanwhile
+                pass
+        return left
 
 
 def recorded_speed_rows(rrd: Path, strategy: str) -> int:
@@ -169,7 +175,7 @@ def recorded_speed_rows(rrd: Path, strategy: str) -> int:
     return rows
 
 
-def assert_nothing_lost(out: Path, reason: str, *, recording: bool = True) -> dict:
+def assert_nothing_lost(out: Path, reason: str) -> dict:
     """report.json marked incomplete with ``reason`` (its start); each run's trace, frame log and recording
     readable and consistent with one another. Returns the report."""
     report = json.loads((out / "report.json").read_text())
@@ -183,14 +189,13 @@ def assert_nothing_lost(out: Path, reason: str, *, recording: bool = True) -> di
         assert feedback in (ticks, ticks + 1), (strategy, feedback, ticks)  # a stop may come before tick 0 is in
         if result["complete"]:
             assert ticks == round(report["scenario"]["duration_s"] / report["scenario"]["control_period_s"]) + 1
-        if recording:
-            assert recorded_speed_rows(out / "trace.rrd", strategy) == ticks
+        assert recorded_speed_rows(out / "trace.rrd", strategy) == ticks
         assert not (out / f".trace_{strategy}").exists()
     return report
 
 
-def _long_run(scenario_variant, **replacements: str) -> Path:
-    return scenario_variant("espina_table2_no_load", duration_s="5.0", **replacements)  # 50,001 ticks
+def _long_run(scenario_variant) -> Path:
+    return scenario_variant("espina_table2_no_load", duration_s="5.0")  # 50,001 ticks: a stop lands mid-run
 
 
 @pytest.mark.bus
@@ -208,7 +213,7 @@ def test_sigterm_and_sighup_keep_everything_like_ctrl_c(tmp_path, scenario_varia
     name = signal.Signals(signum).name
     report = assert_nothing_lost(out, f"interrupted (signal {name})")
     assert report["results"]["tracking"]["error"] == f"interrupted (signal {name})"
-    assert f"complete: **no** (interrupted (signal {name}))" in (out / "report.md").read_text()
+    assert f"- complete: **no**; stopped: interrupted (signal {name})\n" in (out / "report.md").read_text()
     assert bench.leaked_shared_memory() == []
 
 
@@ -435,4 +440,6 @@ def test_any_sequence_of_stops_loses_nothing(tmp_path_factory, scenario_variant,
 
 def _reason(signum: int) -> str:
     """The report's "stopped" when this signal stopped the bench."""
-    return "interrupted by the user" if signum == signal.SIGINT else f"interrupted (signal {signal.Signals(signum).name})"
+    if signum == signal.SIGINT:
+        return "interrupted by the user"
+    return f"interrupted (signal {signal.Signals(signum).name})"
