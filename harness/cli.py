@@ -309,6 +309,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             print(f"hil: error: {err}", file=sys.stderr)
         return EXIT_USAGE if isinstance(err, InputError) else EXIT_FAILED
+    finally:
+        # Done: a stop signal now would only cut the exit short (Python puts the default handlers back as
+        # it ends, and SIGTERM's or SIGHUP's would kill it and change its exit status).
+        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
 
 
 if __name__ == "__main__":
