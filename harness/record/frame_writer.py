@@ -136,6 +136,7 @@ class _Writer:
                 self.log.close()
             self.shm.close()
             if not parent.is_alive():  # killed: the bench cannot unlink them any more
+                # (multiprocessing has no public name for a semaphore: its _semlock has it)
                 forget_shared_memory(self.bench_group, blocks=(self.ring_name,),
                                      semaphores=(self.free._semlock.name, self.used._semlock.name))
 
