@@ -56,7 +56,8 @@ from pathlib import Path
 
 import can
 
-from _common import NETNS_RUN, REPORTED_EXITS, ROOT, export_commit, spread, verdict
+import _common
+from _common import NETNS_RUN, REPORTED_EXITS, ROOT, spread, verdict
 from harness.errors import HilError
 from harness.wire.bus import BusOptions, FrameId, open_bus
 
@@ -397,7 +398,7 @@ def export_commit(rev: str, into: Path) -> str:
     if resolved.returncode != 0:
         raise FloorError(f"--before {rev}: not a commit of {ROOT}: {resolved.stderr.strip()}")
     commit = resolved.stdout.strip()
-    export_commit(commit, into)
+    _common.export_commit(commit, into)
     return commit
 
 

@@ -1,13 +1,16 @@
 """One scenario, one or more strategies: bus, controller, plant, recorder, report.
 
 Whatever happens to a run (a timeout, a dead controller, a bus error, Ctrl-C,
-a bug), its frame log is closed, its trace is written and the report marks it
-incomplete; the strategies already run keep their results.
+SIGTERM, SIGHUP, a bug), its frame log is closed, its trace is written and the
+report marks it incomplete; the strategies already run keep their results. A
+stop signal that comes while a run is written up waits until it is
+(``docs/design.md``, "Stops").
 """
 
 from __future__ import annotations
 
 import shutil
+import signal
 import time
 import traceback
 from pathlib import Path
@@ -19,6 +22,7 @@ from harness.affinity import pinned, plan_cpus
 from harness.errors import HilError, InputError, RunInterrupted
 from harness.kinds import kind_of
 from harness.launch import managed_controller, resolve_mode
+from harness.lifeline import start_resource_tracker, stop_signals_held
 from harness.loop.lockstep import LockstepClock
 from harness.loop.realtime import RealtimeClock
 from harness.loop.side import LoopSide
@@ -32,6 +36,7 @@ from harness.wire.codec import Codec
 
 MODES = ("lockstep", "realtime")
 EXTERNAL = "external"  # the result label of a controller the bench did not start
+UNFINISHED = "unfinished: the bench is still running, or it was killed"  # the report's "stopped" until the end
 
 
 def default_strategies(scenario) -> list[str]:
@@ -53,9 +58,9 @@ def _clock(mode: str, side: LoopSide, busy_poll: bool) -> LockstepClock | Realti
 
 def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, controller_mode: str,
                  codec: Codec, frame_writer: FrameLogWriter, mode: str = "lockstep", progress=print,
-                 rerun_log: RerunLog | None = None) -> tuple[StrategyRun, bool]:
-    """Run one strategy (its frame log through ``frame_writer``); returns its result and whether the user
-    interrupted it."""
+                 rerun_log: RerunLog | None = None) -> tuple[StrategyRun, str | None]:
+    """Run one strategy (its frame log through ``frame_writer``); returns its result and, if a stop (Ctrl-C,
+    SIGTERM, SIGHUP) came during the run or as it was written up, why the bench must stop."""
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
     kind = kind_of(scenario)
@@ -64,11 +69,12 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     trace = (rerun_log.new_trace(ticks, kind.columns, spill_dir) if rerun_log
              else Trace(ticks, kind.columns, spill_dir=spill_dir))
     error: str | None = None
-    interrupted = False
+    stopped: str | None = None
     side: LoopSide | None = None
     clock: LockstepClock | RealtimeClock | None = None
     cpus = plan_cpus() if mode == "realtime" else None
     busy_poll = cpus is not None and controller_mode != "thread"
+    kept: list[int] = []  # stop signals held back while the run was written up
     frame_log = frame_writer.open(out_dir / files["frames"])
     try:
         bus = open_bus(options, own=[codec.frame(name) for name in kind.frames.plant_sends()])
@@ -81,20 +87,28 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
                 clock = _clock(mode, side, busy_poll)
                 if rerun_log is not None:
                     rerun_log.follow(strategy, trace, clock.settled_ticks)
-                with pinned(cpus.plant if cpus else None):
-                    clock.run()
+                try:
+                    with pinned(cpus.plant if cpus else None):
+                        clock.run()
+                except KeyboardInterrupt:
+                    # The loop sends no STOP after a signal (a virtual bus's lock may be held); a controller
+                    # process is on another bus, with no lock to hold: it gets STOP and leaves on it.
+                    if controller_mode == "process":
+                        side.stop()
+                    raise
         finally:
             bus.shutdown()
     except HilError as err:
         error = str(err)
-    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM (hil turns it into this)
-        error = f"interrupted ({err})" if str(err) else "interrupted by the user"
-        interrupted = True
+    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM or SIGHUP (hil turns them into this)
+        error = stopped = _interruption(err)
     except Exception as err:  # a bug or an unexpected library error: keep the data, say what it was
         error = f"unexpected {type(err).__name__}: {err}"
         (out_dir / f"error_{strategy}.txt").write_text(traceback.format_exc())
         files["error"] = f"error_{strategy}.txt"
-    finally:
+    # Every error is caught above. From here on a stop (a signal: the first, or one after it) waits: the
+    # run's files and its result are written first (harness.lifeline); it then ends the compare as Ctrl-C does.
+    with stop_signals_held(kept):
         try:
             try:
                 if side is not None:
@@ -105,35 +119,35 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
             error = error or str(err)
         trace.finish()
         trace.write_csv(out_dir / files["trace"])
-    columns = trace.valid()
-    if controller_log.exists():
-        files["controller_log"] = controller_log.name
-    timing: dict[str, object] = {"mode": mode, "periods": 0}
-    if side is not None and clock is not None:
-        timing = side.timing.summary(max(trace.length - 1, 0), clock.missing_commands(), options.bitrate,
-                                     columns["tick_lateness_s"], columns["loop_latency_s"])
-        if mode == "realtime":
-            files["timing"] = f"timing_{strategy}.csv"
-            _write_timing_csv(out_dir / files["timing"], scenario.control_period_s, columns, trace.capacity)
-    if side is not None:
-        timing["frame_checks"] = side.checks.summary()
-    timing["frames_logged"] = frame_log.frames
-    timing["frame_log_stalls"] = frame_log.stalls
-    if cpus:
-        timing["cpus"] = {"plant": sorted(cpus.plant),
-                          "controller": sorted(cpus.controller) if controller_mode == "process" else None}
-        timing["busy_poll"] = busy_poll
-    fault = side.fault if side is not None else None
-    run = StrategyRun(
-        strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
-        fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
-        metrics=kind.score(scenario, strategy, columns, codec), files=files, timing=timing,
-    )
-    del columns
-    shutil.rmtree(spill_dir, ignore_errors=True)
-    if rerun_log is not None:
-        rerun_log.log_run_end(strategy, run.metrics)
-    return run, interrupted
+        columns = trace.valid()
+        if controller_log.exists():
+            files["controller_log"] = controller_log.name
+        timing: dict[str, object] = {"mode": mode, "periods": 0}
+        if side is not None and clock is not None:
+            timing = side.timing.summary(max(trace.length - 1, 0), clock.missing_commands(), options.bitrate,
+                                         columns["tick_lateness_s"], columns["loop_latency_s"])
+            if mode == "realtime":
+                files["timing"] = f"timing_{strategy}.csv"
+                _write_timing_csv(out_dir / files["timing"], scenario.control_period_s, columns, trace.capacity)
+        if side is not None:
+            timing["frame_checks"] = side.checks.summary()
+        timing["frames_logged"] = frame_log.frames
+        timing["frame_log_stalls"] = frame_log.stalls
+        if cpus:
+            timing["cpus"] = {"plant": sorted(cpus.plant),
+                              "controller": sorted(cpus.controller) if controller_mode == "process" else None}
+            timing["busy_poll"] = busy_poll
+        fault = side.fault if side is not None else None
+        run = StrategyRun(
+            strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
+            fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
+            metrics=kind.score(scenario, strategy, columns, codec), files=files, timing=timing,
+        )
+        del columns
+        shutil.rmtree(spill_dir, ignore_errors=True)
+        if rerun_log is not None:
+            rerun_log.log_run_end(strategy, run.metrics)
+    return run, stopped or (_held_stop(kept[0]) if kept else None)
 
 
 def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray | SpilledColumn],
@@ -168,38 +182,62 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise HilError(f"cannot make the output folder {out_dir}: {err.strerror}") from err
-    codec = Codec(resources.dbc_path())
     runs: list[StrategyRun] = []
-    interrupted = False
-    frame_writer = FrameLogWriter()
-    rerun_log = None
+    describe = {"mode": mode, "bus": options.describe(), "controller": controller_mode}
+    try:  # until the runs are written up, the report says that they are not: what a SIGKILL leaves
+        write_reports(kind, build_report(kind, scenario, runs, **describe, stopped=UNFINISHED), out_dir)
+    except OSError as err:
+        raise HilError(f"cannot write into the output folder {out_dir}: {err.strerror}") from err
+    stopped: str | None = None  # why the runs ended early, if a stop (Ctrl-C, SIGTERM, SIGHUP) ended them
+    kept: list[int] = []        # stop signals held back while the report was written
+    frame_writer = rerun_log = None
     try:
+        codec = Codec(resources.dbc_path())
+        start_resource_tracker()  # before any shared memory
+        frame_writer = FrameLogWriter()
         rerun_log = RerunLog(viewer, scenario, strategies, warn=progress) if viewer.enabled else None
         for strategy in strategies:
             started = time.perf_counter()
-            run, interrupted = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec,
-                                            frame_writer, mode, progress, rerun_log)
+            run, stopped = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec,
+                                        frame_writer, mode, progress, rerun_log)
             runs.append(run)
             status = "ok" if run.complete else f"INCOMPLETE: {run.error}"
             if run.fault:
                 status += f"; PLANT FAULT: {run.fault}"
             progress(f"{scenario.name} / {strategy}: {status} ({time.perf_counter() - started:.1f} s)")
-            if interrupted:
+            if stopped is not None:
                 break
-    except KeyboardInterrupt:
-        interrupted = True
+    except KeyboardInterrupt as err:  # between runs, or while the bench's processes started
+        stopped = _interruption(err)
         raise
     finally:
-        frame_writer.close()
-        try:
-            report = build_report(kind, scenario, runs, mode=mode, bus=options.describe(), controller=controller_mode)
-            write_reports(kind, report, out_dir)
-        finally:
-            if rerun_log is not None:
-                rerun_log.close(interrupted)
-    if interrupted:
+        with stop_signals_held(kept):  # a stop now waits for the report and the recording
+            try:
+                if frame_writer is not None:
+                    frame_writer.close()
+                report = build_report(kind, scenario, runs, **describe, stopped=stopped)
+                write_reports(kind, report, out_dir)
+            finally:
+                if rerun_log is not None:
+                    rerun_log.close(interrupted=stopped is not None)
+    if stopped is not None or kept:
         raise RunInterrupted(f"interrupted; partial results in {out_dir}")
+    if rerun_log is not None:
+        rerun_log.wait_for_viewers()
     return report
+
+
+def _interruption(stop: KeyboardInterrupt) -> str:
+    """Why a stop ended the runs: hil raises Ctrl-C's KeyboardInterrupt for SIGINT, KeyboardInterrupt("signal
+    SIGTERM") for the others."""
+    return f"interrupted ({stop})" if str(stop) else "interrupted by the user"
+
+
+def _held_stop(signum: int) -> str:
+    """The same for a stop signal held back as a run was written up (:func:`_interruption`'s words)."""
+    if signum == signal.SIGINT:
+        return "interrupted by the user"
+    return f"interrupted (signal {signal.Signals(signum).name})"
 
 
 __all__ = ["EXTERNAL", "MODES", "check_strategies", "default_strategies", "run_scenario", "run_strategy"]

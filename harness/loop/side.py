@@ -32,7 +32,7 @@ from harness.loop.roles import FrameRoles
 from harness.record.frame_log import FrameLog
 from harness.record.timing import TimingRecorder
 from harness.record.trace import Trace
-from harness.wire.codec import Codec, Frame
+from harness.wire.codec import Codec
 
 POLL_S = 0.25  # a blocked wait looks at the controller's liveness, and START is repeated, this often
 RECENT_FRAMES = 6  # frames quoted by a timeout error

@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import signal
+from multiprocessing.connection import wait
 from pathlib import Path
 
 from harness.affinity import plan_cpus
+from harness.lifeline import stop_signals_held
 from harness.record.trace import Trace
 from harness.view.options import ViewerOptions, warn
 from harness.view.series import RecordingPlan, views_of
@@ -44,6 +45,7 @@ class RerunLog:
     START_TIMEOUT_S = 30.0
     CLOSE_TIMEOUT_S = 60.0        # to write out what is left of a long compare
     INTERRUPTED_TIMEOUT_S = 5.0   # after Ctrl-C: the user wants out
+    EXIT_TIMEOUT_S = 5.0          # from its last word to its exit
 
     def __init__(self, options: ViewerOptions, scenario, strategies: list[str], warn=warn) -> None:
         from harness.kinds import kind_of  # here, not at the top: the recorder process imports this module
@@ -54,26 +56,35 @@ class RerunLog:
                              strategies=tuple(strategies), views=views_of(self._kind, scenario),
                              marks=tuple(self._kind.marks(scenario)))
         context = multiprocessing.get_context("spawn")
-        self._commands = context.Queue()
-        ready = context.Event()
-        self._process = context.Process(target=_record, args=(self._commands, ready, options, plan),
+        # Pipes, not a Queue and an Event: no semaphore to leak, no lock a stop could leave held, no thread.
+        commands, self._commands = context.Pipe(duplex=False)
+        self._replies, replies = context.Pipe(duplex=False)  # "ready", then "closed" or "viewing"
+        self._process = context.Process(target=_record, args=(commands, replies, options, plan),
                                         name="hil-rerun", daemon=True)
-        # A terminal's Ctrl-C reaches the whole process group: the recorder ignores it and finishes
-        # what the bench tells it to (the setting is inherited across the spawn).
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-        try:
-            self._process.start()
-        finally:
-            signal.signal(signal.SIGINT, previous)
-        cpus = plan_cpus()
-        if cpus:  # never on the CPU a realtime plant's loop will have to itself
-            os.sched_setaffinity(self._process.pid, cpus.controller)
         self._traces: list[Trace] = []
         self._followed: dict[str, Trace] = {}
+        self._viewers: list[int] = []  # the pids of the viewers it started, once it has closed the recording
         self.warn = warn
-        # Its start-up (importing rerun, opening sinks: ~1-2 s of CPU) must not overlap a run.
-        if not ready.wait(self.START_TIMEOUT_S):
-            warn("hil: warning: the rerun recorder is slow to start; the runs go on")
+        # The recorder leaves the bench's process group as it starts (harness.lifeline): a signal to the
+        # group reaches the bench alone, which closes the recording first.
+        started = False
+        try:
+            try:
+                with stop_signals_held():
+                    self._process.start()
+            finally:
+                commands.close()
+                replies.close()
+            cpus = plan_cpus()
+            if cpus:  # never on the CPU a realtime plant's loop will have to itself
+                os.sched_setaffinity(self._process.pid, cpus.controller)
+            # Its start-up (importing rerun, opening sinks: ~1-2 s of CPU) must not overlap a run.
+            if self._reply(self.START_TIMEOUT_S) is None and self._process.is_alive():
+                warn("hil: warning: the rerun recorder is slow to start; the runs go on")
+            started = True
+        finally:  # a stop during the start (Ctrl-C, SIGTERM) ends the recorder too
+            if not started:
+                self.close(interrupted=True)
 
     def new_trace(self, ticks: int, columns: tuple[str, ...], spill_dir: Path | None = None) -> Trace:
         """A trace in shared memory that the recorder can follow; freed by :meth:`close`, whatever happens."""
@@ -90,8 +101,7 @@ class RerunLog:
         row, so the lag covers the 8-bit counter's reach.
         """
         self._followed[strategy] = trace
-        self._commands.put(("stream", strategy, trace.shm.name, trace.ticks, trace.capacity, trace.data_columns,
-                            lag_rows))
+        self._tell(("stream", strategy, trace.shm.name, trace.ticks, trace.capacity, trace.data_columns, lag_rows))
 
     def log_run_end(self, strategy: str, metrics: dict) -> None:
         """The run of ``strategy`` is over: the recorder sends its last rows, then the kind's marks of ``metrics``
@@ -106,21 +116,64 @@ class RerunLog:
                 marks = self._kind.mark_values(self._scenario, metrics, t_end_s)
             except Exception as err:  # a kind's bug must not cost the run its report
                 self.warn(f"hil: warning: the rerun marks of {strategy} are left out ({type(err).__name__}: {err})")
-        self._commands.put(("end", strategy, marks))
+        self._tell(("end", strategy, marks))
+
+    def _tell(self, command: tuple) -> None:
+        """Send the recorder a command; one that has died hears nothing (:meth:`close` says it failed)."""
+        try:
+            self._commands.send(command)
+        except OSError:
+            pass
+
+    def _reply(self, timeout_s: float) -> tuple | None:
+        """The recorder's next word, or None if it has none within ``timeout_s`` (or has ended)."""
+        try:
+            if wait([self._replies, self._process.sentinel], timeout_s) and self._replies.poll():
+                return self._replies.recv()
+        except (EOFError, OSError):
+            pass
+        return None
 
     def close(self, interrupted: bool = False) -> None:
+        """Have the recorder send what is left and close the recording (the .rrd's footer), then free the
+        traces' shared memory; a recorder that does not finish in time is stopped. The viewers it started
+        stay open unless the runs were ``interrupted`` (:meth:`wait_for_viewers`)."""
         try:
-            self._commands.put(("close",))
-            self._process.join(self.INTERRUPTED_TIMEOUT_S if interrupted else self.CLOSE_TIMEOUT_S)
             if self._process.is_alive():
-                self.warn("hil: warning: the rerun recorder did not finish; stopping it (the .rrd may be cut short)")
-                self._process.terminate()
-                self._process.join()
-            elif self._process.exitcode:
-                self.warn(f"hil: warning: the rerun recorder failed (exit code {self._process.exitcode}); "
-                          "see its message above")
+                self._tell(("close", not interrupted))
+                reply = self._reply(self.INTERRUPTED_TIMEOUT_S if interrupted else self.CLOSE_TIMEOUT_S)
+                if reply is not None and reply[0] == "viewing":
+                    self._viewers = reply[1]
+                    return
+                self._process.join(self.EXIT_TIMEOUT_S)
+            self._stop()
         finally:
-            self._commands.cancel_join_thread()  # what it did not read must not hold our exit
             self._commands.close()
             for trace in self._traces:
                 trace.release(unlink=True)
+
+    def wait_for_viewers(self) -> None:
+        """With a viewer open (``--view``, ``--serve-web``): wait until the user closes it, or stops the bench
+        (Ctrl-C, a signal), which closes it: the viewers never outlive the bench (:mod:`harness.lifeline`)."""
+        if not self._viewers:
+            return
+        pids = ", ".join(str(pid) for pid in self._viewers)
+        self.warn(f"hil: the rerun viewer (pid {pids}) shows the recording: close it, or press Ctrl-C, to end")
+        try:
+            self._process.join()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self._stop()
+
+    def _stop(self) -> None:
+        """The recorder's end: stopped if it is still running (its viewers end with it)."""
+        if self._process.is_alive():
+            if not self._viewers:
+                self.warn("hil: warning: the rerun recorder did not finish; stopping it (the .rrd may be cut short)")
+            self._process.terminate()
+            self._process.join()
+        elif self._process.exitcode:
+            self.warn(f"hil: warning: the rerun recorder failed (exit code {self._process.exitcode}); "
+                      "see its message above")
+        self._replies.close()

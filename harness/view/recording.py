@@ -18,18 +18,22 @@ limits). What is logged, and how the blueprint lays it out, is the kind's
 from __future__ import annotations
 
 import multiprocessing
-import queue
+import os
+import shutil
 import signal
 import socket
 import subprocess
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from multiprocessing.connection import Connection, wait
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from harness.lifeline import forget_shared_memory, leave_process_group
 from harness.record.trace import Trace
 from harness.view.options import (FLUSH_S, GRPC_PORT, SERVE_WEB_GRPC_PORT, WEB_VIEWER_PORT, ViewerOptions,
                                   rerun_binary, warn)
@@ -133,6 +137,7 @@ class _Recording:
         strategies = list(plan.strategies)
         self._blueprint = blueprint(strategies, plan.views, self.marks)
         sinks: list = []
+        self.viewers: list[subprocess.Popen] = []  # the rerun binaries started for a viewer
         if options.rrd_path:
             options.rrd_path.parent.mkdir(parents=True, exist_ok=True)
             sinks.append(rr.FileSink(str(options.rrd_path)))
@@ -150,12 +155,15 @@ class _Recording:
 
     def _start_viewer(self, arguments: list[str], port: int, what: str) -> str | None:
         """Start the ``rerun`` binary (a viewer window, or the web viewer) and return its gRPC URL, or None."""
-        try:
-            server = subprocess.Popen([rerun_binary(), *arguments, "--port", str(port)], stdin=subprocess.DEVNULL,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-        except OSError as err:
-            warn(f"hil: warning: the {what} could not start ({err}); the run goes on without it")
+        binary = rerun_binary()
+        if shutil.which(binary) is None:
+            warn(f"hil: warning: the {what} could not start (no program {binary}); the run goes on without it")
             return None
+        # Through harness.lifeline: it ends with this process, which ends with the bench.
+        server = subprocess.Popen([sys.executable, "-m", "harness.lifeline", str(os.getpid()), binary, *arguments,
+                                   "--port", str(port)], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL, start_new_session=True)
+        self.viewers.append(server)
         deadline = time.monotonic() + FLUSH_TIMEOUT_S
         while server.poll() is None and time.monotonic() < deadline:
             try:
@@ -163,7 +171,7 @@ class _Recording:
             except OSError:
                 time.sleep(0.1)  # waiting for a server to listen
                 continue
-            warn(f"hil: {what} (pid {server.pid}; it keeps running after the run)")
+            warn(f"hil: {what} (pid {server.pid}; it closes with the bench)")
             return f"rerun+http://127.0.0.1:{port}/proxy"
         warn(f"hil: warning: the {what} could not start (exit code {server.poll()}: no display, or port {port} "
              "taken?); the run goes on without it")
@@ -226,32 +234,46 @@ class _Recording:
             self.recording.disconnect()  # writes the .rrd's footer
 
 
-def record(commands: multiprocessing.Queue, ready, options: ViewerOptions, plan: RecordingPlan) -> None:
-    """The recorder process: follow the shared traces it is told about until "close" (or its parent dies).
+def _terminated(signum: int, frame: object) -> None:
+    """SIGTERM (the bench stopping a recorder that did not finish in time, or systemd's stop of a whole
+    cgroup): close the recording with what it has; a second one does not cut that short."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise SystemExit()
+
+
+def record(commands: Connection, replies: Connection, options: ViewerOptions, plan: RecordingPlan) -> None:
+    """The recorder process: follow the shared traces it is told about until "close" (or its parent dies);
+    it says "ready", then "closed", or "viewing" if a viewer it started is open and the bench wants to keep it
+    open: it then waits for the viewers to close (or for SIGTERM, or its parent's end), and they end with it.
 
     A run cut short (the bench interrupted, or gone) keeps the rows it had: they are sent before the
-    recording is closed.
+    recording is closed. The process runs in a process group of its own (:mod:`harness.lifeline`), ignores
+    Ctrl-C and SIGHUP (the bench tells it when to close) and closes the recording on SIGTERM; a bench
+    that was killed leaves it the traces' shared memory to unlink.
     """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        recording = _Recording(options, plan)
-    finally:
-        ready.set()
+    bench_group = leave_process_group({signal.SIGINT: signal.SIG_IGN, signal.SIGHUP: signal.SIG_IGN,
+                                       signal.SIGTERM: _terminated})
+    recording = _Recording(options, plan)
     policy = FlushPolicy.of(options)
     parent = multiprocessing.parent_process()
     streams: dict[str, _Stream] = {}
+    followed: list[str] = []  # the names of the traces' shared memory blocks
+    keep_viewers = False
     try:
+        _say(replies, ("ready",))
         while parent is None or parent.is_alive():
             try:
-                command = commands.get(timeout=FLUSH_S)
-            except queue.Empty:
-                command = None
+                command = commands.recv() if commands.poll(FLUSH_S) else None
+            except EOFError:  # the bench is gone
+                break
             if command is not None and command[0] == "close":
+                keep_viewers = command[1]
                 break
             if command is not None and command[0] == "stream":
                 _, strategy, name, ticks, capacity, columns, lag_rows = command
                 trace = Trace.attach(name, ticks, capacity, columns)
                 streams[strategy] = _Stream(trace, lag_rows, policy)
+                followed.append(name)
             now_s = time.monotonic()
             for strategy, stream in streams.items():
                 final = stream.trace.length - stream.lag_rows
@@ -272,4 +294,22 @@ def record(commands: multiprocessing.Queue, ready, options: ViewerOptions, plan:
         finally:
             for stream in streams.values():
                 stream.trace.release()
-            recording.close()
+            try:
+                recording.close()
+            finally:
+                if parent is not None and not parent.is_alive():  # killed: the bench cannot unlink them
+                    forget_shared_memory(bench_group, blocks=tuple(followed))
+    viewers = [viewer for viewer in recording.viewers if viewer.poll() is None] if keep_viewers else []
+    _say(replies, ("viewing", [viewer.pid for viewer in viewers]) if viewers else ("closed",))
+    running = [os.pidfd_open(viewer.pid) for viewer in viewers]  # readable once the viewer has ended
+    while running and parent.is_alive():
+        ended = wait([*running, parent.sentinel])
+        running = [fd for fd in running if fd not in ended]
+
+
+def _say(replies: Connection, reply: tuple) -> None:
+    """Tell the bench; one that is gone hears nothing."""
+    try:
+        replies.send(reply)
+    except OSError:
+        pass
