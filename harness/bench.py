@@ -166,10 +166,11 @@ def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray
 
 def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOptions,
                  controller_mode: str, mode: str = "lockstep", progress=print,
-                 viewer: ViewerOptions = ViewerOptions()) -> dict:
+                 viewer: ViewerOptions = ViewerOptions(), on_report=None) -> dict:
     """Run every strategy in turn and write report.json and report.md into ``out_dir``.
 
-    ``viewer`` says where the rerun recording goes (nowhere by default).
+    ``viewer`` says where the rerun recording goes (nowhere by default). ``on_report(report)`` is called
+    once the runs are over and their report written, before the bench waits for a viewer to be closed.
     """
     if mode not in MODES:
         raise InputError(f"unknown mode {mode!r}; allowed: {', '.join(MODES)}")
@@ -222,6 +223,8 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
                     rerun_log.close(interrupted=stopped is not None)
     if stopped is not None or kept:
         raise RunInterrupted(f"interrupted; partial results in {out_dir}")
+    if on_report is not None:
+        on_report(report)
     if rerun_log is not None:
         rerun_log.wait_for_viewers()
     return report

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import harness
 from harness.errors import HilError, InputError, RunInterrupted, ScenarioError
-from harness.lifeline import STOP_SIGNALS, die_with_parent
+from harness.lifeline import STOP_SIGNALS, die_with_parent, stop_signals_held
 
 #: hil's exit statuses besides 0: a failure (the bus, the controller, the frame log), bad input (an
 #: InputError, as argparse's own usage errors), a run left incomplete, a plant fault, an interruption.
@@ -150,14 +150,17 @@ def _run(args: argparse.Namespace) -> int:
         _check_rrd(args.rrd, scenario.path)
     viewer = ViewerOptions(rrd_path=None if args.no_rrd else (args.rrd or args.out / "trace.rrd"),
                            spawn=args.view, connect_url=args.connect, serve_web_bind=args.serve_web)
-    columns = len(kind_of(scenario).columns)
-    prepare(args.out, args.force, trace_disk_bytes(scenario.periods + 1, columns, len(strategies)))
-    report = run_scenario(scenario, strategies, args.out, options, args.controller, args.mode,
-                          progress=lambda line: print(line, file=sys.stderr, flush=True), viewer=viewer)
     kind = kind_of(scenario)
-    print(kind.headline(scenario, args.mode))
-    print(comparison_table(kind, report))
-    print(f"report: {args.out / 'report.md'}")
+    prepare(args.out, args.force, trace_disk_bytes(scenario.periods + 1, len(kind.columns), len(strategies)))
+
+    def show(report: dict) -> None:  # before the bench waits for a viewer to be closed
+        print(kind.headline(scenario, args.mode))
+        print(comparison_table(kind, report))
+        print(f"report: {args.out / 'report.md'}", flush=True)
+
+    report = run_scenario(scenario, strategies, args.out, options, args.controller, args.mode,
+                          progress=lambda line: print(line, file=sys.stderr, flush=True), viewer=viewer,
+                          on_report=show)
     if not report["complete"]:
         print("hil: error: some runs are incomplete; see report.md", file=sys.stderr)
         return EXIT_INCOMPLETE
@@ -286,6 +289,18 @@ def _scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+RESEND_S = 0.01  # after a stop signal that landed in a finalizer (_Stops)
+
+
+def _in_finalizer(frame) -> bool:
+    """Whether ``frame`` or one of its callers is a ``__del__``."""
+    while frame is not None:
+        if frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
+
+
 class _Stops:
     """SIGINT (Ctrl-C), SIGTERM and SIGHUP: the first is raised as KeyboardInterrupt (Ctrl-C's own, or one
     naming the signal), which stops the run and writes what it has (``harness.bench``); the next ones are
@@ -302,6 +317,15 @@ class _Stops:
             signal.pthread_kill(threading.get_ident(), signum)
             return
         if self.first is None:
+            if _in_finalizer(frame):
+                # Python swallows an exception raised in a __del__ ("Exception ignored in"), and the stop with
+                # it (the property test of tests/test_stops.py found one in python-can's BusABC.__del__): the
+                # signal comes again a moment later, once the finalizer has returned.
+                resend = threading.Timer(RESEND_S, signal.pthread_kill, (threading.main_thread().ident, signum))
+                resend.daemon = True
+                with stop_signals_held():  # the thread inherits the mask: no stop signal is ever delivered to it
+                    resend.start()
+                return
             self.first = name
             raise KeyboardInterrupt() if signum == signal.SIGINT else KeyboardInterrupt(f"signal {name}")
         print(f"hil: {name}: stopping already (after {self.first}); writing what the run has", file=sys.stderr,
@@ -335,9 +359,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"hil: error: {err}", file=sys.stderr)
         return EXIT_USAGE if isinstance(err, InputError) else EXIT_FAILED
     finally:
-        # Done: a stop signal now would only cut the exit short (Python puts the default handlers back as
-        # it ends, and SIGTERM's or SIGHUP's would kill it and change its exit status).
-        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+        # Done: a stop signal now would only cut the exit short. Ignored, process-wide: as Python ends it puts
+        # the default action back for a signal whose handler is a Python function, and a SIGTERM or SIGHUP
+        # delivered to any thread then (the kernel picks one that does not block it) killed hil and changed
+        # its exit status; an ignored signal stays ignored (the property test of tests/test_stops.py).
+        for signum in STOP_SIGNALS:
+            signal.signal(signum, signal.SIG_IGN)
 
 
 if __name__ == "__main__":

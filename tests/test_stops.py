@@ -401,7 +401,7 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 @pytest.mark.bus
-@settings(max_examples=8, deadline=None, database=None, phases=(Phase.explicit, Phase.generate),
+@settings(max_examples=8, deadline=None, database=None, derandomize=True, phases=(Phase.explicit, Phase.generate),
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(event=st.sampled_from(EVENTS),
        stops=st.lists(st.tuples(st.sampled_from(SIGNALS), st.booleans(), st.booleans()), min_size=1, max_size=3))
@@ -443,3 +443,27 @@ def _reason(signum: int) -> str:
     if signum == signal.SIGINT:
         return "interrupted by the user"
     return f"interrupted (signal {signal.Signals(signum).name})"
+
+
+def test_a_stop_that_lands_in_a_finalizer_is_delivered_again():
+    """Found by the property test above (when its examples were random): a SIGHUP that landed in python-can's
+    ``BusABC.__del__`` raised its KeyboardInterrupt there, Python swallowed it ("Exception ignored in"), and
+    the run went on to exit 0. The signal is now sent again once the finalizer has returned."""
+    import sys
+    import threading
+
+    from harness.cli import _Stops
+
+    stops = _Stops()
+    previous = signal.signal(signal.SIGHUP, stops)
+    try:
+        class Finalized:
+            def __del__(self):
+                stops(signal.SIGHUP, sys._getframe())  # what the interpreter does when the signal lands here
+
+        with pytest.raises(KeyboardInterrupt, match="signal SIGHUP"):
+            Finalized()  # its __del__ runs here, and does not raise
+            threading.Event().wait(30)  # the signal sent again ends this wait
+        assert stops.first == "SIGHUP"
+    finally:
+        signal.signal(signal.SIGHUP, previous)
