@@ -56,8 +56,7 @@ from pathlib import Path
 
 import can
 
-import _common
-from _common import NETNS_RUN, REPORTED_EXITS, ROOT, spread, verdict
+from _common import NETNS_RUN, REPORTED_EXITS, ROOT, export_commit, spread, verdict
 from harness.errors import HilError
 from harness.wire.bus import BusOptions, FrameId, open_bus
 
@@ -391,14 +390,14 @@ def machine_line() -> str:
             f"{time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}")
 
 
-def export_commit(rev: str, into: Path) -> str:
+def export_before(rev: str, into: Path) -> str:
     """``git archive REV`` of this checkout into ``into``; the commit's short hash."""
     resolved = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", "--short", f"{rev}^{{commit}}"],
                               capture_output=True, text=True)
     if resolved.returncode != 0:
         raise FloorError(f"--before {rev}: not a commit of {ROOT}: {resolved.stderr.strip()}")
     commit = resolved.stdout.strip()
-    _common.export_commit(commit, into)
+    export_commit(commit, into)
     return commit
 
 
@@ -516,7 +515,7 @@ def measure_and_print(args: argparse.Namespace, base: Path) -> None:
     with tempfile.TemporaryDirectory(prefix="bench-floor-before-") as tmp:
         trees: tuple[Tree, ...] = (tested,)
         if args.before:
-            trees = (Tree("before", f"{export_commit(args.before, Path(tmp))} (before)", Path(tmp)), tested)
+            trees = (Tree("before", f"{export_before(args.before, Path(tmp))} (before)", Path(tmp)), tested)
         plan = Plan(trees, args.scenario, args.strategy, args.repeat, args.timeout)
         samples = measure_all(plan, base)
     print_table(plan, samples)

@@ -27,6 +27,7 @@ from harness.loop.lockstep import LockstepClock
 from harness.loop.realtime import RealtimeClock
 from harness.loop.side import LoopSide
 from harness.record.frame_log import FrameLogWriter
+from harness.record.timing import not_held
 from harness.record.trace import SpilledColumn, Trace
 from harness.report import StrategyRun, build_report, write_reports
 from harness.view.live import RerunLog
@@ -127,6 +128,9 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
             timing = side.timing.summary(max(trace.length - 1, 0), clock.missing_commands(), options.bitrate,
                                          columns["tick_lateness_s"], columns["loop_latency_s"])
             if mode == "realtime":
+                if scenario.max_overruns_pct is not None or scenario.max_tick_lateness_s is not None:
+                    reason = not_held(timing, scenario.max_overruns_pct, scenario.max_tick_lateness_s)
+                    timing["held"], timing["not_held"] = reason is None, reason
                 files["timing"] = f"timing_{strategy}.csv"
                 _write_timing_csv(out_dir / files["timing"], scenario.control_period_s, columns, trace.capacity)
         if side is not None:

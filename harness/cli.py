@@ -25,8 +25,9 @@ from harness.errors import HilError, InputError, RunInterrupted, ScenarioError
 from harness.lifeline import STOP_SIGNALS, die_with_parent, stop_signals_held
 
 #: hil's exit statuses besides 0: a failure (the bus, the controller, the frame log), bad input (an
-#: InputError, as argparse's own usage errors), a run left incomplete, a plant fault, an interruption.
-EXIT_FAILED, EXIT_USAGE, EXIT_INCOMPLETE, EXIT_FAULT, EXIT_INTERRUPTED = 1, 2, 3, 4, 130
+#: InputError, as argparse's own usage errors), a run left incomplete, a plant fault, a realtime run whose
+#: timing was not held (its scenario's budget), an interruption.
+EXIT_FAILED, EXIT_USAGE, EXIT_INCOMPLETE, EXIT_FAULT, EXIT_TIMING, EXIT_INTERRUPTED = 1, 2, 3, 4, 5, 130
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -167,6 +168,17 @@ def _run(args: argparse.Namespace) -> int:
     if any(result["fault"] for result in report["results"].values()):
         print("hil: error: the plant faulted; see report.md", file=sys.stderr)
         return EXIT_FAULT
+    late = {name: result["timing"]["not_held"] for name, result in report["results"].items()
+            if result["timing"].get("held") is False}
+    for name, result in report["results"].items():
+        timing = result["timing"]
+        if timing.get("held") is None and timing.get("overruns"):  # realtime, no budget set
+            print(f"hil: warning: {name}: {timing['overruns']} of {timing['periods']} periods overran (a budget: "
+                  "[scenario] max_overruns_pct, max_tick_lateness_s)", file=sys.stderr)
+    if late:
+        print("hil: error: the timing was not held: " + "; ".join(f"{name}: {why}" for name, why in late.items()),
+              file=sys.stderr)
+        return EXIT_TIMING
     return 0
 
 

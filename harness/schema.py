@@ -77,6 +77,10 @@ def one_line(text: str) -> str:
     return text.translate({ord(c): c.encode("unicode_escape").decode() for c in LINE_BREAKS})
 
 
+def _optional_float(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
 @dataclass(frozen=True)
 class Key:
     check: Check
@@ -105,6 +109,9 @@ COMMON_SCENARIO_KEYS: dict[str, Key] = {
     "bad_frames_in_a_row": Key(integer(0, 1_000_000)),
     # a command beyond what the plant can apply: applied clipped, refused (the last command held) or a fault
     "bad_command": Key(choice(*BAD_COMMAND_POLICIES)),
+    # realtime: the timing a run must hold, else it is marked so and hil exits 5 (none by default)
+    "max_overruns_pct": Key(number(0, 100)),
+    "max_tick_lateness_s": Key(POSITIVE),
 }
 
 
@@ -163,6 +170,8 @@ class ScenarioHead:
     bad_frames_pct: float
     bad_frames_in_a_row: int
     bad_command: str
+    max_overruns_pct: float | None
+    max_tick_lateness_s: float | None
     plant_preset: str
     sha256: str
     raw: Mapping[str, Any]
@@ -305,5 +314,7 @@ class TableParser:
             "bad_frames_pct": float(head.get("bad_frames_pct", FrameBudget.percent_of_periods)),
             "bad_frames_in_a_row": head.get("bad_frames_in_a_row", FrameBudget.in_a_row),
             "bad_command": head.get("bad_command", BAD_COMMAND_POLICIES[0]),
+            "max_overruns_pct": _optional_float(head.get("max_overruns_pct")),
+            "max_tick_lateness_s": _optional_float(head.get("max_tick_lateness_s")),
             "plant_preset": plant_preset, "sha256": self.sha256, "raw": self.raw,
         }

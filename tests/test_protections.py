@@ -118,3 +118,28 @@ def test_a_state_that_is_not_finite_trips_and_ends_the_run(tmp_path, scenario_va
     trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
     assert np.isfinite(trace["speed_rad_s"]).all() and len(trace["speed_rad_s"]) == round(result["fault_t_s"] / 1e-4)
     assert not math.isnan(result["fault_t_s"])
+
+
+def test_a_realtime_run_whose_timing_was_not_held_says_so_and_exits_5(tmp_path, scenario_variant):
+    """The issue: a realtime run with 300 of 300 overruns was marked complete with no warning. A plant that
+    needs more than a period for each period's work (500 RK4 sub-steps of 2 us for each 1 ms: several ms on
+    any machine) overruns every period; past the scenario's budget the run is marked so, and hil exits 5.
+    Without a budget it only warns."""
+    import json
+
+    from conftest import run_hil
+
+    slow = scenario_variant("espina_table2_1khz", duration_s="0.05", command_delay_periods="1\nwatchdog_periods = 100000")
+    slow.write_text(slow.read_text() + "\n[plant.integration]\nmax_substep_s = 2e-6\n")
+    result = run_hil("run", str(slow), "--strategy", "conditioned", "--mode", "realtime", "--no-rrd",
+                     "--out", str(tmp_path / "warned"))
+    assert result.returncode == 0, result.stderr
+    assert "hil: warning: conditioned: " in result.stderr and "periods overran" in result.stderr
+    budgeted = tmp_path / "budgeted.toml"
+    budgeted.write_text(slow.read_text().replace("[scenario]\n", "[scenario]\nmax_overruns_pct = 1\n", 1))
+    result = run_hil("run", str(budgeted), "--strategy", "conditioned", "--mode", "realtime", "--no-rrd",
+                     "--out", str(tmp_path / "budgeted"))
+    assert result.returncode == 5, result.stderr
+    timing = json.loads((tmp_path / "budgeted" / "report.json").read_text())["results"]["conditioned"]["timing"]
+    assert timing["held"] is False and timing["not_held"].endswith("periods overran, more than 1 %")
+    assert "hil: error: the timing was not held: conditioned: " in result.stderr

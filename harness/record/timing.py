@@ -26,6 +26,20 @@ from harness.analysis.chunks import CHUNK_ROWS, Column, finite_peak, percentiles
 NOMINAL_BITRATE_BIT_S = 1_000_000
 
 
+def not_held(summary: dict[str, object], max_overruns_pct: float | None,
+             max_tick_lateness_s: float | None) -> str | None:
+    """Why a realtime run's timing (its :meth:`TimingRecorder.summary`) was not held against the scenario's
+    budget (``[scenario] max_overruns_pct``, ``max_tick_lateness_s``: the 99th percentile), or None."""
+    reasons = []
+    periods, overruns = summary["periods"], summary["overruns"]
+    if max_overruns_pct is not None and periods and 100.0 * overruns / periods > max_overruns_pct:
+        reasons.append(f"{overruns} of {periods} periods overran, more than {max_overruns_pct:g} %")
+    p99 = summary["tick_lateness_s"]["p99"]
+    if max_tick_lateness_s is not None and not p99 <= max_tick_lateness_s:  # NaN: no tick measured
+        reasons.append(f"the ticks' p99 lateness was {p99 * 1e3:.3g} ms, more than {max_tick_lateness_s * 1e3:g} ms")
+    return "; ".join(reasons) or None
+
+
 def classic_frame_bits(dlc: int) -> int:
     """Worst-case length of a classic 11-bit-id frame with ``dlc`` bytes, interframe space included."""
     return 55 + 10 * dlc
