@@ -193,31 +193,38 @@ def run_against_external_node(node_class, scenario, out, period_s=None):
         bus.shutdown()
 
 
-def test_a_controller_that_dies_leaves_a_frame_log_and_an_incomplete_report(tmp_path, scenario_variant):
+def test_a_controller_that_dies_trips_the_watchdog_and_the_run_goes_on(tmp_path, scenario_variant):
+    """Lockstep's watchdog, as realtime's: no answer to tick 25 within answer_timeout_s latches
+    CONTROLLER_TIMEOUT there; zero torque from the next period (one of command delay: [25, 26) had its
+    command already), and the run goes to its end without waiting: a whole trace and a fault."""
     path = scenario_variant("espina_table2_no_load", duration_s="0.01", command_delay_periods="1\nanswer_timeout_s = 0.5")
     report, codec = run_against_external_node(DyingControllerNode, load_scenario(path), tmp_path)
     result = report["results"]["conditioned"]
-    assert report["complete"] is False and result["complete"] is False
-    assert "no Command answering Feedback counter 25 (tick 25" in result["error"]
-    assert "last frames seen: " in result["error"]
+    assert result["complete"] is True
+    assert result["fault"].startswith("controller timeout: no Command answering Feedback counter 25 within 0.5 s; "
+                                      "last frames seen: ")
+    assert result["fault_t_s"] == pytest.approx(25e-4, abs=1e-12)
+    assert result["timing"]["missing_commands"] == 101 - 25
     trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
-    # ticks 0..24 answered; tick 25's feedback went out (its state is recorded) and was never answered
-    assert len(trace["t_s"]) == 26
-    assert np.isfinite(trace["torque_command_nm"][:25]).all() and np.isnan(trace["torque_command_nm"][25])
-    assert np.isfinite(trace["integrator_nm"][:25]).all() and np.isnan(trace["integrator_nm"][25])
+    assert len(trace["t_s"]) == 101
+    assert np.isfinite(trace["torque_command_nm"][:25]).all() and np.isnan(trace["torque_command_nm"][25:]).all()
+    assert trace["torque_applied_nm"][25] == trace["torque_command_nm"][24]
+    assert (trace["torque_applied_nm"][26:-1] == 0.0).all()
     frames = list(can.LogReader(str(tmp_path / "frames_conditioned.blf")))
     assert sum(f.arbitration_id == codec.frame("Command").frame_id for f in frames) == 26  # START ack + 25 answers
-    assert json.loads((tmp_path / "report.json").read_text())["complete"] is False
 
 
-def test_a_failed_run_keeps_the_telemetry_that_came_without_its_answer(tmp_path, scenario_variant):
-    """Lockstep files telemetry after the next feedback goes out; a run that fails first still files it."""
+def test_telemetry_that_came_without_its_answer_is_kept(tmp_path, scenario_variant):
+    """From tick 25 the controller sends its telemetry and no Command: the watchdog trips at 25, and the 26th
+    telemetry frame, which came while the bench waited for its answer, is filed all the same (after the
+    trip the bench no longer waits: later frames are filed if they come before the run's end)."""
     path = scenario_variant("espina_table2_no_load", duration_s="0.01", command_delay_periods="1\nanswer_timeout_s = 0.5")
     report, _ = run_against_external_node(MuteAtTheEndNode, load_scenario(path), tmp_path)
-    assert "no Command answering Feedback counter 25 (tick 25" in report["results"]["conditioned"]["error"]
+    assert report["results"]["conditioned"]["fault"].startswith(
+        "controller timeout: no Command answering Feedback counter 25 within 0.5 s")
     trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
-    assert len(trace["t_s"]) == 26 and np.isnan(trace["torque_command_nm"][25])
-    assert np.isfinite(trace["integrator_nm"]).all() and np.isfinite(trace["saturated"]).all()
+    assert len(trace["t_s"]) == 101 and np.isnan(trace["torque_command_nm"][25])
+    assert np.isfinite(trace["integrator_nm"][:26]).all() and np.isfinite(trace["saturated"][:26]).all()
 
 
 def test_no_controller_on_the_bus_times_out_with_a_clear_error(tmp_path, scenario_variant):

@@ -11,9 +11,16 @@ controller's instead of adding to the round trip, and feedback k + 1 is
 encoded before answer k comes. With d = 0 it steps once answer k is in.
 Whatever else the next feedback does not need (filing answer k's telemetry,
 spilling the trace) comes after that feedback is sent, while the controller
-works. No answer within ``answer_timeout_s`` ends the run with an error
-listing the last frames seen. An answer to an earlier tick is a duplicate, or
+works. An answer to an earlier tick is a duplicate, or
 a second node's if it disagrees (:meth:`LoopSide.file_answer`).
+
+The watchdog, as in realtime: no answer within ``answer_timeout_s`` latches
+the fault CONTROLLER_TIMEOUT at that tick (its message lists the last frames
+seen); the plant applies its idle command and the run goes on to its end
+without waiting for answers any more (those that still come are read and
+counted), so a dead controller leaves a whole trace and a fault, not an
+incomplete run. A controller process the bench started that has died is an
+error at once.
 """
 
 from __future__ import annotations
@@ -21,7 +28,6 @@ from __future__ import annotations
 import time
 from collections import deque
 
-from harness.errors import LockstepTimeout
 from harness.loop.heap import frozen_heap
 from harness.loop.side import POLL_S, LoopSide
 
@@ -35,6 +41,8 @@ class LockstepClock:
     def __init__(self, side: LoopSide) -> None:
         self.side = side
         side.timing.mode = self.mode
+        self._timed_out = False   # the watchdog tripped: no more waiting for answers
+        self._missing = 0         # ticks never answered
 
     def run(self) -> None:
         side = self.side
@@ -51,18 +59,20 @@ class LockstepClock:
                     side.send_feedback(k)
                     # From an answer to the next feedback is the loop's critical path: what is not needed
                     # to send the feedback comes after it, while the controller works.
-                    try:
-                        side.file_received_telemetry()  # answer k - 1's
-                    finally:  # tick k's state is recorded even if that telemetry was malformed
-                        keep(k, k)  # every tick before k is final
-                        side.record_tick(k)
+                    side.file_received_telemetry()  # answer k - 1's
+                    keep(k, k)  # every tick before k is final
+                    side.record_tick(k)
                     last = k == side.ticks - 1
                     if ahead and not last:
                         side.step(k, pending.popleft())
                         side.prepare_feedback(k + 1)
-                    command = side.command_value(self._await_answer(k))
-                    side.file_answer(k, command)
-                    side.record_command(k, command)
+                    answer = self._await_answer(k)
+                    if answer is None:  # the watchdog tripped: no answer comes any more
+                        command = side.idle_command
+                    else:
+                        command = side.command_value(answer)
+                        side.file_answer(k, command)
+                        side.record_command(k, command)
                     if last:
                         break
                     pending.append(command)
@@ -77,17 +87,21 @@ class LockstepClock:
                 side.end_run(interrupted)
 
     def missing_commands(self) -> int:
-        """Lockstep waits for every answer: none is ever missing."""
-        return 0
+        """Lockstep waits for every answer: only those after the watchdog tripped are missing."""
+        return self._missing
 
-    def _await_answer(self, k: int) -> dict[str, float]:
+    def _await_answer(self, k: int) -> dict[str, float] | None:
+        """The answer to tick k; None once the watchdog has tripped (the plant applies its idle command)."""
         side = self.side
         counter = k % side.counter_modulus
-        timeout_s = side.scenario.answer_timeout_s
+        timeout_s = 0.0 if self._timed_out else side.scenario.answer_timeout_s
         deadline = time.monotonic() + timeout_s
-        while (remaining := deadline - time.monotonic()) > 0:
-            answer = side.receive(min(POLL_S, remaining))
+        while True:  # at least one receive: once timed out, what is already there is still read
+            remaining = deadline - time.monotonic()
+            answer = side.receive(min(POLL_S, max(remaining, 0.0)))
             if answer is None:
+                if remaining <= 0:
+                    break
                 side.liveness()
                 continue
             received_s, command = answer
@@ -102,6 +116,10 @@ class LockstepClock:
             side.check_running(k, command)
             side.record_latency(k, received_s)
             return command
-        raise LockstepTimeout(
-            f"no {side.answer_name} answering {side.feedback_name} counter {counter} "
-            f"(tick {k}, t = {k * side.period_s * 1e3:.1f} ms) within {timeout_s:g} s{side.seen()}")
+        self._missing += 1
+        if not self._timed_out:
+            side.liveness()  # a dead controller process is an error, not a timeout
+            self._timed_out = True
+            side.trip("CONTROLLER_TIMEOUT", k, f"controller timeout: no {side.answer_name} answering "
+                      f"{side.feedback_name} counter {counter} within {timeout_s:g} s{side.seen()}")
+        return None
