@@ -250,8 +250,9 @@ def test_a_controller_on_another_control_period_is_refused(tmp_path, scenario_va
 
 def test_realtime_in_process_applies_what_came_in_time(tmp_path, scenario_variant):
     """Realtime with the controller in a thread: complete, timed, and every answer that
-    came in time applied one period after its feedback (the lockstep delay)."""
-    path = scenario_variant("espina_table2_1khz", duration_s="0.05")
+    came in time applied one period after its feedback (the lockstep delay). No watchdog: on a busy
+    machine the controller thread may not run for 10 periods, and the trip would apply zero torque."""
+    path = scenario_variant("espina_table2_1khz", duration_s="0.05", command_delay_periods="1\nwatchdog_periods = 100000")
     report = run_scenario(load_scenario(path), ["conditioned"], tmp_path, BusOptions(), "auto", mode="realtime",
                           progress=quiet)
     result = report["results"]["conditioned"]
