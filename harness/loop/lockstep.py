@@ -109,7 +109,7 @@ class LockstepClock:
             if echo != counter:  # not the awaited answer: a repeat, or not from our controller
                 tick = side.tick_of(echo)
                 if tick < 0:
-                    side.unexpected_echo(command)
+                    side.unexpected_echo()
                 else:
                     side.file_answer(tick, side.command_value(command))
                 continue

@@ -148,7 +148,7 @@ class RealtimeClock:
         side = self.side
         tick = side.tick_of(side.echo_of(answer))
         if tick < 0:
-            side.unexpected_echo(answer)
+            side.unexpected_echo()
             return
         side.check_running(tick, answer)
         self._last_heard = side.tick

@@ -352,7 +352,7 @@ class LoopSide:
                                   f"tick {tick} was answered with {self.answer_command[slot]!r}")
         return False
 
-    def unexpected_echo(self, answer: dict[str, float]) -> None:
+    def unexpected_echo(self) -> None:
         """An answer echoing a counter no tick of the run has had yet: counted, never applied."""
         self.checks.bad_frame("unexpected_echo", self.tick, self._last_answer)
 
