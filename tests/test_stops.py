@@ -89,11 +89,19 @@ class Bench:
     def wait_for_children(self, spawned: int) -> None:
         """Until ``spawned`` multiprocessing children (the frame-log writer, then the recorder) exist."""
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and self.process.poll() is None:
+        while time.monotonic() < deadline and not self.ended_within(0.005):
             if len([c for c in self.descendants() if "spawn_main" in c[1]]) >= spawned:
                 return
-            time.sleep(0.005)  # a process appearing has no event to wait on: /proc is looked at again
         pytest.fail(f"the bench never had {spawned} spawned children:\n{''.join(self.lines)}")
+
+    def ended_within(self, timeout_s: float) -> bool:
+        """Wait for the bench to end, at most ``timeout_s``: between two looks at what has no event of its
+        own (a process appearing in /proc, a file growing), and over at once if the bench ends."""
+        try:
+            self.process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            return False
+        return True
 
     def descendants(self) -> list[tuple[int, str]]:
         processes = _processes()
@@ -291,8 +299,8 @@ def test_sigkill_leaves_no_child_no_shared_memory_and_readable_files(namespace, 
                   wrapper=[str(NETNS_RUN)])
     bench.wait_for_line("espina_table2_no_load / conditioned: running")
     blf = out / "frames_conditioned.blf"
-    while blf.stat().st_size <= BLF_HEADER_BYTES and bench.process.poll() is None:
-        time.sleep(0.01)  # until the writer's first container is in the file (a file's size has no event)
+    while blf.stat().st_size <= BLF_HEADER_BYTES and not bench.ended_within(0.01):
+        pass  # until the writer's first container is in the file
     bench.look()
     assert len(bench.children) >= 3 and any("harness.cli controller" in c.command for c in bench.children)
     bench.send(signal.SIGKILL, group=group)
@@ -339,21 +347,25 @@ def test_a_killed_bench_takes_its_web_viewer_with_it(namespace, tmp_path, scenar
 
 
 SLOW_START = """
-import os, sys, time
+import os, sys
 if "controller" in sys.orig_argv:  # only the controller process the bench starts
     if os.environ.get("HIL_TEST_CONTROLLER") == "slow":
-        time.sleep(float(os.environ["HIL_TEST_START_S"]))  # a slow machine: Python takes this long to start
+        with open(os.environ["HIL_TEST_HOLD"]) as hold:  # a FIFO: held until the test writes to it
+            hold.read()
     elif os.environ.get("HIL_TEST_CONTROLLER") == "dead":
         os._exit(7)
 """
 
 
-def _controller_starting(tmp_path: Path, how: str, start_s: float = 0.0) -> dict[str, str]:
-    """The environment of a bench whose controller process is slow to start, or dies as it starts."""
+def _controller_starting(tmp_path: Path, how: str) -> dict[str, str]:
+    """The environment of a bench whose controller process is held as it starts (until the test writes to
+    the FIFO ``tmp_path / "hold"``), or dies as it starts."""
     site = tmp_path / "site"
     site.mkdir()
     (site / "sitecustomize.py").write_text(SLOW_START)
-    return {"PYTHONPATH": f"{ROOT}{os.pathsep}{site}", "HIL_TEST_CONTROLLER": how, "HIL_TEST_START_S": str(start_s)}
+    hold = tmp_path / "hold"
+    os.mkfifo(hold)
+    return {"PYTHONPATH": f"{ROOT}{os.pathsep}{site}", "HIL_TEST_CONTROLLER": how, "HIL_TEST_HOLD": str(hold)}
 
 
 @pytest.mark.multiprocess
@@ -361,12 +373,16 @@ def test_the_bench_waits_for_a_slow_controller_process_before_the_start_handshak
                                                                                  scenario_variant):
     """The vcan lane failed twice with "no controller acknowledged BenchControl START within 30 s" when the
     guest was slow to start Python: the handshake's timeout now starts once the controller says its bus is
-    open. Here the controller takes 3 s to start, six times the scenario's startup_timeout_s."""
+    open. Here the controller is held as it starts: the bench is still waiting 3 s later, six times the
+    scenario's startup_timeout_s (it would have ended with that error), and the run goes on once released."""
     path = scenario_variant("espina_table2_no_load", duration_s="0.02",
                             command_delay_periods="1\nstartup_timeout_s = 0.5")
     out = tmp_path / "out"
     bench = Bench(["run", str(path), "--strategy", "conditioned", "-i", "udp_multicast", "--no-rrd", "--out", str(out)],
-                  wrapper=[str(NETNS_RUN)], env=_controller_starting(tmp_path, "slow", 3.0))
+                  wrapper=[str(NETNS_RUN)], env=_controller_starting(tmp_path, "slow"))
+    assert not bench.ended_within(3.0), "".join(bench.lines)
+    with (tmp_path / "hold").open("w") as hold:  # the controller process goes on
+        hold.write("go")
     returncode, stderr = bench.finish()
     assert returncode == 0, stderr
     assert json.loads((out / "report.json").read_text())["results"]["conditioned"]["complete"] is True

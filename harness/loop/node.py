@@ -41,15 +41,10 @@ from typing import ClassVar, TextIO
 import can
 
 from harness.errors import CrcError, FrameError
-from harness.loop.roles import FrameRoles
+from harness.loop.roles import FrameRoles, modulus
 from harness.wire.codec import Codec, Frame, hand_over
 
 POLL_S = 0.1  # how often a blocked recv looks at the stop event
-
-
-def _modulus(codec: Codec, message: str, signal: str) -> int:
-    low, high = codec.bounds(message, signal)
-    return int(high - low) + 1
 
 
 class NodeBase:
@@ -94,8 +89,8 @@ class NodeBase:
         self._last_counter: float | None = None    # of the newest feedback since START
         self._last_sequence: float | None = None   # of the newest reference
         self._sequence = roles.sequence
-        self._counter_modulus = _modulus(codec, roles.feedback, roles.counter)
-        self._sequence_modulus = _modulus(codec, roles.reference, roles.sequence)
+        self._counter_modulus = modulus(codec, roles.feedback, roles.counter)
+        self._sequence_modulus = modulus(codec, roles.reference, roles.sequence)
         self._held: deque[list[can.Message]] = deque()
 
     @classmethod

@@ -5,6 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 
+def modulus(codec, message: str, signal: str) -> int:
+    """How many values a counter (or sequence) signal tells apart: 256 for an 8-bit one."""
+    low, high = codec.bounds(message, signal)
+    return int(high - low) + 1
+
+
 @dataclass(frozen=True)
 class FrameRoles:
     """The DBC messages (and the mechanism's signals in them) that play each role of the protocol.

@@ -28,7 +28,7 @@ import can
 
 from harness.errors import BusError, ControllerError, CrcError, FrameError, LockstepTimeout, PlantDiverged
 from harness.loop.checks import FrameBudget, FrameChecks
-from harness.loop.roles import FrameRoles
+from harness.loop.roles import FrameRoles, modulus
 from harness.record.frame_log import FrameLog
 from harness.record.timing import TimingRecorder
 from harness.record.trace import Trace
@@ -92,9 +92,8 @@ class LoopSide:
         self._control = codec.frame(roles.control)
         self._answer = codec.frame(roles.answer)
         self._telemetry = codec.frame(roles.telemetry) if roles.telemetry else None
-        low, high = codec.bounds(roles.feedback, roles.counter)
         #: ticks are told apart modulo this (the feedback counter's range: 256 for an 8-bit counter)
-        self.counter_modulus = int(high - low) + 1
+        self.counter_modulus = modulus(codec, roles.feedback, roles.counter)
         self._sent_s = [math.nan] * self.counter_modulus   # perf_counter stamps of the newest ticks
         #: the answer filed for each of the newest ``counter_modulus`` ticks (slot tick % modulus)
         self.answer_tick = [-1] * self.counter_modulus
