@@ -20,6 +20,8 @@ import numpy as np
 from harness import resources
 from harness.affinity import pinned, plan_cpus
 from harness.errors import HilError, InputError, RunInterrupted
+from harness.faults.layer import FaultLayer
+from harness.faults.record import FaultRecord
 from harness.kinds import kind_of
 from harness.launch import managed_controller, resolve_mode
 from harness.lifeline import start_resource_tracker, stop_signals_held
@@ -32,7 +34,7 @@ from harness.record.trace import SpilledColumn, Trace
 from harness.report import StrategyRun, build_report, write_reports
 from harness.view.live import RerunLog
 from harness.view.options import ViewerOptions
-from harness.wire.bus import BusOptions, open_bus
+from harness.wire.bus import BusOptions, echoes_own, open_bus
 from harness.wire.codec import Codec
 
 MODES = ("lockstep", "realtime")
@@ -77,14 +79,24 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     busy_poll = cpus is not None and controller_mode != "thread"
     kept: list[int] = []  # stop signals held back while the run was written up
     frame_log = frame_writer.open(out_dir / files["frames"])
+    record: FaultRecord | None = None
+    if scenario.faults:
+        files["faults"] = f"faults_{strategy}.csv"
+        record = FaultRecord.for_scenario(scenario, out_dir / files["faults"])
     try:
         bus = open_bus(options, own=[codec.frame(name) for name in kind.frames.plant_sends()])
         try:
             with managed_controller(controller_mode, scenario, strategy, options, codec, controller_log,
                                     cpus.controller if cpus else None) as controller:
-                side = kind.make_side(scenario, bus, codec, frame_log, trace,
-                                      liveness=controller.check, pump=controller.pump,
+                plant_bus = bus
+                if record is not None and any(spec.family != "plant" for spec in scenario.faults):
+                    plant_bus = FaultLayer(bus, scenario.faults, codec, kind.frames, scenario.control_period_s,
+                                           record, echoes_own=echoes_own(bus), pump=controller.pump)
+                side = kind.make_side(scenario, plant_bus, codec, frame_log, trace,
+                                      liveness=controller.check, pump=controller.pump, fault_record=record,
                                       on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
+                if plant_bus is not bus:
+                    plant_bus.follow(lambda: side.tick)
                 clock = _clock(mode, side, busy_poll)
                 if rerun_log is not None:
                     rerun_log.follow(strategy, trace, clock.settled_ticks)
@@ -118,6 +130,8 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
                 frame_log.close()
         except HilError as err:  # the log may be incomplete: say so, and keep the trace all the same
             error = error or str(err)
+        if record is not None:
+            record.close()
         trace.finish()
         trace.write_csv(out_dir / files["trace"])
         columns = trace.valid()
@@ -146,6 +160,7 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
             strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
             fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
             metrics=kind.score(scenario, strategy, columns, codec), files=files, timing=timing,
+            faults=record.summary() if record is not None else [],
         )
         del columns
         shutil.rmtree(spill_dir, ignore_errors=True)

@@ -16,9 +16,11 @@ from pathlib import Path
 from typing import Any
 
 
+from harness.faults.record import fault_lines
 from harness.loop.kind import LoopKind
 
-REPORT_SCHEMA_VERSION = 3  # 2: "kind", and the phase-current results and "paper"; 3: "stopped"
+#: 2: "kind", and the phase-current results and "paper"; 3: "stopped"; 4: each result's "faults", the seeds
+REPORT_SCHEMA_VERSION = 4
 
 
 @dataclass
@@ -33,6 +35,8 @@ class StrategyRun:
     metrics: dict[str, float]
     files: dict[str, str]
     timing: dict[str, float] = field(default_factory=dict)
+    #: the scenario's [[faults]], each with what it injected and what was detected (harness.faults.record)
+    faults: list[dict[str, Any]] = field(default_factory=list)
 
 
 def versions() -> dict[str, str]:
@@ -66,7 +70,7 @@ def build_report(kind: LoopKind, scenario, runs: list[StrategyRun], *, mode: str
         "mode": mode,
         "bus": dict(bus),
         "controller": controller,
-        "seed": None,  # no randomness in lockstep runs of these scenarios
+        "seed": [spec.seed for spec in scenario.faults] or None,  # the faults' (the only randomness of a run)
         "scenario": {
             "name": scenario.name, "path": str(scenario.path), "sha256": scenario.sha256,
             "source": scenario.source, "description": scenario.description,
@@ -78,7 +82,7 @@ def build_report(kind: LoopKind, scenario, runs: list[StrategyRun], *, mode: str
         "units": dict(kind.metric_units),
         "results": {
             r.strategy: {**r.metrics, "complete": r.complete, "error": r.error, "fault": r.fault,
-                         "fault_t_s": r.fault_t_s, "files": r.files, "timing": r.timing}
+                         "fault_t_s": r.fault_t_s, "files": r.files, "timing": r.timing, "faults": r.faults}
             for r in runs
         },
         "paper": kind.paper(scenario),
@@ -161,6 +165,8 @@ def write_reports(kind: LoopKind, report: Mapping[str, Any], out_dir: Path) -> N
                 lines.append(f"- {key}: {shown}")
         lines += kind.result_lines(result)
         lines += _timing_lines(result["timing"])
+        if result.get("faults"):
+            lines += fault_lines(result["faults"])
         lines.append("- files: " + ", ".join(f"`{f}`" for f in result["files"].values()))
         lines.append("")
     (out_dir / "report.md").write_text("\n".join(lines))

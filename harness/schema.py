@@ -21,8 +21,11 @@ import numpy as np
 
 from harness import resources
 from harness.errors import ScenarioError
+from harness.faults.spec import FaultParser, FaultSpec
 from harness.limits import MAX_PERIODS, MAX_SCENARIO_FILE_BYTES
 from harness.loop.checks import FrameBudget
+from harness.loop.roles import FrameRoles
+from harness.wire.codec import Codec
 
 # A check returns None when the value is fine, else what was expected.
 Check = Callable[[Any], str | None]
@@ -173,6 +176,7 @@ class ScenarioHead:
     max_overruns_pct: float | None
     max_tick_lateness_s: float | None
     plant_preset: str
+    faults: tuple[FaultSpec, ...]   # [[faults]] (harness.faults.spec)
     sha256: str
     raw: Mapping[str, Any]
 
@@ -226,11 +230,15 @@ def read_scenario_file(path: str | Path) -> tuple[Path, dict[str, Any], str]:
 
 class TableParser:
     """The checks every kind's parser shares; a kind's subclass sets ``schema`` (table: keys),
-    ``required_tables`` and ``plant_sections`` (the [plant] sub-tables its plant parses itself)."""
+    ``required_tables``, ``plant_sections`` (the [plant] sub-tables its plant parses itself), ``roles``
+    (its frames, which ``[[faults]]`` may target) and ``plant_fault_kinds`` (the plant faults its plant
+    applies, :data:`harness.faults.spec.PLANT_KINDS`)."""
 
     schema: dict[str, dict[str, Key]]
     required_tables: tuple[str, ...] = ("scenario", "controller")
     plant_sections: tuple[str, ...] = ()
+    roles: FrameRoles
+    plant_fault_kinds: frozenset[str] = frozenset()
 
     def __init__(self, path: Path, raw: dict[str, Any], sha256: str) -> None:
         self.path, self.raw, self.sha256 = path, raw, sha256
@@ -259,9 +267,10 @@ class TableParser:
 
     def head(self) -> tuple[dict[str, Any], float, float]:
         """The [scenario] table, checked with the tables present; its duration and period."""
-        unknown = set(self.raw) - set(self.schema)
+        unknown = set(self.raw) - set(self.schema) - {"faults"}
         if unknown:
-            raise self.fail(f"[{sorted(unknown)[0]}]", f"unknown table; allowed: {', '.join(self.schema)}")
+            raise self.fail(f"[{sorted(unknown)[0]}]", f"unknown table; allowed: {', '.join(self.schema)}, "
+                            "[[faults]]")
         for name in self.required_tables:
             if name not in self.raw:
                 raise self.fail(f"[{name}]", "missing (required table)")
@@ -317,4 +326,10 @@ class TableParser:
             "max_overruns_pct": _optional_float(head.get("max_overruns_pct")),
             "max_tick_lateness_s": _optional_float(head.get("max_tick_lateness_s")),
             "plant_preset": plant_preset, "sha256": self.sha256, "raw": self.raw,
+            "faults": self.faults(duration_s),
         }
+
+    def faults(self, duration_s: float) -> tuple[FaultSpec, ...]:
+        """The ``[[faults]]`` entries, checked against the kind's frames and plant."""
+        parser = FaultParser(Codec(resources.dbc_path()), self.roles, self.plant_fault_kinds, duration_s, self.fail)
+        return parser.parse(self.raw.get("faults"))

@@ -65,8 +65,9 @@ class FrameChecks:
     """The counts of one run; ``trip(code, message)`` latches the plant's fault when the budget is spent."""
 
     def __init__(self, budget: FrameBudget, periods: int, trip: Callable[[str, str], None],
-                 describe: Callable[[can.Message], str]) -> None:
+                 describe: Callable[[can.Message], str], detected: Callable[[str, int], None] | None = None) -> None:
         self.budget = budget
+        self._detected = detected  # told of each frame ignored or bad (what, tick)
         self.allowed = budget.allowed(periods)
         self._trip = trip
         self._describe = describe
@@ -75,8 +76,11 @@ class FrameChecks:
         self.first: dict[str, str] = {}
         self._in_a_row = 0
 
-    def ignore(self, msg: can.Message) -> None:
-        self.ignored[frame_id_text(msg)] += 1
+    def ignore(self, msg: can.Message, tick: int) -> None:
+        frame_id = frame_id_text(msg)
+        self.ignored[frame_id] += 1
+        if self._detected is not None:
+            self._detected(f"ignored {frame_id}", tick)
 
     def good(self) -> None:
         self._in_a_row = 0
@@ -85,6 +89,8 @@ class FrameChecks:
         """Count a bad frame of ``kind`` (a key of BAD_KINDS) met at ``tick``; trip past the budget."""
         self.bad[kind] += 1
         self._in_a_row += 1
+        if self._detected is not None:
+            self._detected(kind, tick)
         if kind not in self.first:
             what = self._describe(msg) if msg is not None else "no frame"
             self.first[kind] = f"tick {tick}: {what}{'; ' + detail if detail else ''}"

@@ -96,6 +96,8 @@ class RealtimeClock:
                         if answer_tick[tick % modulus] == tick:
                             applied, applied_tick = answers[tick % modulus], tick
                             break
+                    if applied_tick != k - delay and k >= delay:
+                        side.detected("bench", "command_held", k)  # the answer due was not in
                     if clock() >= next_liveness:
                         side.liveness()
                         next_liveness = clock() + POLL_S
@@ -157,9 +159,11 @@ class RealtimeClock:
             return
         if tick < self._newest:
             side.timing.out_of_order_commands += 1
+            side.detected("bench", "out_of_order_command", side.tick)
         self._newest = max(self._newest, tick)
         if tick + side.scenario.command_delay_periods <= self._decided:
             side.timing.late_commands += 1
+            side.detected("bench", "late_command", side.tick)
         self._answered += 1
         side.record_command(tick, command)
         side.record_latency(tick, received_s)

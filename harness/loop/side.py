@@ -27,11 +27,13 @@ from typing import Any, ClassVar
 import can
 
 from harness.errors import BusError, ControllerError, CrcError, FrameError, LockstepTimeout, PlantDiverged
+from harness.faults.record import FaultRecord
 from harness.loop.checks import FrameBudget, FrameChecks
 from harness.loop.roles import FrameRoles, modulus
 from harness.record.frame_log import FrameLog
 from harness.record.timing import TimingRecorder
 from harness.record.trace import Trace
+from harness.wire.bus import echoes_own
 from harness.wire.codec import Codec
 
 POLL_S = 0.25  # a blocked wait looks at the controller's liveness, and START is repeated, this often
@@ -52,12 +54,19 @@ def _nothing() -> None:
     pass
 
 
+def _not_recorded(by: str, what: str, tick: int) -> None:
+    pass
+
+
 class LoopSide:
     """Frames in and out for one run; a kind's subclass adds its plant.
 
     Hooks: ``liveness`` raises if the controller is known to be dead;
     ``pump`` runs an inline controller after each frame sent; ``on_start``
-    is called once the controller has acknowledged START.
+    is called once the controller has acknowledged START; ``fault_record``
+    (a :class:`~harness.faults.record.FaultRecord`, if the scenario has
+    ``[[faults]]``) is told what the side detects (:meth:`detected`), and the
+    plant faults a kind applies.
 
     A subclass sets ``roles`` (its :class:`FrameRoles`) and ``idle_command``
     (what the plant applies before the first answer and once faulted, and
@@ -71,7 +80,7 @@ class LoopSide:
 
     def __init__(self, scenario, bus: can.BusABC, codec: Codec, frame_log: FrameLog, trace: Trace, *,
                  liveness: Callable[[], None] = _nothing, on_start: Callable[[], None] = _nothing,
-                 pump: Callable[[], None] = _nothing) -> None:
+                 pump: Callable[[], None] = _nothing, fault_record: FaultRecord | None = None) -> None:
         self.scenario = scenario
         self.bus = bus
         self.codec = codec
@@ -80,6 +89,9 @@ class LoopSide:
         self.liveness = liveness
         self.on_start = on_start
         self.pump = pump
+        self.fault_record = fault_record
+        #: detected(by, what, tick): what the bench met (a bad frame's kind, ``fault CODE``, ...), for the record
+        self.detected = fault_record.detected if fault_record is not None else _not_recorded
         self.period_s = scenario.control_period_s
         self.ticks = scenario.periods + 1
         self.timing = TimingRecorder(self.period_s, "", lateness_s=trace.columns["tick_lateness_s"],
@@ -100,9 +112,9 @@ class LoopSide:
         self.answer_command: list[Any] = [self.idle_command] * self.counter_modulus
         self.checks = FrameChecks(FrameBudget(scenario.bad_frames_pct, scenario.bad_frames_in_a_row),
                                   scenario.periods, lambda code, message: self.trip(code, max(self.tick, 0), message),
-                                  codec.describe)
+                                  codec.describe, lambda kind, tick: self.detected("bench", kind, tick))
         #: udp_multicast returns a node's own frames: there a frame on an id this side sends is its echo
-        self._echoes_own = type(bus).__name__ == "UdpMulticastBus"
+        self._echoes_own = echoes_own(bus)
         self._own_ids = frozenset(codec.frame(name).frame_id for name in roles.plant_sends())
         self._last_answer: can.Message | None = None
         self._recent: deque[can.Message] = deque(maxlen=RECENT_FRAMES)
@@ -175,6 +187,7 @@ class LoopSide:
             command = self.idle_command
         elif not self.command_in_range(command):
             self.timing.bad_commands += 1
+            self.detected("bench", "bad_command", k)
             policy = self.scenario.bad_command
             if policy == "fault":
                 self.trip("BAD_COMMAND", k, f"bad command: {command!r} is beyond what the plant can apply")
@@ -193,6 +206,7 @@ class LoopSide:
     def trip(self, code: str, k: int, message: str) -> None:
         """Latch a fault at tick k (the first one stays)."""
         if self.fault is None:
+            self.detected("bench", f"fault {code}", k)
             t_s = k * self.period_s
             self.fault = Fault(code, k, t_s, f"{message} at t = {t_s:.4f} s (tick {k}); "
                                f"{self.idle_description} from then on")
@@ -314,7 +328,7 @@ class LoopSide:
                 if not self._echoes_own:
                     checks.bad_frame("foreign_sender", self.tick, msg)
             else:
-                checks.ignore(msg)
+                checks.ignore(msg, self.tick)
 
     def file_received_telemetry(self) -> None:
         """File the telemetry frames kept since the last call (decoded now), each under the newest tick
@@ -346,6 +360,7 @@ class LoopSide:
             return True
         if command == self.answer_command[slot]:
             self.timing.duplicate_commands += 1
+            self.detected("bench", "duplicate_command", self.tick)
         else:
             self.checks.bad_frame("conflicting", self.tick, self._last_answer,
                                   f"tick {tick} was answered with {self.answer_command[slot]!r}")

@@ -118,6 +118,12 @@ class FrameId:
     is_extended_id: bool = False
 
 
+def echoes_own(bus) -> bool:
+    """Whether ``bus`` returns the frames sent on it to its sender (python-can's udp_multicast does); a
+    wrapper (the fault layer) is asked about the bus it ``wraps``."""
+    return type(getattr(bus, "wrapped", bus)).__name__ == "UdpMulticastBus"
+
+
 def open_bus(options: BusOptions, accepted: Iterable | None = None, *, own: Iterable | None = None) -> can.BusABC:
     """Open a resolved bus that delivers only the ``accepted`` frames (all if None): anything with
     ``frame_id`` and ``is_extended_id``, e.g. :class:`harness.wire.codec.Frame` or :class:`FrameId`.

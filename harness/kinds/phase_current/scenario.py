@@ -25,6 +25,7 @@ from harness import resources
 from harness.controllers.current import STRATEGIES, PhaseControllerSettings, PhaseCurrentController, SignalScaling
 from harness.controllers.current.arithmetic import FixedPointFormat
 from harness.controllers.current.laws import LawGains
+from harness.kinds.phase_current.layout import FRAMES
 from harness.schema import (COMMON_SCENARIO_KEYS, POSITIVE, Key, Profile, ScenarioHead, TableParser, choice, integer,
                             number, text)
 from harness.wire.codec import Codec
@@ -182,10 +183,13 @@ class PhaseScenario(ScenarioHead):
 class PhaseParser(TableParser):
     schema = SCHEMA
     plant_sections = ("rl_load",)
+    roles = FRAMES
 
     def scenario(self) -> PhaseScenario:
         head, duration_s, period_s = self.head()
         kind = head["kind"]
+        # an open loop has no plant to fault
+        self.plant_fault_kinds = frozenset({"dc_bus_dip"}) if kind == "phase_current" else frozenset()
         load, preset = None, ""
         if kind == "phase_current":
             load, preset = self.plant()

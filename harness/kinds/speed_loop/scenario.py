@@ -15,6 +15,7 @@ from typing import Any
 from harness import resources
 from harness.analysis.step import StepScoreSettings
 from harness.controllers.speed import STRATEGIES, PiGains, SpeedControllerSettings
+from harness.kinds.speed_loop.layout import FRAMES
 from harness.limits import substeps_allowed
 from harness.schema import (COMMON_SCENARIO_KEYS, POSITIVE, Key, Profile, ScenarioHead, TableParser, boolean,
                             choice, fraction_pair, number, text)
@@ -77,6 +78,8 @@ class Scenario(ScenarioHead):
 class SpeedLoopParser(TableParser):
     schema = SCHEMA
     plant_sections = PLANT_SECTIONS
+    roles = FRAMES
+    plant_fault_kinds = frozenset({"inertia_step", "load_step", "dc_bus_dip"})
 
     def scenario(self) -> Scenario:
         head, duration_s, period_s = self.head()
