@@ -1,0 +1,319 @@
+"""Fault injection (issue 11, item 1): the scenario's ``[[faults]]`` read strictly, the layer between the bus
+and the bench's node frame by frame (real frames through python-can's virtual bus, the DBC through the codec),
+and whole runs whose report says what was injected and what the bench detected.
+
+References: each fault's draws are numpy's ``default_rng(seed)`` stream, one draw a targeted frame
+(``docs/faults.md``), recomputed here; a sensor offset is compared with the steady state a PI speed loop
+reaches (its integral drives the *measured* speed to the reference: the true one settles ``offset`` below);
+a harmless fault (a duplicate, a babble on a foreign id) with the same run without it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import uuid
+
+import can
+import numpy as np
+import pytest
+
+from conftest import run_hil
+from harness import resources
+from harness.errors import CrcError, ScenarioError
+from harness.faults.layer import FaultLayer
+from harness.faults.record import FaultRecord
+from harness.kinds import load_scenario
+from harness.kinds.speed_loop.layout import FRAMES
+from harness.record.trace import read_trace_csv
+from harness.wire.codec import Codec
+
+pytestmark = pytest.mark.bus
+
+CODEC = Codec(resources.dbc_path())
+FEEDBACK, COMMAND = CODEC.frame("Feedback"), CODEC.frame("Command")
+PERIOD_S = 1e-3
+
+
+def faulted(scenario_variant, faults: str, bundled: str = "espina_table2_1khz", **keys: str):
+    """A copy of a bundled scenario (0.3 s, a short answer timeout) with ``faults`` appended."""
+    path = scenario_variant(bundled, duration_s=keys.pop("duration_s", "0.3\nanswer_timeout_s = 0.5"), **keys)
+    path.write_text(path.read_text() + "\n" + faults)
+    return path
+
+
+# -- the [[faults]] entries -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("entry, message", [
+    ('kind = "smoke"', "[[faults]] #1 kind: expected one of drop, delay"),
+    ('kind = "drop"', "[[faults]] #1 frames: missing (a drop fault needs it)"),
+    ('kind = "drop"\nframes = ["Nope"]', "[[faults]] #1 frames: expected a message of the loop"),
+    ('kind = "drop"\nframes = ["Feedback"]\nprobability = 2', "[[faults]] #1 probability: expected a number >= 0 and <= 1"),
+    ('kind = "drop"\nframes = ["Feedback"]\nstart_s = 9', "[[faults]] #1 start_s: expected a number >= 0 and <= 0.3"),
+    ('kind = "delay"\nframes = ["Feedback"]', "[[faults]] #1 delay_s: missing"),
+    ('kind = "drop"\nframes = ["Feedback"]\nbits = 2', "[[faults]] #1 bits: unknown key for a drop fault"),
+    ('kind = "out_of_range"\nframes = ["Command"]\nsignal = "Speed"\nvalue = 1', "Command has no signal 'Speed'"),
+    ('kind = "sensor_noise"\nsignal = "Counter"\nstd = 1', "Feedback has no signal 'Counter' to change"),
+    ('kind = "freeze_counter"\nframes = ["Feedback"]\nseed = -1', "[[faults]] #1 seed: expected an integer"),
+    ('kind = "babble"\nframe_id = 4096', "[[faults]] #1 frame_id: expected an integer from 0 to 2047"),
+])
+def test_a_bad_fault_entry_is_one_line_naming_it(scenario_variant, entry, message):
+    path = faulted(scenario_variant, f"[[faults]]\n{entry}\n")
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path)
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_plant_fault_the_kind_has_no_plant_for_is_refused(scenario_variant):
+    path = faulted(scenario_variant, '[[faults]]\nkind = "inertia_step"\nfactor = 2\n',
+                   bundled="ghoshal_fig2_pi_rollover", duration_s="0.1")
+    with pytest.raises(ScenarioError, match="not a fault of this kind of plant; its plant faults: none"):
+        load_scenario(path)
+
+
+def test_the_cli_refuses_a_bad_fault_with_exit_2(tmp_path, scenario_variant):
+    path = faulted(scenario_variant, '[[faults]]\nkind = "drop"\nframes = ["Command"]\nprobability = -1\n')
+    result = run_hil("run", str(path), "--strategy", "conditioned", "--out", str(tmp_path / "o"))
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip().count("\n") == 0 and "probability" in result.stderr
+
+
+# -- the layer, frame by frame ----------------------------------------------------------------------------
+
+
+class Pair:
+    """The bench's bus behind a FaultLayer and a node's bus on the same virtual channel; ``tick`` is the run's."""
+
+    def __init__(self, scenario_variant, faults: str) -> None:
+        self.scenario = load_scenario(faulted(scenario_variant, faults))
+        channel = f"faults-{uuid.uuid4().hex[:8]}"
+        self.bench_bus = can.Bus(interface="virtual", channel=channel)
+        self.node = can.Bus(interface="virtual", channel=channel)
+        self.record = FaultRecord.for_scenario(self.scenario, None)
+        self.layer = FaultLayer(self.bench_bus, self.scenario.faults, CODEC, FRAMES, PERIOD_S, self.record,
+                                echoes_own=False)
+        self.tick = -1
+        self.layer.follow(lambda: self.tick)
+
+    def close(self) -> None:
+        self.bench_bus.shutdown()
+        self.node.shutdown()
+
+    def feedback(self, counter: int, speed_rad_s: float = 50.0) -> can.Message:
+        return FEEDBACK.encode({"Speed": speed_rad_s, "Iq": 1.0, "Id": 0.0, "Counter": counter})
+
+    def send_ticks(self, ticks, speed_rad_s: float = 50.0) -> list[can.Message]:
+        """Feedback k at tick k for each k; what reached the node (waited for: virtual delivers in send)."""
+        for k in ticks:
+            self.tick = k
+            self.layer.send(self.feedback(k % 256, speed_rad_s))
+        return drain(self.node)
+
+
+def drain(bus) -> list[can.Message]:
+    out = []
+    while (msg := bus.recv(timeout=0)) is not None:
+        out.append(msg)
+    return out
+
+
+@pytest.fixture
+def pair(scenario_variant):
+    made = []
+
+    def make(faults: str) -> Pair:
+        made.append(Pair(scenario_variant, faults))
+        return made[-1]
+
+    yield make
+    for p in made:
+        p.close()
+
+
+def test_drop_draws_one_number_a_frame_in_its_window_from_its_seed(pair):
+    p = pair('[[faults]]\nkind = "drop"\nframes = ["Feedback"]\nstart_s = 0.01\nduration_s = 0.1\n'
+             'probability = 0.3\nseed = 42\n')
+    got = [CODEC.frame("Feedback").decode(m)["Counter"] for m in p.send_ticks(range(200))]
+    dropped = np.flatnonzero(np.random.default_rng(42).random(100) < 0.3) + 10  # ticks 10..109 are in the window
+    assert got == [k for k in range(200) if k not in set(dropped)]
+    assert p.record.summary()[0]["injected"] == len(dropped)
+
+
+def test_nothing_is_injected_before_the_run(pair):
+    p = pair('[[faults]]\nkind = "drop"\nframes = ["Feedback"]\n')
+    p.tick = -1  # the START handshake, the warm-up
+    p.layer.send(p.feedback(0))
+    assert len(drain(p.node)) == 1 and p.record.summary()[0]["injected"] == 0
+
+
+@pytest.mark.parametrize("bits", [1, 2, 3])
+def test_corrupt_flips_that_many_bits_and_the_crc_catches_each(pair, bits):
+    """CRC-8 0x1D has a Hamming distance of 4 over a CAN frame's 56 data bits: every 1-, 2- and 3-bit error
+    is caught (Koopman's CRC tables); the frames are compared with the ones sent bit by bit."""
+    p = pair(f'[[faults]]\nkind = "corrupt"\nframes = ["Feedback"]\nbits = {bits}\nseed = 5\n')
+    sent = [p.feedback(k) for k in range(50)]
+    got = p.send_ticks(range(50))
+    for before, after in zip(sent, got):
+        flipped = sum(bin(a ^ b).count("1") for a, b in zip(before.data, after.data))
+        assert flipped == bits
+        with pytest.raises(CrcError):
+            FEEDBACK.accept(after)
+
+
+def test_duplicate_and_reorder(pair):
+    p = pair('[[faults]]\nkind = "duplicate"\nframes = ["Feedback"]\nstart_s = 0.002\nduration_s = 0.001\n'
+             '[[faults]]\nkind = "reorder"\nframes = ["SpeedReference"]\n')
+    counters = [FEEDBACK.decode(m)["Counter"] for m in p.send_ticks(range(4))]
+    assert counters == [0, 1, 2, 2, 3]
+    reference = CODEC.frame("SpeedReference").encode({"SpeedRef": 10.0, "Sequence": 7})
+    p.layer.send(reference)           # held ...
+    p.layer.send(p.feedback(4))       # ... until the next frame has passed
+    assert [m.arbitration_id for m in drain(p.node)] == [FEEDBACK.frame_id, reference.arbitration_id]
+
+
+def test_delay_never_delivers_early(pair):
+    p = pair('[[faults]]\nkind = "delay"\nframes = ["Command"]\ndelay_s = 0.05\n')
+    p.tick = 1
+    answer = COMMAND.encode({"TorqueRef": 0.5, "ControllerState": 1, "CounterEcho": 1})
+    sent_s = __import__("time").perf_counter()
+    p.node.send(answer)
+    got = p.layer.recv(timeout=10.0)
+    assert __import__("time").perf_counter() - sent_s >= 0.05
+    assert bytes(got.data) == bytes(answer.data)
+
+
+def test_freeze_counter_and_out_of_range_reseal_the_crc(pair):
+    p = pair('[[faults]]\nkind = "freeze_counter"\nframes = ["Feedback"]\nstart_s = 0.003\n'
+             '[[faults]]\nkind = "out_of_range"\nframes = ["Command"]\nsignal = "TorqueRef"\nvalue = 50.0\n')
+    counters = [FEEDBACK.accept(m)["Counter"] for m in p.send_ticks(range(8))]
+    assert counters == [0, 1, 2, 3, 3, 3, 3, 3]
+    p.node.send(COMMAND.encode({"TorqueRef": 0.5, "ControllerState": 1, "CounterEcho": 7}))
+    assert COMMAND.accept(p.layer.recv(timeout=10.0))["TorqueRef"] == pytest.approx(50.0, abs=1e-5)
+
+
+def test_sensor_faults_change_what_the_controller_reads(pair):
+    """Offset, then quantisation, then noise (in file order) on Speed; the noise is the seed's normal
+    draws, to Speed's resolution (0.001 rad/s: half of it either way after rounding)."""
+    p = pair('[[faults]]\nkind = "sensor_offset"\nsignal = "Speed"\noffset = 5.0\n'
+             '[[faults]]\nkind = "sensor_quantisation"\nsignal = "Speed"\nstep = 2.0\n'
+             '[[faults]]\nkind = "sensor_noise"\nsignal = "Speed"\nstd = 0.5\nseed = 9\n')
+    read = [FEEDBACK.accept(m)["Speed"] for m in p.send_ticks(range(20), speed_rad_s=50.6)]
+    expected = round((50.6 + 5.0) / 2.0) * 2.0 + np.random.default_rng(9).normal(0.0, 0.5, 20)
+    resolution = FEEDBACK.message.get_signal_by_name("Speed").scale
+    assert np.allclose(read, expected, atol=resolution / 2 + 1e-9)
+
+
+def test_babble_and_forge_come_from_another_node(pair):
+    p = pair('[[faults]]\nkind = "babble"\nframe_id = 0x7F0\nframes_per_period = 3\n'
+             '[[faults]]\nkind = "forge"\nframes = ["Feedback"]\nmessage = "Command"\nsignals = { TorqueRef = 1.6 }\n')
+    on_the_node = p.send_ticks([0])
+    assert [m.arbitration_id for m in on_the_node] == [0x7F0] * 3 + [FEEDBACK.frame_id]
+    genuine = COMMAND.encode({"TorqueRef": 0.2, "ControllerState": 1, "CounterEcho": 0})
+    p.node.send(genuine)
+    seen = [p.layer.recv(timeout=10.0) for _ in range(5)]
+    assert [m.arbitration_id for m in seen] == [0x7F0] * 3 + [COMMAND.frame_id] * 2
+    answers = [COMMAND.accept(m) for m in seen[3:]]  # the genuine answer first, then the second node's
+    assert [a["TorqueRef"] for a in answers] == [pytest.approx(0.2), pytest.approx(1.6)]
+    assert [a["CounterEcho"] for a in answers] == [0, 0]
+
+
+# -- whole runs -----------------------------------------------------------------------------------------
+
+
+def run(path, out) -> tuple[int, dict]:
+    result = run_hil("run", str(path), "--strategy", "conditioned", "--out", str(out))
+    assert result.returncode in (0, 4), result.stderr
+    return result.returncode, json.loads((out / "report.json").read_text())["results"]["conditioned"]
+
+
+def test_a_second_node_answering_is_detected_and_named(tmp_path, scenario_variant):
+    path = faulted(scenario_variant, '[[faults]]\nkind = "forge"\nframes = ["Feedback"]\nmessage = "Command"\n'
+                                     'signals = { TorqueRef = 1.6 }\nstart_s = 0.05\n')
+    status, result = run(path, tmp_path / "o")
+    assert status == 4 and "a second node answers the bench" in result["fault"]
+    (fault,) = result["faults"]
+    assert fault["first_t_s"] == pytest.approx(0.05)
+    found = {d["what"]: d for d in fault["detected"]}
+    assert found["conflicting"]["by"] == "bench" and found["conflicting"]["first_t_s"] == pytest.approx(0.051)
+    assert "fault BAD_FRAMES" in found
+
+
+def test_corrupted_answers_are_counted_and_never_applied(tmp_path, scenario_variant):
+    """Three corrupted answers (ticks 100-102): the bench awaits every answer in lockstep, so the first lost
+    one is a controller timeout at its tick (zero torque from then on); the two after it are still read, and
+    counted, as every frame is."""
+    path = faulted(scenario_variant, '[[faults]]\nkind = "corrupt"\nframes = ["Command"]\nstart_s = 0.1\n'
+                                     'duration_s = 0.003\nseed = 1\n')
+    status, result = run(path, tmp_path / "o")
+    assert status == 4 and result["fault"].startswith("controller timeout")
+    assert result["fault_t_s"] == pytest.approx(0.1)
+    assert result["timing"]["frame_checks"]["bad"] == {"crc": 3}
+    trace = read_trace_csv(tmp_path / "o" / "trace_conditioned.csv")
+    assert np.isnan(trace["torque_command_nm"][100]) and (trace["torque_applied_nm"][101:-1] == 0).all()
+
+
+def test_harmless_faults_leave_the_scores_as_they_were(tmp_path, scenario_variant):
+    """Duplicated answers and a babbling node on a foreign id: counted, and the trace is the one without them.
+    Ticks 100-300 are in the windows: 201 babbles of 2 frames, each read before its tick's answer; 200
+    duplicates, each read while the bench waits for the next answer (the last one's comes after the run)."""
+    clean = scenario_variant("espina_table2_1khz", duration_s="0.3")
+    path = faulted(scenario_variant, '[[faults]]\nkind = "duplicate"\nframes = ["Command"]\nstart_s = 0.1\n'
+                                     '[[faults]]\nkind = "babble"\nframe_id = 0x7F0\nframes_per_period = 2\n'
+                                     'start_s = 0.1\n')
+    _, base = run(clean, tmp_path / "clean")
+    status, result = run(path, tmp_path / "o")
+    assert status == 0 and result["complete"] and result["fault"] is None
+    assert result["timing"]["duplicate_commands"] == 200
+    assert result["timing"]["frame_checks"]["ignored_by_id"] == {"0x7F0": 2 * 201}
+    for key in ("rise_time_s", "overshoot", "settling_time_s", "iae"):
+        assert result[key] == base[key]
+    a, b = (read_trace_csv(d / "trace_conditioned.csv") for d in (tmp_path / "clean", tmp_path / "o"))
+    assert np.array_equal(a["speed_rad_s"], b["speed_rad_s"])
+    duplicate, babble = result["faults"]
+    assert {d["what"] for d in duplicate["detected"]} >= {"duplicate_command"}
+    assert {d["what"] for d in babble["detected"]} == {"ignored 0x7F0", "duplicate_command"}  # the same window
+
+
+def test_a_speed_sensor_offset_moves_the_true_speed_by_it(tmp_path, scenario_variant):
+    """The PI's integral drives the speed it reads to the reference: with the sensor reading 5 rad/s high, the
+    rotor settles 5 rad/s below 100 (to Speed's resolution and the loop's residual at 0.6 s). Nothing on the
+    bus shows it: the report says not detected."""
+    path = faulted(scenario_variant, '[[faults]]\nkind = "sensor_offset"\nsignal = "Speed"\noffset = 5.0\n'
+                                     'start_s = 0.2\n', duration_s="0.6")
+    status, result = run(path, tmp_path / "o")
+    assert status == 0
+    trace = read_trace_csv(tmp_path / "o" / "trace_conditioned.csv")
+    assert trace["speed_rad_s"][-50:] == pytest.approx(95.0, abs=0.05)
+    assert result["faults"][0]["detected"] == [] and result["faults"][0]["injected"] == 401
+
+
+def test_lockstep_runs_with_random_faults_are_identical(tmp_path, scenario_variant):
+    path = faulted(scenario_variant, '[[faults]]\nkind = "sensor_noise"\nsignal = "Speed"\nstd = 1.0\nseed = 3\n'
+                                     '[[faults]]\nkind = "duplicate"\nframes = ["Feedback"]\nprobability = 0.2\nseed = 4\n')
+    for name in ("a", "b"):
+        run(path, tmp_path / name)
+    a, b = (read_trace_csv(tmp_path / n / "trace_conditioned.csv") for n in "ab")
+    assert all(np.array_equal(a[c], b[c], equal_nan=True) for c in a)
+    assert (tmp_path / "a" / "faults_conditioned.csv").read_text() == (tmp_path / "b" / "faults_conditioned.csv").read_text()
+    assert json.loads((tmp_path / "a" / "report.json").read_text())["seed"] == [3, 4]
+
+
+def test_realtime_rides_through_lost_feedback_as_a_drive_does(tmp_path, scenario_variant):
+    """Realtime, 30 % of the feedback frames lost for 50 ms: the plant holds its command when an answer is not
+    in (detected as command_held) and the watchdog stays quiet (never 10 losses in a row with this seed); the
+    losses are the seed's draws, one a tick of the window."""
+    path = faulted(scenario_variant, '[[faults]]\nkind = "drop"\nframes = ["Feedback"]\nprobability = 0.3\n'
+                                     'start_s = 0.1\nduration_s = 0.05\nseed = 8\n',
+                   duration_s="0.3\nwatchdog_periods = 10")
+    result = run_hil("run", str(path), "--strategy", "conditioned", "--mode", "realtime", "--out", str(tmp_path / "o"))
+    report = json.loads((tmp_path / "o" / "report.json").read_text())["results"]["conditioned"]
+    drops = np.random.default_rng(8).random(50) < 0.3
+    assert not any(drops[i:i + 10].all() for i in range(41))
+    (fault,) = report["faults"]
+    assert fault["injected"] == drops.sum()
+    held = {d["what"]: d for d in fault["detected"]}["command_held"]
+    assert held["count"] >= drops.sum() and held["first_t_s"] >= 0.1
+    assert report["timing"]["missing_commands"] >= drops.sum()
+    if report["fault"] is not None:  # only a stall of the machine's own (a busy one) may trip the watchdog
+        assert report["fault"].startswith("controller timeout") and result.returncode == 4
