@@ -11,7 +11,7 @@ a harmless fault (a duplicate, a babble on a foreign id) with the same run witho
 from __future__ import annotations
 
 import json
-import math
+import time
 import uuid
 
 import can
@@ -176,10 +176,10 @@ def test_delay_never_delivers_early(pair):
     p = pair('[[faults]]\nkind = "delay"\nframes = ["Command"]\ndelay_s = 0.05\n')
     p.tick = 1
     answer = COMMAND.encode({"TorqueRef": 0.5, "ControllerState": 1, "CounterEcho": 1})
-    sent_s = __import__("time").perf_counter()
+    sent_s = time.perf_counter()
     p.node.send(answer)
     got = p.layer.recv(timeout=10.0)
-    assert __import__("time").perf_counter() - sent_s >= 0.05
+    assert time.perf_counter() - sent_s >= 0.05  # a guarantee: never earlier, however busy the machine
     assert bytes(got.data) == bytes(answer.data)
 
 
