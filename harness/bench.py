@@ -73,6 +73,7 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     stopped: str | None = None
     side: LoopSide | None = None
     clock: LockstepClock | RealtimeClock | None = None
+    controller = None  # its manager: the controller's own account, once it has stopped
     cpus = plan_cpus() if mode == "realtime" else None
     busy_poll = cpus is not None and controller_mode != "thread"
     kept: list[int] = []  # stop signals held back while the run was written up
@@ -135,6 +136,9 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
                 _write_timing_csv(out_dir / files["timing"], scenario.control_period_s, columns, trace.capacity)
         if side is not None:
             timing["frame_checks"] = side.checks.summary()
+        timing["controller_account"] = controller.account() if controller is not None else None
+        if (out_dir / f"controller_{strategy}.account.json").exists():
+            files["controller_account"] = f"controller_{strategy}.account.json"
         timing["frames_logged"] = frame_log.frames
         timing["frame_log_stalls"] = frame_log.stalls
         if cpus:

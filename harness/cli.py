@@ -100,6 +100,9 @@ def _parser() -> argparse.ArgumentParser:
     ctl.add_argument("--scenario", default="espina_table2_no_load",
                      help="scenario whose [controller] gains and period to use (espina_table2_no_load)")
     ctl.add_argument("--exit-on-stop", action="store_true", help="exit after the bench's STOP (one run)")
+    ctl.add_argument("--account-file", type=Path, metavar="PATH",
+                     help="write what the node detected (frames dropped, feedback timeouts, answers) here as JSON "
+                          "when it exits")
     ctl.add_argument("--busy-poll", action="store_true",
                      help="poll the bus without sleeping (realtime, on a CPU of its own)")
     faults = ctl.add_argument_group("fault injection (to test a bench's timing reports)")
@@ -199,6 +202,7 @@ def _controller(args: argparse.Namespace) -> int:
     codec = Codec(resources.dbc_path())
     options = BusOptions.from_args(args).resolved()
     bus = open_node_bus(options, codec, scenario)
+    node = None
     try:
         node = make_node(bus, codec, scenario, args.strategy, answer_lag_periods=args.answer_lag,
                          silent_after_periods=args.silent_after)
@@ -212,7 +216,22 @@ def _controller(args: argparse.Namespace) -> int:
         node.serve(exit_on_stop=args.exit_on_stop, busy_poll=args.busy_poll)
     finally:
         bus.shutdown()
+        if node is not None and args.account_file is not None:
+            _write_account(args.account_file, node.account())
     return 0
+
+
+def _write_account(path: Path, account: dict) -> None:
+    """The node's account as JSON, whole or not at all (a reader never sees half a file)."""
+    import json
+
+    partial = path.with_name(path.name + ".partial")
+    try:
+        partial.write_text(json.dumps(account, indent=1) + "\n")
+        partial.replace(path)
+    except OSError as err:
+        print(f"hil controller: cannot write its account to {path}: {err.strerror or err}", file=sys.stderr,
+              flush=True)
 
 
 def _tune(args: argparse.Namespace) -> int:

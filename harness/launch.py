@@ -16,6 +16,7 @@ The node is the scenario's kind's (``LoopKind.make_node``):
 
 from __future__ import annotations
 
+import json
 import os
 import select
 import subprocess
@@ -50,12 +51,19 @@ class ExternalController:
     def pump(self) -> None:
         pass
 
+    def account(self) -> dict | None:
+        """The controller's own account of the run (:meth:`NodeBase.account`), None if not known: a
+        controller the bench did not start."""
+        return None
+
 
 def make_node(bus, codec: Codec, scenario, strategy: str, **options) -> NodeBase:
     """The reference controller node of ``strategy`` for the scenario's kind, on ``bus``.
 
-    ``options`` are NodeBase's (the fault injections, the log).
+    ``options`` are NodeBase's (the fault injections, the log); its feedback watchdog is the scenario's
+    ``controller_watchdog_s`` unless they say otherwise.
     """
+    options = {"feedback_timeout_s": scenario.controller_watchdog_s, **options}
     return kind_of(scenario).make_node(bus, codec, scenario, strategy, **options)
 
 
@@ -82,6 +90,9 @@ class InlineController(ExternalController):
     def pump(self) -> None:
         self._node.pump(self._waiting)
 
+    def account(self) -> dict | None:
+        return None if self._node is None else self._node.account()
+
 
 class ThreadController(ExternalController):
     def __init__(self, scenario, strategy: str, options: BusOptions, codec: Codec) -> None:
@@ -93,11 +104,12 @@ class ThreadController(ExternalController):
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._serve, name=f"controller-{strategy}", daemon=True)
         self._bus = None
+        self._node: NodeBase | None = None
 
     def _serve(self) -> None:
         try:
-            node = make_node(self._bus, self._codec, self._scenario, self._strategy)
-            node.serve(exit_on_stop=True, stop=self._stop)
+            self._node = make_node(self._bus, self._codec, self._scenario, self._strategy)
+            self._node.serve(exit_on_stop=True, stop=self._stop)
         except Exception as err:  # reported to the bench by check()
             self._error = err
 
@@ -117,13 +129,18 @@ class ThreadController(ExternalController):
         if not self._thread.is_alive():
             raise ControllerError("the controller thread stopped before the run ended")
 
+    def account(self) -> dict | None:
+        """The node's account; read once the thread has ended (after the run), else as it stands."""
+        return None if self._node is None else self._node.account()
+
 
 class ProcessController(ExternalController):
     """``hil controller`` in a child process: in a process group of its own (a signal to the bench's group
     reaches the bench alone, which sends STOP), with a parent-death SIGTERM (it ends with the bench, even a
     killed one: :mod:`harness.lifeline`). Entered once the controller has said it is ready: its bus is
     open and its node made (``--ready-fd``), so that the START handshake's ``startup_timeout_s`` times the
-    handshake, not a slow machine's Python start."""
+    handshake, not a slow machine's Python start. It writes its account (``--account-file``) as it exits,
+    next to its log: ``controller_<strategy>.account.json``."""
 
     #: for a controller process to open its bus: a cold Python importing python-can and cantools took
     #: over 30 s in the vcan lane's emulated guest; a dead process is an error at once
@@ -132,8 +149,10 @@ class ProcessController(ExternalController):
 
     def __init__(self, scenario, strategy: str, options: BusOptions, log_path: Path,
                  cpus: frozenset[int] | None = None) -> None:
+        self.account_path = log_path.with_suffix(".account.json")
         self.command = [sys.executable, "-m", "harness.cli", "controller", "--strategy", strategy,
-                        "--scenario", str(scenario.path), "--exit-on-stop", *options.cli_args()]
+                        "--scenario", str(scenario.path), "--exit-on-stop", "--account-file", str(self.account_path),
+                        *options.cli_args()]
         self.log_path = log_path
         self.cpus = cpus
         self._process: subprocess.Popen | None = None
@@ -196,6 +215,15 @@ class ProcessController(ExternalController):
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
+
+    def account(self) -> dict | None:
+        """The account the child wrote as it exited; None while it runs, or if it wrote none (killed)."""
+        if self._process is None or self._process.poll() is None:
+            return None
+        try:
+            return json.loads(self.account_path.read_text())
+        except (OSError, ValueError):
+            return None
 
     def check(self) -> None:
         if self._process is not None and self._process.poll() is not None:

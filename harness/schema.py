@@ -104,6 +104,8 @@ COMMON_SCENARIO_KEYS: dict[str, Key] = {
     "answer_timeout_s": Key(POSITIVE),
     "startup_timeout_s": Key(POSITIVE),
     "watchdog_periods": Key(integer(1, 100000)),
+    # the controller's own watchdog: no feedback for this long while RUNNING and it latches FAULT
+    "controller_watchdog_s": Key(POSITIVE),
     # the frame budget (harness.loop.checks): bad frames tolerated, in all and in a row
     "bad_frames_pct": Key(number(0, 100)),
     "bad_frames_in_a_row": Key(integer(0, 1_000_000)),
@@ -167,6 +169,7 @@ class ScenarioHead:
     answer_timeout_s: float
     startup_timeout_s: float
     watchdog_periods: int
+    controller_watchdog_s: float
     bad_frames_pct: float
     bad_frames_in_a_row: int
     bad_command: str
@@ -311,6 +314,7 @@ class TableParser:
             "answer_timeout_s": float(head.get("answer_timeout_s", 5.0)),
             "startup_timeout_s": float(head.get("startup_timeout_s", 30.0)),
             "watchdog_periods": head.get("watchdog_periods", 10),
+            "controller_watchdog_s": float(head.get("controller_watchdog_s", head.get("answer_timeout_s", 5.0))),
             "bad_frames_pct": float(head.get("bad_frames_pct", FrameBudget.percent_of_periods)),
             "bad_frames_in_a_row": head.get("bad_frames_in_a_row", FrameBudget.in_a_row),
             "bad_command": head.get("bad_command", BAD_COMMAND_POLICIES[0]),

@@ -110,7 +110,7 @@ class LockstepClock:
                 tick = side.tick_of(echo)
                 if tick < 0:
                     side.unexpected_echo()
-                else:
+                elif side.check_running(tick, command):
                     side.file_answer(tick, side.command_value(command))
                 continue
             side.check_running(k, command)

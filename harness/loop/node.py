@@ -22,6 +22,19 @@ does not fit its DBC message (``malformed``), a datagram that is not a frame
 to the last one (``repeated``). A counter or sequence that jumps (frames
 lost) is applied and counted in ``skipped``.
 
+The feedback watchdog, a real drive controller's: while RUNNING, no valid
+feedback frame (decoded, CRC good, in sequence) for ``feedback_timeout_s``
+on the node's own monotonic clock (since START before the first one), and
+the node latches FAULT: it counts it in ``feedback_timeouts``, logs one
+line, sends one answer with its idle answer (zero torque, zero volts) in
+state FAULT echoing the last feedback counter it applied (none if it has
+applied none since START), and from then on answers every feedback with the
+idle answer in FAULT, until the bench's next START or RESET. The clock is
+looked at after every frame and every receive timeout of :meth:`serve`
+(so the trip comes within ``POLL_S`` of the deadline), and after each
+:meth:`pump`. :meth:`account` is what the node detected, for the bench's
+report.
+
 Two fault injections make the node a deliberately bad controller for testing
 a bench's timing reports: ``answer_lag_periods`` holds each answer back until
 that many later feedback frames have arrived (a late controller, with no
@@ -33,6 +46,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from collections import Counter, deque
 from collections.abc import Callable, Mapping
 from types import MappingProxyType
@@ -60,7 +74,10 @@ class NodeBase:
     idle_answer: ClassVar[Mapping[str, float]] = MappingProxyType({})
 
     def __init__(self, bus: can.BusABC, codec: Codec, period_s: float, *, answer_lag_periods: int = 0,
-                 silent_after_periods: int | None = None, log: TextIO = sys.stderr) -> None:
+                 silent_after_periods: int | None = None, feedback_timeout_s: float | None = None,
+                 clock: Callable[[], float] = time.monotonic, log: TextIO = sys.stderr) -> None:
+        """``feedback_timeout_s``: the feedback watchdog's timeout (None: no watchdog); ``clock``: the
+        node's monotonic clock in seconds (a test gives its own)."""
         self.bus = bus
         self.codec = codec
         self.period_us = round(period_s * 1e6)
@@ -86,6 +103,11 @@ class NodeBase:
         self.answered = 0
         self.bad_frames: Counter[str] = Counter()
         self.skipped = 0
+        self.feedback_timeout_s = feedback_timeout_s
+        self.clock = clock
+        self.feedback_timeouts = 0
+        self.first_feedback_timeout_s: float | None = None  # after its START
+        self._started_s = self._heard_s = clock()  # the newest START, and the newest valid feedback since
         self._last_counter: float | None = None    # of the newest feedback since START
         self._last_sequence: float | None = None   # of the newest reference
         self._sequence = roles.sequence
@@ -109,6 +131,7 @@ class NodeBase:
             msg = self._receive(timeout_s)
             if msg is not None and self.handle(msg) == self._stop and exit_on_stop:
                 return
+            self.watch()
 
     def _receive(self, timeout_s: float) -> can.Message | None:
         """The bus's next frame, or None; a datagram the interface cannot unpack is a bad frame."""
@@ -147,6 +170,34 @@ class NodeBase:
         while waiting():
             if (msg := recv(timeout=0)) is not None:  # None: a frame the bus's filter dropped
                 handle(msg)
+        self.watch()
+
+    def watch(self) -> None:
+        """The feedback watchdog: latch FAULT if RUNNING and no valid feedback came for ``feedback_timeout_s``."""
+        if self.state != self._running or self.feedback_timeout_s is None:
+            return
+        now_s = self.clock()
+        if now_s - self._heard_s <= self.feedback_timeout_s:
+            return
+        self.state = self._fault
+        self.feedback_timeouts += 1
+        since_start_s = now_s - self._started_s
+        if self.first_feedback_timeout_s is None:
+            self.first_feedback_timeout_s = since_start_s
+        last = "none since START" if self._last_counter is None else f"the last was counter {int(self._last_counter)}"
+        print(f"hil controller: feedback watchdog: no {self.roles.feedback} for {now_s - self._heard_s:.3f} s "
+              f"(timeout {self.feedback_timeout_s:g} s, {since_start_s:.3f} s after START; {last}): FAULT, "
+              "the idle answer until the next START or RESET", file=self.log, flush=True)
+        if self._last_counter is not None:
+            self._send([self._command(self.idle_answer, self._last_counter)])
+
+    def account(self) -> dict:
+        """What the node detected (the bench's report, ``timing.controller_account``): frames it dropped by
+        kind, counter jumps, feedback watchdog trips and the first one's time after its START, answers sent
+        since the newest START."""
+        return {"bad_frames": dict(self.bad_frames), "skipped": self.skipped,
+                "feedback_timeouts": self.feedback_timeouts, "first_feedback_timeout_s": self.first_feedback_timeout_s,
+                "answered": self.answered}
 
     def handle(self, msg: can.Message) -> int | None:
         """Act on one frame; returns the BenchCommand for BenchControl frames."""
@@ -156,6 +207,7 @@ class NodeBase:
             if feedback is not None and self._in_sequence(counter := feedback[self._counter], self._last_counter,
                                                           self._counter_modulus, self.roles.feedback):
                 self._last_counter = counter
+                self._heard_s = self.clock()
                 if self.state != self._running:
                     self._send([self._command(self.idle_answer, feedback[self._counter])])
                 else:
@@ -213,6 +265,7 @@ class NodeBase:
             self.answered = 0
             self._last_counter = None
             self.state = self._idle
+            self._started_s = self._heard_s = self.clock()
             if command == self._start:
                 if frame["ControlPeriod"] == self.period_us:
                     self.state = self._running

@@ -150,8 +150,10 @@ class RealtimeClock:
         if tick < 0:
             side.unexpected_echo()
             return
-        side.check_running(tick, answer)
+        filed = side.check_running(tick, answer)
         self._last_heard = side.tick
+        if not filed:  # the controller's FAULT report of a tick already answered
+            return
         command = side.command_value(answer)
         if not side.file_answer(tick, command):  # a duplicate, or a second node's
             return

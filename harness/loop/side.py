@@ -117,6 +117,7 @@ class LoopSide:
         self._telemetry_id = self._telemetry.frame_id if self._telemetry else None
         self._echo, self._state = roles.counter_echo, roles.state
         self.controller_running = self._answer.choice(roles.state, "RUNNING")
+        self.controller_fault = self._answer.choice(roles.state, "FAULT")
         self._start = self._control.choice("BenchCommand", "START")
         self._stop = self._control.choice("BenchCommand", "STOP")
 
@@ -358,10 +359,19 @@ class LoopSide:
     def echo_of(self, answer: dict[str, float]) -> int:
         return int(answer[self._echo])
 
-    def check_running(self, tick: int, answer: dict[str, float]) -> None:
-        if answer[self._state] != self.controller_running:
-            raise ControllerError(f"the controller answered tick {tick} in state "
-                                  f"{int(answer[self._state])} instead of RUNNING")
+    def check_running(self, tick: int, answer: dict[str, float]) -> bool:
+        """Whether to file the answer to ``tick``. One in state FAULT latches CONTROLLER_FAULT (the
+        controller's own watchdog or protection: the idle command from then on, and the run goes on) and is
+        filed unless ``tick`` was answered already (then it is the controller's report, not a second node's
+        answer); any other state but RUNNING is an error."""
+        state = answer[self._state]
+        if state == self.controller_running:
+            return True
+        if state != self.controller_fault:
+            raise ControllerError(f"the controller answered tick {tick} in state {int(state)} instead of RUNNING")
+        self.trip("CONTROLLER_FAULT", tick, f"the controller reported FAULT answering tick {tick} (its feedback "
+                  "watchdog, or its own protection)")
+        return self.answer_tick[tick % self.counter_modulus] != tick
 
     def record_latency(self, tick: int, received_s: float) -> None:
         self.timing.latency_s[tick % self.trace.capacity] = received_s - self._sent_s[tick % self.counter_modulus]

@@ -44,7 +44,8 @@ class SpeedPlantSide(LoopSide):
         self._mode_stopped = status.choice("PlantMode", "STOPPED")
         self._mode_fault = status.choice("PlantMode", "FAULT")
         self._fault_values = {name: status.choice("PlantFault", name)
-                              for name in ("NONE", "CONTROLLER_TIMEOUT", "OVERSPEED", "OVERCURRENT", "BAD_COMMAND", "BAD_FRAMES")}
+                              for name in ("NONE", "CONTROLLER_TIMEOUT", "OVERSPEED", "OVERCURRENT", "BAD_COMMAND",
+                                           "BAD_FRAMES", "CONTROLLER_FAULT")}
         # the drive's torque limit, to the TorqueRef's half LSB (a controller at its limit sends the limit)
         torque_ref = codec.frame("Command").message.get_signal_by_name("TorqueRef")
         self._command_limit_nm = scenario.plant.limits.torque_limit_nm + torque_ref.scale / 2
