@@ -16,6 +16,7 @@
 #include <string.h>
 #include <sys/socket.h>
 #include <sys/time.h>
+#include <time.h>
 #include <unistd.h>
 
 #include <linux/can.h>
@@ -31,6 +32,7 @@
 static const char USAGE[] =
     "usage: " PROGRAM " --interface IFACE [--strategy conditioned|tracking] [--kp KP] [--ki KI]\n"
     "       [--torque-limit NM] [--period-us US] [--tracking-time-constant S] [--no-prefilter] [--exit-on-stop]\n"
+    "       [--feedback-timeout-ms MS]\n"
     "\n"
     "  --interface IFACE            SocketCAN interface (vcan0, can0); required\n"
     "  --strategy NAME              anti-windup: conditioned (eq (12), default) or tracking (eq (13))\n"
@@ -40,7 +42,9 @@ static const char USAGE[] =
     "  --period-us US               control period in us, 1..65535; START must carry it (100)\n"
     "  --tracking-time-constant S   T_t of eq (13) in s (default 1/Ki)\n"
     "  --no-prefilter               no reference pre-filter of eq (10)\n"
-    "  --exit-on-stop               exit 0 after acknowledging the bench's STOP\n";
+    "  --exit-on-stop               exit 0 after acknowledging the bench's STOP\n"
+    "  --feedback-timeout-ms MS     no Feedback for this long while RUNNING: FAULT, zero torque until START\n"
+    "                               or RESET (5000, the bench's answer timeout; 0: no watchdog)\n";
 
 static volatile sig_atomic_t stop_signal = 0;
 
@@ -67,6 +71,7 @@ typedef struct {
     const char *interface;
     control_law_config law;
     unsigned period_us;
+    unsigned long feedback_timeout_ms; /* 0: no feedback watchdog */
     int exit_on_stop;
 } options;
 
@@ -82,6 +87,7 @@ static int parse_options(int argc, char **argv, options *opt)
     opt->law.tracking_time_constant_s = 0.0; /* 1/Ki */
     opt->law.prefilter = true;
     opt->period_us = 100;
+    opt->feedback_timeout_ms = 5000;
     opt->exit_on_stop = 0;
 
     for (i = 1; i < argc; i++) {
@@ -117,7 +123,7 @@ static int parse_options(int argc, char **argv, options *opt)
         }
         if (strcmp(name, "--interface") && strcmp(name, "--strategy") && strcmp(name, "--kp") &&
             strcmp(name, "--ki") && strcmp(name, "--torque-limit") && strcmp(name, "--period-us") &&
-            strcmp(name, "--tracking-time-constant")) {
+            strcmp(name, "--tracking-time-constant") && strcmp(name, "--feedback-timeout-ms")) {
             return bad_usage(name, "unknown option");
         }
         if (!value && i + 1 < argc && strncmp(argv[i + 1], "--", 2) != 0) {
@@ -144,6 +150,11 @@ static int parse_options(int argc, char **argv, options *opt)
                 return bad_usage(name, "expected a whole number of microseconds, 1 to 65535");
             }
             opt->period_us = (unsigned)number;
+        } else if (strcmp(name, "--feedback-timeout-ms") == 0) {
+            if (parse_double(value, &number) != 0 || number != floor(number) || number < 0 || number > 3600000) {
+                return bad_usage(name, "expected a whole number of milliseconds, 0 (none) to 3600000");
+            }
+            opt->feedback_timeout_ms = (unsigned long)number;
         } else {
             if (parse_double(value, &number) != 0 || !(number > 0)) {
                 return bad_usage(name, "expected a finite number > 0");
@@ -168,10 +179,19 @@ static int parse_options(int argc, char **argv, options *opt)
     return -1;
 }
 
-static int open_can(const char *interface)
+/* CLOCK_MONOTONIC in us: the feedback watchdog's clock. */
+static uint64_t monotonic_us(void)
+{
+    struct timespec now;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    return (uint64_t)now.tv_sec * 1000000u + (uint64_t)now.tv_nsec / 1000u;
+}
+
+/* receive_timeout_us: the longest a signal, or the feedback watchdog, waits for a read to return. */
+static int open_can(const char *interface, long receive_timeout_us)
 {
     struct sockaddr_can address;
-    struct timeval timeout = {0, 200000}; /* 200 ms: the longest a signal waits for the read to return */
+    struct timeval timeout = {receive_timeout_us / 1000000, receive_timeout_us % 1000000};
     /* Only what the controller reads, as standard data frames: the mask
      * includes CAN_EFF_FLAG and CAN_RTR_FLAG, so extended ids and remote
      * frames do not pass. */
@@ -212,6 +232,17 @@ static int write_frame(void *context, const struct can_frame *frame)
     return write(s, frame, sizeof *frame) == (ssize_t)sizeof *frame ? 0 : -1;
 }
 
+/* The watchdog, after a frame or a receive timeout: one line when it latches FAULT. */
+static void watch(node *n)
+{
+    uint64_t now_us = monotonic_us();
+    if (node_tick(n, now_us)) {
+        fprintf(stderr, PROGRAM ": feedback watchdog: no Feedback for more than %lu ms while RUNNING (%.3f s after "
+                        "START): FAULT, zero torque until the next START or RESET\n",
+                (unsigned long)(n->feedback_timeout_us / 1000u), (double)(now_us - n->started_us) / 1e6);
+    }
+}
+
 int main(int argc, char **argv)
 {
     options opt;
@@ -235,15 +266,18 @@ int main(int argc, char **argv)
     sigaction(SIGTERM, &action, 0);
     sigaction(SIGINT, &action, 0);
 
-    s = open_can(opt.interface);
+    /* 200 ms, or the feedback timeout if shorter: the watchdog trips within that of its deadline */
+    s = open_can(opt.interface, opt.feedback_timeout_ms == 0 || opt.feedback_timeout_ms >= 200
+                                    ? 200000L : (long)opt.feedback_timeout_ms * 1000L);
     if (s < 0) {
         return 1;
     }
     node_init(&n, &law, opt.period_us, write_frame, &s);
-    fprintf(stderr, PROGRAM ": %s on %s, period %u us, Kp %g, Ki %g, torque limit %g N.m%s%s\n",
+    n.feedback_timeout_us = (uint64_t)opt.feedback_timeout_ms * 1000u;
+    fprintf(stderr, PROGRAM ": %s on %s, period %u us, Kp %g, Ki %g, torque limit %g N.m, feedback timeout %lu ms%s%s\n",
             opt.law.strategy == CONTROL_LAW_CONDITIONED ? "conditioned" : "tracking", opt.interface, opt.period_us,
-            opt.law.kp, opt.law.ki, opt.law.torque_limit, opt.law.prefilter ? "" : ", no pre-filter",
-            opt.exit_on_stop ? ", exit on STOP" : "");
+            opt.law.kp, opt.law.ki, opt.law.torque_limit, opt.feedback_timeout_ms,
+            opt.law.prefilter ? "" : ", no pre-filter", opt.exit_on_stop ? ", exit on STOP" : "");
 
     status = 0;
     while (!stop_signal) {
@@ -253,16 +287,20 @@ int main(int argc, char **argv)
 
         if (got < 0) {
             if (errno == EINTR || errno == EAGAIN || errno == EWOULDBLOCK) {
-                continue; /* a signal, or the receive timeout: look at stop_signal */
+                /* a signal, or the receive timeout: look at the watchdog's clock, then at stop_signal */
+                watch(&n);
+                continue;
             }
             fprintf(stderr, PROGRAM ": read from %s: %s\n", opt.interface, strerror(errno));
             status = 1;
             break;
         }
         if (got != (ssize_t)sizeof frame) {
+            watch(&n);
             continue; /* not a classic CAN frame */
         }
         command = node_handle(&n, &frame);
+        watch(&n);
         if (n.send_errors != send_errors) {
             if (send_errors == 0) {
                 fprintf(stderr, PROGRAM ": write to %s failed: %s (counting further failures)\n", opt.interface,
@@ -280,9 +318,10 @@ int main(int argc, char **argv)
         }
     }
     close(s);
-    if (n.send_errors || n.ignored || n.crc_errors || n.repeated) {
-        fprintf(stderr, PROGRAM ": %lu failed writes; frames dropped: %lu malformed, %lu with a bad CRC, %lu repeated\n",
-                n.send_errors, n.ignored, n.crc_errors, n.repeated);
+    if (n.send_errors || n.ignored || n.crc_errors || n.repeated || n.feedback_timeouts) {
+        fprintf(stderr, PROGRAM ": %lu failed writes; frames dropped: %lu malformed, %lu with a bad CRC, %lu repeated; "
+                        "%lu feedback timeouts\n",
+                n.send_errors, n.ignored, n.crc_errors, n.repeated, n.feedback_timeouts);
     }
     return status;
 }

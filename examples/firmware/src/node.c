@@ -85,6 +85,7 @@ static int on_bench_control(node *n, const struct hil_bench_bench_control_t *con
         control_law_reset(n->law, n->speed_ref_rad_s);
         n->state = HIL_BENCH_COMMAND_CONTROLLER_STATE_IDLE_CHOICE;
         n->last_counter = -1;
+        n->started = n->heard = 1;
         if (command == HIL_BENCH_BENCH_CONTROL_BENCH_COMMAND_START_CHOICE) {
             n->bench_period_us = control->control_period;
             n->state = control->control_period == n->period_us ? HIL_BENCH_COMMAND_CONTROLLER_STATE_RUNNING_CHOICE
@@ -138,6 +139,7 @@ int node_handle(node *n, const struct can_frame *frame)
             return NODE_NOT_BENCH_CONTROL;
         }
         n->last_counter = feedback.counter;
+        n->heard = 1;
         on_feedback(n, &feedback);
     } else if (frame_id == HIL_BENCH_SPEED_REFERENCE_FRAME_ID) {
         struct hil_bench_speed_reference_t reference;
@@ -154,4 +156,27 @@ int node_handle(node *n, const struct can_frame *frame)
         return on_bench_control(n, &control);
     }
     return NODE_NOT_BENCH_CONTROL;
+}
+
+int node_tick(node *n, uint64_t now_us)
+{
+    if (n->started) {
+        n->started_us = now_us;
+    }
+    if (n->heard) {
+        n->heard_us = now_us;
+    }
+    n->started = n->heard = 0;
+    if (n->state != HIL_BENCH_COMMAND_CONTROLLER_STATE_RUNNING_CHOICE || n->feedback_timeout_us == 0 ||
+        now_us - n->heard_us <= n->feedback_timeout_us) {
+        return 0;
+    }
+    n->state = HIL_BENCH_COMMAND_CONTROLLER_STATE_FAULT_CHOICE;
+    if (n->feedback_timeouts++ == 0) {
+        n->first_timeout_us = now_us - n->started_us;
+    }
+    if (n->last_counter >= 0) {
+        send_command(n, 0.0, (uint8_t)n->last_counter);
+    }
+    return 1;
 }

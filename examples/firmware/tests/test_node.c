@@ -337,6 +337,87 @@ static void test_e2e(void)
     CHECK(handle(&n, &r, feedback(10.0, 6)) == NODE_NOT_BENCH_CONTROL && r.count == 2 && n.repeated == 2);
 }
 
+/* One frame at now_us: node_handle, then node_tick as main.c's loop does. */
+static int handle_at(node *n, recorder *r, struct can_frame f, uint64_t now_us)
+{
+    int command = handle(n, r, f);
+    CHECK(node_tick(n, now_us) == 0);
+    return command;
+}
+
+/* The feedback watchdog: feedback stops for more than the timeout -> one Command of zero torque in FAULT
+ * echoing the last Counter; every Feedback then answered so, until START; RESET clears it too; none when
+ * not RUNNING, none with a timeout of 0; with no Feedback since START there is nothing to echo. */
+static void test_watchdog(void)
+{
+    control_law law = make_law(CONTROL_LAW_CONDITIONED), twin_law = make_law(CONTROL_LAW_CONDITIONED);
+    recorder r = {{{0}}, 0, 0}, twin_r = {{{0}}, 0, 0};
+    node n, twin;
+    struct hil_bench_command_t c;
+    uint64_t t = 1000000;
+    int k;
+
+    node_init(&n, &law, 100, record, &r);
+    node_init(&twin, &twin_law, 100, record, &twin_r); /* no watchdog: the reference for a restart */
+    n.feedback_timeout_us = 1000;
+    handle_at(&n, &r, speed_reference(100.0, 0), t);
+    CHECK(handle_at(&n, &r, bench_control(START, 100, 1), t) == START && n.state == RUNNING);
+    for (k = 0; k < 5; k++) {
+        t += 100;
+        handle_at(&n, &r, feedback(10.0 * k, (uint8_t)k), t);
+        CHECK(r.count == 2 && command_at(&r, 1).controller_state == RUNNING && command_at(&r, 1).torque_ref != 0);
+    }
+    r.count = 0;
+    CHECK(node_tick(&n, t + 1000) == 0 && r.count == 0); /* the timeout itself is not more than it */
+    CHECK(node_tick(&n, t + 1001) == 1);
+    c = command_at(&r, 0);
+    CHECK(r.count == 1 && c.torque_ref == 0 && c.controller_state == FAULT && c.counter_echo == 4);
+    CHECK(n.state == FAULT && n.feedback_timeouts == 1 && n.first_timeout_us == 500 + 1001);
+    r.count = 0;
+    CHECK(node_tick(&n, t + 1000000) == 0 && r.count == 0); /* latched: one report */
+    t += 1000000;
+    for (k = 5; k < 8; k++) {
+        handle_at(&n, &r, feedback(10.0 * k, (uint8_t)k), t);
+        c = command_at(&r, 0);
+        CHECK(r.count == 1 && c.torque_ref == 0 && c.controller_state == FAULT && c.counter_echo == k);
+    }
+
+    /* START: RUNNING again, frame for frame as a node that never timed out */
+    handle(&twin, &twin_r, speed_reference(100.0, 0));
+    CHECK(handle_at(&n, &r, bench_control(START, 100, 2), t) == START && n.state == RUNNING);
+    handle(&twin, &twin_r, bench_control(START, 100, 2));
+    CHECK(r.count == 1 && twin_r.count == 1 && memcmp(r.frames[0].data, twin_r.frames[0].data, 8) == 0);
+    for (k = 0; k < 3; k++) {
+        t += 100;
+        handle_at(&n, &r, feedback(10.0 * k, (uint8_t)k), t);
+        handle(&twin, &twin_r, feedback(10.0 * k, (uint8_t)k));
+        CHECK(r.count == 2 && twin_r.count == 2);
+        CHECK(memcmp(r.frames[0].data, twin_r.frames[0].data, 8) == 0);
+        CHECK(memcmp(r.frames[1].data, twin_r.frames[1].data, 8) == 0);
+    }
+
+    /* RESET clears it, and nothing trips when not RUNNING */
+    r.count = 0;
+    CHECK(node_tick(&n, t + 2000) == 1 && n.feedback_timeouts == 2 && n.first_timeout_us == 500 + 1001);
+    CHECK(handle_at(&n, &r, bench_control(RESET, 0, 3), t + 2000) == RESET && n.state == IDLE);
+    r.count = 0;
+    CHECK(node_tick(&n, t + 100000) == 0 && r.count == 0);
+
+    /* START and no Feedback at all: FAULT with nothing to echo; the first Feedback gets zero in FAULT */
+    t += 100000;
+    handle_at(&n, &r, bench_control(START, 100, 4), t);
+    r.count = 0;
+    CHECK(node_tick(&n, t + 1001) == 1 && r.count == 0 && n.state == FAULT);
+    handle_at(&n, &r, feedback(1.0, 0), t + 1002);
+    c = command_at(&r, 0);
+    CHECK(r.count == 1 && c.torque_ref == 0 && c.controller_state == FAULT && c.counter_echo == 0);
+
+    /* a timeout of 0: no watchdog */
+    n.feedback_timeout_us = 0;
+    handle_at(&n, &r, bench_control(START, 100, 5), t + 2000);
+    CHECK(node_tick(&n, t + 1000000000u) == 0 && n.state == RUNNING);
+}
+
 int main(void)
 {
     /* the DBC's strategy ids are the Python classes' telemetry_id (strategies.py) */
@@ -347,5 +428,6 @@ int main(void)
     test_clipping();
     test_ignored_frames();
     test_e2e();
+    test_watchdog();
     return CHECK_EXIT("test_node");
 }
