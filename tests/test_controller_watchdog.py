@@ -23,6 +23,7 @@ from harness.errors import ControllerError
 from harness.kinds import kind_of, load_scenario
 from harness.kinds.speed_loop.node import SpeedControllerNode
 from harness.launch import ProcessController, make_node, open_node_bus
+from harness.loop.realtime import WARM_UP_PERIODS
 from harness.record.trace import read_trace_csv
 from harness.wire.bus import BusOptions, open_bus
 from harness.wire.codec import Codec
@@ -257,24 +258,36 @@ TRIP_AT_COUNTER = 20
 
 class WatchdogNode(SpeedControllerNode):
     """The reference controller on a fake clock that jumps past its feedback timeout once it has answered
-    feedback 20: its watchdog then trips for real, deterministically (no machine is that slow otherwise)."""
+    feedback 20 (after ``warm_up_feedbacks`` others): its watchdog then trips for real, deterministically
+    (no machine is that slow otherwise)."""
+
+    warm_up_feedbacks = 0
 
     def __init__(self, *args, **options) -> None:
         self.fake_clock = FakeClock()
         super().__init__(*args, feedback_timeout_s=TIMEOUT_S, clock=self.fake_clock, log=io.StringIO(), **options)
         self.jumped = False
+        self.feedbacks = 0
 
     def handle(self, msg):
         command = super().handle(msg)
-        if (not self.jumped and msg.arbitration_id == self._feedback_id
-                and self._last_counter == TRIP_AT_COUNTER):
-            self.jumped = True
-            self.fake_clock.now_s += 2 * TIMEOUT_S
+        if msg.arbitration_id == self._feedback_id:
+            self.feedbacks += 1
+            if (not self.jumped and self.feedbacks > self.warm_up_feedbacks
+                    and self._last_counter == TRIP_AT_COUNTER):
+                self.jumped = True
+                self.fake_clock.now_s += 2 * TIMEOUT_S
         return command
 
 
-def run_against(node_class, scenario, out, channel: str) -> dict:
-    """``scenario`` (conditioned, lockstep) against ``node_class`` served in a thread on its own channel."""
+class RealtimeWatchdogNode(WatchdogNode):
+    """The same, tripping in the run, not in the realtime clock's warm-up (its 100 feedback frames)."""
+
+    warm_up_feedbacks = WARM_UP_PERIODS
+
+
+def run_against(node_class, scenario, out, channel: str, mode: str = "lockstep") -> dict:
+    """``scenario`` (conditioned) against ``node_class`` served in a thread on its own channel."""
     options = BusOptions(interface="virtual", channel=channel)
     bus = open_bus(options, node_class.accepted_frames(CODEC))
     controller = SpeedLoopController.from_settings("conditioned", scenario.controller)
@@ -284,7 +297,7 @@ def run_against(node_class, scenario, out, channel: str) -> dict:
     thread = threading.Thread(target=node.serve, kwargs={"exit_on_stop": True, "stop": stop}, daemon=True)
     thread.start()
     try:
-        return run_scenario(scenario, ["conditioned"], out, options, "external", progress=quiet)
+        return run_scenario(scenario, ["conditioned"], out, options, "external", mode, progress=quiet)
     finally:
         stop.set()
         thread.join(timeout=30)
@@ -330,6 +343,25 @@ def test_the_bench_latches_controller_fault_and_runs_to_the_end(tmp_path, scenar
                                   clean_trace["speed_rad_s"][:TRIP_AT_COUNTER + 3])
     # met while the bench waited for answer 21: the status of tick 22 is the first to say so
     assert first_fault_status(tmp_path / "fault" / "frames_conditioned.blf") == ("CONTROLLER_FAULT", TRIP_AT_COUNTER + 2)
+
+
+def test_realtime_latches_controller_fault_at_the_tick_the_report_echoes(tmp_path, scenario_variant):
+    """The same node in a realtime run (1 kHz; the plant's own watchdog off, so that a busy machine's late
+    answers cannot trip CONTROLLER_TIMEOUT first): whenever its report comes, the fault is CONTROLLER_FAULT
+    at tick 20 and the report is no bad frame; zero torque is applied from the tick whose PlantStatus first
+    says FAULT (sent as that period is applied; not before tick 20) to the end."""
+    path = scenario_variant("espina_table2_1khz", duration_s="0.1", command_delay_periods="1\nwatchdog_periods = 100000")
+    out = tmp_path / "realtime"
+    result = run_against(RealtimeWatchdogNode, load_scenario(path), out, "wd-realtime", "realtime")
+    run = result["results"]["conditioned"]
+    assert run["complete"], run
+    assert run["fault"].startswith(f"the controller reported FAULT answering tick {TRIP_AT_COUNTER} ")
+    assert run["fault_t_s"] == pytest.approx(TRIP_AT_COUNTER * 1e-3)
+    assert run["timing"]["frame_checks"]["bad_total"] == 0
+    applied = read_trace_csv(out / "trace_conditioned.csv")["torque_applied_nm"][:-1]
+    code, latched_tick = first_fault_status(out / "frames_conditioned.blf")  # 100 periods: the counter is the tick
+    assert code == "CONTROLLER_FAULT" and TRIP_AT_COUNTER <= latched_tick < len(applied)
+    assert (applied[latched_tick:] == 0).all()
 
 
 def test_hil_exits_4_when_the_inline_controller_times_out(tmp_path, scenario_variant):
