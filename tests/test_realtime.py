@@ -29,7 +29,7 @@ pytestmark = pytest.mark.multiprocess
 TIMING_KEYS = {"mode", "periods", "wall_s", "tick_lateness_s", "overruns", "loop_latency_s", "late_commands",
                "missing_commands", "duplicate_commands", "out_of_order_commands", "frames_per_s", "bits_per_s",
                "bus_load_pct", "bitrate_bit_s", "bitrate_assumed", "frames_logged", "frame_log_stalls", "frame_checks",
-               "bad_commands"}
+               "bad_commands", "controller_account"}
 STATE_COLUMNS = ("speed_rad_s", "iq_a", "id_a")
 
 
@@ -77,6 +77,13 @@ def test_realtime_applies_what_came_as_the_protocol_says(namespace, tmp_path, sc
     assert outcome["complete"] and outcome["fault"] is None
     assert set(outcome["timing"]) - {"cpus", "busy_poll"} == TIMING_KEYS
     assert outcome["timing"]["periods"] == 300
+    # the controller process's own account, written as it left on the bench's STOP: no frame it could not
+    # trust, no watchdog trip, and at most the run's 300 + 1 feedback frames answered (the warm-up's, before
+    # the second START, are not counted; a datagram lost on the way would be missing)
+    account = outcome["timing"]["controller_account"]
+    assert account["bad_frames"] == {} and account["feedback_timeouts"] == 0
+    assert account["first_feedback_timeout_s"] is None and 0 < account["answered"] <= 301
+    assert outcome["files"]["controller_account"] == "controller_conditioned.account.json"
     if len(os.sched_getaffinity(0)) > 1:  # the plant's loop gets a CPU of its own
         assert set(outcome["timing"]["cpus"]["plant"]).isdisjoint(outcome["timing"]["cpus"]["controller"])
     assert run.first_answers  # the controller answered
