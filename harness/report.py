@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 
-from harness.faults.record import fault_lines
+from harness.faults.record import account_text, fault_lines
 from harness.loop.kind import LoopKind
 
 #: 2: "kind", and the phase-current results and "paper"; 3: "stopped"; 4: each result's "faults", the seeds
@@ -167,6 +167,8 @@ def write_reports(kind: LoopKind, report: Mapping[str, Any], out_dir: Path) -> N
         lines += _timing_lines(result["timing"])
         if result.get("faults"):
             lines += fault_lines(result["faults"])
+        if result["timing"].get("controller_account"):
+            lines.append(f"- the controller's own account: {account_text(result['timing']['controller_account'])}")
         lines.append("- files: " + ", ".join(f"`{f}`" for f in result["files"].values()))
         lines.append("")
     (out_dir / "report.md").write_text("\n".join(lines))

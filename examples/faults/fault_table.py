@@ -15,7 +15,7 @@ from pathlib import Path
 
 from harness import resources
 from harness.bench import run_scenario
-from harness.faults.record import detection_text
+from harness.faults.record import account_text, detection_text
 from harness.kinds import load_scenario
 from harness.wire.bus import BusOptions
 
@@ -74,8 +74,8 @@ def main() -> None:
     args = parser.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="fault-table-"))
     wanted = set(args.kinds.split(",")) if args.kinds else None
-    print("| fault | mode | injected | detected (by: what x count from t) | the run |")
-    print("|---|---|---|---|---|")
+    print("| fault | mode | injected | the bench detected (what x count from t) | the controller's account | the run |")
+    print("|---|---|---|---|---|---|")
     for name, body, mode in FAULTS:
         if wanted is not None and name not in wanted:
             continue
@@ -87,7 +87,9 @@ def main() -> None:
                               progress=lambda _: None)
         result = report["results"]["conditioned"]
         fault = result["faults"][0]
-        print(f"| {name} | {mode} | {fault['injected']} | {detection_text(fault)} | {did(result)} |", flush=True)
+        account = result["timing"].get("controller_account")
+        print(f"| {name} | {mode} | {fault['injected']} | {detection_text(fault)} | "
+              f"{account_text(account) if account else '-'} | {did(result)} |", flush=True)
     print(f"\nruns in {out}")
 
 

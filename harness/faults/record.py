@@ -113,6 +113,16 @@ def detection_text(fault: dict[str, object]) -> str:
     return "; ".join(f"{d['by']}: {d['what']} x{d['count']} from {_ms(d['first_t_s'])}" for d in found)
 
 
+def account_text(account: dict[str, object]) -> str:
+    """What a reference controller says it detected (:meth:`harness.loop.node.NodeBase.account`), in words."""
+    bad = account.get("bad_frames") or {}
+    parts = [", ".join(f"{kind} {count}" for kind, count in sorted(bad.items())) or "no bad frame",
+             f"skipped {account.get('skipped', 0)}", f"feedback timeouts {account.get('feedback_timeouts', 0)}"]
+    if account.get("first_feedback_timeout_s") is not None:
+        parts[-1] += f" (the first {account['first_feedback_timeout_s']:.3f} s after START)"
+    return "; ".join(parts)
+
+
 def _ms(t_s: object) -> str:
     return "-" if t_s is None or (isinstance(t_s, float) and math.isnan(t_s)) else f"{t_s * 1e3:.1f} ms"
 
