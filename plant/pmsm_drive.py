@@ -19,6 +19,12 @@ converter output energy = copper loss + change of magnetic energy + friction
 
 The current PIs run in continuous time: the drive's own current loop is much
 faster than any speed-loop period the bench runs, and the paper tunes it in s.
+
+Two operating changes can be set between steps (:meth:`PmsmDrive.set_factors`),
+for the bench's plant faults: the shaft's inertia J of eq (6) times a factor
+(a coupled mass, at the shaft's speed), and the converter's supply times a
+factor (an input-voltage dip: the matrix converter's output limit is
+sqrt(3)/2 of its input, so the limit on |v_dq| scales with it).
 """
 
 from __future__ import annotations
@@ -51,6 +57,10 @@ class PmsmDrive:
     (electrical, eq (3)); and over the last step: ``iq_ref_a``,
     ``torque_limited`` and ``voltage_limited_s`` (time the converter spent at
     its limit, counted per sub-step).
+
+    :meth:`set_factors` changes the inertia and the converter's supply for the
+    steps that follow; ``inertia_kg_m2`` and ``voltage_limit_v`` are the values
+    in force.
     """
 
     def __init__(self, params: DriveParameters) -> None:
@@ -64,6 +74,10 @@ class PmsmDrive:
         self._kp = params.current_loop.kp_v_per_a
         self._v_max = params.converter.voltage_limit_v
         self._v_max_sq = self._v_max**2
+        self._inertia_kg_m2 = m.inertia_kg_m2
+        self._factors = (1.0, 1.0)  # inertia, supply
+        #: kinetic energy the inertia changes made at the speed of the moment (outside the ledger's balance)
+        self._kinetic_steps_j = 0.0
         self._iq_limit = params.iq_limit_a
         self._max_substep_s = params.integration.max_substep_s
         self._kink_refinement = params.integration.kink_refinement
@@ -71,7 +85,7 @@ class PmsmDrive:
         self.reset()
 
     def reset(self, speed_rad_s: float = 0.0) -> None:
-        """Rest state: zero currents and integrators, the given shaft speed."""
+        """Rest state: zero currents and integrators, the given shaft speed (the factors in force stay)."""
         self.speed_rad_s = float(speed_rad_s)
         self.angle_rad = 0.0
         self.id_a = 0.0
@@ -81,7 +95,8 @@ class PmsmDrive:
         self.iq_ref_a = 0.0
         self.torque_limited = False
         self.voltage_limited_s = 0.0
-        self._kinetic_at_reset_j = 0.5 * self.params.motor.inertia_kg_m2 * self.speed_rad_s**2
+        self._kinetic_at_reset_j = 0.5 * self._inertia_kg_m2 * self.speed_rad_s**2
+        self._kinetic_steps_j = 0.0
         self._energy = (0.0, 0.0, 0.0, 0.0)
         self._update_outputs()
 
@@ -99,8 +114,45 @@ class PmsmDrive:
             friction_j=friction,
             load_work_j=load,
             magnetic_change_j=0.75 * (self._ld * self.id_a**2 + self._lq * self.iq_a**2),
-            kinetic_change_j=0.5 * self.params.motor.inertia_kg_m2 * self.speed_rad_s**2 - self._kinetic_at_reset_j,
+            kinetic_change_j=(0.5 * self._inertia_kg_m2 * self.speed_rad_s**2 - self._kinetic_at_reset_j
+                              - self._kinetic_steps_j),
         )
+
+    def set_factors(self, inertia_factor: float = 1.0, supply_factor: float = 1.0) -> None:
+        """From the next step on: the inertia is ``inertia_factor`` x the motor's J (eq (6)), and the
+        converter's input voltage ``supply_factor`` x its own, so its limit on |v_dq| is too (sqrt(3)/2
+        of the input, Espina et al., Introduction). 1 and 1 restore the parameters.
+
+        The state is kept: the speed is continuous across an inertia change (the added mass turns at
+        the shaft's speed), and the kinetic energy it adds or removes is kept out of the ledger's
+        balance (:meth:`energy`). The right-hand side's closure is rebuilt only when a factor changes,
+        so a step costs what it did.
+        """
+        if not (math.isfinite(inertia_factor) and inertia_factor > 0):
+            raise ValueError(f"inertia_factor must be a finite number > 0, got {inertia_factor!r}")
+        if not (math.isfinite(supply_factor) and supply_factor >= 0):
+            raise ValueError(f"supply_factor must be a finite number >= 0, got {supply_factor!r}")
+        factors = (float(inertia_factor), float(supply_factor))
+        if factors == self._factors:
+            return
+        self._factors = factors
+        inertia_kg_m2 = self.params.motor.inertia_kg_m2 * factors[0]
+        self._kinetic_steps_j += 0.5 * (inertia_kg_m2 - self._inertia_kg_m2) * self.speed_rad_s**2
+        self._inertia_kg_m2 = inertia_kg_m2
+        self._v_max = self.params.converter.voltage_limit_v * factors[1]
+        self._v_max_sq = self._v_max**2
+        self._derivatives = _derivatives_of(self.params, *factors)
+        self._update_outputs()
+
+    @property
+    def factors(self) -> tuple[float, float]:
+        """The (inertia, supply) factors in force."""
+        return self._factors
+
+    @property
+    def inertia_kg_m2(self) -> float:
+        """The shaft's inertia in force: the motor's J x the inertia factor."""
+        return self._inertia_kg_m2
 
     def step(self, torque_ref_nm: float, load_torque_nm: float, duration_s: float) -> None:
         """Advance ``duration_s`` with the torque reference and load held constant."""
@@ -181,23 +233,26 @@ class PmsmDrive:
 
     @property
     def voltage_limit_v(self) -> float:
+        """The converter's limit on |v_dq| in force: its parameters' x the supply factor."""
         return self._v_max
 
 
-def _derivatives_of(params: DriveParameters) -> Callable[..., tuple[float, ...]]:
+def _derivatives_of(params: DriveParameters, inertia_factor: float = 1.0,
+                    supply_factor: float = 1.0) -> Callable[..., tuple[float, ...]]:
     """The right-hand side of the drive's state equations, with its constants bound once as a
     closure's variables: RK4 evaluates it four times a sub-step, and a step costs 0.91x what it
     did with the constants read as attributes (the arithmetic, and so the trace, is unchanged).
 
     The returned function gives d/dt of (id, iq, xd, xq, w), the four powers of the energy
-    ledger, and whether the converter is at its voltage limit.
+    ledger, and whether the converter is at its voltage limit. ``inertia_factor`` scales J of
+    eq (6), ``supply_factor`` the converter's voltage limit (:meth:`PmsmDrive.set_factors`).
     """
     m = params.motor
     r, ld, lq, flux = m.stator_resistance_ohm, m.d_inductance_h, m.q_inductance_h, m.magnet_flux_wb
     p = float(m.pole_pairs)
-    inv_j, b = 1.0 / m.inertia_kg_m2, m.viscous_friction_nm_s
+    inv_j, b = 1.0 / (m.inertia_kg_m2 * inertia_factor), m.viscous_friction_nm_s
     kp, ki = params.current_loop.kp_v_per_a, params.current_loop.ki_v_per_a_s
-    v_max = params.converter.voltage_limit_v
+    v_max = params.converter.voltage_limit_v * supply_factor
     v_max_sq = v_max**2
     inv_ld, inv_lq = 1.0 / ld, 1.0 / lq
     torque_factor, saliency_h, copper_factor = 1.5 * p, ld - lq, 1.5 * r

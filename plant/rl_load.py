@@ -11,6 +11,10 @@ The voltage is held over each control period (the inverter's PWM updates
 once a sample), so each period is integrated exactly (zero-order hold):
 ``i[k+1] = a i[k] + (1 - a) v[k] / R`` with ``a = exp(-R T / L)``.
 
+A dip of the DC bus (the bench's ``dc_bus_dip`` fault) is set between steps
+(:meth:`RlInverterLoad.set_supply_factor`): the bus is factor x Vdc, and the
+clip above factor x Vdc/2.
+
 =====================  =====  ==============================================
 field                  unit   source of the default
 =====================  =====  ==============================================
@@ -67,7 +71,10 @@ class RlLoadParameters:
 
 
 class RlInverterLoad:
-    """Three independent phases, stepped one control period at a time."""
+    """Three independent phases, stepped one control period at a time.
+
+    :meth:`set_supply_factor` dips the bus for the steps that follow (``phase_voltage_limit_v``).
+    """
 
     def __init__(self, params: RlLoadParameters, period_s: float) -> None:
         if not (math.isfinite(period_s) and period_s > 0):
@@ -75,6 +82,9 @@ class RlInverterLoad:
         self.params = params
         self.period_s = period_s
         self._decay = math.exp(-period_s / params.time_constant_s)
+        self._gain_a_per_v = (1.0 - self._decay) / params.resistance_ohm
+        self._supply_factor = 1.0
+        self._limit_v = params.phase_voltage_limit_v
         self.currents_a = [0.0, 0.0, 0.0]
         self.applied_v = [0.0, 0.0, 0.0]
         self.limited = [False, False, False]
@@ -84,10 +94,28 @@ class RlInverterLoad:
         self.applied_v = [0.0, 0.0, 0.0]
         self.limited = [False, False, False]
 
+    @property
+    def supply_factor(self) -> float:
+        """The DC bus in force, as a fraction of ``params.dc_bus_v``."""
+        return self._supply_factor
+
+    @property
+    def phase_voltage_limit_v(self) -> float:
+        """The most a leg can put across its phase now: Vdc/2 x the supply factor."""
+        return self._limit_v
+
+    def set_supply_factor(self, factor: float) -> None:
+        """From the next step on, the DC bus is ``factor`` x its own (a dip: 0 <= factor < 1), and each
+        leg's voltage is clipped at ``factor`` x Vdc/2; 1 restores it. The currents are kept."""
+        if not (math.isfinite(factor) and factor >= 0):
+            raise ValueError(f"factor must be a finite number >= 0, got {factor!r}")
+        self._supply_factor = float(factor)
+        self._limit_v = self.params.phase_voltage_limit_v * self._supply_factor
+
     def step(self, commands_v: tuple[float, float, float]) -> None:
-        """Apply the phase voltage commands over one period (clipped to the bus)."""
-        limit_v = self.params.phase_voltage_limit_v
-        gain = (1.0 - self._decay) / self.params.resistance_ohm
+        """Apply the phase voltage commands over one period (clipped to the bus in force)."""
+        limit_v = self._limit_v
+        gain = self._gain_a_per_v
         for n, command_v in enumerate(commands_v):
             applied_v = min(max(command_v, -limit_v), limit_v)
             self.applied_v[n] = applied_v
