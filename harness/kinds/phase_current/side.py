@@ -7,6 +7,12 @@ outputs before saturation, optional) and ``PhaseVoltageCommand`` echoing the
 counter. The plant is the RL-load inverter of ``plant/rl_load.py``; in an
 open-loop scenario there is none: the reference carries the stimulus and the
 measured currents are zero, so the controller's error is the stimulus.
+
+A ``dc_bus_dip`` (:mod:`harness.faults.plant`) dips the inverter's bus over its
+window (:meth:`RlInverterLoad.set_supply_factor`): the applied voltage is
+clipped at the dipped Vdc/2. A command is still judged against the bus's own
+Vdc/2 (``command_in_range``): a controller that does not know of the dip is
+clipped by it, not faulted.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from typing import Any
 
 import can
 
+from harness.faults.plant import PlantFaultSchedule
 from harness.kinds.phase_current.layout import FRAMES, PHASES
 from harness.kinds.phase_current.scenario import REFERENCE_CHUNK_TICKS
 from harness.loop.side import LoopSide
@@ -36,6 +43,7 @@ class PhaseCurrentSide(LoopSide):
         self.load = None if scenario.open_loop else RlInverterLoad(scenario.load, self.period_s)
         lsb_v = codec.frame("PhaseVoltageCommand").message.get_signal_by_name("Va").scale
         self._voltage_limit_v = scenario.load.phase_voltage_limit_v + lsb_v / 2 if self.load else math.inf
+        self._plant_faults = PlantFaultSchedule.of(scenario, self.fault_record, "rl_load")
         self._references: list[list[float]] = []   # ticks [_references_start, + len) of the references
         self._references_start = 0
         self._reference_sequence = 0
@@ -128,6 +136,10 @@ class PhaseCurrentSide(LoopSide):
         """Apply the phase voltages over [k, k+1) (nothing to apply in open loop)."""
         if self.load is None:
             return
+        if self._plant_faults is not None:
+            change = self._plant_faults.at(k)
+            if change is not None:
+                self.load.set_supply_factor(change.supply_factor)
         self.load.step(command_v)
         row = k % self._rows
         for n in range(3):

@@ -7,6 +7,11 @@ torque reference through the drive's own current loops (``plant/pmsm_drive.py``)
 The drive trips on overspeed and over-current (zero torque from then on);
 a state that is not finite trips too and ends the run. A torque command
 beyond the drive's torque limit is a bad command (``[scenario] bad_command``).
+
+The scenario's plant faults (:mod:`harness.faults.plant`) act on the drive over
+their windows: ``load_step`` adds to the load profile's torque (the trace's
+``load_torque_nm`` is the total), ``inertia_step`` and ``dc_bus_dip`` set the
+drive's inertia and supply factors (:meth:`PmsmDrive.set_factors`).
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from typing import Any
 
 import can
 
+from harness.faults.plant import PlantFaultSchedule
 from harness.kinds.speed_loop.layout import FRAMES
 from harness.loop.side import LoopSide
 from plant.pmsm_drive import PmsmDrive
@@ -34,6 +40,8 @@ class SpeedPlantSide(LoopSide):
         # numpy scalars).
         self._reference = scenario.reference.cursor(self.period_s)
         self._load = scenario.load.cursor(self.period_s)
+        self._plant_faults = PlantFaultSchedule.of(scenario, self.fault_record, "pmsm_drive")
+        self._fault_load_nm = 0.0
         self.speed_ref_rad_s = self._reference.value
         self._reference_sequence = 0
         self._status: tuple | None = None
@@ -146,6 +154,8 @@ class SpeedPlantSide(LoopSide):
         """Apply ``torque_nm`` over the period [k, k+1) and record it."""
         plant = self.plant
         load_nm = self._load.at(k)
+        if self._plant_faults is not None:
+            load_nm += self._plant_fault_load_nm(k)
         plant.step(torque_nm, load_nm, self.period_s)
         columns = self.trace.columns
         row = k % self._rows
@@ -155,3 +165,11 @@ class SpeedPlantSide(LoopSide):
         columns["torque_limited"][row] = plant.torque_limited
         columns["voltage_limited_s"][row] = plant.voltage_limited_s
         self.send_status(k)
+
+    def _plant_fault_load_nm(self, k: int) -> float:
+        """The plant faults over [k, k+1): the drive's factors set where they change; the load they add."""
+        change = self._plant_faults.at(k)
+        if change is not None:
+            self.plant.set_factors(change.inertia_factor, change.supply_factor)
+            self._fault_load_nm = change.load_nm
+        return self._fault_load_nm
