@@ -2,8 +2,9 @@
 detected while each fault was at work, when and by whom (the report's ``faults``).
 
 A detection is attributed to every fault that had injected something at or
-before its tick and not more than ``grace_ticks`` before it (a watchdog
-trips some periods after the frames stopped). The controller's own account
+before its tick, until ``grace_ticks`` after the fault's window (or its last
+injection, if later) ended: a watchdog trips some periods after the frames
+stopped. The controller's own account
 of what it detected (:meth:`harness.loop.node.NodeBase.account`) has no
 ticks: the report gives it beside, per run.
 """
@@ -31,6 +32,7 @@ class _Detection:
 
 @dataclass
 class _Stats:
+    window_last: float  # the last tick of the fault's window (math.inf: to the end)
     injected: int = 0
     first_tick: int | None = None
     last_tick: int | None = None
@@ -45,7 +47,7 @@ class FaultRecord:
         self.specs = specs
         self.period_s = period_s
         self.grace_ticks = grace_ticks
-        self._stats = [_Stats() for _ in specs]
+        self._stats = [_Stats(spec.ticks(period_s)[1] - 1) for spec in specs]
         self._file: TextIO | None = None
         if csv_path is not None:
             self._file = csv_path.open("w")
@@ -75,7 +77,7 @@ class FaultRecord:
         """``by`` (``bench``) detected ``what`` (a bad frame's kind, ``fault CODE``, ...) at ``tick``."""
         grace = self.grace_ticks
         for stats in self._stats:
-            if stats.first_tick is not None and stats.first_tick <= tick <= stats.last_tick + grace:
+            if stats.first_tick is not None and stats.first_tick <= tick <= max(stats.last_tick, stats.window_last) + grace:
                 detection = stats.detections.get((by, what))
                 if detection is None:
                     stats.detections[(by, what)] = _Detection(1, tick)
