@@ -183,6 +183,20 @@ def test_delay_never_delivers_early(pair):
     assert bytes(got.data) == bytes(answer.data)
 
 
+def test_jitter_delays_each_frame_by_its_draw(pair):
+    """Each answer is late by a uniform draw in [0, jitter_s] (the seed's stream, one a frame), never earlier."""
+    p = pair('[[faults]]\nkind = "jitter"\nframes = ["Command"]\njitter_s = 0.004\nseed = 6\n')
+    p.tick = 3
+    draws_s = np.random.default_rng(6).uniform(0.0, 0.004, 5)
+    for counter, draw_s in enumerate(draws_s):
+        answer = COMMAND.encode({"TorqueRef": 0.1, "ControllerState": 1, "CounterEcho": counter})
+        sent_s = time.perf_counter()
+        p.node.send(answer)
+        assert COMMAND.accept(p.layer.recv(timeout=10.0))["CounterEcho"] == counter
+        assert time.perf_counter() - sent_s >= draw_s
+    assert p.record.summary()[0]["injected"] == 5
+
+
 def test_freeze_counter_and_out_of_range_reseal_the_crc(pair):
     p = pair('[[faults]]\nkind = "freeze_counter"\nframes = ["Feedback"]\nstart_s = 0.003\n'
              '[[faults]]\nkind = "out_of_range"\nframes = ["Command"]\nsignal = "TorqueRef"\nvalue = 50.0\n')
@@ -240,17 +254,59 @@ def test_a_second_node_answering_is_detected_and_named(tmp_path, scenario_varian
 
 
 def test_corrupted_answers_are_counted_and_never_applied(tmp_path, scenario_variant):
-    """Three corrupted answers (ticks 100-102): the bench awaits every answer in lockstep, so the first lost
-    one is a controller timeout at its tick (zero torque from then on); the two after it are still read, and
-    counted, as every frame is."""
+    """Three corrupted answers (ticks 100-102): each a bad frame (crc), never applied; lockstep does not wait
+    for them (the layer lost those exchanges): the plant holds answer 99's command over [101, 104), as a drive
+    does, and three bad frames are within the budget (1 % of 300 periods): the run is complete."""
     path = faulted(scenario_variant, '[[faults]]\nkind = "corrupt"\nframes = ["Command"]\nstart_s = 0.1\n'
                                      'duration_s = 0.003\nseed = 1\n')
     status, result = run(path, tmp_path / "o")
-    assert status == 4 and result["fault"].startswith("controller timeout")
-    assert result["fault_t_s"] == pytest.approx(0.1)
+    assert status == 0 and result["complete"] and result["fault"] is None
     assert result["timing"]["frame_checks"]["bad"] == {"crc": 3}
+    assert result["timing"]["missing_commands"] == 3
     trace = read_trace_csv(tmp_path / "o" / "trace_conditioned.csv")
-    assert np.isnan(trace["torque_command_nm"][100]) and (trace["torque_applied_nm"][101:-1] == 0).all()
+    assert np.isnan(trace["torque_command_nm"][100:103]).all() and np.isfinite(trace["torque_command_nm"][103])
+    assert (trace["torque_applied_nm"][101:104] == trace["torque_command_nm"][99]).all()
+    assert trace["torque_applied_nm"][104] == trace["torque_command_nm"][103]
+    found = {d["what"]: d["count"] for d in result["faults"][0]["detected"]}
+    assert found == {"crc": 3, "command_held": 3}
+
+
+@pytest.mark.parametrize("body, fault, fault_tick, detected", [
+    # the watchdog: more than watchdog_periods (10) exchanges lost in a row: the 11th, tick 110
+    ('kind = "silence"\nnode = "controller"\nstart_s = 0.1\nduration_s = 0.02\n', "controller timeout", 110,
+     {"command_held"}),
+    # the first frame frozen keeps its own counter (100); the controller refuses 101.. as repeats
+    ('kind = "freeze_counter"\nframes = ["Feedback"]\nstart_s = 0.1\nduration_s = 0.02\n', "controller timeout",
+     111, {"command_held"}),
+    # the budget: 1 % of 300 periods is 3 bad frames; the 4th, at tick 103, is past it
+    ('kind = "babble"\nframe_id = 0x101\nseed = 5\nstart_s = 0.1\nduration_s = 0.02\n', "bad frames", 103,
+     {"crc"}),
+    # a forged SpeedReference follows the bench's own next one (every 10 ms, its DBC cycle): the first at tick
+    # 100, those of ticks 101-109 with the bench's at 110, past the budget
+    ('kind = "forge"\nframes = ["Feedback"]\nmessage = "SpeedReference"\nsignals = { SpeedRef = 150.0 }\n'
+     'start_s = 0.1\nduration_s = 0.02\n', "bad frames", 110, {"foreign_sender"}),
+])
+def test_lockstep_faults_end_where_the_bench_s_rules_say(tmp_path, scenario_variant, body, fault, fault_tick, detected):
+    status, result = run(faulted(scenario_variant, "[[faults]]\n" + body), tmp_path / "o")
+    assert status == 4 and result["fault"].startswith(fault)
+    assert result["fault_t_s"] == pytest.approx(fault_tick * PERIOD_S)
+    found = {d["what"] for d in result["faults"][0]["detected"]}
+    assert found == detected | {"fault " + ("CONTROLLER_TIMEOUT" if fault == "controller timeout" else "BAD_FRAMES")}
+
+
+def test_lockstep_rides_through_dropped_feedback(tmp_path, scenario_variant):
+    """30 % of the feedback frames dropped for 20 ms (the seed's draws): each a command held, the run complete,
+    and its scores those of the run without the fault (the step is over by 0.1 s: held commands there are
+    the settled ones, to the loop's residual)."""
+    path = faulted(scenario_variant, '[[faults]]\nkind = "drop"\nframes = ["Feedback"]\nprobability = 0.3\n'
+                                     'start_s = 0.1\nduration_s = 0.02\nseed = 8\n')
+    status, result = run(path, tmp_path / "o")
+    drops = int((np.random.default_rng(8).random(20) < 0.3).sum())
+    assert status == 0 and result["complete"] and result["fault"] is None
+    (fault,) = result["faults"]
+    assert fault["injected"] == drops == result["timing"]["missing_commands"]
+    assert fault["detected"] == [{"by": "bench", "what": "command_held", "count": drops,
+                                  "first_t_s": fault["detected"][0]["first_t_s"]}]
 
 
 def test_harmless_faults_leave_the_scores_as_they_were(tmp_path, scenario_variant):

@@ -40,6 +40,9 @@ from harness.wire.e2e import CRC_SIGNAL
 from harness.wire.codec import Codec, Frame
 
 EXTENDED_KEY = 1 << 29
+#: the kinds that lose the exchange of a tick when they hit its feedback or its answer (and freeze_counter,
+#: once the counter it holds is not the frame's own)
+LOSING = frozenset({"drop", "silence", "corrupt"})
 #: the longest a forged frame waits for the genuine frame it follows (a second node answers after the first)
 FORGE_HOLD_S = 0.1
 
@@ -104,6 +107,9 @@ class FaultLayer:
             for name in spec.frames:
                 key = frame_key(codec.frame(name).frame_id, False)
                 (self._outgoing if key in plant_sends else self._incoming).setdefault(key, []).append(fault)
+        self._exchange = {frame_key(codec.frame(n).frame_id, False) for n in (roles.feedback, roles.answer)}
+        self._lost_tick = -1       # the newest tick whose feedback or answer a fault dropped or spoiled
+        self._cut_short = False    # recv returns: the answer it was waiting for was just lost
         self._babbled_tick = -1
         self._ready: deque[can.Message] = deque()  # delivered to the side next
         #: (due, order, message): frames delayed on their way out, and on their way in
@@ -115,6 +121,11 @@ class FaultLayer:
         #: forge: (the time it goes at the latest, its key, the frame): each goes on the bus right after the
         #: next genuine frame of its id
         self._forged_due: list[tuple[float, int, can.Message]] = []
+
+    def lost(self, tick: int) -> bool:
+        """Whether a fault dropped or spoiled (corrupted, froze) tick ``tick``'s feedback or its answer: no
+        answer may come, and lockstep does not wait for one (:mod:`harness.loop.lockstep`)."""
+        return self._lost_tick == tick
 
     def follow(self, tick: Callable[[], int]) -> None:
         """Take the run's tick from ``tick()`` (-1 before the run: no fault is active then)."""
@@ -150,6 +161,9 @@ class FaultLayer:
             msg = self.wrapped.recv(timeout=None if math.isinf(wait) else max(wait, 0.0))
             if msg is not None:
                 self._arrived(msg)
+                if self._cut_short and not ready:
+                    self._cut_short = False
+                    return None
             elif end is not None and clock() >= end:
                 self._service()
                 return ready.popleft() if ready else None
@@ -268,6 +282,8 @@ class FaultLayer:
         kind, params, record = fault.kind, fault.params, self.record
         spec = fault.spec
         name = self._name(msg)
+        if kind in LOSING:
+            self._lose(tick, msg, direction)
         if kind in ("drop", "silence"):
             record.injected(spec, tick, direction, name, "dropped")
             return []
@@ -305,8 +321,16 @@ class FaultLayer:
         if changed is None:  # a frame that does not decode: left as it is
             return [(delay, msg)]
         new, action = changed
+        if kind == "freeze_counter" and new.data != msg.data:  # a repeated counter: refused by its receiver
+            self._lose(tick, msg, direction)
         record.injected(spec, tick, direction, name, action, new.data)
         return [(delay, new)]
+
+    def _lose(self, tick: int, msg: can.Message, direction: str) -> None:
+        """``msg`` will not be applied: if it is tick ``tick``'s feedback or answer, that exchange is lost."""
+        if frame_key(msg.arbitration_id, msg.is_extended_id) in self._exchange:
+            self._lost_tick = tick
+            self._cut_short = direction == TO_BENCH
 
     def _changed(self, fault: _Fault, msg: can.Message) -> tuple[can.Message, str] | None:
         """freeze_counter, out_of_range and the sensor faults: the frame with one signal changed, its CRC

@@ -58,6 +58,10 @@ def _not_recorded(by: str, what: str, tick: int) -> None:
     pass
 
 
+def _never(tick: int) -> bool:
+    return False
+
+
 class LoopSide:
     """Frames in and out for one run; a kind's subclass adds its plant.
 
@@ -92,6 +96,8 @@ class LoopSide:
         self.fault_record = fault_record
         #: detected(by, what, tick): what the bench met (a bad frame's kind, ``fault CODE``, ...), for the record
         self.detected = fault_record.detected if fault_record is not None else _not_recorded
+        #: exchange_lost(k): whether a fault lost tick k's feedback or its answer (the fault layer's ``lost``)
+        self.exchange_lost: Callable[[int], bool] = getattr(bus, "lost", _never)
         self.period_s = scenario.control_period_s
         self.ticks = scenario.periods + 1
         self.timing = TimingRecorder(self.period_s, "", lateness_s=trace.columns["tick_lateness_s"],
