@@ -152,3 +152,19 @@ def processes_naming(text: str) -> list[int]:
             except OSError:  # gone meanwhile
                 pass
     return found
+
+
+def first_fault_status(blf: Path) -> tuple[str, int] | None:
+    """The first ``PlantStatus`` in FAULT in a frame log (decoded by cantools, not the bench's codec): its
+    fault and counter; None if there is none."""
+    import can
+    import cantools
+
+    status = cantools.database.load_file(str(ROOT / "dbc" / "hil_bench.dbc")).get_message_by_name("PlantStatus")
+    with can.LogReader(str(blf)) as reader:
+        for msg in reader:
+            if msg.arbitration_id == status.frame_id:
+                signals = status.decode(msg.data)
+                if signals["PlantMode"] == "FAULT":
+                    return str(signals["PlantFault"]), signals["Counter"]
+    return None

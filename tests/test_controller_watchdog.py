@@ -15,7 +15,7 @@ import cantools
 import numpy as np
 import pytest
 
-from conftest import ROOT, SCENARIOS, run_hil
+from conftest import ROOT, SCENARIOS, first_fault_status, run_hil
 from harness import resources
 from harness.bench import run_scenario
 from harness.controllers.speed import SpeedLoopController
@@ -302,18 +302,6 @@ def run_against(node_class, scenario, out, channel: str, mode: str = "lockstep")
         stop.set()
         thread.join(timeout=30)
         bus.shutdown()
-
-
-def first_fault_status(blf) -> tuple[str, int] | None:
-    """The first PlantStatus in FAULT in the frame log (decoded by cantools): its fault and counter."""
-    status = DBC.get_message_by_name("PlantStatus")
-    with can.LogReader(str(blf)) as reader:
-        for msg in reader:
-            if msg.arbitration_id == status.frame_id:
-                signals = status.decode(msg.data)
-                if signals["PlantMode"] == "FAULT":
-                    return str(signals["PlantFault"]), signals["Counter"]
-    return None
 
 
 def test_the_bench_latches_controller_fault_and_runs_to_the_end(tmp_path, scenario_variant):

@@ -18,7 +18,7 @@ import can
 import numpy as np
 import pytest
 
-from conftest import run_hil
+from conftest import NETNS_RUN, run_hil
 from harness import resources
 from harness.errors import CrcError, ScenarioError
 from harness.faults.layer import FaultLayer
@@ -373,3 +373,28 @@ def test_realtime_rides_through_lost_feedback_as_a_drive_does(tmp_path, scenario
     assert report["timing"]["missing_commands"] >= drops.sum()
     if report["fault"] is not None:  # only a stall of the machine's own (a busy one) may trip the watchdog
         assert report["fault"].startswith("controller timeout") and result.returncode == 4
+
+
+def test_faults_act_the_same_against_a_controller_process(namespace, tmp_path, scenario_variant):
+    """The layer is on the bench's side of the bus: against ``hil controller`` in a process on udp_multicast
+    (inside scripts/netns-run), dropped feedback, corrupted answers and a second node answering give the
+    trace, the injections and the detections of the same run on the virtual bus with the controller inline
+    (three bad frames: the budget's 1 % of 300 periods, not past it).
+    On udp the bus returns the second node's frames to the bench itself (the layer does not)."""
+    path = faulted(scenario_variant, '[[faults]]\nkind = "drop"\nframes = ["Feedback"]\nprobability = 0.3\n'
+                                     'start_s = 0.05\nduration_s = 0.02\nseed = 8\n'
+                                     '[[faults]]\nkind = "corrupt"\nframes = ["Command"]\nstart_s = 0.08\n'
+                                     'duration_s = 0.001\n'
+                                     '[[faults]]\nkind = "forge"\nframes = ["Feedback"]\nmessage = "Command"\n'
+                                     'signals = { TorqueRef = 0.0 }\nstart_s = 0.2\nduration_s = 0.002\n')
+    _, virtual = run(path, tmp_path / "virtual")
+    result = run_hil("run", str(path), "--strategy", "conditioned", "-i", "udp_multicast", "--out",
+                     str(tmp_path / "udp"), wrapper=[str(NETNS_RUN)])
+    assert result.returncode == 0, result.stderr
+    udp = json.loads((tmp_path / "udp" / "report.json").read_text())["results"]["conditioned"]
+    assert udp["timing"]["frame_checks"]["bad"] == virtual["timing"]["frame_checks"]["bad"] == {"crc": 1,
+                                                                                                "conflicting": 2}
+    assert udp["faults"] == virtual["faults"]
+    a, b = (read_trace_csv(tmp_path / d / "trace_conditioned.csv") for d in ("virtual", "udp"))
+    for column in ("speed_rad_s", "torque_command_nm", "torque_applied_nm"):
+        assert np.array_equal(a[column], b[column], equal_nan=True), column

@@ -13,16 +13,14 @@ from __future__ import annotations
 import json
 import os
 
-import can
-import cantools
 import numpy as np
 import pytest
 
 from harness.kinds import load_scenario
 from plant.pmsm_drive import PmsmDrive
 
-from conftest import NETNS_RUN, run_against_hil_controller, run_hil
-from realtime_record import DBC, NO_WATCHDOG, SPEED_LOOP, check_run
+from conftest import NETNS_RUN, first_fault_status, run_against_hil_controller, run_hil
+from realtime_record import NO_WATCHDOG, SPEED_LOOP, check_run
 
 pytestmark = pytest.mark.multiprocess
 
@@ -47,18 +45,6 @@ def check_drive_replay(scenario, trace: dict[str, np.ndarray]) -> None:
             replay[column][k] = getattr(drive, column)
     for column in STATE_COLUMNS:
         np.testing.assert_array_equal(trace[column], replay[column], err_msg=column)
-
-
-def first_fault_status(blf) -> tuple[str, int] | None:
-    """The first ``PlantStatus`` in FAULT in the frame log (decoded by cantools): its fault and counter."""
-    status = cantools.database.load_file(DBC).get_message_by_name("PlantStatus")
-    with can.LogReader(blf) as reader:
-        for msg in reader:
-            if msg.arbitration_id == status.frame_id:
-                signals = status.decode(msg.data)
-                if signals["PlantMode"] == "FAULT":
-                    return str(signals["PlantFault"]), signals["Counter"]
-    return None
 
 
 def test_realtime_applies_what_came_as_the_protocol_says(namespace, tmp_path, scenario_variant):
