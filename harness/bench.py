@@ -89,15 +89,17 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
         try:
             with managed_controller(controller_mode, scenario, strategy, options, codec, controller_log,
                                     cpus.controller if cpus else None) as controller:
-                plant_bus = bus
+                layer = None
+                hooks = {}
                 if record is not None and any(spec.family != "plant" for spec in scenario.faults):
-                    plant_bus = FaultLayer(bus, scenario.faults, codec, kind.frames, scenario.control_period_s,
-                                           record, echoes_own=echoes_own(bus), pump=controller.pump)
-                side = kind.make_side(scenario, plant_bus, codec, frame_log, trace,
+                    layer = FaultLayer(bus, scenario.faults, codec, kind.frames, scenario.control_period_s, record,
+                                       echoes_own=echoes_own(bus), pump=controller.pump)
+                    hooks["exchange_lost"] = layer.lost
+                side = kind.make_side(scenario, layer or bus, codec, frame_log, trace,
                                       liveness=controller.check, pump=controller.pump, fault_record=record,
-                                      on_start=lambda: progress(f"{scenario.name} / {strategy}: running"))
-                if plant_bus is not bus:
-                    plant_bus.follow(lambda: side.tick)
+                                      on_start=lambda: progress(f"{scenario.name} / {strategy}: running"), **hooks)
+                if layer is not None:
+                    layer.follow(lambda: side.tick)
                 clock = _clock(mode, side, busy_poll)
                 if rerun_log is not None:
                     rerun_log.follow(strategy, trace, clock.settled_ticks)

@@ -109,7 +109,7 @@ class FaultLayer:
                 (self._outgoing if key in plant_sends else self._incoming).setdefault(key, []).append(fault)
         self._exchange = {frame_key(codec.frame(n).frame_id, False) for n in (roles.feedback, roles.answer)}
         self._lost_tick = -1       # the newest tick whose feedback or answer a fault dropped or spoiled
-        self._cut_short = False    # recv returns: the answer it was waiting for was just lost
+        self._cut_short = False    # an answer was just lost: recv returns rather than wait on
         self._babbled_tick = -1
         self._ready: deque[can.Message] = deque()  # delivered to the side next
         #: (due, order, message): frames delayed on their way out, and on their way in
@@ -161,8 +161,8 @@ class FaultLayer:
             msg = self.wrapped.recv(timeout=None if math.isinf(wait) else max(wait, 0.0))
             if msg is not None:
                 self._arrived(msg)
-                if self._cut_short and not ready:
-                    self._cut_short = False
+                cut_short, self._cut_short = self._cut_short, False
+                if cut_short and not ready:
                     return None
             elif end is not None and clock() >= end:
                 self._service()

@@ -70,7 +70,8 @@ class LoopSide:
     is called once the controller has acknowledged START; ``fault_record``
     (a :class:`~harness.faults.record.FaultRecord`, if the scenario has
     ``[[faults]]``) is told what the side detects (:meth:`detected`), and the
-    plant faults a kind applies.
+    plant faults a kind applies; ``exchange_lost(k)`` says whether a fault
+    lost tick k's feedback or its answer (the fault layer's ``lost``).
 
     A subclass sets ``roles`` (its :class:`FrameRoles`) and ``idle_command``
     (what the plant applies before the first answer and once faulted, and
@@ -84,7 +85,8 @@ class LoopSide:
 
     def __init__(self, scenario, bus: can.BusABC, codec: Codec, frame_log: FrameLog, trace: Trace, *,
                  liveness: Callable[[], None] = _nothing, on_start: Callable[[], None] = _nothing,
-                 pump: Callable[[], None] = _nothing, fault_record: FaultRecord | None = None) -> None:
+                 pump: Callable[[], None] = _nothing, fault_record: FaultRecord | None = None,
+                 exchange_lost: Callable[[int], bool] = _never) -> None:
         self.scenario = scenario
         self.bus = bus
         self.codec = codec
@@ -96,8 +98,7 @@ class LoopSide:
         self.fault_record = fault_record
         #: detected(by, what, tick): what the bench met (a bad frame's kind, ``fault CODE``, ...), for the record
         self.detected = fault_record.detected if fault_record is not None else _not_recorded
-        #: exchange_lost(k): whether a fault lost tick k's feedback or its answer (the fault layer's ``lost``)
-        self.exchange_lost: Callable[[int], bool] = getattr(bus, "lost", _never)
+        self.exchange_lost = exchange_lost
         self.period_s = scenario.control_period_s
         self.ticks = scenario.periods + 1
         self.timing = TimingRecorder(self.period_s, "", lateness_s=trace.columns["tick_lateness_s"],
