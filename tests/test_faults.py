@@ -6,6 +6,11 @@ References: each fault's draws are numpy's ``default_rng(seed)`` stream, one dra
 (``docs/faults.md``), recomputed here; a sensor offset is compared with the steady state a PI speed loop
 reaches (its integral drives the *measured* speed to the reference: the true one settles ``offset`` below);
 a harmless fault (a duplicate, a babble on a foreign id) with the same run without it.
+
+Hypothesis (derandomized, no example database): ``SPEC_EXAMPLES`` (300) texts of one to three
+``[[faults]]`` entries of any kind and keys load or fail in one line; ``LAYER_EXAMPLES`` (150) sequences of up
+to 30 frames on any id, of any length, either way at any tick, through one to four faults of any kind, are
+passed on and never raise.
 """
 
 from __future__ import annotations
@@ -17,16 +22,21 @@ import uuid
 import can
 import numpy as np
 import pytest
+from hypothesis import event, given, settings
+from hypothesis import strategies as st
 
-from conftest import NETNS_RUN, run_hil
+from conftest import NETNS_RUN, SCENARIOS, run_hil
 from harness import resources
 from harness.errors import CrcError, ScenarioError
 from harness.faults.layer import FaultLayer
 from harness.faults.record import FaultRecord
+from harness.faults.spec import KIND_KEYS, KINDS
 from harness.kinds import load_scenario
 from harness.kinds.speed_loop.layout import FRAMES
 from harness.record.trace import read_trace_csv
+from harness.schema import ScenarioHead
 from harness.wire.codec import Codec
+from test_scenario_properties import LOAD_SETTINGS, junk, loaded_or_one_line, plausible, toml_string, toml_value
 
 pytestmark = pytest.mark.bus
 
@@ -85,8 +95,8 @@ def test_the_cli_refuses_a_bad_fault_with_exit_2(tmp_path, scenario_variant):
 class Pair:
     """The bench's bus behind a FaultLayer and a node's bus on the same virtual channel; ``tick`` is the run's."""
 
-    def __init__(self, scenario_variant, faults: str) -> None:
-        self.scenario = load_scenario(faulted(scenario_variant, faults))
+    def __init__(self, path) -> None:
+        self.scenario = load_scenario(path)
         channel = f"faults-{uuid.uuid4().hex[:8]}"
         self.bench_bus = can.Bus(interface="virtual", channel=channel)
         self.node = can.Bus(interface="virtual", channel=channel)
@@ -123,7 +133,7 @@ def pair(scenario_variant):
     made = []
 
     def make(faults: str) -> Pair:
-        made.append(Pair(scenario_variant, faults))
+        made.append(Pair(faulted(scenario_variant, faults)))
         return made[-1]
 
     yield make
@@ -398,3 +408,92 @@ def test_faults_act_the_same_against_a_controller_process(namespace, tmp_path, s
     a, b = (read_trace_csv(tmp_path / d / "trace_conditioned.csv") for d in ("virtual", "udp"))
     for column in ("speed_rad_s", "torque_command_nm", "torque_applied_nm"):
         assert np.array_equal(a[column], b[column], equal_nan=True), column
+
+
+# -- properties: any [[faults]] text, any frame through any faults ------------------------------------------
+
+@pytest.fixture(scope="module")
+def fault_file(tmp_path_factory):
+    return tmp_path_factory.mktemp("fault-properties") / "scenario.toml"
+
+
+BASE_TEXT = (SCENARIOS / "espina_table2_1khz.toml").read_text()
+FAULT_KEYS = sorted({"kind", "start_s", "duration_s", "seed", "probability"}
+                    | {key for keys in KIND_KEYS.values() for key in keys})
+SPEC_EXAMPLES, LAYER_EXAMPLES = 300, 150
+
+
+@st.composite
+def fault_entries(draw) -> list[dict]:
+    """One to three [[faults]] tables: a kind (or junk), a few of all the kinds' keys (or unknown ones), each
+    a plausible value, a frame list or junk."""
+    entries = []
+    for _ in range(draw(st.integers(1, 3))):
+        entry = {"kind": draw(st.one_of(st.sampled_from(sorted(KINDS)), junk))}
+        for key in draw(st.lists(st.one_of(st.sampled_from(FAULT_KEYS), st.text(min_size=1, max_size=6)),
+                                 max_size=6)):
+            entry[key] = draw(st.one_of(
+                plausible, st.integers(-5, 3000), st.booleans(),
+                st.lists(st.sampled_from(["Feedback", "Command", "SpeedReference", "ControllerTelemetry",
+                                          "PlantStatus", "BenchControl", "Nope"]), max_size=3),
+                st.sampled_from(["Feedback", "Command", "Speed", "TorqueRef", "Counter", "controller", "plant"]),
+                st.dictionaries(st.sampled_from(["TorqueRef", "CounterEcho", "Speed", "x"]), plausible, max_size=2),
+                junk))
+        entries.append(entry)
+    return entries
+
+
+@settings(max_examples=SPEC_EXAMPLES, **LOAD_SETTINGS)
+@given(entries=fault_entries())
+def test_any_faults_entries_load_or_fail_in_one_line(fault_file, entries):
+    text = BASE_TEXT
+    for entry in entries:
+        text += "\n[[faults]]\n" + "".join(f"{toml_string(k)} = {toml_value(v)}\n" for k, v in entry.items())
+    fault_file.write_text(text)
+    loaded = loaded_or_one_line(fault_file)
+    event("loaded" if isinstance(loaded, ScenarioHead) else "refused")
+
+
+VALID_FAULTS = [
+    'kind = "drop"\nframes = ["Feedback", "Command"]\nprobability = 0.5\n',
+    'kind = "delay"\nframes = ["Command"]\ndelay_s = 0.001\n',
+    'kind = "jitter"\nframes = ["Feedback"]\njitter_s = 0.001\n',
+    'kind = "duplicate"\nframes = ["ControllerTelemetry", "Feedback"]\n',
+    'kind = "reorder"\nframes = ["Feedback", "SpeedReference", "Command"]\nhold_s = 0.001\n',
+    'kind = "corrupt"\nframes = ["Feedback", "Command", "ControllerTelemetry"]\nbits = 9\n',
+    'kind = "freeze_counter"\nframes = ["Feedback", "Command"]\n',
+    'kind = "silence"\nnode = "plant"\nprobability = 0.3\n',
+    'kind = "babble"\nframe_id = 0x101\nframes_per_period = 2\ndlc = 3\n',
+    'kind = "out_of_range"\nframes = ["Command"]\nsignal = "TorqueRef"\nvalue = 1e9\n',
+    'kind = "forge"\nframes = ["Feedback", "Command"]\nmessage = "Command"\n',
+    'kind = "sensor_noise"\nsignal = "Speed"\nstd = 1e6\n',
+    'kind = "sensor_quantisation"\nsignal = "Iq"\nstep = 1e-9\n',
+]
+frames_on_any_id = st.builds(
+    lambda frame_id, extended, data, remote: can.Message(arbitration_id=frame_id, is_extended_id=extended,
+                                                         data=data, is_remote_frame=remote),
+    st.one_of(st.sampled_from([0x10, 0x20, 0xF0, 0x100, 0x101, 0x180]), st.integers(0, 0x7FF)),
+    st.booleans(), st.binary(max_size=8), st.booleans())
+
+
+@settings(max_examples=LAYER_EXAMPLES, **LOAD_SETTINGS)
+@given(faults=st.lists(st.sampled_from(VALID_FAULTS), min_size=1, max_size=4),
+       steps=st.lists(st.tuples(st.booleans(), frames_on_any_id, st.integers(-1, 400)), max_size=30))
+def test_any_frame_through_any_faults_is_passed_on_never_raised(fault_file, faults, steps):
+    """Whatever the frames (any id, length, payload, remote or not) and the faults, the layer passes on
+    what it should and raises nothing; everything it sends or delivers is a frame."""
+    fault_file.write_text(BASE_TEXT + "".join("\n[[faults]]\n" + body for body in faults))
+    p = Pair(fault_file)
+    try:
+        for outgoing, msg, tick in steps:
+            p.tick = tick
+            if outgoing:
+                p.layer.send(msg)
+            else:
+                p.node.send(msg)
+            while (got := p.layer.recv(timeout=0)) is not None:
+                assert isinstance(got, can.Message)
+        for msg in drain(p.node):
+            assert isinstance(msg, can.Message)
+    finally:
+        p.close()

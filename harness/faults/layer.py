@@ -43,6 +43,8 @@ EXTENDED_KEY = 1 << 29
 #: the kinds that lose the exchange of a tick when they hit its feedback or its answer (and freeze_counter,
 #: once the counter it holds is not the frame's own)
 LOSING = frozenset({"drop", "silence", "corrupt"})
+#: at most this many echoes awaited (a datagram lost on the way must not grow the list)
+ECHOES_AWAITED = 1024
 #: the longest a forged frame waits for the genuine frame it follows (a second node answers after the first)
 FORGE_HOLD_S = 0.1
 
@@ -93,7 +95,7 @@ class FaultLayer:
         self.pump = pump
         self._tick: Callable[[], int] = lambda: -1
         self._clock = time.perf_counter
-        plant_sends = {frame_key(codec.frame(n).frame_id, False) for n in roles.plant_sends()}
+        self._plant_sends = plant_sends = {frame_key(codec.frame(n).frame_id, False) for n in roles.plant_sends()}
         self._outgoing: dict[int, list[_Fault]] = {}
         self._incoming: dict[int, list[_Fault]] = {}
         self._babble: list[_Fault] = []
@@ -121,6 +123,8 @@ class FaultLayer:
         #: forge: (the time it goes at the latest, its key, the frame): each goes on the bus right after the
         #: next genuine frame of its id
         self._forged_due: list[tuple[float, int, can.Message]] = []
+        #: (key, payload) of the frames sent for another node whose echo (udp_multicast) has not come back yet
+        self._echoes_awaited: deque[tuple[int, bytes]] = deque(maxlen=ECHOES_AWAITED)
 
     def lost(self, tick: int) -> bool:
         """Whether a fault dropped or spoiled (corrupted, froze) tick ``tick``'s feedback or its answer: no
@@ -175,6 +179,12 @@ class FaultLayer:
 
     def _arrived(self, msg: can.Message) -> None:
         key = frame_key(msg.arbitration_id, msg.is_extended_id)
+        if self._echoes_awaited and (key, bytes(msg.data)) in self._echoes_awaited:
+            # another node's frame the layer sent, back from the bus: delivered as the layer delivers it
+            # elsewhere (no fault acts on it, and it is no genuine frame a forged one waits for)
+            self._echoes_awaited.remove((key, bytes(msg.data)))
+            self._ready.append(msg)
+            return
         faults = self._incoming.get(key)
         if not faults:
             self._ready.append(msg)
@@ -269,7 +279,11 @@ class FaultLayer:
         bus delivers it."""
         msg.timestamp = time.time()
         self.wrapped.send(msg)
-        if not self.echoes_own:
+        if self.echoes_own:
+            key = frame_key(msg.arbitration_id, msg.is_extended_id)
+            if key not in self._plant_sends:  # the bench's own ids: the kernel drops their echo (udp_filter)
+                self._echoes_awaited.append((key, bytes(msg.data)))
+        else:
             self._ready.append(copy.deepcopy(msg))
 
     # -- the kinds ------------------------------------------------------------

@@ -63,25 +63,25 @@ NODES = ("controller", "plant")
 COUNTER_SIGNALS = ("Counter", "CounterEcho", "Sequence")
 
 _COMMON = ("kind", "start_s", "duration_s", "seed", "probability")
-#: the keys of each kind besides the common ones: (name, required)
-_KEYS: dict[str, tuple[tuple[str, bool], ...]] = {
-    "drop": (("frames", True),),
-    "delay": (("frames", True), ("delay_s", True)),
-    "jitter": (("frames", True), ("jitter_s", True)),
-    "duplicate": (("frames", True),),
-    "reorder": (("frames", True), ("hold_s", False)),
-    "corrupt": (("frames", True), ("bits", False)),
-    "freeze_counter": (("frames", True),),
-    "silence": (("node", False),),
-    "babble": (("frame_id", True), ("extended", False), ("frames_per_period", False), ("dlc", False)),
-    "out_of_range": (("frames", True), ("signal", True), ("value", True)),
-    "forge": (("frames", False), ("message", True), ("signals", False)),
-    "sensor_offset": (("signal", True), ("offset", True)),
-    "sensor_noise": (("signal", True), ("std", True)),
-    "sensor_quantisation": (("signal", True), ("step", True)),
-    "inertia_step": (("factor", True),),
-    "load_step": (("load_nm", True),),
-    "dc_bus_dip": (("factor", True),),
+#: the keys of each kind besides the common ones, each True if required
+KIND_KEYS: dict[str, dict[str, bool]] = {
+    "drop": {"frames": True},
+    "delay": {"frames": True, "delay_s": True},
+    "jitter": {"frames": True, "jitter_s": True},
+    "duplicate": {"frames": True},
+    "reorder": {"frames": True, "hold_s": False},
+    "corrupt": {"frames": True, "bits": False},
+    "freeze_counter": {"frames": True},
+    "silence": {"node": False},
+    "babble": {"frame_id": True, "extended": False, "frames_per_period": False, "dlc": False},
+    "out_of_range": {"frames": True, "signal": True, "value": True},
+    "forge": {"frames": False, "message": True, "signals": False},
+    "sensor_offset": {"signal": True, "offset": True},
+    "sensor_noise": {"signal": True, "std": True},
+    "sensor_quantisation": {"signal": True, "step": True},
+    "inertia_step": {"factor": True},
+    "load_step": {"load_nm": True},
+    "dc_bus_dip": {"factor": True},
 }
 
 
@@ -113,7 +113,7 @@ class FaultSpec:
         """For the report: the entry as it was read."""
         return {"index": self.index, "kind": self.kind, "frames": list(self.frames), "start_s": self.start_s,
                 "duration_s": None if math.isinf(self.duration_s) else self.duration_s, "seed": self.seed,
-                "probability": self.probability, **{k: v for k, v in self.params.items()}}
+                "probability": self.probability, **self.params}
 
 
 class FaultParser:
@@ -136,12 +136,12 @@ class FaultParser:
     def entry(self, index: int, entry: dict[str, Any]) -> FaultSpec:
         where = f"[[faults]] #{index + 1}"
         kind = entry.get("kind")
-        if kind not in KINDS:
+        if not isinstance(kind, str) or kind not in KINDS:
             raise self.fail(f"{where} kind", f"expected one of {', '.join(KINDS)}, got {kind!r}")
         if kind in PLANT_KINDS and kind not in self.plant_kinds:
             allowed = ", ".join(sorted(self.plant_kinds)) or "none"
             raise self.fail(f"{where} kind", f"{kind!r} is not a fault of this kind of plant; its plant faults: {allowed}")
-        keys = dict(_KEYS[kind])
+        keys = KIND_KEYS[kind]
         for key in entry:
             if key not in _COMMON and key not in keys:
                 raise self.fail(f"{where} {key}", f"unknown key for a {kind} fault; allowed: "
@@ -164,7 +164,7 @@ class FaultParser:
         roles, number = self.roles, self.number
         params: dict[str, Any] = {}
         frames: tuple[str, ...] = ()
-        if "frames" in _KEYS_OF[kind]:
+        if "frames" in KIND_KEYS[kind]:
             frames = self.frames(where, entry.get("frames", [roles.feedback]))
         if kind == "delay":
             params["delay_s"] = number(where, entry, "delay_s", low=0.0, low_open=True, high=60.0)
@@ -267,8 +267,6 @@ class FaultParser:
             raise self.fail(f"{where} {key}", f"expected an integer from {low} to {high}, got {value!r}")
         return value
 
-
-_KEYS_OF = {kind: dict(keys) for kind, keys in _KEYS.items()}
 
 
 def _finite(value: Any) -> bool:
