@@ -99,7 +99,7 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
                                       liveness=controller.check, pump=controller.pump, fault_record=record,
                                       on_start=lambda: progress(f"{scenario.name} / {strategy}: running"), **hooks)
                 if layer is not None:
-                    layer.follow(lambda: side.tick)
+                    layer.follow(lambda: -1 if side.run_over else side.tick)
                 clock = _clock(mode, side, busy_poll)
                 if rerun_log is not None:
                     rerun_log.follow(strategy, trace, clock.settled_ticks)
@@ -153,8 +153,9 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
         if side is not None:
             timing["frame_checks"] = side.checks.summary()
         timing["controller_account"] = controller.account() if controller is not None else None
-        if (out_dir / f"controller_{strategy}.account.json").exists():
-            files["controller_account"] = f"controller_{strategy}.account.json"
+        account_file = controller_log.with_suffix(".account.json")  # a controller process's (harness.launch)
+        if account_file.exists():
+            files["controller_account"] = account_file.name
         timing["frames_logged"] = frame_log.frames
         timing["frame_log_stalls"] = frame_log.stalls
         if cpus:

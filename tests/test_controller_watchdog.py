@@ -207,10 +207,12 @@ def test_no_feedback_at_all_after_start_latches_fault_without_a_report():
 
 
 def test_the_watchdog_trips_on_the_real_clock_in_serve():
-    """A node served in a thread on time.monotonic, watchdog 0.2 s: all its frames are queued before it
+    """A node served in a thread on time.monotonic, watchdog 2 s (a busy machine's thread stalls reach tenths of
+    a second; a stall past it before the first feedback is handled would trip with nothing to echo): all its
+    frames are queued before it
     runs; it answers them, then no more come and it reports FAULT on its own (waited for up to 30 s). The
     report echoes the last counter it answered RUNNING, and all it answers after is zero in FAULT."""
-    _, node, bench = started("speed_loop", "wd-real", feedback_timeout_s=0.2, log=io.StringIO())
+    _, node, bench = started("speed_loop", "wd-real", feedback_timeout_s=2.0, log=io.StringIO())
     running, fault = state(bench, "RUNNING"), state(bench, "FAULT")
     stop = threading.Event()
     thread = threading.Thread(target=node.serve, kwargs={"exit_on_stop": True, "stop": stop}, daemon=True)
@@ -226,7 +228,7 @@ def test_the_watchdog_trips_on_the_real_clock_in_serve():
             if (answer := answer_of("Command", msg)) is not None:
                 answers.append(answer)
         # the START's acknowledgement, feedback answered RUNNING up to some counter n (all 5 unless the node
-        # stalled for 0.2 s in between), then the report echoing n again
+        # stalled for 2 s in between), then the report echoing n again
         ack, *fed, report = answers
         assert ack["ControllerState"] == running
         assert [a["CounterEcho"] for a in fed] == list(range(len(fed))) and 1 <= len(fed) <= 5
@@ -244,7 +246,7 @@ def test_the_watchdog_trips_on_the_real_clock_in_serve():
         thread.join(timeout=30.0)
         assert not thread.is_alive()
         account = node.account()
-        assert account["feedback_timeouts"] == 1 and account["first_feedback_timeout_s"] >= 0.2
+        assert account["feedback_timeouts"] == 1 and account["first_feedback_timeout_s"] >= 2.0
     finally:
         stop.set()
         if thread.is_alive():

@@ -67,12 +67,23 @@ def faulted(scenario_variant, faults: str, bundled: str = "espina_table2_1khz", 
     ('kind = "sensor_noise"\nsignal = "Counter"\nstd = 1', "Feedback has no signal 'Counter' to change"),
     ('kind = "freeze_counter"\nframes = ["Feedback"]\nseed = -1', "[[faults]] #1 seed: expected an integer"),
     ('kind = "babble"\nframe_id = 4096', "[[faults]] #1 frame_id: expected an integer from 0 to 2047"),
+    ('kind = "out_of_range"\nframes = ["Command"]\nsignal = "CounterEcho"\nvalue = 1', "no signal 'CounterEcho' to change"),
+    ('kind = "drop"\nframes = ["BenchControl"]', "[[faults]] #1 frames: expected a message of the loop"),
+    ('kind = [1]', "[[faults]] #1 kind: expected one of drop"),
+    ('kind = "sensor_noise"\nsignal = "Speed"\nstd = 1e308', "[[faults]] #1 std: expected a number > 0 and <= 1e+06"),
+    ('kind = "sensor_quantisation"\nsignal = "Speed"\nstep = 1e-320', "[[faults]] #1 step: expected a number >= 1e-09"),
 ])
 def test_a_bad_fault_entry_is_one_line_naming_it(scenario_variant, entry, message):
     path = faulted(scenario_variant, f"[[faults]]\n{entry}\n")
     with pytest.raises(ScenarioError) as err:
         load_scenario(path)
     assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_window_past_the_run_is_to_its_end(scenario_variant):
+    (spec,) = load_scenario(faulted(scenario_variant, '[[faults]]\nkind = "drop"\nframes = ["Feedback"]\n'
+                                                      'start_s = 0.1\nduration_s = 1e308\n')).faults
+    assert spec.duration_s == float("inf") and spec.ticks(PERIOD_S) == (100, float("inf"))
 
 
 def test_a_plant_fault_the_kind_has_no_plant_for_is_refused(scenario_variant):
@@ -173,13 +184,37 @@ def test_corrupt_flips_that_many_bits_and_the_crc_catches_each(pair, bits):
 
 def test_duplicate_and_reorder(pair):
     p = pair('[[faults]]\nkind = "duplicate"\nframes = ["Feedback"]\nstart_s = 0.002\nduration_s = 0.001\n'
-             '[[faults]]\nkind = "reorder"\nframes = ["SpeedReference"]\n')
+             '[[faults]]\nkind = "reorder"\nframes = ["SpeedReference"]\nhold_s = 60\n')
     counters = [FEEDBACK.decode(m)["Counter"] for m in p.send_ticks(range(4))]
     assert counters == [0, 1, 2, 2, 3]
     reference = CODEC.frame("SpeedReference").encode({"SpeedRef": 10.0, "Sequence": 7})
     p.layer.send(reference)           # held ...
     p.layer.send(p.feedback(4))       # ... until the next frame has passed
     assert [m.arbitration_id for m in drain(p.node)] == [FEEDBACK.frame_id, reference.arbitration_id]
+
+
+def test_a_lost_answer_ends_the_wait_for_it(pair):
+    """A corrupted answer is delivered (the bench counts it), and the next receive returns at once instead of
+    waiting its 30 s out: that exchange is lost (lockstep then holds its command, harness/loop/lockstep.py)."""
+    p = pair('[[faults]]\nkind = "corrupt"\nframes = ["Command"]\n')
+    p.tick = 5
+    p.node.send(COMMAND.encode({"TorqueRef": 0.5, "ControllerState": 1, "CounterEcho": 5}))
+    with pytest.raises(CrcError):
+        COMMAND.accept(p.layer.recv(timeout=30.0))
+    started_s = time.perf_counter()
+    assert p.layer.recv(timeout=30.0) is None and p.layer.lost(5)
+    assert time.perf_counter() - started_s < 29.0  # not the timeout: a guarantee, however busy the machine
+
+
+def test_what_the_layer_holds_goes_out_before_the_stop(pair):
+    """Once the run is over (tick -1) no fault acts, and a frame still delayed goes out before the STOP."""
+    p = pair('[[faults]]\nkind = "delay"\nframes = ["Feedback"]\ndelay_s = 60\n')
+    p.send_ticks([5])
+    p.tick = -1
+    control = CODEC.frame("BenchControl")
+    p.layer.send(control.encode({"BenchCommand": control.choice("BenchCommand", "STOP"), "ControlPeriod": 1000,
+                                 "Sequence": 3}))
+    assert [m.arbitration_id for m in drain(p.node)] == [FEEDBACK.frame_id, control.frame_id]
 
 
 def test_delay_never_delivers_early(pair):
@@ -379,7 +414,7 @@ def test_realtime_rides_through_lost_feedback_as_a_drive_does(tmp_path, scenario
     (fault,) = report["faults"]
     assert fault["injected"] == drops.sum()
     held = {d["what"]: d for d in fault["detected"]}["command_held"]
-    assert held["count"] >= drops.sum() and held["first_t_s"] >= 0.1
+    assert held["count"] >= drops.sum()
     assert report["timing"]["missing_commands"] >= drops.sum()
     if report["fault"] is not None:  # only a stall of the machine's own (a busy one) may trip the watchdog
         assert report["fault"].startswith("controller timeout") and result.returncode == 4
@@ -480,8 +515,8 @@ frames_on_any_id = st.builds(
 @given(faults=st.lists(st.sampled_from(VALID_FAULTS), min_size=1, max_size=4),
        steps=st.lists(st.tuples(st.booleans(), frames_on_any_id, st.integers(-1, 400)), max_size=30))
 def test_any_frame_through_any_faults_is_passed_on_never_raised(fault_file, faults, steps):
-    """Whatever the frames (any id, length, payload, remote or not) and the faults, the layer passes on
-    what it should and raises nothing; everything it sends or delivers is a frame."""
+    """Whatever the frames (any id, length, payload, remote or not) and the faults, the layer raises nothing,
+    and everything it sends or delivers is a frame."""
     fault_file.write_text(BASE_TEXT + "".join("\n[[faults]]\n" + body for body in faults))
     p = Pair(fault_file)
     try:

@@ -34,7 +34,7 @@ import numpy as np
 
 from harness.errors import FrameError
 from harness.faults.record import ON_BUS, TO_BENCH, TO_CONTROLLER, FaultRecord
-from harness.faults.spec import COUNTER_SIGNALS, FaultSpec
+from harness.faults.spec import FaultSpec, counter_signal
 from harness.loop.roles import FrameRoles
 from harness.wire.e2e import CRC_SIGNAL
 from harness.wire.codec import Codec, Frame
@@ -45,8 +45,9 @@ EXTENDED_KEY = 1 << 29
 LOSING = frozenset({"drop", "silence", "corrupt"})
 #: at most this many echoes awaited (a datagram lost on the way must not grow the list)
 ECHOES_AWAITED = 1024
-#: the longest a forged frame waits for the genuine frame it follows (a second node answers after the first)
-FORGE_HOLD_S = 0.1
+#: the most ticks a forged frame waits for the genuine frame it follows (a second node answers after the first;
+#: ticks, not seconds: a lockstep run's injections must not depend on the machine's speed)
+FORGE_HOLD_TICKS = 10
 
 
 def frame_key(frame_id: int, is_extended_id: bool) -> int:
@@ -120,9 +121,9 @@ class FaultLayer:
         self._order = itertools.count()
         #: reorder: the frame held each way, with the time it goes at the latest
         self._held: dict[str, tuple[float, can.Message]] = {}
-        #: forge: (the time it goes at the latest, its key, the frame): each goes on the bus right after the
+        #: forge: (the tick it goes at the latest, its key, the frame): each goes on the bus right after the
         #: next genuine frame of its id
-        self._forged_due: list[tuple[float, int, can.Message]] = []
+        self._forged_due: list[tuple[int, int, can.Message]] = []
         #: (key, payload) of the frames sent for another node whose echo (udp_multicast) has not come back yet
         self._echoes_awaited: deque[tuple[int, bytes]] = deque(maxlen=ECHOES_AWAITED)
 
@@ -132,7 +133,8 @@ class FaultLayer:
         return self._lost_tick == tick
 
     def follow(self, tick: Callable[[], int]) -> None:
-        """Take the run's tick from ``tick()`` (-1 before the run: no fault is active then)."""
+        """Take the run's tick from ``tick()``: -1 before the run and once it is over (no fault is active then,
+        and what the layer still holds goes out before the bench's STOP)."""
         self._tick = tick
 
     # -- the bus's interface --------------------------------------------------
@@ -157,6 +159,9 @@ class FaultLayer:
             self._service()
             if ready:
                 return ready.popleft()
+            if self._cut_short:  # the answer awaited was lost (and what it became, if anything, delivered)
+                self._cut_short = False
+                return None
             now = clock()
             wait = math.inf if end is None else end - now
             due = self._next_due()
@@ -165,9 +170,6 @@ class FaultLayer:
             msg = self.wrapped.recv(timeout=None if math.isinf(wait) else max(wait, 0.0))
             if msg is not None:
                 self._arrived(msg)
-                cut_short, self._cut_short = self._cut_short, False
-                if cut_short and not ready:
-                    return None
             elif end is not None and clock() >= end:
                 self._service()
                 return ready.popleft() if ready else None
@@ -195,10 +197,11 @@ class FaultLayer:
             self._release_forged(key)
 
     def _release_forged(self, key: int | None) -> None:
-        """The forged frames of id ``key`` (a genuine one has just passed), and those overdue."""
-        now, kept = self._clock(), []
+        """The forged frames of id ``key`` (a genuine one has just passed), and those overdue (all of them once
+        the run is over)."""
+        tick, kept = self._tick(), []
         for due, forged_key, forged in self._forged_due:
-            if forged_key == key or due <= now:
+            if forged_key == key or due <= tick or tick < 0:
                 self._from_another_node(forged)
             else:
                 kept.append((due, forged_key, forged))
@@ -233,8 +236,9 @@ class FaultLayer:
             self._emit(direction, [(0.0, msg)])
 
     def _service(self) -> None:
-        """Release what is due (delayed and held frames) and babble once a tick."""
-        now = self._clock()
+        """Release what is due (delayed, held and forged frames; all of them once the run is over, before its
+        STOP) and babble once a tick."""
+        now = math.inf if self._tick() < 0 else self._clock()
         sent = False
         delayed_out, delayed_in = self._delayed_out, self._delayed_in
         while delayed_out and delayed_out[0][0] <= now:
@@ -254,7 +258,7 @@ class FaultLayer:
                     sent = True
                 else:
                     self._ready.append(msg)
-        if self._forged_due and self._forged_due[0][0] <= now:
+        if self._forged_due and (self._forged_due[0][0] <= self._tick() or self._tick() < 0):
             self._release_forged(None)
             sent = True
         if self._babble:
@@ -271,7 +275,6 @@ class FaultLayer:
     def _next_due(self) -> float | None:
         dues = [heap[0][0] for heap in (self._delayed_out, self._delayed_in) if heap]
         dues += [due for due, _ in self._held.values()]
-        dues += [due for due, _, _ in self._forged_due[:1]]
         return min(dues) if dues else None
 
     def _from_another_node(self, msg: can.Message) -> None:
@@ -328,7 +331,7 @@ class FaultLayer:
         if kind == "forge":
             forged = self._forged(fault, msg)
             key = frame_key(forged.arbitration_id, forged.is_extended_id)
-            self._forged_due.append((self._clock() + FORGE_HOLD_S, key, forged))
+            self._forged_due.append((tick + FORGE_HOLD_TICKS, key, forged))
             record.injected(spec, tick, ON_BUS, params["message"], f"forged after {name}", forged.data)
             return [(delay, msg)]
         changed = self._changed(fault, msg)
@@ -373,12 +376,14 @@ class FaultLayer:
             else:  # sensor_quantisation
                 value = round(read / params["step"]) * params["step"]
         before = values[signal]
+        if not math.isfinite(value):  # a reading beyond any number (a noise draw of a huge std): left as it was
+            return None
         values[signal] = value
         new = frame.encode(values)
         new.timestamp = msg.timestamp
         return new, f"{signal} {before:.6g} -> {frame.decode(new)[signal]:.6g}"
 
-    def _forged(self, fault: _Fault, trigger: can.Message) -> can.Message | None:
+    def _forged(self, fault: _Fault, trigger: can.Message) -> can.Message:
         """``forge``: the second node's frame answering ``trigger``: the fault's signals, the others 0 (the
         answer's state RUNNING), its counter the trigger's."""
         forged = self.codec.frame(fault.params["message"])
@@ -398,6 +403,8 @@ class FaultLayer:
     def _babble_once(self, fault: _Fault, tick: int) -> None:
         params = fault.params
         for _ in range(params["frames_per_period"]):
+            if not fault.hits():
+                continue
             data = bytearray(fault.rng.integers(0, 256, size=params["dlc"], dtype=np.uint8).tobytes())
             msg = can.Message(arbitration_id=params["frame_id"], is_extended_id=params["extended"], data=data)
             self._from_another_node(msg)
@@ -409,4 +416,4 @@ class FaultLayer:
 
 
 def _counter_of(frame: Frame) -> str | None:
-    return next((name for name in COUNTER_SIGNALS if name in frame.signal_names), None)
+    return counter_signal(frame.signal_names)

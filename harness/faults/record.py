@@ -3,8 +3,8 @@ detected while each fault was at work, when and by whom (the report's ``faults``
 
 A detection is attributed to every fault that had injected something at or
 before its tick, until ``grace_ticks`` after the fault's window (or its last
-injection, if later) ended: a watchdog trips some periods after the frames
-stopped. The controller's own account
+injection, if later) ended, plus the longest the fault delays a frame: a
+watchdog trips some periods after the frames stopped. The controller's own account
 of what it detected (:meth:`harness.loop.node.NodeBase.account`) has no
 ticks: the report gives it beside, per run.
 """
@@ -32,7 +32,9 @@ class _Detection:
 
 @dataclass
 class _Stats:
-    window_last: float  # the last tick of the fault's window (math.inf: to the end)
+    #: the last tick a frame the fault hit may still show (its window's last, plus the longest it delays a
+    #: frame; math.inf: to the end)
+    window_last_tick: float
     injected: int = 0
     first_tick: int | None = None
     last_tick: int | None = None
@@ -47,7 +49,7 @@ class FaultRecord:
         self.specs = specs
         self.period_s = period_s
         self.grace_ticks = grace_ticks
-        self._stats = [_Stats(spec.ticks(period_s)[1] - 1) for spec in specs]
+        self._stats = [_Stats(spec.ticks(period_s)[1] - 1 + _lateness_ticks(spec, period_s)) for spec in specs]
         self._file: TextIO | None = None
         if csv_path is not None:
             self._file = csv_path.open("w")
@@ -77,7 +79,7 @@ class FaultRecord:
         """``by`` (``bench``) detected ``what`` (a bad frame's kind, ``fault CODE``, ...) at ``tick``."""
         grace = self.grace_ticks
         for stats in self._stats:
-            if stats.first_tick is not None and stats.first_tick <= tick <= max(stats.last_tick, stats.window_last) + grace:
+            if stats.first_tick is not None and stats.first_tick <= tick <= max(stats.last_tick, stats.window_last_tick) + grace:
                 detection = stats.detections.get((by, what))
                 if detection is None:
                     stats.detections[(by, what)] = _Detection(1, tick)
@@ -103,6 +105,12 @@ class FaultRecord:
                              for (by, what), d in sorted(stats.detections.items(), key=lambda i: i[1].first_tick)],
             })
         return out
+
+
+def _lateness_ticks(spec: FaultSpec, period_s: float) -> int:
+    """The most ticks a fault makes a frame late (delay, jitter, a reorder's hold)."""
+    late_s = max((spec.params.get(key, 0.0) for key in ("delay_s", "jitter_s", "hold_s")), default=0.0)
+    return math.ceil(late_s / period_s)
 
 
 def detection_text(fault: dict[str, object]) -> str:

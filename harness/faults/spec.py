@@ -33,6 +33,7 @@ from typing import Any
 
 from harness.loop.roles import FrameRoles
 from harness.wire.codec import Codec
+from harness.wire.e2e import CRC_SIGNAL
 
 FRAME_KINDS = {
     "drop": "the targeted frames vanish",
@@ -61,6 +62,11 @@ KINDS = {**FRAME_KINDS, **SENSOR_KINDS, **PLANT_KINDS}
 NODES = ("controller", "plant")
 #: the signals a frame's counter may be called, in the order they are looked for
 COUNTER_SIGNALS = ("Counter", "CounterEcho", "Sequence")
+
+
+def counter_signal(signal_names: tuple[str, ...]) -> str | None:
+    """The counter among a message's signals (:data:`COUNTER_SIGNALS`), if it has one."""
+    return next((name for name in COUNTER_SIGNALS if name in signal_names), None)
 
 _COMMON = ("kind", "start_s", "duration_s", "seed", "probability")
 #: the keys of each kind besides the common ones, each True if required
@@ -124,7 +130,8 @@ class FaultParser:
                  fail) -> None:
         self.codec, self.roles, self.plant_kinds, self.duration_s, self.fail = (
             codec, roles, plant_kinds, duration_s, fail)
-        self.loop_frames = (*roles.plant_sends(), roles.answer, *((roles.telemetry,) if roles.telemetry else ()))
+        # BenchControl goes only before and after the run, when no fault acts
+        self.loop_frames = (*(n for n in roles.plant_sends() if n != roles.control), *roles.controller_sends())
 
     def parse(self, raw: Any) -> tuple[FaultSpec, ...]:
         if raw is None:
@@ -152,6 +159,8 @@ class FaultParser:
         start_s = self.number(where, entry, "start_s", 0.0, low=0.0, high=self.duration_s)
         duration_s = (self.number(where, entry, "duration_s", low=0.0, low_open=True) if "duration_s" in entry
                       else math.inf)
+        if start_s + duration_s >= self.duration_s:
+            duration_s = math.inf  # to the end of the run
         probability = self.number(where, entry, "probability", 1.0, low=0.0, high=1.0)
         seed = entry.get("seed", 0)
         if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**63:
@@ -183,8 +192,8 @@ class FaultParser:
             if node not in NODES:
                 raise self.fail(f"{where} node", f"expected one of {', '.join(NODES)}, got {node!r}")
             params["node"] = node
-            sends = roles.plant_sends() if node == "plant" else (roles.answer, *((roles.telemetry,) if roles.telemetry else ()))
-            frames = tuple(sends)
+            frames = tuple(n for n in roles.plant_sends() if n != roles.control) if node == "plant" \
+                else roles.controller_sends()
         elif kind == "babble":
             extended = entry.get("extended", False)
             if not isinstance(extended, bool):
@@ -194,7 +203,7 @@ class FaultParser:
             params["frames_per_period"] = self.integer(where, entry, "frames_per_period", 1, 1, 1000)
             params["dlc"] = self.integer(where, entry, "dlc", 8, 0, 8)
         elif kind == "out_of_range":
-            params["signal"] = self.signal_of(where, frames, entry["signal"])
+            params["signal"] = self.signal_of(where, frames, entry["signal"])  # not a counter: freeze_counter's
             params["value"] = number(where, entry, "value")
         elif kind == "forge":
             params["message"] = message = self.message(f"{where} message", entry["message"])
@@ -210,13 +219,14 @@ class FaultParser:
             params["signals"] = MappingProxyType({k: float(v) for k, v in signals.items()})
         elif kind in SENSOR_KINDS:
             frames = (roles.feedback,)
-            params["signal"] = self.signal_of(where, frames, entry["signal"], counters=False)
+            params["signal"] = self.signal_of(where, frames, entry["signal"])
+            # bounded so that what the controller reads stays a finite number the frame can carry
             if kind == "sensor_offset":
-                params["offset"] = number(where, entry, "offset")
+                params["offset"] = number(where, entry, "offset", low=-1e6, high=1e6)
             elif kind == "sensor_noise":
-                params["std"] = number(where, entry, "std", low=0.0, low_open=True)
+                params["std"] = number(where, entry, "std", low=0.0, low_open=True, high=1e6)
             else:
-                params["step"] = number(where, entry, "step", low=0.0, low_open=True)
+                params["step"] = number(where, entry, "step", low=1e-9, high=1e6)
         elif kind == "inertia_step":
             params["factor"] = number(where, entry, "factor", low=0.01, high=100.0)
         elif kind == "load_step":
@@ -240,15 +250,16 @@ class FaultParser:
         return name
 
     def counter_of(self, message: str) -> str | None:
-        names = self.codec.frame(message).signal_names
-        return next((name for name in COUNTER_SIGNALS if name in names), None)
+        return counter_signal(self.codec.frame(message).signal_names)
 
-    def signal_of(self, where: str, frames: tuple[str, ...], name: Any, counters: bool = True) -> str:
+    def signal_of(self, where: str, frames: tuple[str, ...], name: Any) -> str:
+        """``name``, a signal every one of ``frames`` has that a fault may change (not its CRC, not its counter)."""
         for message in frames:
-            names = self.codec.frame(message).signal_names
-            if name not in names or name == "Crc" or (not counters and name in COUNTER_SIGNALS):
+            changeable = [n for n in self.codec.frame(message).signal_names
+                          if n != CRC_SIGNAL and n not in COUNTER_SIGNALS]
+            if name not in changeable:
                 raise self.fail(f"{where} signal", f"{message} has no signal {name!r} to change; its signals: "
-                                f"{', '.join(n for n in names if n != 'Crc')}")
+                                f"{', '.join(changeable)}")
         return name
 
     def number(self, where: str, entry: dict[str, Any], key: str, default: float | None = None, *,

@@ -38,6 +38,9 @@ class FrameRoles:
     def controller_receives(self) -> tuple[str, ...]:
         return self.control, self.reference, self.feedback
 
+    def controller_sends(self) -> tuple[str, ...]:
+        return tuple(name for name in (self.answer, self.telemetry) if name)
+
     def plant_sends(self) -> tuple[str, ...]:
         """What the bench's side sends (on udp_multicast its bus drops their echo; anywhere else a frame on
         one of these ids comes from another node)."""

@@ -106,6 +106,7 @@ class LoopSide:
         self.fault: Fault | None = None
         self._applied = self.idle_command  # what the plant applied over the last period
         self.tick = -1                     # the newest tick whose feedback went out
+        self.run_over = False              # set as the run ends, before its STOP
         roles = self.roles
         self.feedback_name, self.answer_name = roles.feedback, roles.answer
         self._control = codec.frame(roles.control)
@@ -270,6 +271,7 @@ class LoopSide:
     def end_run(self, interrupted: bool) -> None:
         """The run is over, however it ended: the telemetry still kept is filed (best effort), then STOP
         and a final status, unless a signal ended it (see :meth:`stop`); then every frame is logged."""
+        self.run_over = True
         try:
             self.file_received_telemetry()
             if not interrupted:
