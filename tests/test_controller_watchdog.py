@@ -16,9 +16,8 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, SCENARIOS, first_fault_status, run_hil
+from test_frame_checks import run_against
 from harness import resources
-from harness.bench import run_scenario
-from harness.controllers.speed import SpeedLoopController
 from harness.errors import ControllerError
 from harness.kinds import kind_of, load_scenario
 from harness.kinds.speed_loop.node import SpeedControllerNode
@@ -286,24 +285,6 @@ class RealtimeWatchdogNode(WatchdogNode):
     """The same, tripping in the run, not in the realtime clock's warm-up (its 100 feedback frames)."""
 
     warm_up_feedbacks = WARM_UP_PERIODS
-
-
-def run_against(node_class, scenario, out, channel: str, mode: str = "lockstep") -> dict:
-    """``scenario`` (conditioned) against ``node_class`` served in a thread on its own channel."""
-    options = BusOptions(interface="virtual", channel=channel)
-    bus = open_bus(options, node_class.accepted_frames(CODEC))
-    controller = SpeedLoopController.from_settings("conditioned", scenario.controller)
-    strategy_id = CODEC.frame("ControllerTelemetry").choice("Strategy", "conditioned")
-    node = node_class(bus, CODEC, controller, strategy_id, scenario.control_period_s)
-    stop = threading.Event()
-    thread = threading.Thread(target=node.serve, kwargs={"exit_on_stop": True, "stop": stop}, daemon=True)
-    thread.start()
-    try:
-        return run_scenario(scenario, ["conditioned"], out, options, "external", mode, progress=quiet)
-    finally:
-        stop.set()
-        thread.join(timeout=30)
-        bus.shutdown()
 
 
 def test_the_bench_latches_controller_fault_and_runs_to_the_end(tmp_path, scenario_variant):

@@ -87,8 +87,9 @@ class SecondNode:
         self.bus.shutdown()
 
 
-def run_against(node_class, scenario, out, channel: str, *, second_node: bool = False) -> dict:
-    """``scenario`` (conditioned) against ``node_class`` served in a thread on its own virtual channel."""
+def run_against(node_class, scenario, out, channel: str, mode: str = "lockstep", *, second_node: bool = False) -> dict:
+    """``scenario`` (conditioned) against ``node_class`` served in a thread on its own virtual channel, in
+    ``mode``; with ``second_node``, the rogue node of :class:`SecondNode` on the bus too."""
     options = BusOptions(interface="virtual", channel=channel)
     bus = open_bus(options, node_class.accepted_frames(CODEC))
     controller = SpeedLoopController.from_settings("conditioned", scenario.controller)
@@ -100,8 +101,8 @@ def run_against(node_class, scenario, out, channel: str, *, second_node: bool = 
     try:
         if second_node:
             with SecondNode(options):
-                return run_scenario(scenario, ["conditioned"], out, options, "external", progress=quiet)
-        return run_scenario(scenario, ["conditioned"], out, options, "external", progress=quiet)
+                return run_scenario(scenario, ["conditioned"], out, options, "external", mode, progress=quiet)
+        return run_scenario(scenario, ["conditioned"], out, options, "external", mode, progress=quiet)
     finally:
         stop.set()
         thread.join(timeout=10)
