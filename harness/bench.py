@@ -19,6 +19,9 @@ import numpy as np
 
 from harness import resources
 from harness.affinity import pinned, plan_cpus
+from harness.ecu.clock import EcuLockstepClock, FreeRunningClock
+from harness.ecu.link import ECU_COLUMNS, EcuLink
+from harness.ecu.mapping import EcuMapping
 from harness.errors import HilError, InputError, RunInterrupted
 from harness.faults.layer import FaultLayer
 from harness.faults.record import FaultRecord
@@ -34,7 +37,7 @@ from harness.record.trace import SpilledColumn, Trace
 from harness.report import StrategyRun, build_report, write_reports
 from harness.view.live import RerunLog
 from harness.view.options import ViewerOptions
-from harness.wire.bus import BusOptions, echoes_own, open_bus
+from harness.wire.bus import BusOptions, FrameId, echoes_own, open_bus
 from harness.wire.codec import Codec
 
 MODES = ("lockstep", "realtime")
@@ -61,20 +64,25 @@ def _clock(mode: str, side: LoopSide, busy_poll: bool) -> LockstepClock | Realti
 
 def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, controller_mode: str,
                  codec: Codec, frame_writer: FrameLogWriter, mode: str = "lockstep", progress=print,
-                 rerun_log: RerunLog | None = None) -> tuple[StrategyRun, str | None]:
+                 rerun_log: RerunLog | None = None, ecu: EcuMapping | None = None) -> tuple[StrategyRun, str | None]:
     """Run one strategy (its frame log through ``frame_writer``); returns its result and, if a stop (Ctrl-C,
-    SIGTERM, SIGHUP) came during the run or as it was written up, why the bench must stop."""
+    SIGTERM, SIGHUP) came during the run or as it was written up, why the bench must stop.
+
+    ``ecu``: the controller speaks its own protocol through this mapping (:mod:`harness.ecu`), on the
+    free-running clock."""
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
     kind = kind_of(scenario)
     ticks = scenario.periods + 1
     spill_dir = out_dir / f".trace_{strategy}"  # a run longer than the trace's ring spills there, then it goes
-    trace = (rerun_log.new_trace(ticks, kind.columns, spill_dir) if rerun_log
-             else Trace(ticks, kind.columns, spill_dir=spill_dir))
+    columns = kind.columns + (ECU_COLUMNS if ecu is not None else ())
+    trace = (rerun_log.new_trace(ticks, columns, spill_dir) if rerun_log
+             else Trace(ticks, columns, spill_dir=spill_dir))
     error: str | None = None
     stopped: str | None = None
     side: LoopSide | None = None
-    clock: LockstepClock | RealtimeClock | None = None
+    clock: LockstepClock | RealtimeClock | FreeRunningClock | EcuLockstepClock | None = None
+    link: EcuLink | None = None
     controller = None  # its manager: the controller's own account, once it has stopped
     cpus = plan_cpus() if mode == "realtime" else None
     busy_poll = cpus is not None and controller_mode != "thread"
@@ -85,7 +93,11 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
         files["faults"] = f"faults_{strategy}.csv"
         record = FaultRecord.for_scenario(scenario, out_dir / files["faults"])
     try:
-        bus = open_bus(options, own=[codec.frame(name) for name in kind.frames.plant_sends()])
+        if ecu is not None:
+            own = [FrameId(ecu.frame_id(name), ecu.codec.frame(name).is_extended_id) for name in ecu.bench_sends()]
+        else:
+            own = [codec.frame(name) for name in kind.frames.plant_sends()]
+        bus = open_bus(options, own=own)
         try:
             with managed_controller(controller_mode, scenario, strategy, options, codec, controller_log,
                                     cpus.controller if cpus else None) as controller:
@@ -100,7 +112,12 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
                                       on_start=lambda: progress(f"{scenario.name} / {strategy}: running"), **hooks)
                 if layer is not None:
                     layer.follow(lambda: -1 if side.run_over else side.tick)
-                clock = _clock(mode, side, busy_poll)
+                if ecu is not None:
+                    link = EcuLink(ecu, kind.ecu_roles, side)
+                    clock = (FreeRunningClock(side, link, busy_poll) if mode == "realtime"
+                             else EcuLockstepClock(side, link))
+                else:
+                    clock = _clock(mode, side, busy_poll)
                 if rerun_log is not None:
                     rerun_log.follow(strategy, trace, clock.settled_ticks)
                 try:
@@ -109,8 +126,8 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
                 except KeyboardInterrupt:
                     # The loop sends no STOP after a signal (a virtual bus's lock may be held); a controller
                     # process is on another bus, with no lock to hold: it gets STOP and leaves on it.
-                    if controller_mode == "process":
-                        side.stop()
+                    if controller_mode == "process" or link is not None:
+                        link.disable() if link is not None else side.stop()
                     raise
         finally:
             bus.shutdown()
@@ -152,6 +169,8 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
                 _write_timing_csv(out_dir / files["timing"], scenario.control_period_s, columns, trace.capacity)
         if side is not None:
             timing["frame_checks"] = side.checks.summary()
+        if link is not None:
+            timing["ecu"] = link.summary()
         timing["controller_account"] = controller.account() if controller is not None else None
         account_file = controller_log.with_suffix(".account.json")  # a controller process's (harness.launch)
         if account_file.exists():
@@ -192,8 +211,10 @@ def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray
 
 def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOptions,
                  controller_mode: str, mode: str = "lockstep", progress=print,
-                 viewer: ViewerOptions = ViewerOptions(), on_report=None) -> dict:
+                 viewer: ViewerOptions = ViewerOptions(), on_report=None, ecu: EcuMapping | None = None) -> dict:
     """Run every strategy in turn and write report.json and report.md into ``out_dir``.
+
+    ``ecu``: the controller speaks its own protocol through this mapping (realtime only: free-running).
 
     ``viewer`` says where the rerun recording goes (nowhere by default). ``on_report(report)`` is called
     once the runs are over and their report written, before the bench waits for a viewer to be closed.
@@ -210,7 +231,21 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
     except OSError as err:
         raise HilError(f"cannot make the output folder {out_dir}: {err.strerror}") from err
     runs: list[StrategyRun] = []
-    describe = {"mode": mode, "bus": options.describe(), "controller": controller_mode}
+    if ecu is not None and any(spec.family != "plant" for spec in scenario.faults):
+        raise InputError(f"{scenario.path}: [[faults]] on frames or sensors act on the bench's own protocol, not "
+                         f"on an ECU's ({ecu.path}): only plant faults run with --ecu")
+    if ecu is not None and mode == "lockstep":
+        echoed = ecu.echo_of
+        if echoed is None:
+            raise InputError(f"{ecu.path}: lockstep needs a command that echoes the feedback's counter "
+                             f"([command.{ecu.command.role}] echo), and this protocol has none: run it in realtime "
+                             "(free-running)")
+        if abs(echoed.cycle_s - scenario.control_period_s) > 1e-9:
+            raise InputError(f"{ecu.path}: [{echoed.key}] cycle_s: lockstep sends the feedback whose counter is "
+                             f"echoed every control period ({scenario.control_period_s:g} s), not every "
+                             f"{echoed.cycle_s:g} s")
+    describe = {"mode": mode, "bus": options.describe(), "controller": controller_mode,
+                "ecu": ecu.describe() if ecu is not None else None}
     try:  # until the runs are written up, the report says that they are not: what a SIGKILL leaves
         write_reports(kind, build_report(kind, scenario, runs, **describe, stopped=UNFINISHED), out_dir)
     except OSError as err:
@@ -226,7 +261,7 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
         for strategy in strategies:
             started = time.perf_counter()
             run, stopped = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec,
-                                        frame_writer, mode, progress, rerun_log)
+                                        frame_writer, mode, progress, rerun_log, ecu)
             runs.append(run)
             status = "ok" if run.complete else f"INCOMPLETE: {run.error}"
             if run.fault:

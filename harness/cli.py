@@ -70,14 +70,18 @@ def _parser() -> argparse.ArgumentParser:
                      help="the reference controller to start (required unless --controller external)")
     compare = scenario_command("compare", "run every strategy against a scenario and print the paper's table")
     for p in (run, compare):
-        p.add_argument("--mode", choices=MODES, default="lockstep",
-                       help="lockstep (deterministic, as fast as the bus allows) or realtime (on the wall clock)")
+        p.add_argument("--mode", choices=MODES,
+                       help="lockstep (deterministic, as fast as the bus allows; the default) or realtime (on the "
+                            "wall clock; the default with --ecu)")
         p.add_argument("--controller", default="auto", choices=CONTROLLER_MODES,
                        help="who answers on the bus: auto = in this process on virtual (inline in lockstep, a thread "
                             "in realtime), a child process otherwise; "
                             "external = someone else's controller (hil controller, firmware, an ECU)")
     plant = scenario_command("plant", "run only the plant emulator, in realtime, for an external controller (an ECU)")
     for p in (run, compare, plant):
+        p.add_argument("--ecu", type=Path, metavar="MAPPING",
+                       help="the controller speaks its own protocol: a mapping file onto its DBC (docs/ecu-mapping.md); "
+                            "runs free-running, in realtime")
         viewer_arguments(p)
 
     tune = sub.add_parser("tune", help="PI gains by root locus in closed form (harness.analysis.tuning)",
@@ -135,6 +139,8 @@ def _run(args: argparse.Namespace) -> int:
         args.mode, args.controller, args.strategy = "realtime", "external", None
     scenario = load_scenario(args.scenario)
     options = BusOptions.from_args(args).resolved()
+    ecu = _mapping(args, scenario, options) if args.ecu is not None else None
+    args.mode = args.mode or ("realtime" if ecu is not None else "lockstep")
     if args.controller == "external":
         if args.command == "compare":
             raise InputError("compare starts each strategy's controller itself; use 'hil run --controller external'")
@@ -164,7 +170,7 @@ def _run(args: argparse.Namespace) -> int:
 
     report = run_scenario(scenario, strategies, args.out, options, args.controller, args.mode,
                           progress=lambda line: print(line, file=sys.stderr, flush=True), viewer=viewer,
-                          on_report=show)
+                          on_report=show, ecu=ecu)
     if not report["complete"]:
         print("hil: error: some runs are incomplete; see report.md", file=sys.stderr)
         return EXIT_INCOMPLETE
@@ -183,6 +189,24 @@ def _run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_TIMING
     return 0
+
+
+def _mapping(args: argparse.Namespace, scenario, options):
+    """--ecu: the mapping file, checked against its DBC, the scenario's kind and period, and the bus."""
+    from harness import resources
+    from harness.ecu.mapping import load_mapping
+    from harness.kinds import kind_of
+
+    kind = kind_of(scenario)
+    if kind.ecu_roles is None:
+        raise InputError(f"--ecu: a {scenario.kind} loop has no roles an ECU's protocol can be mapped onto")
+    mapping = load_mapping(args.ecu, kind.ecu_roles, kind.ecu_motor(scenario), scenario.control_period_s,
+                           fd=options.fd)
+    bench_dbc = resources.dbc_path().read_bytes()
+    if args.controller != "external" and args.command != "plant" and mapping.codec.path.read_bytes() != bench_dbc:
+        raise InputError(f"--ecu {args.ecu}: a reference strategy speaks the bench's own protocol, and this mapping's "
+                         f"DBC is {mapping.codec.path.name}: use hil plant, or --controller external")
+    return mapping
 
 
 def _controller(args: argparse.Namespace) -> int:
@@ -387,7 +411,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.debug:
             traceback.print_exc()
         else:
-            print(f"hil: error: {err}", file=sys.stderr)
+            for line in str(err).splitlines() or [""]:  # a mapping file's mistakes: a line each
+                print(f"hil: error: {line}", file=sys.stderr)
         return EXIT_USAGE if isinstance(err, InputError) else EXIT_FAILED
     finally:
         # Done: a stop signal now would only cut the exit short. Ignored, process-wide: as Python ends it puts

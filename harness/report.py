@@ -19,8 +19,9 @@ from typing import Any
 from harness.faults.record import account_text, fault_lines
 from harness.loop.kind import LoopKind
 
-#: 2: "kind", and the phase-current results and "paper"; 3: "stopped"; 4: each result's "faults", the seeds
-REPORT_SCHEMA_VERSION = 4
+#: 2: "kind", and the phase-current results and "paper"; 3: "stopped"; 4: each result's "faults", the seeds;
+#: 5: "ecu" (the mapping of an ECU on its own protocol), timing's "latency_definition" and "ecu"
+REPORT_SCHEMA_VERSION = 5
 
 
 @dataclass
@@ -60,8 +61,9 @@ def _json_safe(value: Any) -> Any:
 
 
 def build_report(kind: LoopKind, scenario, runs: list[StrategyRun], *, mode: str, bus: Mapping[str, Any],
-                 controller: str, stopped: str | None = None) -> dict[str, Any]:
-    """report.json's content; ``stopped``: why the runs ended early, if a stop (Ctrl-C, a signal) ended them."""
+                 controller: str, stopped: str | None = None, ecu: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """report.json's content; ``stopped``: why the runs ended early, if a stop (Ctrl-C, a signal) ended them;
+    ``ecu``: the mapping an ECU ran through (:meth:`harness.ecu.mapping.EcuMapping.describe`), if any."""
     return _json_safe({
         "schema_version": REPORT_SCHEMA_VERSION,
         "kind": scenario.kind,
@@ -70,6 +72,7 @@ def build_report(kind: LoopKind, scenario, runs: list[StrategyRun], *, mode: str
         "mode": mode,
         "bus": dict(bus),
         "controller": controller,
+        "ecu": ecu,
         "seed": [spec.seed for spec in scenario.faults] or None,  # the faults' (the only randomness of a run)
         "scenario": {
             "name": scenario.name, "path": str(scenario.path), "sha256": scenario.sha256,

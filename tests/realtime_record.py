@@ -36,6 +36,7 @@ import cantools
 import numpy as np
 
 from harness.record.trace import read_trace_csv
+from plant.pmsm_drive import PmsmDrive
 
 DBC = Path(__file__).resolve().parents[1] / "dbc" / "hil_bench.dbc"
 #: ``watchdog_periods`` longer than any test's run: for the tests whose subject is not the watchdog, a pause of
@@ -239,3 +240,22 @@ def check_run(out: Path, name: str, scenario, frames: LoopFrames,
     undetermined = check_applied(trace, run, frames, scenario.command_delay_periods, fault_tick, applied_of)
     print(timing_line(timing, undetermined))
     return outcome, trace, run
+
+
+STATE_COLUMNS = ("speed_rad_s", "iq_a", "id_a")
+
+
+def check_drive_replay(scenario, trace: dict[str, np.ndarray]) -> None:
+    """The drive (plant/pmsm_drive.py) stepped directly, one control period at a time, with the torque and
+    the load the trace applied, gives the trace's state at every tick. The same model with the same step
+    on the same inputs gives the same floats, so the tolerance is zero, whatever the timing was."""
+    drive = PmsmDrive(scenario.plant)
+    drive.reset(scenario.initial_speed_rad_s)
+    replay = {column: np.empty(len(trace["t_s"])) for column in STATE_COLUMNS}
+    for k in range(len(trace["t_s"])):
+        if k:
+            drive.step(trace["torque_applied_nm"][k - 1], trace["load_torque_nm"][k - 1], scenario.control_period_s)
+        for column in STATE_COLUMNS:
+            replay[column][k] = getattr(drive, column)
+    for column in STATE_COLUMNS:
+        np.testing.assert_array_equal(trace[column], replay[column], err_msg=column)

@@ -13,38 +13,20 @@ from __future__ import annotations
 import json
 import os
 
-import numpy as np
 import pytest
 
 from harness.kinds import load_scenario
-from plant.pmsm_drive import PmsmDrive
 
 from conftest import NETNS_RUN, first_fault_status, run_against_hil_controller, run_hil
-from realtime_record import NO_WATCHDOG, SPEED_LOOP, check_run
+from realtime_record import NO_WATCHDOG, SPEED_LOOP, check_drive_replay, check_run
 
 pytestmark = pytest.mark.multiprocess
 
-TIMING_KEYS = {"mode", "periods", "wall_s", "tick_lateness_s", "overruns", "loop_latency_s", "late_commands",
+TIMING_KEYS = {"mode", "periods", "wall_s", "tick_lateness_s", "overruns", "loop_latency_s", "latency_definition",
+               "late_commands",
                "missing_commands", "duplicate_commands", "out_of_order_commands", "frames_per_s", "bits_per_s",
                "bus_load_pct", "bitrate_bit_s", "bitrate_assumed", "frames_logged", "frame_log_stalls", "frame_checks",
                "bad_commands", "controller_account"}
-STATE_COLUMNS = ("speed_rad_s", "iq_a", "id_a")
-
-
-def check_drive_replay(scenario, trace: dict[str, np.ndarray]) -> None:
-    """The drive (plant/pmsm_drive.py) stepped directly, one control period at a time, with the torque and
-    the load the trace applied, gives the trace's state at every tick. The same model with the same step
-    on the same inputs gives the same floats, so the tolerance is zero, whatever the timing was."""
-    drive = PmsmDrive(scenario.plant)
-    drive.reset(scenario.initial_speed_rad_s)
-    replay = {column: np.empty(len(trace["t_s"])) for column in STATE_COLUMNS}
-    for k in range(len(trace["t_s"])):
-        if k:
-            drive.step(trace["torque_applied_nm"][k - 1], trace["load_torque_nm"][k - 1], scenario.control_period_s)
-        for column in STATE_COLUMNS:
-            replay[column][k] = getattr(drive, column)
-    for column in STATE_COLUMNS:
-        np.testing.assert_array_equal(trace[column], replay[column], err_msg=column)
 
 
 def test_realtime_applies_what_came_as_the_protocol_says(namespace, tmp_path, scenario_variant):

@@ -37,6 +37,7 @@ BAD_KINDS = {
     "foreign_sender": "a frame on an id only the bench sends, from another node",
     "unexpected_echo": "an answer echoing a counter the bench has not sent",
     "conflicting": "a second answer to a tick, with another command: a second node answers",
+    "counter": "an ECU's frame whose rolling counter is not the one after its last (lost, repeated or frozen)",
 }
 
 

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from harness.ecu.quantities import EcuRoles, Motor
 from harness.loop.roles import FrameRoles
 from harness.view.series import Mark, Series
 
@@ -59,6 +60,8 @@ class LoopKind(ABC):
     columns: ClassVar[tuple[str, ...]]
     strategies: ClassVar[tuple[str, ...]]
     metric_units: ClassVar[Mapping[str, str]]
+    #: what an ECU on its own protocol may exchange with this loop (None: no ECU can be mapped onto it)
+    ecu_roles: ClassVar[EcuRoles | None] = None
     series_views: ClassVar[Mapping[str, Sequence[Series]]] = {}
     end_marks: ClassVar[Sequence[Mark]] = ()
 
@@ -83,6 +86,10 @@ class LoopKind(ABC):
     def make_node(self, bus: can.BusABC, codec: Codec, scenario: ScenarioHead, strategy: str,
                   **options: Any) -> NodeBase:
         """The reference controller node of ``strategy`` on ``bus`` (``options``: NodeBase's)."""
+
+    def ecu_motor(self, scenario: ScenarioHead) -> Motor:
+        """The pole pairs and torque constant an ECU's units may need (erpm, a current command)."""
+        raise NotImplementedError
 
     # -- scores and reports ---------------------------------------------------
 

@@ -186,6 +186,23 @@ class LoopSide:
     def send_status(self, k: int, final: bool = False) -> None:
         """The plant's status frame, if the loop has one."""
 
+    def advance_reference(self, k: int) -> bool:
+        """Move the reference in force to tick k's; True if it changed (or k is 0). An ECU's mapping
+        (:mod:`harness.ecu`) sends it on its own frames."""
+        return k == 0
+
+    def ecu_command(self, source: str, value: float) -> Any:
+        """What the plant applies from an ECU's command, ``value`` in the bench's unit of the kind's command role
+        whose ``source`` it is (:class:`harness.ecu.quantities.EcuRole`)."""
+        raise NotImplementedError
+
+    def ecu_value(self, source: str) -> float:
+        """The quantity an ECU role's ``source`` names (``plant.speed_rad_s``, ``speed_ref_rad_s``) now."""
+        value = self
+        for name in source.split("."):
+            value = getattr(value, name)
+        return float(value)
+
     # -- the mechanism --------------------------------------------------------
 
     def step(self, k: int, command: Any) -> None:
@@ -430,6 +447,10 @@ class LoopSide:
                 return
             self.liveness()
         raise LockstepTimeout(f"no controller acknowledged BenchControl START within {timeout_s:g} s{self.seen()}")
+
+    def note_received(self, msg: can.Message) -> None:
+        """A frame read by someone else than :meth:`receive` (an ECU's link), logged by the next :meth:`log_frames`."""
+        self._unlogged.append((msg, False))
 
     def log_frames(self) -> None:
         """Log and count the frames sent and received since the last call, in the order they were.

@@ -4,7 +4,9 @@
   (realtime only); an overrun is a period whose work ended after the *next*
   deadline, i.e. a lost period;
 * loop latency: from sending the feedback frame k to receiving the answer
-  that echoes k (both modes; in lockstep it is the round trip);
+  that echoes k (both modes; in lockstep it is the round trip); against an
+  ECU without an echo, to the first command after it (``latency_definition``
+  says which);
 * command accounting (realtime): late (arrived after the tick at which it was
   due), missing (never arrived), duplicate, out of order;
 * bus load: frames and bits per second of scenario time, with worst-case bit
@@ -86,6 +88,7 @@ class TimingRecorder:
     frames: int = 0
     bits: int = 0
     wall_s: float = math.nan
+    latency_definition: str = "from feedback frame k to the answer that echoes k"
 
     def count_frame(self, dlc: int) -> None:
         self.frames += 1
@@ -104,6 +107,7 @@ class TimingRecorder:
             "tick_lateness_s": _percentiles(lateness_s),
             "overruns": self.overruns,
             "loop_latency_s": _percentiles(latency_s),
+            "latency_definition": self.latency_definition,
             "late_commands": self.late_commands,
             "missing_commands": missing_commands,
             "duplicate_commands": self.duplicate_commands,

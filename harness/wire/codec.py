@@ -389,7 +389,7 @@ class Frame:
                  "is_fd", "fast_path", "protection", "_id", "_signals", "_bounds", "_layouts", "_byteorder", "_mixed_bits",
                  "_encode_word", "_decode_word")
 
-    def __init__(self, message: cantools.database.Message) -> None:
+    def __init__(self, message: cantools.database.Message, protect: bool = True) -> None:
         self.message = message
         self.name: str = message.name
         self.frame_id: int = message.frame_id
@@ -415,7 +415,7 @@ class Frame:
                     big_endian_at=self._mixed_bits)
             for signal in message.signals) if self.fast_path else ()
         #: the E2E protection (:mod:`harness.wire.e2e`) of a message with a ``Crc`` signal, else None
-        self.protection: Protection | None = _protection(message)
+        self.protection: Protection | None = _protection(message) if protect else None
         self._encode_word = _word_encoder(self._layouts, CRC_SIGNAL) if self.fast_path else None
         # One byte order and integers only: the decode of the control path (else _decode_general).
         plain = self.fast_path and not self._mixed_bits and all(f.from_raw is None for f in self._layouts)
@@ -581,8 +581,10 @@ class Frame:
 class Codec:
     """Frames for every message of one DBC, looked up by name or by a received frame's id."""
 
-    def __init__(self, dbc_path: str | os.PathLike) -> None:
+    def __init__(self, dbc_path: str | os.PathLike, protect: bool = True) -> None:
         self.path = Path(dbc_path)
+        #: whether a message with a ``Crc`` signal gets the bench's E2E protection (not an ECU's own DBC's)
+        self.protect = protect
         try:
             database = cantools.database.load_file(self.path, strict=True)
         except (OSError, ValueError, cantools.database.Error) as err:
@@ -612,7 +614,7 @@ class Codec:
             except KeyError as err:
                 raise DbcError(f"{self.path.name} has no message {message!r}; "
                                f"{_few(self._names, message, 'messages')}") from err
-            frame = Frame(definition)
+            frame = Frame(definition, self.protect)
             self._frames[message] = frame
             self._frames_by_key[self._key(frame.frame_id, frame.is_extended_id)] = frame
         return frame

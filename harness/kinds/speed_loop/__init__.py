@@ -12,16 +12,18 @@ from typing import Any
 
 from harness.controllers.speed import STRATEGIES, SpeedLoopController
 from harness.kinds.speed_loop import scores, views
-from harness.kinds.speed_loop.layout import COLUMNS, FRAMES
+from harness.kinds.speed_loop.layout import COLUMNS, ECU_ROLES, FRAMES
 from harness.kinds.speed_loop.node import SpeedControllerNode
 from harness.kinds.speed_loop.scenario import KIND, Scenario, SpeedLoopParser
 from harness.kinds.speed_loop.side import SpeedPlantSide
+from harness.ecu.quantities import Motor
 from harness.loop.kind import LoopKind
 
 
 class SpeedLoop(LoopKind):
     name = KIND
     frames = FRAMES
+    ecu_roles = ECU_ROLES
     columns = COLUMNS
     strategies = tuple(STRATEGIES)
     metric_units = scores.METRIC_UNITS
@@ -30,6 +32,10 @@ class SpeedLoop(LoopKind):
 
     def parse(self, path, raw, sha256) -> Scenario:
         return SpeedLoopParser(path, raw, sha256).scenario()
+
+    def ecu_motor(self, scenario) -> Motor:
+        motor = scenario.plant.motor
+        return Motor(motor.pole_pairs, motor.torque_constant_nm_per_a)
 
     def make_side(self, scenario, bus, codec, frame_log, trace, **hooks: Any) -> SpeedPlantSide:
         return SpeedPlantSide(scenario, bus, codec, frame_log, trace, **hooks)

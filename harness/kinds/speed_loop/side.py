@@ -93,16 +93,22 @@ class SpeedPlantSide(LoopSide):
         return self._feedback.encode({"Speed": plant.speed_rad_s, "Iq": plant.iq_a, "Id": plant.id_a,
                                       "Counter": counter})
 
+    def advance_reference(self, k: int) -> bool:
+        previous = self.speed_ref_rad_s
+        self.speed_ref_rad_s = self._reference.at(k)
+        return k == 0 or self.speed_ref_rad_s != previous
+
+    def ecu_command(self, source: str, torque_nm: float) -> float:
+        return torque_nm
+
     def send_feedback(self, k: int) -> None:
         """Feedback k (the state at tick k); a changed reference goes before it, a periodic resend after."""
-        previous, reference = self.speed_ref_rad_s, self._reference.at(k)
-        self.speed_ref_rad_s = reference
-        changed = k == 0 or reference != previous
+        changed = self.advance_reference(k)
         if changed:
-            self.send_reference(reference)
+            self.send_reference(self.speed_ref_rad_s)
         self.send_tick(k, self.feedback_of(k))
         if not changed and k % self._reference_every == 0:
-            self.send_reference(reference)
+            self.send_reference(self.speed_ref_rad_s)
 
     def send_status(self, k: int, final: bool = False) -> None:
         """PlantStatus on change, every DBC cycle, and once at the end."""
