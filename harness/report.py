@@ -122,12 +122,20 @@ def _timing_lines(timing: Mapping[str, Any]) -> list[str]:
     if "wall_s" not in timing:  # the run never got as far as its loop
         return [f"- timing ({timing['mode']}): no period run"]
     lines = [f"- timing ({timing['mode']}): {timing['periods']} periods in {_num(timing['wall_s'], '.3f')} s wall"]
-    if timing["mode"] == "realtime":
+    wall_clock = timing["mode"] in ("realtime", "free_running")
+    if wall_clock:
         lines.append(f"- tick lateness: {ms(timing['tick_lateness_s'])}; overruns {timing['overruns']}")
-    lines.append(f"- loop latency (feedback -> command): {ms(timing['loop_latency_s'])}")
+    lines.append(f"- loop latency ({timing.get('latency_definition', 'feedback -> command')}): "
+                 f"{ms(timing['loop_latency_s'])}")
     if timing["mode"] == "realtime":
         lines.append(f"- commands late {timing['late_commands']}, missing {timing['missing_commands']}, "
                      f"duplicate {timing['duplicate_commands']}, out of order {timing['out_of_order_commands']}")
+    elif timing["mode"] == "free_running":
+        lines.append(f"- periods without a command: {timing['missing_commands']}")
+    if timing.get("ecu"):
+        ecu = timing["ecu"]
+        lines.append(f"- the ECU: {ecu['commands']} commands; its last state {ecu['state'] or '-'}, "
+                     f"its last error {ecu['error'] or '-'}")
     if timing.get("frame_log_stalls"):
         lines.append(f"- frame log: the loop waited {timing['frame_log_stalls']} times for its writer (a full ring)")
     assumed = " (assumed)" if timing["bitrate_assumed"] else ""
@@ -148,6 +156,8 @@ def write_reports(kind: LoopKind, report: Mapping[str, Any], out_dir: Path) -> N
         f"- mode: {report['mode']}, control period {scenario['control_period_s'] * 1e6:g} us, "
         f"command delay {scenario['command_delay_periods']} period(s)",
         f"- bus: {report['bus']['interface']} {report['bus']['channel']}; controller: {report['controller']}",
+        *([f"- ECU protocol: {report['ecu']['name']} (mapping `{report['ecu']['mapping']}`, DBC "
+           f"`{report['ecu']['dbc']}`)"] if report.get("ecu") else []),
         f"- complete: {'yes' if report['complete'] else '**no**'}"
         + (f"; stopped: {report['stopped']}" if report["stopped"] else ""),
         "",

@@ -118,15 +118,20 @@ class FreeRunningClock:
             link.disable()
 
     def _serve_until(self, until: float, k: int, latency, rows: int) -> None:
-        """Read the ECU's frames until ``until`` (perf_counter), blocking in recv or polling; a command filed
-        under tick k - 1, the newest feedback's, and the first after it timed."""
+        """Read the ECU's frames until ``until`` (perf_counter), blocking in recv or polling, and then what is
+        still waiting (a late tick's): a command is filed under tick k - 1, the newest feedback's, and the
+        first after that feedback timed."""
         poll, clock, side, link = self.link.poll, time.perf_counter, self.side, self.link
-        while (remaining := until - clock()) > 0:
-            if poll(0.0 if self.busy_poll else remaining) and k:
+        while True:
+            remaining = until - clock()
+            got = poll(remaining if remaining > 0 and not self.busy_poll else 0.0)
+            if got and k:
                 if not self._first_after:
                     self._first_after = True
                     latency[(k - 1) % rows] = clock() - self._sent_s
                 side.record_command(k - 1, link.command)
+            elif got is None and remaining <= 0:
+                return
 
     def missing_commands(self) -> int:
         """Periods during which no command came (after the first tick)."""

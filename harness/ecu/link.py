@@ -254,8 +254,9 @@ class EcuLink:
 
     # -- frames in ------------------------------------------------------------
 
-    def poll(self, timeout_s: float) -> bool:
-        """Read one frame (waiting up to ``timeout_s``); True if it was a command."""
+    def poll(self, timeout_s: float) -> bool | None:
+        """Read one frame (waiting up to ``timeout_s``): True if it was a command, False if another, None if
+        none came."""
         side = self.side
         try:
             msg = side.bus.recv(timeout=timeout_s)
@@ -263,7 +264,7 @@ class EcuLink:
             side.checks.bad_frame("undecodable", side.tick, None, str(err))
             return False
         if msg is None:
-            return False
+            return None
         side.note_received(msg)
         key = (msg.arbitration_id, msg.is_extended_id)
         incoming = self._incoming.get(key)

@@ -268,7 +268,7 @@ class _Parser:
             self.fail("[ecu] dbc", "missing: the ECU's DBC file (a path relative to the mapping file)"
                       if dbc is None else f"expected a file's path, got {dbc!r}")
             return
-        dbc_path = (self.path.parent / dbc) if not Path(dbc).is_absolute() else Path(dbc)
+        dbc_path = (self.path.parent / dbc).resolve()
         try:
             self.codec = Codec(dbc_path, protect=False)
         except DbcError as err:
