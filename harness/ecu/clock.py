@@ -54,9 +54,6 @@ class FreeRunningClock:
     def run(self) -> None:
         side, link = self.side, self.link
         trace = side.trace
-        link.enable()
-        side.timing.frames = side.timing.bits = 0  # bus load counts the run, not the enable sequence
-        side.on_start()
         watchdog = side.scenario.watchdog_periods
         lateness, latency, keep, rows = side.timing.lateness_s, side.timing.latency_s, trace.keep, trace.capacity
         state_column, error_column = trace.columns["ecu_state"], trace.columns["ecu_error"]
@@ -64,7 +61,10 @@ class FreeRunningClock:
         clock = time.perf_counter
         self._sent_s = float("nan")
         interrupted = False
-        with frozen_heap():
+        with frozen_heap():  # from before the enable: the collection takes milliseconds, the ECU waits for feedback
+            link.enable()
+            side.timing.frames = side.timing.bits = 0  # bus load counts the run, not the enable sequence
+            side.on_start()
             start = clock() + START_LEAD_S
             next_liveness = start + POLL_S
             last_heard = 0
@@ -95,6 +95,8 @@ class FreeRunningClock:
                         side.liveness()
                         next_liveness = clock() + POLL_S
                     side.step(k, applied)
+                    if side.fault is not None:
+                        link.disable_once()  # a plant trip as well as the ECU's own fault
                     if clock() > deadline + period_s:
                         side.timing.overruns += 1
             except KeyboardInterrupt:
@@ -114,8 +116,8 @@ class FreeRunningClock:
             side.liveness()
             problem = "CONTROLLER_TIMEOUT", f"controller timeout: no {link.mapping.command.message} for {watchdog} periods"
         if problem is not None:
-            side.trip(*problem, k)
-            link.disable()
+            side.trip(problem[0], k, problem[1])
+            link.disable_once()
 
     def _serve_until(self, until: float, k: int, latency, rows: int) -> None:
         """Read the ECU's frames until ``until`` (perf_counter), blocking in recv or polling, and then what is
@@ -158,15 +160,15 @@ class EcuLockstepClock:
     def run(self) -> None:
         side, link = self.side, self.link
         trace = side.trace
-        link.enable()
-        side.timing.frames = side.timing.bits = 0
-        side.on_start()
         pending = deque([side.idle_command] * side.scenario.command_delay_periods)
         state_column, error_column, rows = trace.columns["ecu_state"], trace.columns["ecu_error"], trace.capacity
         held = side.idle_command
         modulus = link.echo_modulus
         interrupted = False
         with frozen_heap():
+            link.enable()
+            side.timing.frames = side.timing.bits = 0
+            side.on_start()
             started = time.perf_counter()
             try:
                 for k in range(side.ticks):
@@ -187,14 +189,14 @@ class EcuLockstepClock:
                             side.trip("CONTROLLER_TIMEOUT", k, f"controller timeout: no {link.mapping.command.message}"
                                       f" echoing counter {k % modulus} within {side.scenario.answer_timeout_s:g} s"
                                       f"{side.seen()}")
-                            link.disable()
                     if side.fault is None and (problem := link.health(time.perf_counter())) is not None:
-                        side.trip(*problem, k)
-                        link.disable()
+                        side.trip(problem[0], k, problem[1])
                     if k == side.ticks - 1:
                         break
                     pending.append(held)
                     side.step(k, pending.popleft())
+                    if side.fault is not None:
+                        link.disable_once()
             except KeyboardInterrupt:
                 interrupted = True
                 raise

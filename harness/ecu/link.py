@@ -92,6 +92,7 @@ class EcuLink:
     def __init__(self, mapping: EcuMapping, roles: EcuRoles, side: LoopSide) -> None:
         self.mapping = mapping
         self.side = side
+        side.bench_frames = False
         codec = mapping.codec
         self._frames: dict[str, Frame] = {}
         for name in {*(b.message for b in mapping.bindings), *mapping.ignore, *mapping.checksums,
@@ -130,6 +131,7 @@ class EcuLink:
         self.error = math.nan
         self.heard_s = math.nan
         self.enabled = False
+        self.disabled = False
         self.first_bad: tuple[str, str] | None = None  # the first health problem: (code, message)
 
     def _checksum(self, name: str) -> tuple[int, Callable[[bytearray], int]] | None:
@@ -237,13 +239,22 @@ class EcuLink:
                     self.command, self.command_tick = self.side.idle_command, -1
                     return
             self.side.liveness()
-        heartbeat = self.mapping.heartbeat
+        self.disable()  # it may have enabled without the bench hearing it
+        heartbeat, error = self.mapping.heartbeat, self.mapping.error
         seen = "never heard" if self.state != self.state else f"last {self._state_text(self.state)}"
+        if error is not None and self.error == self.error and self.error not in error.good:
+            seen += f"; {error.message}.{error.signal} = {self._error_text()}"
         raise LockstepTimeout(f"the ECU did not reach {self._good_text(heartbeat)} within {sequence.timeout_s:g} s of "
                               f"the enable frames ({heartbeat.message}.{heartbeat.signal} {seen}){self.side.seen()}")
 
+    def disable_once(self) -> None:
+        """The disable frames at a fault, once (they go again at the end of the run)."""
+        if not self.disabled:
+            self.disable()
+
     def disable(self) -> None:
         """The disable frames; best effort (the run may be failing)."""
+        self.disabled = True
         if self.mapping.disable is None:
             return
         try:

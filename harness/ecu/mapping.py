@@ -296,6 +296,7 @@ class _Parser:
             self.fail("[ecu] node_id_bits", "missing: how many bits of the id the node id takes (with node_id_shift)")
         elif self.node_id >= 1 << self.node_id_bits:
             self.fail("[ecu] node_id", f"{self.node_id} does not fit in {self.node_id_bits} bits")
+            self.node_id = 0  # one mistake: not one more for each message's id
 
     # -- messages and signals -------------------------------------------------
 

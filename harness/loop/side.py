@@ -107,6 +107,8 @@ class LoopSide:
         self._applied = self.idle_command  # what the plant applied over the last period
         self.tick = -1                     # the newest tick whose feedback went out
         self.run_over = False              # set as the run ends, before its STOP
+        #: False when an ECU's mapping speaks for the side (harness.ecu): the bench's own frames stay off its bus
+        self.bench_frames = True
         roles = self.roles
         self.feedback_name, self.answer_name = roles.feedback, roles.answer
         self._control = codec.frame(roles.control)
@@ -466,7 +468,7 @@ class LoopSide:
                                              self._recent.append)
             while unlogged:
                 msg, outgoing = unlogged.popleft()
-                count(msg.dlc)
+                count(msg.dlc, msg.is_extended_id)
                 if outgoing:
                     sent(msg)
                 else:

@@ -10,8 +10,9 @@
 * command accounting (realtime): late (arrived after the tick at which it was
   due), missing (never arrived), duplicate, out of order;
 * bus load: frames and bits per second of scenario time, with worst-case bit
-  stuffing for classic CAN with 11-bit ids, ``55 + 10 n`` bits for n data
-  bytes including the 3-bit interframe space (Davis et al., "Controller Area
+  stuffing for classic CAN, ``55 + 10 n`` bits for n data bytes with an
+  11-bit id and ``80 + 10 n`` with a 29-bit one, including the 3-bit
+  interframe space (Davis et al., "Controller Area
   Network (CAN) schedulability analysis", 2007, eq (4) with the interframe
   space), against the configured bitrate (1 Mbit/s assumed if none).
 """
@@ -42,9 +43,11 @@ def not_held(summary: dict[str, object], max_overruns_pct: float | None,
     return "; ".join(reasons) or None
 
 
-def classic_frame_bits(dlc: int) -> int:
-    """Worst-case length of a classic 11-bit-id frame with ``dlc`` bytes, interframe space included."""
-    return 55 + 10 * dlc
+def classic_frame_bits(dlc: int, extended: bool = False) -> int:
+    """Worst-case length of a classic frame with ``dlc`` bytes, interframe space included: ``55 + 10 n`` with
+    an 11-bit id, ``80 + 10 n`` with a 29-bit one (Davis et al. eq (4): 67 + 8n + floor((54 + 8n - 1) / 4)
+    bits, the same at n = 0 .. 8)."""
+    return (80 if extended else 55) + 10 * dlc
 
 
 def _percentiles(values: Column, rows: int = CHUNK_ROWS) -> dict[str, float]:
@@ -90,9 +93,9 @@ class TimingRecorder:
     wall_s: float = math.nan
     latency_definition: str = "from feedback frame k to the answer that echoes k"
 
-    def count_frame(self, dlc: int) -> None:
+    def count_frame(self, dlc: int, extended: bool = False) -> None:
         self.frames += 1
-        self.bits += classic_frame_bits(dlc)
+        self.bits += classic_frame_bits(dlc, extended)
 
     def summary(self, periods: int, missing_commands: int, bitrate_bit_s: int | None, lateness_s: Column,
                 latency_s: Column) -> dict[str, object]:

@@ -111,7 +111,9 @@ class SpeedPlantSide(LoopSide):
             self.send_reference(self.speed_ref_rad_s)
 
     def send_status(self, k: int, final: bool = False) -> None:
-        """PlantStatus on change, every DBC cycle, and once at the end."""
+        """PlantStatus on change, every DBC cycle, and once at the end (not on an ECU's bus)."""
+        if not self.bench_frames:
+            return
         plant = self.plant
         mode = self._mode_fault if self.fault else (self._mode_stopped if final else self._mode_running)
         status = (mode, plant.torque_limited, plant.voltage_limited_s > 0)
