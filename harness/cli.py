@@ -1,6 +1,7 @@
 """The ``hil`` command: run, compare, plant, controller, tune, scenarios.
 
-Bus options mirror python-can's tools (``-i``, ``-c``, ``-b``, ``--fd``); the
+Bus options are python-can's (``-i``, ``-c``, ``-b``, ``--fd``, ``--timing``,
+``--bus-kwargs``, ``--filter``, ...: ``harness.wire.bus``, ``docs/bus.md``); the
 default needs no root, no kernel CAN and no network (python-can's ``virtual``
 bus, the reference controller in this process).
 
