@@ -192,8 +192,11 @@ class Adapter:
                 else self._frame(0x50, "SET_ENABLE", {"Enable": 0}))
 
     def speed_native(self, k: int) -> float:
-        """The k-th feedback in the wire's unit, exact there: rev/s in float32 (ODrive), erpm (VESC)."""
-        return 0.25 * k if self.odrive else 40 * k
+        """The k-th feedback in the wire's unit, exact there: rev/s in float32 (ODrive), erpm (VESC). At rest
+        first (the torque saturates), then within a few rad/s of the reference (it does not)."""
+        if k == 0:
+            return 0
+        return 16.0 + 0.125 * (k % 9 - 4) if self.odrive else 3820 + 40 * (k % 9 - 4)
 
     def to_rad_s(self, native: float) -> float:
         return native * 2 * math.pi if self.odrive else native * 2 * math.pi / 60 / 4
@@ -206,8 +209,13 @@ class Adapter:
         return (self._frame(0x0D, "Set_Input_Vel", {"Input_Vel": native, "Input_Torque_FF": 0.0}) if self.odrive
                 else self._frame(0x03, "SET_RPM", {"Rpm": native}))
 
-    def reference_native(self):
-        return 16.0 if self.odrive else 3820   # about 100 rad/s
+    def reference_native(self, step: int = 0):
+        """About 100 rad/s, then (``step`` 1) about 104 rad/s."""
+        return (16.0 + 0.625 * step) if self.odrive else 3820 + 150 * step
+
+    def reference_rad_s(self, step: int = 0) -> float:
+        native = self.reference_native(step)
+        return self.to_rad_s(float32(native) if self.odrive else native)
 
     def heartbeat(self, msg: can.Message) -> tuple[str, str] | None:
         if self.odrive and msg.arbitration_id == self.node_id << 5 | 0x01 and not msg.is_extended_id:
@@ -322,8 +330,7 @@ def test_enable_commands_from_the_law_then_disable(adapter, run, tmp_path):
     # The first tick comes half a period after the first feedback, and uses it.
     ecu.send(adapter.feedback(adapter.speed_native(0)))
     first = ecu.wait(is_command)
-    speed_ref_rad_s = adapter.to_rad_s(float32(adapter.reference_native()) if adapter.odrive
-                                       else adapter.reference_native())
+    speed_ref_rad_s = adapter.reference_rad_s()
     reference = reference_controller()
     reference.reset(speed_ref_rad_s)
     torque_nm = reference.update(speed_ref_rad_s, adapter.to_rad_s(adapter.speed_native(0))).output
@@ -332,6 +339,8 @@ def test_enable_commands_from_the_law_then_disable(adapter, run, tmp_path):
 
     sent_rad_s = {adapter.to_rad_s(adapter.speed_native(0))}
     for k in range(1, 40):
+        if k == 20:
+            ecu.send(adapter.reference(adapter.reference_native(1)))  # the pre-filter's step response
         ecu.send(adapter.feedback(adapter.speed_native(k)))
         sent_rad_s.add(adapter.to_rad_s(adapter.speed_native(k)))
         ecu.wait(is_command)
@@ -346,7 +355,13 @@ def test_enable_commands_from_the_law_then_disable(adapter, run, tmp_path):
     assert len(rows) == len(commands) - 1 >= 40, "a log row per tick, a command per tick"
     assert [row["sent_value"] for row in rows] == commands[:-1]
     assert all(any(math.isclose(row["speed_rad_s"], value, rel_tol=1e-15) for value in sent_rad_s) for row in rows)
-    assert all(row["speed_ref_rad_s"] == pytest.approx(speed_ref_rad_s, rel=1e-15) for row in rows)
+    references_rad_s = (adapter.reference_rad_s(0), adapter.reference_rad_s(1))
+    assert all(any(math.isclose(row["speed_ref_rad_s"], value, rel_tol=1e-15) for value in references_rad_s)
+               for row in rows)
+    assert rows[-1]["speed_ref_rad_s"] != rows[0]["speed_ref_rad_s"]
+    torques_nm = [row["torque_nm"] for row in rows]
+    assert TORQUE_LIMIT_NM in torques_nm and sum(abs(torque) < TORQUE_LIMIT_NM for torque in torques_nm) > 20, \
+        "saturated and not: the anti-windup and the pre-filter both matter"
     reference = reference_controller()
     reference.reset(rows[0]["speed_ref_rad_s"])
     for row in rows:
