@@ -260,7 +260,11 @@ class Running:
         module = load_stand_in(adapter.name)
         self.thread = threading.Thread(target=lambda: self.result.append(module.main(argv, stop=self.stop)))
         self.thread.start()
-        self.wait(lambda msg: adapter.heartbeat(msg) == adapter.idle)  # its bus is open: ours can talk to it
+        try:
+            self.wait(lambda msg: adapter.heartbeat(msg) == adapter.idle)  # its bus is open: ours can talk to it
+        except BaseException:
+            self.close()
+            raise
 
     def send(self, msg: can.Message) -> None:
         self.bus.send(msg)
@@ -289,7 +293,7 @@ class Running:
         self.stop.set()
         self.thread.join(WAIT_S)
         self.bus.shutdown()
-        assert not self.thread.is_alive()
+        assert not self.thread.is_alive() and self.result, f"{self.adapter.name}: main did not return"
         return self.result[0]
 
 
@@ -395,10 +399,11 @@ def test_feedback_timeout_faults_until_the_next_enable(adapter, run):
 def test_injected_fault(adapter, run):
     ecu = run("--fail-after-s", "0.04", "--feedback-timeout-s", "5")
     ecu.send(adapter.enable())
-    ecu.wait(lambda msg: adapter.heartbeat(msg) == adapter.closed)
-    enabled_s = ecu.seen[-1][0]
-    ecu.wait(lambda msg: adapter.heartbeat(msg) == adapter.injected)
-    assert ecu.seen[-1][0] - enabled_s >= 0.04 - 0.011   # the closed-loop heartbeat came up to 10 ms late
+    closed = ecu.wait(lambda msg: adapter.heartbeat(msg) == adapter.closed)
+    injected = ecu.wait(lambda msg: adapter.heartbeat(msg) == adapter.injected)
+    # Send times (the virtual bus stamps a frame as it is sent): the first closed-loop heartbeat went out
+    # at most a heartbeat period after the enable.
+    assert injected.timestamp - closed.timestamp >= 0.04 - 0.01
     assert ecu.close() == 0
 
 
@@ -407,9 +412,9 @@ def test_silent_after_sends_nothing(adapter, run):
     ecu = run("--silent-after-s", "0.05")
     ecu.send(adapter.enable())
     ecu.wait(lambda msg: adapter.heartbeat(msg) == adapter.closed)
-    started_s = ecu.seen[0][0]  # the heartbeat it sends as it starts
-    ecu.quiet_for(lambda msg: False, started_s + 0.12 - time.perf_counter())
-    assert ecu.seen[-1][0] - started_s < 0.05 + 0.01, "nothing after --silent-after-s"
+    ecu.quiet_for(lambda msg: False, ecu.seen[0][0] + 0.12 - time.perf_counter())
+    sent_s = [msg.timestamp for _, msg in ecu.seen]  # stamped as sent; the first as the ECU started
+    assert sent_s[-1] - sent_s[0] < 0.05 + 0.005, "nothing after --silent-after-s"
     ecu.send(adapter.feedback(adapter.speed_native(1)))
     ecu.quiet_for(lambda msg: True, 0.03)
     assert ecu.close() == 0

@@ -204,7 +204,7 @@ class StandInEcu:
 
     def __init__(self, bus: can.BusABC, protocol, law: SpeedLaw, *, period_s: float, heartbeat_period_s: float,
                  feedback_timeout_s: float, fail_after_s: float | None = None, silent_after_s: float | None = None,
-                 log: csv.writer | None = None, clock: Callable[[], float] = time.perf_counter,
+                 log=None, clock: Callable[[], float] = time.perf_counter,
                  stderr=sys.stderr) -> None:
         self.bus, self.protocol, self.law, self.log, self.clock, self.stderr = bus, protocol, law, log, clock, stderr
         self.period_s = period_s
