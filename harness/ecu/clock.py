@@ -31,7 +31,7 @@ from collections import deque
 
 from harness.ecu.link import EcuLink
 from harness.loop.heap import frozen_heap
-from harness.loop.realtime import START_LEAD_S
+from harness.loop.realtime import START_LEAD_S, WARM_UP_PERIODS
 from harness.loop.side import POLL_S, LoopSide
 
 LATENCY_DEFINITION = "from each feedback frame to the first command received after it (free-running: no echo)"
@@ -63,6 +63,7 @@ class FreeRunningClock:
         interrupted = False
         with frozen_heap():  # from before the enable: the collection takes milliseconds, the ECU waits for feedback
             link.enable()
+            self._warm_up()
             side.timing.frames = side.timing.bits = 0  # bus load counts the run, not the enable sequence
             side.on_start()
             start = clock() + START_LEAD_S
@@ -108,6 +109,28 @@ class FreeRunningClock:
                 if not interrupted:
                     link.disable()
                 side.log_frames()
+
+    def _warm_up(self) -> None:
+        """Feedback of the initial state for the warm-up (``[enable] warm_up_s``), at the run's pace, its commands
+        discarded: a process's first exchanges come late (its code and caches cold; the first took 0.95 ms of a 1 ms
+        period here). The ECU runs its loop on the initial state meanwhile: with the initial speed at the initial
+        reference its integrator stays at rest; a scenario that starts elsewhere needs ``warm_up_s = 0``."""
+        side, link = self.side, self.link
+        sequence = link.mapping.enable
+        if sequence is None:
+            return
+        warm_up_s = WARM_UP_PERIODS * side.period_s if sequence.warm_up_s is None else sequence.warm_up_s
+        periods = round(warm_up_s / side.period_s)
+        if not periods:
+            return
+        link.enabled = False  # commands not filed
+        start = time.perf_counter() + START_LEAD_S
+        for w in range(periods):
+            deadline = start + w * side.period_s
+            while (remaining := deadline - time.perf_counter()) > 0:
+                link.poll(0.0 if self.busy_poll else remaining)
+            link.send_tick(w, w == 0)
+        link.enabled = True
 
     def _check_health(self, k: int, now_s: float, last_heard: int, watchdog: int) -> None:
         side, link = self.side, self.link

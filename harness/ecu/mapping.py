@@ -51,7 +51,7 @@ TABLE_KEYS = {
     "ecu": {"name", "dbc", "node_id", "node_id_shift", "node_id_bits", "dbc_node", "ignore"},
     "heartbeat": {"message", "signal", "running", "timeout_s", "cycle_s", "counter"},
     "error": {"message", "signal", "ok"},
-    "enable": {"send", "timeout_s", "repeat_s"},
+    "enable": {"send", "timeout_s", "repeat_s", "warm_up_s"},
     "disable": {"send"},
 }
 CHECKSUM_KEYS = {"signal", "algorithm", "data_id"}
@@ -116,6 +116,9 @@ class FrameSequence:
     frames: tuple[SequenceFrame, ...]
     timeout_s: float = ENABLE_TIMEOUT_S
     repeat_s: float = REPEAT_S
+    #: free-running: feedback of the initial state exchanged this long before the run, its commands discarded
+    #: (None: the realtime clock's WARM_UP_PERIODS)
+    warm_up_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -578,10 +581,15 @@ class _Parser:
         for key, value in (("timeout_s", timeout_s), ("repeat_s", repeat_s)):
             if not _is_number(value) or value <= 0:
                 self.fail(f"[{name}] {key}", f"expected a number of seconds > 0, got {value!r}")
+        warm_up_s = table.get("warm_up_s")
+        if warm_up_s is not None and (not _is_number(warm_up_s) or not 0 <= warm_up_s <= 10):
+            self.fail(f"[{name}] warm_up_s", f"expected a number of seconds from 0 to 10, got {warm_up_s!r}")
+            warm_up_s = None
         if name == "enable" and heartbeat is None and "heartbeat" not in self.raw:
             self.fail("[enable]", "needs a [heartbeat]: the state to wait for")
         return FrameSequence(tuple(frames), float(timeout_s) if _is_number(timeout_s) else ENABLE_TIMEOUT_S,
-                             float(repeat_s) if _is_number(repeat_s) else REPEAT_S)
+                             float(repeat_s) if _is_number(repeat_s) else REPEAT_S,
+                             None if warm_up_s is None else float(warm_up_s))
 
     def _checksums(self) -> dict[str, Checksum]:
         tables = self.raw.get("checksum", {})
