@@ -411,10 +411,10 @@ def test_injected_fault(adapter, run):
 def test_silent_after_sends_nothing(adapter, run):
     ecu = run("--silent-after-s", "0.05")
     ecu.send(adapter.enable())
-    ecu.wait(lambda msg: adapter.heartbeat(msg) == adapter.closed)
-    ecu.quiet_for(lambda msg: False, ecu.seen[0][0] + 0.12 - time.perf_counter())
-    sent_s = [msg.timestamp for _, msg in ecu.seen]  # stamped as sent; the first as the ECU started
-    assert sent_s[-1] - sent_s[0] < 0.05 + 0.005, "nothing after --silent-after-s"
+    closed = ecu.wait(lambda msg: adapter.heartbeat(msg) == adapter.closed)  # sent once in closed loop
+    ecu.quiet_for(lambda msg: False, 0.12)
+    sent_s = [msg.timestamp for _, msg in ecu.seen]  # stamped as sent (the virtual bus's time.time())
+    assert max(sent_s) - closed.timestamp < 0.05 + 1e-3, "nothing after --silent-after-s of closed loop"
     ecu.send(adapter.feedback(adapter.speed_native(1)))
     ecu.quiet_for(lambda msg: True, 0.03)
     assert ecu.close() == 0
@@ -431,9 +431,9 @@ def stand_in_process(name: str, *options: str) -> subprocess.Popen:
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_signal_stops_cleanly(name, signum, tmp_path):
     log_path = tmp_path / "ecu.csv"
-    process = stand_in_process(name, "-i", "virtual", "-c", "alone", "--silent-after-s", "0", "--log", str(log_path))
+    process = stand_in_process(name, "-i", "virtual", "-c", "alone", "--log", str(log_path))
     try:
-        assert "silent from now on" in process.stderr.readline()  # it runs its loop
+        assert "IDLE until enabled" in process.stderr.readline()  # it runs its loop
         process.send_signal(signum)
         _, stderr = process.communicate(timeout=10)
     finally:

@@ -63,10 +63,11 @@ class FreeRunningClock:
         interrupted = False
         with frozen_heap():  # from before the enable: the collection takes milliseconds, the ECU waits for feedback
             link.enable()
-            self._warm_up()
+            warmed_up_to = self._warm_up()
             side.timing.frames = side.timing.bits = 0  # bus load counts the run, not the enable sequence
             side.on_start()
-            start = clock() + START_LEAD_S
+            # on the warm-up's timeline: an ECU that set its timer's phase from the feedback keeps it
+            start = warmed_up_to if warmed_up_to is not None else clock() + START_LEAD_S
             next_liveness = start + POLL_S
             last_heard = 0
             try:
@@ -110,19 +111,22 @@ class FreeRunningClock:
                     link.disable()
                 side.log_frames()
 
-    def _warm_up(self) -> None:
+    def _warm_up(self) -> float | None:
         """Feedback of the initial state for the warm-up (``[enable] warm_up_s``), at the run's pace, its commands
-        discarded: a process's first exchanges come late (its code and caches cold; the first took 0.95 ms of a 1 ms
-        period here). The ECU runs its loop on the initial state meanwhile: with the initial speed at the initial
-        reference its integrator stays at rest; a scenario that starts elsewhere needs ``warm_up_s = 0``."""
+        discarded; returns the run's first deadline, the warm-up's next (None if there was none).
+
+        A process's first exchanges come late (its code and caches cold; the first took 0.95 ms of a 1 ms period
+        here). The ECU runs its loop on the initial state meanwhile: with the initial speed at the initial
+        reference its integrator stays at rest; a scenario that starts elsewhere needs ``warm_up_s = 0``.
+        """
         side, link = self.side, self.link
         sequence = link.mapping.enable
         if sequence is None:
-            return
+            return None
         warm_up_s = WARM_UP_PERIODS * side.period_s if sequence.warm_up_s is None else sequence.warm_up_s
         periods = round(warm_up_s / side.period_s)
         if not periods:
-            return
+            return None
         link.enabled = False  # commands not filed
         start = time.perf_counter() + START_LEAD_S
         for w in range(periods):
@@ -131,6 +135,7 @@ class FreeRunningClock:
                 link.poll(0.0 if self.busy_poll else remaining)
             link.send_tick(w, w == 0)
         link.enabled = True
+        return start + periods * side.period_s
 
     def _check_health(self, k: int, now_s: float, last_heard: int, watchdog: int) -> None:
         side, link = self.side, self.link

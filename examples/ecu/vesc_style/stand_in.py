@@ -42,6 +42,8 @@ MAX_NODE_ID = 0xFF            # the low byte of the 29-bit id
 # plant/presets/espina_table1.toml (Espina et al., Table I): pole_pairs, magnet_flux_wb.
 DEFAULT_POLE_PAIRS = 4
 DEFAULT_FLUX_LINKAGE_WB = 0.046
+#: feedback frames over which the timer's phase follows the host's cycle (_follow_phase)
+SYNC_WINDOW = 50
 MAX_WAIT_S = 0.05             # longest blocking receive: how soon a stop request is seen at worst
 
 IDLE, CLOSED_LOOP = "idle", "closed_loop"
@@ -251,7 +253,7 @@ class StandInEcu:
         now_s = self.clock()
         self._started_s = now_s
         self._heartbeat_k = 0
-        self._silent_at_s = math.inf if self.silent_after_s is None else now_s + self.silent_after_s
+        self._silent_at_s = math.inf  # from the first closed loop on, if --silent-after-s
         while not stop.is_set():
             wake_s = self.on_time(self.clock())
             msg = self._receive(min(max(wake_s - self.clock(), 0.0), MAX_WAIT_S))
@@ -314,9 +316,12 @@ class StandInEcu:
             if self.state == CLOSED_LOOP:
                 self._heard_s = now_s
                 if self._tick_origin_s is None:
-                    # Half a period after the host's cycle (CANopen-SYNC style): README.md, "Timer phase".
+                    # Half a period after the host's cycle (CANopen-SYNC style): README.md, "The control timer".
                     self._tick_origin_s = now_s + 0.5 * self.period_s
                     self._tick_k = 0
+                    self._earliest_s, self._arrivals = math.inf, 0
+                else:
+                    self._follow_phase(now_s)
         elif kind == "reference":
             self.speed_ref_rad_s = value
         elif kind == "enable":
@@ -328,12 +333,28 @@ class StandInEcu:
         else:
             self.ignored[kind] += 1
 
+    def _follow_phase(self, now_s: float) -> None:
+        """Keep the ticks half a period after the host's cycle: after each SYNC_WINDOW feedback frames, move
+        them by the earliest frame's offset from where it was expected (a frame only ever comes late, so the
+        earliest is the cycle's), as a drive locked to its host's SYNC does."""
+        period_s = self.period_s
+        offset_s = (now_s + 0.5 * period_s - self._tick_origin_s) % period_s
+        if offset_s >= 0.5 * period_s:
+            offset_s -= period_s
+        self._earliest_s = min(self._earliest_s, offset_s)
+        self._arrivals += 1
+        if self._arrivals == SYNC_WINDOW:
+            self._tick_origin_s += self._earliest_s
+            self._earliest_s, self._arrivals = math.inf, 0
+
     def _enter_closed_loop(self, now_s: float) -> None:
         self.law.reset(self.speed_ref_rad_s)
         self.state = CLOSED_LOOP
         self.error = None
         self._closed_loop_s = self._heard_s = now_s
         self._fail_at_s = math.inf if self.fail_after_s is None else now_s + self.fail_after_s
+        if self.silent_after_s is not None and self._silent_at_s == math.inf:
+            self._silent_at_s = now_s + self.silent_after_s
         self._tick_origin_s = None
         self._tick_k = 0
 
@@ -424,7 +445,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="enabled without speed feedback this long: FAULT_CODE_FEEDBACK_TIMEOUT (default 0.05)")
     parser.add_argument("--log", type=Path, help="CSV, one row per control tick in closed loop")
     parser.add_argument("--fail-after-s", type=non_negative, help="FAULT_CODE_INJECTED this long after enabling")
-    parser.add_argument("--silent-after-s", type=non_negative, help="send nothing at all from this long after start")
+    parser.add_argument("--silent-after-s", type=non_negative, help="send nothing at all from this long after entering closed loop")
     return parser
 
 
@@ -481,6 +502,8 @@ def _run(args: argparse.Namespace, bus_factory, stop: threading.Event) -> int:
             ecu = StandInEcu(bus, protocol, law, period_s=args.period_s, heartbeat_period_s=args.heartbeat_period_s,
                              feedback_timeout_s=args.feedback_timeout_s, fail_after_s=args.fail_after_s,
                              silent_after_s=args.silent_after_s, log=log)
+            print(f"stand-in ECU: node {args.node_id} on {args.interface}:{args.channel}, period {args.period_s:g} s, "
+                  "IDLE until enabled", file=sys.stderr, flush=True)
             try:
                 ecu.serve(stop)
             except can.CanError as err:

@@ -1,0 +1,179 @@
+"""The two stand-in ECUs of examples/ecu, each on its own protocol through its mapping file, against the plant.
+
+* over udp_multicast in a private network namespace, the stand-in in its own process (its own timer): the run
+  completes free-running; the plant applied the newest command before each tick and its state is the replay
+  of what it applied; the ECU's own log, the frame log and the trace agree to the bit (tests/ecu_record.py);
+  and its step scores are the native reference's (the bench's conditioned controller on the bench's DBC's
+  quanta, under the same timing) within the quantisation the ECU's DBC imposes (the derivation is
+  ``quantisation_tolerance``'s). What timing the run had is printed, never asserted;
+* on python-can's virtual bus with the stand-in in a thread: an ECU that reports an error or falls silent
+  ends the run as a fault, with the disable frames sent at once.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shlex
+import sys
+import threading
+from pathlib import Path
+
+import can
+import cantools
+import numpy as np
+import pytest
+
+from harness.bench import run_scenario
+from harness.ecu.mapping import load_mapping
+from harness.kinds import kind_of, load_scenario
+from harness.record.trace import read_trace_csv
+from harness.wire.bus import BusOptions
+
+from conftest import NETNS_RUN, ROOT, run_process
+from ecu_record import (ODRIVE, STEP_SCORES, VESC, EcuCase, bench_law_gives_its_commands, check_against_its_log,
+                        native_under_the_same_timing, quantisation_tolerance, read_ecu_run, step_scores)
+from realtime_record import NO_WATCHDOG, check_drive_replay
+
+CASES = {"odrive_style": ODRIVE, "vesc_style": VESC}
+UDP_GROUP = "239.74.163.2"
+
+#: sh -c SCRIPT PYTHON OUT "STAND-IN ARGS" HIL-ARGS...: the stand-in in the background, then hil; stopped by pid
+STAND_IN_SCRIPT = (
+    'python="$0" out="$1" stand_in="$2"; shift 2; '
+    '"$python" $stand_in > "$out/stand_in.log" 2>&1 & pid=$!; '
+    '"$python" -m harness.cli "$@"; rc=$?; kill "$pid"; wait "$pid"; exit "$rc"'
+)
+
+
+def check_free_running(trace: dict[str, np.ndarray]) -> None:
+    """Over [k, k+1) the plant applied the newest command that came before tick k's feedback (filed under tick
+    k - 1), else what it applied before (the ECU's first command, an idle zero before it)."""
+    applied, commanded = trace["torque_applied_nm"], trace["torque_command_nm"]
+    held = 0.0
+    for k in range(len(applied) - 1):
+        if k and not math.isnan(commanded[k - 1]):
+            held = commanded[k - 1]
+        assert applied[k] == held, k
+
+
+def mapping_for_test(case: EcuCase, tmp_path: Path) -> Path:
+    """The example's mapping with a long enable timeout (the stand-in process may take seconds to start on a busy
+    machine: the enable frames are repeated until its heartbeat says it runs, an event, not a wait)."""
+    text = (case.folder / "mapping.toml").read_text()
+    text = text.replace(f'dbc = "{case.name}.dbc"', f'dbc = "{case.dbc}"')
+    path = tmp_path / f"{case.name}.toml"
+    path.write_text(text.replace("[enable]\n", "[enable]\ntimeout_s = 120.0\n"))
+    return path
+
+
+@pytest.mark.multiprocess
+@pytest.mark.parametrize("name", CASES)
+def test_a_stand_in_ecu_scores_as_the_native_reference_within_its_dbc_quantisation(name, namespace, tmp_path,
+                                                                                   scenario_variant):
+    case = CASES[name]
+    path = scenario_variant("espina_table2_1khz", command_delay_periods=f"1\nwatchdog_periods = {NO_WATCHDOG}")
+    scenario = load_scenario(path)
+    out, log = tmp_path / "run", tmp_path / "ecu.csv"
+    out.mkdir()
+    stand_in = " ".join(shlex.quote(a) for a in [*case.stand_in_args(log), "-i", "udp_multicast", "-c", UDP_GROUP])
+    result = run_process([str(NETNS_RUN), "sh", "-c", STAND_IN_SCRIPT, sys.executable, str(out), stand_in,
+                          "plant", str(path), "--ecu", str(mapping_for_test(case, tmp_path)), "-i", "udp_multicast",
+                          "-c", UDP_GROUP, "--no-rrd", "--force", "--out", str(out)])
+    assert result.returncode == 0, result.stderr + (out / "stand_in.log").read_text()
+    report = json.loads((out / "report.json").read_text())
+    outcome = report["results"]["external"]
+    timing = outcome["timing"]
+    print(f"{name}: {timing['missing_commands']} periods without a command, overruns {timing['overruns']}, "
+          f"latency p50 {timing['loop_latency_s']['p50'] * 1e3:.3f} ms, bus load {timing['bus_load_pct']:.1f} %")
+    assert outcome["complete"] and outcome["fault"] is None
+    assert timing["mode"] == "free_running" and report["ecu"]["name"] and not report["ecu"]["lockstep"]
+    assert timing["frame_checks"]["bad_total"] == 0 and timing["ecu"]["error"].endswith("(0)")
+
+    run = read_ecu_run(out, "external", case, log)
+    check_free_running(run.trace)
+    check_drive_replay(scenario, run.trace)
+    used_tick = check_against_its_log(run, case)
+    bench_law_gives_its_commands(run, scenario)
+    native = native_under_the_same_timing(run, used_tick, scenario)
+    ours, theirs = step_scores(scenario, run.trace), step_scores(scenario, native)
+    tolerance = quantisation_tolerance(case, scenario, native)
+    for score in STEP_SCORES:
+        print(f"  {score}: ECU {ours[score]:.6g}, native under the same timing {theirs[score]:.6g}, "
+              f"tolerance {tolerance[score]:.3g}")
+    for score in STEP_SCORES:
+        assert abs(ours[score] - theirs[score]) <= tolerance[score], score
+
+
+# -- faults, in process --------------------------------------------------------
+
+def run_against_stand_in(case: EcuCase, tmp_path: Path, scenario_path: Path, *options: str) -> tuple[dict, Path]:
+    """The stand-in on a virtual bus in a thread of this process, the plant free-running against it."""
+    channel = f"ecu-{case.name}-{tmp_path.name}"
+    module = _load(case)
+    stop = threading.Event()
+    thread = threading.Thread(target=module.main, args=(["-i", "virtual", "-c", channel, *options],), kwargs={"stop": stop})
+    scenario = load_scenario(scenario_path)
+    kind = kind_of(scenario)
+    mapping = load_mapping(mapping_for_test(case, tmp_path), kind.ecu_roles, kind.ecu_motor(scenario),
+                           scenario.control_period_s)
+    thread.start()
+    try:
+        report = run_scenario(scenario, ["external"], tmp_path / "out", BusOptions(interface="virtual", channel=channel),
+                              "external", mode="realtime", progress=lambda _: None, ecu=mapping)
+    finally:
+        stop.set()
+        thread.join(timeout=30)
+    assert not thread.is_alive()
+    return json.loads(json.dumps(report))["results"]["external"], tmp_path / "out"
+
+
+def _load(case: EcuCase):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"stand_in_{case.name}", case.folder / "stand_in.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def disable_frames_after(out: Path, case: EcuCase, message: str, signal: str, value: str) -> list[float]:
+    """When (frame log timestamps) the bench sent ``message`` with ``signal`` = ``value``."""
+    db = cantools.database.load_file(case.dbc)
+    definition = db.get_message_by_name(message)
+    frame_id = definition.frame_id | (case.node_id << case.node_id_shift)
+    found = []
+    with can.LogReader(out / "frames_external.blf") as reader:
+        for msg in reader:
+            if msg.arbitration_id == frame_id and definition.decode(bytes(msg.data))[signal] == value:
+                found.append(msg.timestamp)
+    return found
+
+
+@pytest.mark.bus
+def test_an_ecu_that_reports_an_error_ends_the_run_as_a_fault_and_is_disabled(tmp_path, scenario_variant):
+    """The ODrive-style ECU injects an error 0.15 s into closed loop (0.1 s of warm-up, then 0.05 s of the run):
+    CONTROLLER_FAULT naming the error; Set_Axis_State IDLE goes out at the fault, not only at the end."""
+    path = scenario_variant("espina_table2_1khz", command_delay_periods=f"1\nwatchdog_periods = {NO_WATCHDOG}")
+    result, out = run_against_stand_in(ODRIVE, tmp_path, path, "--fail-after-s", "0.15", "--feedback-timeout-s", "30")
+    assert result["complete"]
+    assert result["fault"] is not None and "Heartbeat.Axis_Error = INJECTED_FAULT (4096)" in result["fault"]
+    trace = read_trace_csv(out / "trace_external.csv")
+    fault_tick = round(result["fault_t_s"] / 1e-3)
+    assert np.all(trace["torque_applied_nm"][fault_tick + 1:-1] == 0.0)  # zero torque from the fault on
+    assert trace["ecu_error"][-1] == 4096
+    disables = disable_frames_after(out, ODRIVE, "Set_Axis_State", "Axis_Requested_State", "IDLE")
+    assert len(disables) == 2  # at the fault, and at the end of the run
+
+
+@pytest.mark.bus
+def test_an_ecu_that_falls_silent_ends_the_run_as_a_timeout(tmp_path, scenario_variant):
+    """The VESC-style ECU stops every frame 0.15 s into closed loop (0.1 s of warm-up, then 0.05 s of the run): no
+    ECU_STATE for the heartbeat's 0.1 s timeout is CONTROLLER_TIMEOUT, and SET_ENABLE DISABLE goes out."""
+    path = scenario_variant("espina_table2_1khz", command_delay_periods=f"1\nwatchdog_periods = {NO_WATCHDOG}")
+    result, out = run_against_stand_in(VESC, tmp_path, path, "--silent-after-s", "0.15", "--feedback-timeout-s", "30")
+    assert result["complete"]
+    assert result["fault"] is not None and "no ECU_STATE from the ECU for 0.1 s" in result["fault"]
+    assert 0.15 - 0.1 < result["fault_t_s"]  # silent from 0.05 s of the run, lost 0.1 s later at the earliest
+    disables = disable_frames_after(out, VESC, "SET_ENABLE", "Enable", "DISABLE")
+    assert len(disables) >= 1
