@@ -273,3 +273,87 @@ def quantisation_tolerance(case: EcuCase, scenario, native: dict[str, np.ndarray
         "settling_time_s": crossing(scenario.step_time_s + scores["settling_time_s"]),
         "peak_time_s": (near_top.max() - near_top.min()) * period + period,
     }
+
+
+# -- a run: the stand-in in its own process, hil plant against it -------------------------------------
+
+#: sh -c SCRIPT PYTHON OUT "STAND-IN ARGS" HIL-ARGS...: the stand-in in the background, then hil; stopped by pid
+STAND_IN_SCRIPT = (
+    'python="$0" out="$1" stand_in="$2"; shift 2; '
+    '"$python" $stand_in > "$out/stand_in.log" 2>&1 & pid=$!; '
+    '"$python" -m harness.cli "$@"; rc=$?; kill "$pid"; wait "$pid"; exit "$rc"'
+)
+
+
+def mapping_for_test(case: EcuCase, folder: Path, period_s: float = 1e-3,
+                     heartbeat_timeout_s: float | None = 30.0) -> Path:
+    """The example's mapping for a test: a long enable timeout (the stand-in process may take seconds to start on
+    a busy machine, or tens in the vcan lane's guest: the enable frames are repeated until its heartbeat says it
+    runs, an event, not a wait) and a long heartbeat timeout (the machine's pauses are not the ECU's silence:
+    that is its own test, with None: the mapping's own); the cycles scaled to ``period_s`` (the example's are
+    for 1 ms)."""
+    text = (case.folder / "mapping.toml").read_text()
+    text = text.replace(f'dbc = "{case.name}.dbc"', f'dbc = "{case.dbc}"')
+    text = text.replace("cycle_s = 0.001", f"cycle_s = {period_s!r}").replace("cycle_s = 0.01", f"cycle_s = {10 * period_s!r}")
+    text = text.replace("[enable]\n", "[enable]\ntimeout_s = 120.0\n")
+    if heartbeat_timeout_s is not None:
+        text = text.replace("[heartbeat]\n", f"[heartbeat]\ntimeout_s = {heartbeat_timeout_s!r}\n")
+    path = folder / f"{case.name}.toml"
+    path.write_text(text)
+    return path
+
+
+def check_free_running(trace: dict[str, np.ndarray]) -> None:
+    """Over [k, k+1) the plant applied the newest command that came before tick k's feedback (filed under tick
+    k - 1), else what it applied before (an idle zero before the first)."""
+    applied, commanded = trace["torque_applied_nm"], trace["torque_command_nm"]
+    held = 0.0
+    for k in range(len(applied) - 1):
+        if k and not math.isnan(commanded[k - 1]):
+            held = commanded[k - 1]
+        assert applied[k] == held, k
+
+
+def run_and_check_stand_in(case: EcuCase, folder: Path, scenario_path: Path, bus_args: list[str],
+                           wrapper: list[str], stand_in_options: tuple[str, ...] = ()) -> None:
+    """``hil plant SCENARIO --ecu MAPPING`` against the stand-in in its own process on ``bus_args`` (inside
+    ``wrapper``: scripts/netns-run for udp_multicast), then every check of this module; prints the timing and
+    the scores."""
+    import json
+    import shlex
+    import sys
+
+    from conftest import run_process
+    from harness.kinds import load_scenario
+    from realtime_record import check_drive_replay
+
+    scenario = load_scenario(scenario_path)
+    out, log = folder / "run", folder / "ecu.csv"
+    out.mkdir()
+    stand_in = " ".join(shlex.quote(a) for a in [*case.stand_in_args(log), *stand_in_options, *bus_args])
+    result = run_process([*wrapper, "sh", "-c", STAND_IN_SCRIPT, sys.executable, str(out), stand_in, "plant",
+                          str(scenario_path), "--ecu", str(mapping_for_test(case, folder, scenario.control_period_s)),
+                          *bus_args, "--no-rrd", "--force", "--out", str(out)], timeout_s=900)
+    assert result.returncode == 0, result.stderr + (out / "stand_in.log").read_text()
+    report = json.loads((out / "report.json").read_text())
+    outcome = report["results"]["external"]
+    timing = outcome["timing"]
+    print(f"\n{case.name}: {timing['missing_commands']} periods without a command, overruns {timing['overruns']}, "
+          f"latency p50 {timing['loop_latency_s']['p50'] * 1e3:.3f} ms, bus load {timing['bus_load_pct']:.1f} %")
+    assert outcome["complete"] and outcome["fault"] is None
+    assert timing["mode"] == "free_running" and report["ecu"]["name"] and not report["ecu"]["lockstep"]
+    assert timing["frame_checks"]["bad_total"] == 0 and timing["ecu"]["error"].endswith("(0)")
+
+    run = read_ecu_run(out, "external", case, log)
+    check_free_running(run.trace)
+    check_drive_replay(scenario, run.trace)
+    used_tick = check_against_its_log(run, case)
+    bench_law_gives_its_commands(run, scenario)
+    native = native_under_the_same_timing(run, used_tick, scenario)
+    ours, theirs = step_scores(scenario, run.trace), step_scores(scenario, native)
+    tolerance = quantisation_tolerance(case, scenario, native)
+    for score in STEP_SCORES:
+        print(f"  {score}: ECU {ours[score]:.6g}, native under the same timing {theirs[score]:.6g}, "
+              f"tolerance {tolerance[score]:.3g}")
+    for score in STEP_SCORES:
+        assert abs(ours[score] - theirs[score]) <= tolerance[score], score

@@ -13,9 +13,6 @@
 from __future__ import annotations
 
 import json
-import math
-import shlex
-import sys
 import threading
 from pathlib import Path
 
@@ -30,79 +27,19 @@ from harness.kinds import kind_of, load_scenario
 from harness.record.trace import read_trace_csv
 from harness.wire.bus import BusOptions
 
-from conftest import NETNS_RUN, ROOT, run_process
-from ecu_record import (ODRIVE, STEP_SCORES, VESC, EcuCase, bench_law_gives_its_commands, check_against_its_log,
-                        native_under_the_same_timing, quantisation_tolerance, read_ecu_run, step_scores)
-from realtime_record import NO_WATCHDOG, check_drive_replay
+from conftest import NETNS_RUN
+from ecu_record import ODRIVE, VESC, EcuCase, mapping_for_test, run_and_check_stand_in
+from realtime_record import NO_WATCHDOG
 
 CASES = {"odrive_style": ODRIVE, "vesc_style": VESC}
 UDP_GROUP = "239.74.163.2"
-
-#: sh -c SCRIPT PYTHON OUT "STAND-IN ARGS" HIL-ARGS...: the stand-in in the background, then hil; stopped by pid
-STAND_IN_SCRIPT = (
-    'python="$0" out="$1" stand_in="$2"; shift 2; '
-    '"$python" $stand_in > "$out/stand_in.log" 2>&1 & pid=$!; '
-    '"$python" -m harness.cli "$@"; rc=$?; kill "$pid"; wait "$pid"; exit "$rc"'
-)
-
-
-def check_free_running(trace: dict[str, np.ndarray]) -> None:
-    """Over [k, k+1) the plant applied the newest command that came before tick k's feedback (filed under tick
-    k - 1), else what it applied before (the ECU's first command, an idle zero before it)."""
-    applied, commanded = trace["torque_applied_nm"], trace["torque_command_nm"]
-    held = 0.0
-    for k in range(len(applied) - 1):
-        if k and not math.isnan(commanded[k - 1]):
-            held = commanded[k - 1]
-        assert applied[k] == held, k
-
-
-def mapping_for_test(case: EcuCase, tmp_path: Path) -> Path:
-    """The example's mapping with a long enable timeout (the stand-in process may take seconds to start on a busy
-    machine: the enable frames are repeated until its heartbeat says it runs, an event, not a wait)."""
-    text = (case.folder / "mapping.toml").read_text()
-    text = text.replace(f'dbc = "{case.name}.dbc"', f'dbc = "{case.dbc}"')
-    path = tmp_path / f"{case.name}.toml"
-    path.write_text(text.replace("[enable]\n", "[enable]\ntimeout_s = 120.0\n"))
-    return path
-
 
 @pytest.mark.multiprocess
 @pytest.mark.parametrize("name", CASES)
 def test_a_stand_in_ecu_scores_as_the_native_reference_within_its_dbc_quantisation(name, namespace, tmp_path,
                                                                                    scenario_variant):
-    case = CASES[name]
     path = scenario_variant("espina_table2_1khz", command_delay_periods=f"1\nwatchdog_periods = {NO_WATCHDOG}")
-    scenario = load_scenario(path)
-    out, log = tmp_path / "run", tmp_path / "ecu.csv"
-    out.mkdir()
-    stand_in = " ".join(shlex.quote(a) for a in [*case.stand_in_args(log), "-i", "udp_multicast", "-c", UDP_GROUP])
-    result = run_process([str(NETNS_RUN), "sh", "-c", STAND_IN_SCRIPT, sys.executable, str(out), stand_in,
-                          "plant", str(path), "--ecu", str(mapping_for_test(case, tmp_path)), "-i", "udp_multicast",
-                          "-c", UDP_GROUP, "--no-rrd", "--force", "--out", str(out)])
-    assert result.returncode == 0, result.stderr + (out / "stand_in.log").read_text()
-    report = json.loads((out / "report.json").read_text())
-    outcome = report["results"]["external"]
-    timing = outcome["timing"]
-    print(f"{name}: {timing['missing_commands']} periods without a command, overruns {timing['overruns']}, "
-          f"latency p50 {timing['loop_latency_s']['p50'] * 1e3:.3f} ms, bus load {timing['bus_load_pct']:.1f} %")
-    assert outcome["complete"] and outcome["fault"] is None
-    assert timing["mode"] == "free_running" and report["ecu"]["name"] and not report["ecu"]["lockstep"]
-    assert timing["frame_checks"]["bad_total"] == 0 and timing["ecu"]["error"].endswith("(0)")
-
-    run = read_ecu_run(out, "external", case, log)
-    check_free_running(run.trace)
-    check_drive_replay(scenario, run.trace)
-    used_tick = check_against_its_log(run, case)
-    bench_law_gives_its_commands(run, scenario)
-    native = native_under_the_same_timing(run, used_tick, scenario)
-    ours, theirs = step_scores(scenario, run.trace), step_scores(scenario, native)
-    tolerance = quantisation_tolerance(case, scenario, native)
-    for score in STEP_SCORES:
-        print(f"  {score}: ECU {ours[score]:.6g}, native under the same timing {theirs[score]:.6g}, "
-              f"tolerance {tolerance[score]:.3g}")
-    for score in STEP_SCORES:
-        assert abs(ours[score] - theirs[score]) <= tolerance[score], score
+    run_and_check_stand_in(CASES[name], tmp_path, path, ["-i", "udp_multicast", "-c", UDP_GROUP], [str(NETNS_RUN)])
 
 
 # -- faults, in process --------------------------------------------------------
@@ -115,8 +52,8 @@ def run_against_stand_in(case: EcuCase, tmp_path: Path, scenario_path: Path, *op
     thread = threading.Thread(target=module.main, args=(["-i", "virtual", "-c", channel, *options],), kwargs={"stop": stop})
     scenario = load_scenario(scenario_path)
     kind = kind_of(scenario)
-    mapping = load_mapping(mapping_for_test(case, tmp_path), kind.ecu_roles, kind.ecu_motor(scenario),
-                           scenario.control_period_s)
+    mapping = load_mapping(mapping_for_test(case, tmp_path, heartbeat_timeout_s=None), kind.ecu_roles,
+                           kind.ecu_motor(scenario), scenario.control_period_s)
     thread.start()
     try:
         report = run_scenario(scenario, ["external"], tmp_path / "out", BusOptions(interface="virtual", channel=channel),

@@ -7,7 +7,10 @@ where the host has vcan, on the host). Lockstep only, and few: under TCG Python 
 * a CAN FD frame goes round vcan1, and the bench runs on an FD bus;
 * the frame log replays with python-can's player and decodes with cantools;
 * the C firmware of examples/firmware/ (pack/unpack generated from the DBC by cantools) runs the
-  conditioned and tracking strategies against the plant, and scores as the Python reference does.
+  conditioned and tracking strategies against the plant, and scores as the Python reference does;
+* the two stand-in ECUs of examples/ecu, each on its own protocol (11-bit CANSimple-style, 29-bit VESC-style)
+  through its mapping file, free-running: the one realtime test of the lane, at a 4 ms period (the guest
+  runs Python about 8x slower), checked as over udp_multicast (tests/ecu_record.py: what holds at any load).
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from harness.record.trace import read_trace_csv
 from harness.kinds import load_scenario
 
 from conftest import ROOT, run_hil, run_process, virtual_report
+from ecu_record import ODRIVE, VESC, run_and_check_stand_in
 
 pytestmark = pytest.mark.vcan
 
@@ -173,3 +177,18 @@ def test_c_firmware_scores_as_the_python_reference(tmp_path, scenario_variant, s
             {"strategy": strategy, "firmware": {k: ours[k] for k in keys}, "python": {k: virtual[k] for k in keys},
              "largest_torque_command_difference_nm": float(abs(trace["torque_command_nm"]
                                                                - reference["torque_command_nm"]).max())}))
+
+
+#: ``hil tune --zeta 0.707 --period 4e-3 --delay-periods 1``: the speed PI for a 4 ms period and its delay
+ECU_PERIOD_S, ECU_KP, ECU_KI = 4e-3, 0.0552248, 1.58148
+
+
+@pytest.mark.parametrize("case", [ODRIVE, VESC], ids=lambda case: case.name)
+def test_stand_in_ecus_through_their_mappings_on_vcan0(tmp_path, scenario_variant, case):
+    """Each stand-in ECU in its own process on vcan0 (11-bit and 29-bit ids, a 6-byte frame), the plant
+    free-running against it through the example's mapping: Table II's step at 4 ms with gains tuned for it."""
+    path = scenario_variant("espina_table2_1khz", control_period_s=repr(ECU_PERIOD_S), duration_s="0.4",
+                            kp_nm_s_per_rad=repr(ECU_KP), ki_nm_per_rad=repr(ECU_KI),
+                            command_delay_periods="1\nwatchdog_periods = 100000")
+    run_and_check_stand_in(case, tmp_path, path, ["-i", "socketcan", "-c", "vcan0"], [],
+                           ("--period-s", repr(ECU_PERIOD_S), "--kp", repr(ECU_KP), "--ki", repr(ECU_KI)))

@@ -394,7 +394,8 @@ class _Parser:
         return checked
 
     def cycle(self, where: str, table: dict[str, Any], frame: Frame, required: bool) -> float | None:
-        cycle_s = table.get("cycle_s", frame.cycle_time_s)
+        """A role's cycle: its own ``cycle_s``, else another role's of the same message, else the DBC's."""
+        cycle_s = table.get("cycle_s", self._sibling_cycle(frame.name))
         if cycle_s is None:
             if required:
                 self.fail(f"{where} cycle_s", f"missing: the DBC gives {frame.name} no cycle time")
@@ -408,6 +409,14 @@ class _Parser:
                       f"{self.period_s:g} s control periods")
             return None
         return float(cycle_s)
+
+    def _sibling_cycle(self, message: str) -> float | None:
+        for table_name in self.roles.tables():
+            tables = self.raw.get(table_name, {})
+            for table in tables.values() if isinstance(tables, dict) else ():
+                if isinstance(table, dict) and table.get("message") == message and "cycle_s" in table:
+                    return table["cycle_s"]
+        return self.codec.frame(message).cycle_time_s
 
     # -- the roles ------------------------------------------------------------
 
