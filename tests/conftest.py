@@ -19,6 +19,19 @@ SCENARIOS = ROOT / "scenarios"
 NETNS_RUN = ROOT / "scripts" / "netns-run"
 
 
+@pytest.fixture(autouse=True)
+def stop_handlers():
+    """``harness.cli.main`` run in this process installs its stop handlers and, as it ends, ignores the stop
+    signals (SIGINT, SIGTERM, SIGHUP): every test gets pytest's back, or the processes the next tests start
+    would inherit a SIGTERM they ignore (and a bench stopped by pid would never stop)."""
+    from harness.lifeline import STOP_SIGNALS
+
+    saved = {signum: signal.getsignal(signum) for signum in STOP_SIGNALS}
+    yield
+    for signum, handler in saved.items():
+        signal.signal(signum, handler)
+
+
 @pytest.fixture
 def scenario_variant(tmp_path):
     """Write a copy of a bundled scenario with some ``key = value`` lines replaced.

@@ -315,10 +315,10 @@ def check_free_running(trace: dict[str, np.ndarray]) -> None:
 
 
 def run_and_check_stand_in(case: EcuCase, folder: Path, scenario_path: Path, bus_args: list[str],
-                           wrapper: list[str], stand_in_options: tuple[str, ...] = ()) -> None:
+                           wrapper: list[str], stand_in_options: tuple[str, ...] = ()) -> dict[str, float]:
     """``hil plant SCENARIO --ecu MAPPING`` against the stand-in in its own process on ``bus_args`` (inside
     ``wrapper``: scripts/netns-run for udp_multicast), then every check of this module; prints the timing and
-    the scores."""
+    the scores, and returns the ECU's step scores."""
     import json
     import shlex
     import sys
@@ -357,3 +357,20 @@ def run_and_check_stand_in(case: EcuCase, folder: Path, scenario_path: Path, bus
               f"tolerance {tolerance[score]:.3g}")
     for score in STEP_SCORES:
         assert abs(ours[score] - theirs[score]) <= tolerance[score], score
+    return ours
+
+
+def native_free_running(folder: Path, scenario_path: Path, bus_args: list[str], wrapper: list[str]) -> dict:
+    """The native reference itself, free-running on the bench's own protocol (examples/ecu/bench_protocol: the
+    reference conditioned node in its own process): its result, for the scores beside the ECU's (printed: how
+    they compare depends on the two runs' timing, the machine's business)."""
+    import json
+
+    from conftest import run_hil
+
+    out = folder / "native"
+    result = run_hil("run", str(scenario_path), "--strategy", "conditioned", "--ecu",
+                     str(ECU_EXAMPLES / "bench_protocol" / "mapping.toml"), *bus_args, "--no-rrd", "--out", str(out),
+                     wrapper=wrapper, timeout_s=900)
+    assert result.returncode == 0, result.stderr
+    return json.loads((out / "report.json").read_text())["results"]["conditioned"]

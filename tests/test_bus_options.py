@@ -7,7 +7,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import uuid
 from pathlib import Path
 
@@ -16,7 +15,6 @@ import pytest
 
 from harness import cli
 from harness.errors import BusError, BusOptionError
-from harness.lifeline import STOP_SIGNALS
 from harness.wire.bus import (UDP_MULTICAST_DEFAULT_CHANNEL, BusOptions, CanFilter, FrameId, add_bus_arguments,
                               open_bus, parse_filter)
 
@@ -218,15 +216,6 @@ def test_a_frame_must_pass_both_the_nodes_own_filter_and_the_users():
         open_bus(_virtual("0~0"))
 
 
-@pytest.fixture
-def stop_handlers():
-    """hil's main installs its stop handlers (and ignores the stop signals as it ends): put pytest's back."""
-    saved = {signum: signal.getsignal(signum) for signum in STOP_SIGNALS}
-    yield
-    for signum, handler in saved.items():
-        signal.signal(signum, handler)
-
-
 @pytest.mark.parametrize(("args", "expected"), [
     (["--bus-kwargs", "app name=x"], "argument --bus-kwargs: Unable to parse bus keyword argument 'app name=x'"),
     (["--timing", "f_clock=8000000", "brp=1"], "argument --timing: missing tseg1, tseg2, sjw; classic CAN takes "
@@ -238,7 +227,7 @@ def stop_handlers():
     (["--filter", "100"], "argument --filter: '100' is not a filter"),
     (["--data-bitrate", "0"], "argument --data-bitrate: '0' is not a bitrate (a positive number of bit/s)"),
 ])
-def test_bad_option_text_is_one_clear_line_exit_2(capsys, stop_handlers, args, expected):
+def test_bad_option_text_is_one_clear_line_exit_2(capsys, args, expected):
     with pytest.raises(SystemExit) as exited:
         cli.main(["controller", "--strategy", "clamp", *args])
     assert exited.value.code == 2
@@ -248,7 +237,7 @@ def test_bad_option_text_is_one_clear_line_exit_2(capsys, stop_handlers, args, e
     assert captured.out == ""  # python-can's own --timing and --filter print what they parsed
 
 
-def test_a_bench_option_given_as_a_bus_kwarg_is_one_line_exit_2(tmp_path, capsys, stop_handlers, config_home):
+def test_a_bench_option_given_as_a_bus_kwarg_is_one_line_exit_2(tmp_path, capsys, config_home):
     out = tmp_path / "out"
     code = cli.main(["run", "espina_table2_no_load", "--strategy", "clamp", "--out", str(out),
                      "--bus-kwargs", "bitrate=500000"])

@@ -28,7 +28,7 @@ from harness.record.trace import read_trace_csv
 from harness.wire.bus import BusOptions
 
 from conftest import NETNS_RUN
-from ecu_record import ODRIVE, VESC, EcuCase, mapping_for_test, run_and_check_stand_in
+from ecu_record import ODRIVE, VESC, EcuCase, mapping_for_test, native_free_running, run_and_check_stand_in
 from realtime_record import NO_WATCHDOG
 
 CASES = {"odrive_style": ODRIVE, "vesc_style": VESC}
@@ -39,7 +39,12 @@ UDP_GROUP = "239.74.163.2"
 def test_a_stand_in_ecu_scores_as_the_native_reference_within_its_dbc_quantisation(name, namespace, tmp_path,
                                                                                    scenario_variant):
     path = scenario_variant("espina_table2_1khz", command_delay_periods=f"1\nwatchdog_periods = {NO_WATCHDOG}")
-    run_and_check_stand_in(CASES[name], tmp_path, path, ["-i", "udp_multicast", "-c", UDP_GROUP], [str(NETNS_RUN)])
+    bus, wrapper = ["-i", "udp_multicast", "-c", UDP_GROUP], [str(NETNS_RUN)]
+    ours = run_and_check_stand_in(CASES[name], tmp_path, path, bus, wrapper)
+    native = native_free_running(tmp_path, path, bus, wrapper)
+    print("  beside the native reference's own free-running run (its timing, not the ECU's): "
+          + ", ".join(f"{score} {ours[score]:.6g} / {native[score]:.6g}" for score in ours)
+          + f"; its periods without a command: {native['timing']['missing_commands']}")
 
 
 # -- faults, in process --------------------------------------------------------
