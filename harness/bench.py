@@ -125,9 +125,13 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
                         clock.run()
                 except KeyboardInterrupt:
                     # The loop sends no STOP after a signal (a virtual bus's lock may be held); a controller
-                    # process is on another bus, with no lock to hold: it gets STOP and leaves on it.
-                    if controller_mode == "process" or link is not None:
-                        link.disable() if link is not None else side.stop()
+                    # process, or an ECU, is on another bus, with no lock to hold: it gets STOP (or the disable
+                    # frames) and leaves on it.
+                    if options.interface != "virtual":
+                        if link is not None:
+                            link.disable()
+                        elif controller_mode == "process":
+                            side.stop()
                     raise
         finally:
             bus.shutdown()

@@ -97,7 +97,7 @@ def test_a_bad_mapping_file_gives_one_line_per_mistake(tmp_path, capsys):
     text = text.replace('signal = "Speed"', 'signal = "Sped"')
     start, end = text.index("[reference.speed]"), text.index("[command.torque]")
     text = text[:start] + text[end:]                     # the speed reference left unbound
-    for table in ("[command.torque]", "[heartbeat]", "[enable]"):  # replaced by FIVE_MISTAKES' own
+    for table in ("[command.torque]", "[heartbeat]", "[enable]", "[checksum.SpeedReference]"):  # FIVE_MISTAKES
         start = text.index(table)
         end = text.index("\n[", start + 1)
         text = text[:start] + text[end + 1:]
@@ -133,6 +133,29 @@ def test_each_mistake_names_its_key(tmp_path, text, wanted):
     if wanted is not None:
         assert wanted in str(caught.value)
     assert all(line.startswith(str(path)) for line in caught.value.lines)
+
+
+@pytest.mark.parametrize("old, new, wanted", [
+    ('signal = "Id"', 'signal = "Iq"', "[feedback.current_d]: Feedback.Iq is [feedback.current]'s already"),
+    ('counter = "Sequence"', 'counter = "Crc"', "[checksum.SpeedReference]: SpeedReference.Crc is "
+                                                "[reference.speed] counter's already"),
+    ('ignore = ["ControllerTelemetry"]', 'ignore = ["Command"]', "[ecu] ignore[0]: Command is [command.torque]'s: a "
+                                                               "message the mapping uses is not ignored"),
+    ('signal = "Speed"', 'signal = "Speed"\nunit = "rpm"\n#', "[feedback.speed] unit: rpm, but the DBC has "
+                                                               "Feedback.Speed in rad/s"),
+    ('algorithm = "e2e_bench"', 'algorithm = "e2e_bench"\ndata_id = 7', "[checksum.Feedback] data_id: e2e_bench "
+                                                                       "covers the frame's own id"),
+    ('running = ["RUNNING"]', 'running = []', "[heartbeat] running: missing"),
+])
+def test_a_signal_claimed_twice_and_other_mistakes_are_one_line(tmp_path, old, new, wanted):
+    text = NATIVE.read_text().replace('dbc = "../../../dbc/hil_bench.dbc"', f'dbc = "{ROOT / "dbc" / "hil_bench.dbc"}"')
+    assert old in text
+    path = tmp_path / "m.toml"
+    path.write_text(text.replace(old, new, 1))
+    with pytest.raises(MappingError) as caught:
+        load(path)
+    assert len(caught.value.lines) == 1, caught.value.lines
+    assert wanted in caught.value.lines[0]
 
 
 def test_a_cycle_must_be_whole_control_periods(tmp_path):

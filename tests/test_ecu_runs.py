@@ -36,8 +36,10 @@ UDP_GROUP = "239.74.163.2"
 
 @pytest.mark.multiprocess
 @pytest.mark.parametrize("name", CASES)
-def test_a_stand_in_ecu_scores_as_the_native_reference_within_its_dbc_quantisation(name, namespace, tmp_path,
-                                                                                   scenario_variant):
+def test_a_stand_in_ecu_scores_as_the_native_law_under_the_same_timing_within_its_dbc_quantisation(
+        name, namespace, tmp_path, scenario_variant):
+    """Over udp_multicast, the stand-in in its own process: every check of tests/ecu_record.py; the native
+    reference's own free-running run is printed beside (its timing is its own: not compared)."""
     path = scenario_variant("espina_table2_1khz", command_delay_periods=f"1\nwatchdog_periods = {NO_WATCHDOG}")
     bus, wrapper = ["-i", "udp_multicast", "-c", UDP_GROUP], [str(NETNS_RUN)]
     ours = run_and_check_stand_in(CASES[name], tmp_path, path, bus, wrapper)
@@ -49,15 +51,17 @@ def test_a_stand_in_ecu_scores_as_the_native_reference_within_its_dbc_quantisati
 
 # -- faults, in process --------------------------------------------------------
 
-def run_against_stand_in(case: EcuCase, tmp_path: Path, scenario_path: Path, *options: str) -> tuple[dict, Path]:
-    """The stand-in on a virtual bus in a thread of this process, the plant free-running against it."""
+def run_against_stand_in(case: EcuCase, tmp_path: Path, scenario_path: Path, *options: str,
+                         heartbeat_timeout_s: float | None = 30.0) -> tuple[dict, Path]:
+    """The stand-in on a virtual bus in a thread of this process, the plant free-running against it (the
+    heartbeat's timeout the mapping's own with None)."""
     channel = f"ecu-{case.name}-{tmp_path.name}"
     module = _load(case)
     stop = threading.Event()
     thread = threading.Thread(target=module.main, args=(["-i", "virtual", "-c", channel, *options],), kwargs={"stop": stop})
     scenario = load_scenario(scenario_path)
     kind = kind_of(scenario)
-    mapping = load_mapping(mapping_for_test(case, tmp_path, heartbeat_timeout_s=None), kind.ecu_roles,
+    mapping = load_mapping(mapping_for_test(case, tmp_path, heartbeat_timeout_s=heartbeat_timeout_s), kind.ecu_roles,
                            kind.ecu_motor(scenario), scenario.control_period_s)
     thread.start()
     try:
@@ -113,7 +117,8 @@ def test_an_ecu_that_falls_silent_ends_the_run_as_a_timeout(tmp_path, scenario_v
     """The VESC-style ECU stops every frame 0.15 s into closed loop (0.1 s of warm-up, then 0.05 s of the run): no
     ECU_STATE for the heartbeat's 0.1 s timeout is CONTROLLER_TIMEOUT, and SET_ENABLE DISABLE goes out."""
     path = scenario_variant("espina_table2_1khz", command_delay_periods=f"1\nwatchdog_periods = {NO_WATCHDOG}")
-    result, out = run_against_stand_in(VESC, tmp_path, path, "--silent-after-s", "0.15", "--feedback-timeout-s", "30")
+    result, out = run_against_stand_in(VESC, tmp_path, path, "--silent-after-s", "0.15", "--feedback-timeout-s", "30",
+                                       heartbeat_timeout_s=None)
     assert result["complete"]
     assert result["fault"] is not None and "no ECU_STATE from the ECU for 0.1 s" in result["fault"]
     assert 0.15 - 0.1 < result["fault_t_s"]  # silent from 0.05 s of the run, lost 0.1 s later at the earliest

@@ -26,6 +26,7 @@ fault on the plant applies its idle command to the end of the run.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 
@@ -50,6 +51,10 @@ class FreeRunningClock:
         side.timing.latency_definition = LATENCY_DEFINITION
         self._missing = 0
         self._first_after = False  # whether the first command after the newest feedback has come
+        self._sent_tick = -1       # the tick of the newest feedback sent (a feedback cycle may be longer)
+        command = link.mapping.command
+        #: a command is due every this many periods (its cycle, the DBC's or the mapping's; else every period)
+        self.command_every = max(1, round(command.cycle_s / side.period_s)) if command.cycle_s else 1
 
     def run(self) -> None:
         side, link = self.side, self.link
@@ -77,15 +82,15 @@ class FreeRunningClock:
                     self._serve_until(deadline, k, latency, rows)
                     lateness[k % rows] = clock() - deadline
                     applied = link.command          # the newest command before tick k's feedback
-                    if k and link.command_tick != k - 1:
-                        self._missing += 1
+                    if k and k - 1 - link.command_tick >= self.command_every:
+                        self._missing += 1          # none in its cycle: the plant holds what it applies
                         side.detected("bench", "command_held", k)
-                    else:
+                    elif link.command_tick == k - 1:
                         last_heard = k
                     changed = side.advance_reference(k)
                     sent_s = link.send_tick(k, changed)
-                    if sent_s == sent_s:
-                        self._sent_s, self._first_after = sent_s, False
+                    if not math.isnan(sent_s):
+                        self._sent_s, self._sent_tick, self._first_after = sent_s, k, False
                     side.tick = k
                     side.record_tick(k)
                     state_column[k % rows], error_column[k % rows] = link.state, link.error
@@ -112,7 +117,7 @@ class FreeRunningClock:
                 side.log_frames()
 
     def _warm_up(self) -> float | None:
-        """Feedback of the initial state for the warm-up (``[enable] warm_up_s``), at the run's pace, its commands
+        """Feedback of the initial state for the warm-up (``[ecu] warm_up_s``), at the run's pace, its commands
         discarded; returns the run's first deadline, the warm-up's next (None if there was none).
 
         A process's first exchanges come late (its code and caches cold; the first took 0.95 ms of a 1 ms period
@@ -120,11 +125,8 @@ class FreeRunningClock:
         reference its integrator stays at rest; a scenario that starts elsewhere needs ``warm_up_s = 0``.
         """
         side, link = self.side, self.link
-        sequence = link.mapping.enable
-        if sequence is None:
-            return None
-        warm_up_s = WARM_UP_PERIODS * side.period_s if sequence.warm_up_s is None else sequence.warm_up_s
-        periods = round(warm_up_s / side.period_s)
+        warm_up_s = link.mapping.warm_up_s
+        periods = WARM_UP_PERIODS if warm_up_s is None else round(warm_up_s / side.period_s)
         if not periods:
             return None
         link.enabled = False  # commands not filed
@@ -149,8 +151,8 @@ class FreeRunningClock:
 
     def _serve_until(self, until: float, k: int, latency, rows: int) -> None:
         """Read the ECU's frames until ``until`` (perf_counter), blocking in recv or polling, and then what is
-        still waiting (a late tick's): a command is filed under tick k - 1, the newest feedback's, and the
-        first after that feedback timed."""
+        still waiting (a late tick's): a command is filed under tick k - 1 (the period it came in), and the
+        first after the newest feedback timed under that feedback's tick."""
         poll, clock, side, link = self.link.poll, time.perf_counter, self.side, self.link
         while True:
             remaining = until - clock()
@@ -158,7 +160,7 @@ class FreeRunningClock:
             if got and k:
                 if not self._first_after:
                     self._first_after = True
-                    latency[(k - 1) % rows] = clock() - self._sent_s
+                    latency[self._sent_tick % rows] = clock() - self._sent_s
                 side.record_command(k - 1, link.command)
             elif got is None and remaining <= 0:
                 return
@@ -191,7 +193,6 @@ class EcuLockstepClock:
         pending = deque([side.idle_command] * side.scenario.command_delay_periods)
         state_column, error_column, rows = trace.columns["ecu_state"], trace.columns["ecu_error"], trace.capacity
         held = side.idle_command
-        modulus = link.echo_modulus
         interrupted = False
         with frozen_heap():
             link.enable()
@@ -205,7 +206,7 @@ class EcuLockstepClock:
                     trace.keep(k, k)
                     side.record_tick(k)
                     state_column[k % rows], error_column[k % rows] = link.state, link.error
-                    if self._await(k % modulus):
+                    if self._await(link.sent_counter):
                         held = link.command
                         side.record_command(k, held)
                         side.timing.latency_s[k % rows] = link.command_received_s - sent_s
@@ -215,7 +216,7 @@ class EcuLockstepClock:
                             self._timed_out = True
                             side.liveness()
                             side.trip("CONTROLLER_TIMEOUT", k, f"controller timeout: no {link.mapping.command.message}"
-                                      f" echoing counter {k % modulus} within {side.scenario.answer_timeout_s:g} s"
+                                      f" echoing counter {link.sent_counter} within {side.scenario.answer_timeout_s:g} s"
                                       f"{side.seen()}")
                     if side.fault is None and (problem := link.health(time.perf_counter())) is not None:
                         side.trip(problem[0], k, problem[1])

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import can
 
-from harness.ecu.mapping import Binding, Checksum, EcuMapping, FrameSequence, Watch
+from harness.ecu.mapping import ENABLE_TIMEOUT_S, REPEAT_S, Binding, Checksum, EcuMapping, FrameSequence, Watch
 from harness.ecu.quantities import EcuRoles
 from harness.errors import BusError, ControllerError, FrameError, LockstepTimeout
 from harness.loop.roles import modulus
@@ -63,6 +63,7 @@ class _Outgoing:
     counter: str | None
     counter_modulus: int
     checksum: tuple[int, Callable[[bytearray], int]] | None
+    echoed: bool = False  # its counter is the one the command echoes
     count: int = 0
 
 
@@ -119,8 +120,8 @@ class EcuLink:
             if incoming.counter:
                 incoming.counter_modulus = modulus(codec, incoming.frame.name, incoming.counter)
         echoed = mapping.echo_of
-        #: the counter the command echoes tells this many ticks apart (lockstep through the mapping)
-        self.echo_modulus = modulus(codec, echoed.message, echoed.counter) if echoed is not None else 0
+        for out in self.feedback:
+            out.echoed = echoed is not None and out.frame.name == echoed.message
         self._ignored = {(f.frame_id, f.is_extended_id) for f in (self._frames[n] for n in mapping.ignore)}
         self.command = side.idle_command
         self.command_tick = -1
@@ -132,6 +133,9 @@ class EcuLink:
         self.heard_s = math.nan
         self.enabled = False
         self.disabled = False
+        self._step_counts: dict[str, int] = {}  # a sequence frame's counter, by message
+        self.sent_counter = -1  # the counter the echoed feedback carried last (lockstep through the mapping)
+        side.describe = self.describe
         self.first_bad: tuple[str, str] | None = None  # the first health problem: (code, message)
 
     def _checksum(self, name: str) -> tuple[int, Callable[[bytearray], int]] | None:
@@ -175,6 +179,8 @@ class EcuLink:
             values[signal] = from_si(side.ecu_value(source))
         if out.counter:
             values[out.counter] = out.count % out.counter_modulus
+            if out.echoed:
+                self.sent_counter = values[out.counter]
         out.count += 1
         msg = out.frame.encode(values)
         if out.checksum is not None:
@@ -211,6 +217,10 @@ class EcuLink:
             frame = self._frames[step.message]
             values = {signal: 0 for signal in frame.signal_names}
             values.update({name: bench_values[v] if isinstance(v, str) else v for name, v in step.values.items()})
+            if step.counter is not None:
+                count = self._step_counts.get(step.message, 0)
+                values[step.counter] = count % modulus(self.mapping.codec, step.message, step.counter)
+                self._step_counts[step.message] = count + 1
             msg = frame.encode(values)
             checksum = self._checksum(step.message)
             if checksum is not None:
@@ -219,18 +229,22 @@ class EcuLink:
 
     def enable(self) -> None:
         """The initial reference and the enable frames, repeated every ``repeat_s``, until the heartbeat shows a
-        running state (and no error); then commands count. Without an [enable], at once."""
-        sequence = self.mapping.enable
-        if sequence is None:
+        running state (and no error); then commands count. Without an [enable], the heartbeat is waited for all
+        the same (``ENABLE_TIMEOUT_S``); without either, the run starts at once."""
+        sequence, heartbeat = self.mapping.enable, self.mapping.heartbeat
+        if sequence is None and heartbeat is None:
             self.send_reference()
             self.enabled = True
             return
-        deadline = time.monotonic() + sequence.timeout_s
+        timeout_s = sequence.timeout_s if sequence is not None else ENABLE_TIMEOUT_S
+        repeat_s = sequence.repeat_s if sequence is not None else REPEAT_S
+        deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             self.send_reference()
-            self._send_sequence(sequence)
+            if sequence is not None:
+                self._send_sequence(sequence)
             self.side.log_frames()
-            until = min(deadline, time.monotonic() + sequence.repeat_s)
+            until = min(deadline, time.monotonic() + repeat_s)
             while (remaining := until - time.monotonic()) > 0:
                 self.poll(min(remaining, POLL_S))
                 if self._running():
@@ -240,12 +254,13 @@ class EcuLink:
                     return
             self.side.liveness()
         self.disable()  # it may have enabled without the bench hearing it
-        heartbeat, error = self.mapping.heartbeat, self.mapping.error
-        seen = "never heard" if self.state != self.state else f"last {self._state_text(self.state)}"
-        if error is not None and self.error == self.error and self.error not in error.good:
+        error = self.mapping.error
+        seen = "never heard" if math.isnan(self.state) else f"last {self._state_text(self.state)}"
+        if error is not None and not math.isnan(self.error) and self.error not in error.good:
             seen += f"; {error.message}.{error.signal} = {self._error_text()}"
-        raise LockstepTimeout(f"the ECU did not reach {self._good_text(heartbeat)} within {sequence.timeout_s:g} s of "
-                              f"the enable frames ({heartbeat.message}.{heartbeat.signal} {seen}){self.side.seen()}")
+        after = "of the enable frames" if sequence is not None else "(the mapping has no [enable])"
+        raise LockstepTimeout(f"the ECU did not reach {self._good_text(heartbeat)} within {timeout_s:g} s {after} "
+                              f"({heartbeat.message}.{heartbeat.signal} {seen}){self.side.seen()}")
 
     def disable_once(self) -> None:
         """The disable frames at a fault, once (they go again at the end of the run)."""
@@ -324,13 +339,13 @@ class EcuLink:
 
     def _running(self) -> bool:
         heartbeat, error = self.mapping.heartbeat, self.mapping.error
-        return (heartbeat is None or self.state in heartbeat.good) and (error is None or self.error != self.error
+        return (heartbeat is None or self.state in heartbeat.good) and (error is None or math.isnan(self.error)
                                                                         or self.error in error.good)
 
     def health(self, now_s: float) -> tuple[str, str] | None:
         """What is wrong with the ECU now, as (the plant's fault code, why), or None."""
         heartbeat, error = self.mapping.heartbeat, self.mapping.error
-        if error is not None and self.error == self.error and self.error not in error.good:
+        if error is not None and not math.isnan(self.error) and self.error not in error.good:
             return "CONTROLLER_FAULT", f"the ECU reports {error.message}.{error.signal} = {self._error_text()}"
         if heartbeat is not None:
             if self.state not in heartbeat.good:
@@ -342,8 +357,10 @@ class EcuLink:
 
     def _choice_text(self, watch: Watch, value: float) -> str:
         choices = self._frames[watch.message].message.get_signal_by_name(watch.signal).choices or {}
-        name = choices.get(int(value)) if value == value else None
-        number = f"{int(value)}" if value == value and value == int(value) else f"{value!r}"
+        if math.isnan(value):
+            return "never heard"
+        name = choices.get(int(value))
+        number = f"{int(value)}" if value == int(value) else f"{value!r}"
         return f"{name} ({number})" if name is not None else number
 
     def _state_text(self, value: float) -> str:
@@ -360,11 +377,12 @@ class EcuLink:
         heartbeat, error = self.mapping.heartbeat, self.mapping.error
         return {
             "commands": self.commands,
-            "state": self._state_text(self.state) if heartbeat is not None and self.state == self.state else None,
-            "error": self._error_text() if error is not None and self.error == self.error else None,
+            "state": self._state_text(self.state) if heartbeat is not None and not math.isnan(self.state) else None,
+            "error": self._error_text() if error is not None and not math.isnan(self.error) else None,
         }
 
     def describe(self, msg: can.Message) -> str:
+        """One line for a frame, decoded with the ECU's DBC at its node's ids, else its id and bytes. Never raises."""
         frame = next((f for f in self._frames.values()
                       if (f.frame_id, f.is_extended_id) == (msg.arbitration_id, msg.is_extended_id)), None)
         if frame is not None:
@@ -372,4 +390,8 @@ class EcuLink:
                 return f"{frame.name}({', '.join(f'{k}={v:g}' for k, v in frame.decode(msg).items())})"
             except FrameError:
                 pass
-        return self.side.codec.describe(msg)
+        try:
+            id_text = f"0x{msg.arbitration_id:08X}" if msg.is_extended_id else f"0x{msg.arbitration_id:03X}"
+            return f"{id_text} [{bytes(msg.data).hex()}]"
+        except Exception:  # not even a frame
+            return repr(msg)

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from harness.ecu.quantities import Conversion, EcuRoles, Motor, conversion, family_of, unit_name
+from harness.ecu.quantities import Conversion, EcuRoles, Motor, conversion, unit_name
 from harness.errors import DbcError, InputError
 from harness.limits import MAX_SCENARIO_FILE_BYTES
 from harness.schema import one_line
@@ -48,13 +48,14 @@ REPEAT_S = 0.25          # the enable frames are sent again this often until it 
 
 ROLE_KEYS = {"message", "signal", "unit", "scale", "offset", "cycle_s", "counter", "echo", "values"}
 TABLE_KEYS = {
-    "ecu": {"name", "dbc", "node_id", "node_id_shift", "node_id_bits", "dbc_node", "ignore"},
+    "ecu": {"name", "dbc", "node_id", "node_id_shift", "node_id_bits", "dbc_node", "ignore", "warm_up_s"},
     "heartbeat": {"message", "signal", "running", "timeout_s", "cycle_s", "counter"},
     "error": {"message", "signal", "ok"},
-    "enable": {"send", "timeout_s", "repeat_s", "warm_up_s"},
+    "enable": {"send", "timeout_s", "repeat_s"},
     "disable": {"send"},
 }
 CHECKSUM_KEYS = {"signal", "algorithm", "data_id"}
+STEP_KEYS = {"message", "values", "counter"}
 
 
 class MappingError(InputError):
@@ -107,6 +108,7 @@ class Watch:
 class SequenceFrame:
     message: str
     values: Mapping[str, float | str]  # a number, or a name of BENCH_VALUES
+    counter: str | None = None         # a rolling counter, +1 each time the frame is sent
 
 
 @dataclass(frozen=True)
@@ -116,9 +118,6 @@ class FrameSequence:
     frames: tuple[SequenceFrame, ...]
     timeout_s: float = ENABLE_TIMEOUT_S
     repeat_s: float = REPEAT_S
-    #: free-running: feedback of the initial state exchanged this long before the run, its commands discarded
-    #: (None: the realtime clock's WARM_UP_PERIODS)
-    warm_up_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -146,6 +145,9 @@ class EcuMapping:
     disable: FrameSequence | None
     checksums: Mapping[str, Checksum]
     ignore: tuple[str, ...]
+    #: free-running: feedback of the initial state exchanged this long before the run, its commands discarded
+    #: (None: the realtime clock's WARM_UP_PERIODS)
+    warm_up_s: float | None = None
 
     def binding(self, table: str, role: str) -> Binding | None:
         return next((b for b in self.bindings if b.table == table and b.role == role), None)
@@ -173,12 +175,17 @@ class EcuMapping:
     def frame_id(self, message: str) -> int:
         return self.codec.frame(message).frame_id | (self.node_id << self.node_id_shift)
 
+    def id_text(self, message: str) -> str:
+        """``0x02E``, or ``0x0000012A`` for a 29-bit id."""
+        return f"0x{self.frame_id(message):08X}" if self.codec.frame(message).is_extended_id else \
+            f"0x{self.frame_id(message):03X}"
+
     def describe(self) -> dict[str, Any]:
         """report.json's ``ecu``: what was mapped, and how."""
         return {
             "mapping": str(self.path), "sha256": self.sha256, "name": self.name, "dbc": str(self.codec.path),
             "node_id": self.node_id,
-            "roles": {b.key: {"message": b.message, "signal": b.signal, "id": f"{self.frame_id(b.message):#x}",
+            "roles": {b.key: {"message": b.message, "signal": b.signal, "id": self.id_text(b.message),
                               "conversion": b.conversion.described, "cycle_s": b.cycle_s} for b in self.bindings},
             "heartbeat": None if self.heartbeat is None else f"{self.heartbeat.message}.{self.heartbeat.signal}",
             "error": None if self.error is None else f"{self.error.message}.{self.error.signal}",
@@ -224,20 +231,35 @@ class _Parser:
         self.node_id, self.node_id_shift, self.node_id_bits = 0, 0, 0
         self.dbc_node: str | None = None
         self.sent_by: dict[str, tuple[str, str]] = {}  # message: (who sends it, the key that says so)
+        self.used: dict[tuple[str, str], str] = {}     # (message, signal): the key that took it
+        self.checked_ids: set[str] = set()             # messages whose id was checked (one line a mistake)
 
     def fail(self, where: str, message: str) -> None:
         self.errors.append(one_line(f"{self.path}: {where}: {message}"))
 
-    def table(self, name: str, allowed: set[str], where: str | None = None) -> dict[str, Any]:
-        where = where or f"[{name}]"
-        table = self.raw.get(name, {}) if where == f"[{name}]" else name
+    def table(self, name: str, allowed: set[str]) -> dict[str, Any]:
+        """The top-level table ``[name]`` (empty if absent), its keys checked."""
+        return self.keys(self.raw.get(name, {}), allowed, f"[{name}]") or {}
+
+    def keys(self, table: Any, allowed: set[str], where: str) -> dict[str, Any] | None:
+        """``table``'s keys checked; None (one line) if it is not a table."""
         if not isinstance(table, dict):
-            self.fail(where, "expected a table")
-            return {}
+            self.fail(where, f"expected a table, got {table!r}")
+            return None
         for key in table:
             if key not in allowed:
                 self.fail(f"{where} {key}", f"unknown key; allowed: {', '.join(sorted(allowed))}")
         return table
+
+    def use(self, where: str, message: str, signal: str) -> bool:
+        """Claim a signal for one key; a signal two keys claim (two roles, a role and a counter or a checksum, a
+        constant on a bound signal) is a mistake naming both."""
+        taken = self.used.get((message, signal))
+        if taken is not None:
+            self.fail(where, f"{message}.{signal} is {taken}'s already")
+            return False
+        self.used[(message, signal)] = where
+        return True
 
     # -- the whole file -------------------------------------------------------
 
@@ -260,10 +282,14 @@ class _Parser:
         checksums = self._checksums()
         ignore = self._ignore(ecu)
         self._echo(bindings)
+        warm_up_s = ecu.get("warm_up_s")
+        if warm_up_s is not None and (not _is_number(warm_up_s) or not 0 <= warm_up_s <= 10):
+            self.fail("[ecu] warm_up_s", f"expected a number of seconds from 0 to 10, got {warm_up_s!r}")
         if self.errors:
             return None
         return EcuMapping(self.path, sha256, str(ecu.get("name", self.path.stem)), self.codec, self.node_id,
-                          self.node_id_shift, tuple(bindings), heartbeat, error, enable, disable, checksums, ignore)
+                          self.node_id_shift, tuple(bindings), heartbeat, error, enable, disable, checksums, ignore,
+                          None if warm_up_s is None else float(warm_up_s))
 
     def _dbc(self, ecu: dict[str, Any]) -> None:
         dbc = ecu.get("dbc")
@@ -279,7 +305,7 @@ class _Parser:
         if "name" in ecu and not isinstance(ecu["name"], str):
             self.fail("[ecu] name", f"expected a string, got {ecu['name']!r}")
         node = ecu.get("dbc_node")
-        if node is not None:
+        if node is not None and self.codec is not None:
             nodes = [n.name for n in self.codec.database.nodes] if self.codec else []
             if node not in nodes:
                 self.fail("[ecu] dbc_node", f"the DBC has no node {node!r}; its nodes: {', '.join(nodes) or 'none'}")
@@ -312,6 +338,9 @@ class _Parser:
         except DbcError as err:
             self.fail(f"{where} message", str(err))
             return None
+        if message in self.checked_ids:
+            return frame
+        self.checked_ids.add(message)
         field_mask = ((1 << self.node_id_bits) - 1) << self.node_id_shift
         limit = 0x1FFFFFFF if frame.is_extended_id else 0x7FF
         if frame.frame_id & field_mask:
@@ -360,10 +389,13 @@ class _Parser:
                 self.fail(f"{where} counter", f"{frame.name}.{signal} is not an unsigned integer with scale 1: "
                           "it cannot count")
                 return None
+            if not self.use(f"{where} counter", frame.name, signal):
+                return None
         return signal
 
     def values(self, where: str, frame: Frame, values: Any, bench: bool = False) -> dict[str, float | str]:
-        """Constant values of a frame's signals: numbers within what the signal carries, or choice names."""
+        """Constant values of a frame's signals: numbers within what the signal carries, or choice names (and in a
+        sequence's frame, ``bench``, a bench quantity of BENCH_VALUES)."""
         if values is None:
             return {}
         if not isinstance(values, dict):
@@ -371,10 +403,18 @@ class _Parser:
             return {}
         checked: dict[str, float | str] = {}
         for name, value in values.items():
-            if self.signal(f"{where} values", frame, name, f"values.{name}") is None:
+            if self.signal(where, frame, name, f"values.{name}") is None:
+                continue
+            if not bench and not self.use(f"{where} values.{name}", frame.name, name):
                 continue
             if bench and value in BENCH_VALUES:
-                checked[name] = value
+                value = round(self.period_s * 1e6)  # checked as the number it will be; sent as the name says
+                low, high = frame.bounds(name)
+                if not low <= value <= high:
+                    self.fail(f"{where} values.{name}", f"the control period, {value} us, does not fit "
+                              f"{frame.name}.{name} (it carries {low:g} to {high:g})")
+                else:
+                    checked[name] = values[name]
                 continue
             if isinstance(value, str):
                 try:
@@ -432,7 +472,8 @@ class _Parser:
                 allowed = ", ".join(offered) or "none for this kind of loop"
                 self.fail(where, f"unknown role; [{table_name}] can bind: {allowed}")
                 continue
-            binding = self._binding(table_name, role, self.table(table, ROLE_KEYS, where), where, offered[role].family)
+            table = self.keys(table, ROLE_KEYS, where)
+            binding = self._binding(table_name, role, table, where, offered[role].family) if table is not None else None
             if binding is not None:
                 bindings.append(binding)
         return bindings
@@ -442,6 +483,8 @@ class _Parser:
         if frame is None:
             return None
         signal = self.signal(where, frame, table.get("signal"))
+        if signal is not None and not self.use(where, frame.name, signal):
+            signal = None
         bench_sends = table_name != "command"
         self.sender(where, frame, "the bench" if bench_sends else "the ECU")
         counter = self.counter(where, frame, table.get("counter"))
@@ -454,6 +497,8 @@ class _Parser:
                 echo = None
             else:
                 echo = self.signal(where, frame, echo, "echo")
+                if echo is not None and not self.use(f"{where} echo", frame.name, echo):
+                    echo = None
         if signal is None:
             return None
         convert = self._conversion(where, table, frame, signal, family)
@@ -479,9 +524,6 @@ class _Parser:
             if unit is None:
                 self.fail(f"{where} unit", f"unknown unit {given!r}; give scale (and offset) instead")
                 return None
-            if dbc_unit is not None and dbc_unit != unit and family_of(dbc_unit) == family_of(unit):
-                self.fail(f"{where} unit", f"{unit} but the DBC has {frame.name}.{signal} in {dbc_unit_text}")
-                return None
         elif dbc_unit is None:
             said = f"in {dbc_unit_text!r}, a unit the bench does not know" if dbc_unit_text else "without a unit"
             self.fail(f"{where} unit", f"missing: the DBC has {frame.name}.{signal} {said}; give unit or scale")
@@ -489,10 +531,15 @@ class _Parser:
         else:
             unit = dbc_unit
         try:
-            return conversion(unit, family, self.motor)
+            converted = conversion(unit, family, self.motor)
         except ValueError as err:
             self.fail(f"{where} unit", f"{frame.name}.{signal}: {err}")
             return None
+        if dbc_unit is not None and dbc_unit != unit:
+            self.fail(f"{where} unit", f"{unit}, but the DBC has {frame.name}.{signal} in {dbc_unit_text} (scale "
+                      "instead of unit overrides the DBC's)")
+            return None
+        return converted
 
     def _needs(self, bindings: list[Binding]) -> None:
         bound = {b.key for b in bindings}
@@ -520,10 +567,10 @@ class _Parser:
         self.sender("[heartbeat]", frame, "the ECU")
         signal = self.signal("[heartbeat]", frame, table.get("signal"))
         counter = self.counter("[heartbeat]", frame, table.get("counter"))
-        if signal is None:
+        if signal is None or not self.use("[heartbeat]", frame.name, signal):
             return None
         running = table.get("running")
-        if running is None:
+        if running is None or running == []:
             self.fail("[heartbeat] running", "missing: the states in which the ECU controls the motor")
             return None
         states = self._states("[heartbeat] running", frame, signal, running)
@@ -564,7 +611,7 @@ class _Parser:
             return None
         self.sender("[error]", frame, "the ECU")
         signal = self.signal("[error]", frame, table.get("signal"))
-        if signal is None:
+        if signal is None or not self.use("[error]", frame.name, signal):
             return None
         return Watch(frame.name, signal, self._states("[error] ok", frame, signal, table.get("ok", [0])))
 
@@ -579,26 +626,35 @@ class _Parser:
         frames = []
         for i, step in enumerate(send):
             where = f"[{name}] send[{i}]"
-            step = self.table(step, {"message", "values"}, where)
-            frame = self.frame(where, step.get("message"))
+            step = self.keys(step, STEP_KEYS, where)
+            frame = self.frame(where, step.get("message")) if step is not None else None
             if frame is None:
                 continue
             self.sender(where, frame, "the bench")
             values = self.values(where, frame, step.get("values"), bench=True)
-            frames.append(SequenceFrame(frame.name, values))
+            frames.append(SequenceFrame(frame.name, values, self._step_counter(where, frame, step.get("counter"))))
         timeout_s, repeat_s = table.get("timeout_s", ENABLE_TIMEOUT_S), table.get("repeat_s", REPEAT_S)
         for key, value in (("timeout_s", timeout_s), ("repeat_s", repeat_s)):
             if not _is_number(value) or value <= 0:
                 self.fail(f"[{name}] {key}", f"expected a number of seconds > 0, got {value!r}")
-        warm_up_s = table.get("warm_up_s")
-        if warm_up_s is not None and (not _is_number(warm_up_s) or not 0 <= warm_up_s <= 10):
-            self.fail(f"[{name}] warm_up_s", f"expected a number of seconds from 0 to 10, got {warm_up_s!r}")
-            warm_up_s = None
         if name == "enable" and heartbeat is None and "heartbeat" not in self.raw:
             self.fail("[enable]", "needs a [heartbeat]: the state to wait for")
         return FrameSequence(tuple(frames), float(timeout_s) if _is_number(timeout_s) else ENABLE_TIMEOUT_S,
-                             float(repeat_s) if _is_number(repeat_s) else REPEAT_S,
-                             None if warm_up_s is None else float(warm_up_s))
+                             float(repeat_s) if _is_number(repeat_s) else REPEAT_S)
+
+    def _step_counter(self, where: str, frame: Frame, name: Any) -> str | None:
+        """A sequence frame's rolling counter (its own: the frame is sent on its own)."""
+        if name is None:
+            return None
+        signal = self.signal(where, frame, name, "counter")
+        if signal is None:
+            return None
+        definition = frame.message.get_signal_by_name(signal)
+        if definition.is_float or definition.scale != 1 or definition.offset != 0 or definition.is_signed:
+            self.fail(f"{where} counter", f"{frame.name}.{signal} is not an unsigned integer with scale 1: it cannot "
+                      "count")
+            return None
+        return signal
 
     def _checksums(self) -> dict[str, Checksum]:
         tables = self.raw.get("checksum", {})
@@ -608,9 +664,12 @@ class _Parser:
         checksums = {}
         for message, table in tables.items():
             where = f"[checksum.{message}]"
-            table = self.table(table, CHECKSUM_KEYS, where)
-            frame = self.frame(where, message)
+            table = self.keys(table, CHECKSUM_KEYS, where)
+            frame = self.frame(where, message) if table is not None else None
             if frame is None:
+                continue
+            if message not in self.sent_by:
+                self.fail(where, f"no role, heartbeat, error or sequence of the mapping sends or reads {message}")
                 continue
             signal = self.signal(where, frame, table.get("signal"))
             algorithm = table.get("algorithm")
@@ -618,10 +677,13 @@ class _Parser:
                 self.fail(f"{where} algorithm", f"expected one of {', '.join(CHECKSUMS)}, got {algorithm!r}")
                 continue
             data_id = table.get("data_id", 0)
+            if algorithm == "e2e_bench" and "data_id" in table:
+                self.fail(f"{where} data_id", "e2e_bench covers the frame's own id: it takes no data_id")
+                continue
             if not (isinstance(data_id, int) and not isinstance(data_id, bool) and 0 <= data_id <= 0xFFFF):
                 self.fail(f"{where} data_id", f"expected an integer from 0 to 65535, got {data_id!r}")
                 continue
-            if signal is None:
+            if signal is None or not self.use(where, frame.name, signal):
                 continue
             definition = frame.message.get_signal_by_name(signal)
             if (definition.length != 8 or definition.start % 8 or definition.is_signed or definition.scale != 1
@@ -640,8 +702,13 @@ class _Parser:
         names = []
         for i, message in enumerate(ignore):
             frame = self.frame(f"[ecu] ignore[{i}]", message)
-            if frame is not None:
-                names.append(frame.name)
+            if frame is None:
+                continue
+            if frame.name in self.sent_by:
+                self.fail(f"[ecu] ignore[{i}]", f"{frame.name} is {self.sent_by[frame.name][1]}'s: a message the "
+                          "mapping uses is not ignored")
+                continue
+            names.append(frame.name)
         return tuple(names)
 
     def _echo(self, bindings: list[Binding]) -> None:
@@ -649,6 +716,8 @@ class _Parser:
         if command is None or command.echo is None:
             return
         counted = [b for b in bindings if b.table == "feedback" and b.counter is not None]
+        if not counted and any("[feedback." in line for line in self.errors):
+            return  # the feedback role with the counter is wrong already: one line a mistake
         if len(counted) != 1:
             self.fail(f"[{command.key}] echo", "echoes a feedback counter: exactly one [feedback.*] must have a "
                       f"counter, {len(counted)} do")

@@ -109,6 +109,8 @@ class LoopSide:
         self.run_over = False              # set as the run ends, before its STOP
         #: False when an ECU's mapping speaks for the side (harness.ecu): the bench's own frames stay off its bus
         self.bench_frames = True
+        #: one line for a frame, in errors and the frame checks (an ECU's link puts its own DBC's here)
+        self.describe: Callable[[can.Message], str] = codec.describe
         roles = self.roles
         self.feedback_name, self.answer_name = roles.feedback, roles.answer
         self._control = codec.frame(roles.control)
@@ -122,7 +124,7 @@ class LoopSide:
         self.answer_command: list[Any] = [self.idle_command] * self.counter_modulus
         self.checks = FrameChecks(FrameBudget(scenario.bad_frames_pct, scenario.bad_frames_in_a_row),
                                   scenario.periods, lambda code, message: self.trip(code, max(self.tick, 0), message),
-                                  codec.describe, lambda kind, tick: self.detected("bench", kind, tick))
+                                  lambda msg: self.describe(msg), lambda kind, tick: self.detected("bench", kind, tick))
         #: udp_multicast returns a node's own frames: there a frame on an id this side sends is its echo
         self._echoes_own = echoes_own(bus)
         self._own_ids = frozenset(codec.frame(name).frame_id for name in roles.plant_sends())
@@ -254,7 +256,7 @@ class LoopSide:
         try:
             self.bus.send(msg)
         except can.CanError as err:
-            raise BusError(f"cannot send {self.codec.describe(msg)}: {err}") from err
+            raise BusError(f"cannot send {self.describe(msg)}: {err}") from err
         self._unlogged.append((msg, True))
         try:
             self.pump()
@@ -479,4 +481,4 @@ class LoopSide:
         recent = [*self._recent, *(msg for msg, outgoing in self._unlogged if not outgoing)][-RECENT_FRAMES:]
         if not recent:
             return "; no frame from the controller was seen"
-        return "; last frames seen: " + "; ".join(self.codec.describe(m) for m in recent)
+        return "; last frames seen: " + "; ".join(self.describe(m) for m in recent)
