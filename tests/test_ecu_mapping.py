@@ -19,6 +19,7 @@ from harness.kinds import kind_of, load_scenario
 from harness.record.trace import read_trace_csv
 from harness.wire.bus import BusOptions
 
+from ecu_record import check_free_running
 from realtime_record import NO_WATCHDOG, check_drive_replay
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -215,13 +216,8 @@ def test_free_running_applies_the_newest_command_before_each_tick(tmp_path, scen
     assert result["complete"] and result["fault"] is None
     assert timing["mode"] == "free_running" and "first command received after it" in timing["latency_definition"]
     trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
-    applied, commanded = trace["torque_applied_nm"], trace["torque_command_nm"]
-    held = 0.0
-    for k in range(len(applied) - 1):
-        if k and not math.isnan(commanded[k - 1]):
-            held = commanded[k - 1]
-        assert applied[k] == held, k
+    check_free_running(trace)
     # a period without a command (its row's command NaN) is missing; the last row's is never filed
-    assert timing["missing_commands"] == int(np.isnan(commanded[:-1]).sum())
+    assert timing["missing_commands"] == int(np.isnan(trace["torque_command_nm"][:-1]).sum())
     check_drive_replay(scenario, trace)
     assert timing["ecu"]["commands"] > 0 and timing["ecu"]["state"] == "RUNNING (1)"

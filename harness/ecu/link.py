@@ -136,7 +136,6 @@ class EcuLink:
         self._step_counts: dict[str, int] = {}  # a sequence frame's counter, by message
         self.sent_counter = -1  # the counter the echoed feedback carried last (lockstep through the mapping)
         side.describe = self.describe
-        self.first_bad: tuple[str, str] | None = None  # the first health problem: (code, message)
 
     def _checksum(self, name: str) -> tuple[int, Callable[[bytearray], int]] | None:
         checksum = self.mapping.checksums.get(name)
