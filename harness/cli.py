@@ -82,7 +82,7 @@ def _parser() -> argparse.ArgumentParser:
     for p in (run, compare, plant):
         p.add_argument("--ecu", type=Path, metavar="MAPPING",
                        help="the controller speaks its own protocol: a mapping file onto its DBC (docs/ecu-mapping.md); "
-                            "runs free-running, in realtime")
+                            "free-running in realtime by default, lockstep if its command echoes the feedback's counter")
         viewer_arguments(p)
 
     tune = sub.add_parser("tune", help="PI gains by root locus in closed form (harness.analysis.tuning)",
