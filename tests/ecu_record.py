@@ -355,8 +355,14 @@ def run_and_check_stand_in(case: EcuCase, folder: Path, scenario_path: Path, bus
     for score in STEP_SCORES:
         print(f"  {score}: ECU {ours[score]:.6g}, native under the same timing {theirs[score]:.6g}, "
               f"tolerance {tolerance[score]:.3g}")
+    window_end_s = scenario.duration_s - scenario.step_time_s
     for score in STEP_SCORES:
-        assert abs(ours[score] - theirs[score]) <= tolerance[score], score
+        a, b = ours[score], theirs[score]
+        if math.isnan(a) and math.isnan(b):
+            continue  # undefined in both: e.g. never settled by the end of a run whose timing was wrecked
+        if math.isnan(a) or math.isnan(b):  # defined in one only: the other's instant is at the run's end, within
+            a, b = (window_end_s, b) if math.isnan(a) else (a, window_end_s)
+        assert abs(a - b) <= tolerance[score], score
     return ours
 
 
