@@ -52,8 +52,14 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--force", action="store_true",
                        help="delete another run's files in --out first (the bench's own names only: "
                             + ", ".join(RUN_FILES) + ")")
+        setting_argument(p)
         add_bus_arguments(p)
         return p
+
+    def setting_argument(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--set", dest="settings", action="append", type=_setting, default=[], metavar="KEY=VALUE",
+                       help="set a scenario key over the file's, checked as the file is: a dotted key and a TOML "
+                            "value (controller.kp_nm_s_per_rad=0.3, plant.motor.inertia_kg_m2=1e-3); repeatable")
 
     def viewer_arguments(p: argparse.ArgumentParser) -> None:
         group = p.add_argument_group("rerun viewer")
@@ -104,6 +110,7 @@ def _parser() -> argparse.ArgumentParser:
     ctl.add_argument("--strategy", required=True, choices=all_strategies())
     ctl.add_argument("--scenario", default="espina_table2_no_load",
                      help="scenario whose [controller] gains and period to use (espina_table2_no_load)")
+    setting_argument(ctl)
     ctl.add_argument("--exit-on-stop", action="store_true", help="exit after the bench's STOP (one run)")
     ctl.add_argument("--account-file", type=Path, metavar="PATH",
                      help="write what the node detected (frames dropped, feedback timeouts, answers) here as JSON "
@@ -138,7 +145,7 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.command == "plant":
         args.mode, args.controller, args.strategy = "realtime", "external", None
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, dict(args.settings))
     options = BusOptions.from_args(args).resolved()
     ecu = _mapping(args, scenario, options) if args.ecu is not None else None
     args.mode = args.mode or ("realtime" if ecu is not None else "lockstep")
@@ -222,7 +229,7 @@ def _controller(args: argparse.Namespace) -> int:
 
     if args.parent_pid is not None:
         die_with_parent(args.parent_pid)
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, dict(args.settings))
     check_strategies(scenario, [args.strategy])
     codec = Codec(resources.dbc_path())
     options = BusOptions.from_args(args).resolved()
@@ -312,6 +319,15 @@ def _check_rrd(path: Path, scenario_path: Path) -> None:
         raise InputError(f"--rrd {path}: the scenario file itself")
     if path.parent.exists() and not path.parent.is_dir():
         raise InputError(f"--rrd {path}: {path.parent} is not a folder")
+
+
+def _setting(text: str):
+    from harness.schema import parse_setting
+
+    try:
+        return parse_setting(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from err
 
 
 def _folder(text: str) -> Path:

@@ -28,6 +28,7 @@ from pathlib import Path
 from harness.errors import ControllerError, InputError
 from harness.kinds import kind_of
 from harness.loop.node import NodeBase
+from harness.schema import toml_value
 from harness.wire.bus import BusOptions, open_bus
 from harness.wire.codec import Codec
 
@@ -150,9 +151,10 @@ class ProcessController(ExternalController):
     def __init__(self, scenario, strategy: str, options: BusOptions, log_path: Path,
                  cpus: frozenset[int] | None = None) -> None:
         self.account_path = log_path.with_suffix(".account.json")
+        settings = [arg for key, value in scenario.overrides for arg in ("--set", f"{key}={toml_value(value)}")]
         self.command = [sys.executable, "-m", "harness.cli", "controller", "--strategy", strategy,
-                        "--scenario", str(scenario.path), "--exit-on-stop", "--account-file", str(self.account_path),
-                        *options.cli_args()]
+                        "--scenario", str(scenario.path), *settings, "--exit-on-stop", "--account-file",
+                        str(self.account_path), *options.cli_args()]
         self.log_path = log_path
         self.cpus = cpus
         self._process: subprocess.Popen | None = None

@@ -20,7 +20,8 @@ from harness.faults.record import account_text, fault_lines
 from harness.loop.kind import LoopKind
 
 #: 2: "kind", and the phase-current results and "paper"; 3: "stopped"; 4: each result's "faults", the seeds;
-#: 5: "ecu" (the mapping of an ECU on its own protocol), timing's "latency_definition" and "ecu"
+#: 5: "ecu" (the mapping of an ECU on its own protocol), timing's "latency_definition" and "ecu", the scenario's
+#: "overrides" (its "file" the tables in force)
 REPORT_SCHEMA_VERSION = 5
 
 
@@ -79,7 +80,7 @@ def build_report(kind: LoopKind, scenario, runs: list[StrategyRun], *, mode: str
             "source": scenario.source, "description": scenario.description,
             "control_period_s": scenario.control_period_s, "duration_s": scenario.duration_s,
             "command_delay_periods": scenario.command_delay_periods, "plant_preset": scenario.plant_preset,
-            "file": scenario.raw,
+            "overrides": dict(scenario.overrides), "file": scenario.raw,
         },
         "versions": versions(),
         "units": dict(kind.metric_units),
@@ -152,7 +153,9 @@ def write_reports(kind: LoopKind, report: Mapping[str, Any], out_dir: Path) -> N
         f"# {scenario['name']}: {scenario['description']}",
         "",
         f"- source: {scenario['source']}",
-        f"- scenario file: `{scenario['path']}` (sha256 {scenario['sha256'][:12]})",
+        f"- scenario file: `{scenario['path']}` (sha256 {scenario['sha256'][:12]})"
+        + ("; overridden: " + ", ".join(f"`{k} = {v!r}`" for k, v in scenario["overrides"].items())
+           if scenario.get("overrides") else ""),
         f"- mode: {report['mode']}, control period {scenario['control_period_s'] * 1e6:g} us, "
         f"command delay {scenario['command_delay_periods']} period(s)",
         f"- bus: {report['bus']['interface']} {report['bus']['channel']}; controller: {report['controller']}",

@@ -9,7 +9,9 @@ reported as one line naming the file, the key and what is allowed, e.g.
 
 from __future__ import annotations
 
+import copy
 import hashlib
+import json
 import math
 import tomllib
 from collections.abc import Callable, Mapping
@@ -181,7 +183,8 @@ class ScenarioHead:
     plant_preset: str
     faults: tuple[FaultSpec, ...]   # [[faults]] (harness.faults.spec)
     sha256: str
-    raw: Mapping[str, Any]
+    raw: Mapping[str, Any]          # the tables in force: the file's, with the overrides applied
+    overrides: tuple[tuple[str, Any], ...]  # (dotted key, value) set over the file (harness.kinds.load_scenario)
 
     @property
     def periods(self) -> int:
@@ -229,6 +232,75 @@ def read_scenario_file(path: str | Path) -> tuple[Path, dict[str, Any], str]:
     if not isinstance(raw.get("scenario", {}), dict):
         raise ScenarioError(f"{path}: [scenario]: expected a table")
     return path, raw, hashlib.sha256(data).hexdigest()
+
+
+def apply_overrides(path: Path, raw: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of a scenario's tables with each dotted key set, as the file would set it:
+    ``{"controller.kp_nm_s_per_rad": 0.3, "faults.0.seed": 7, "faults": []}`` (tables by name, arrays of tables
+    and lists by index; one name replaces a whole table). The values are then checked by the kind's parser exactly as the file's are (an unknown key is the
+    same one line); a key that names no place in the tables is a ScenarioError (one line) here."""
+    tables = copy.deepcopy(raw)
+    for key, value in overrides.items():
+        parts = key.split(".") if isinstance(key, str) else []
+        if not parts or not all(parts):
+            raise ScenarioError(one_line(f"{path}: override {key!r}: expected a dotted key (e.g. "
+                                         "controller.kp_nm_s_per_rad, or a whole table: faults)"))
+        node: Any = tables
+        for depth, part in enumerate(parts):
+            last = depth == len(parts) - 1
+            where = ".".join(parts[:depth]) or "the file"
+            if isinstance(node, list):
+                if not part.isdigit() or int(part) >= len(node):
+                    raise ScenarioError(one_line(f"{path}: override {key}: {where} has entries 0 to {len(node) - 1}, "
+                                                 f"not {part!r}"))
+                if last:
+                    node[int(part)] = value
+                else:
+                    node = node[int(part)]
+            elif isinstance(node, dict):
+                if last:
+                    node[part] = value
+                else:
+                    node = node.setdefault(part, {})
+            else:
+                raise ScenarioError(one_line(f"{path}: override {key}: {where} is a value ({node!r}), not a table"))
+    return tables
+
+
+def toml_value(value: Any) -> str:
+    """``value`` as TOML writes it (a number, a boolean, a string, a list or an inline table of them): what
+    ``--set KEY=VALUE`` takes, so that a process the bench starts gets the same overrides."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf") if math.isinf(value) else repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a TOML basic string for what JSON escapes
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{ " + ", ".join(f"{json.dumps(str(k))} = {toml_value(v)}" for k, v in value.items()) + " }"
+    raise TypeError(f"{value!r} has no TOML form")
+
+
+def parse_setting(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` (a dotted key, a TOML value: ``controller.kp_nm_s_per_rad=0.3``, ``scenario.name="x"``);
+    ValueError (one line) if it is not one."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise ValueError(f"{text!r} is not KEY=VALUE (e.g. controller.kp_nm_s_per_rad=0.3)")
+    try:
+        return key.strip(), tomllib.loads(f"value = {value}")["value"]
+    except tomllib.TOMLDecodeError:
+        raise ValueError(f"{text!r}: {value!r} is not a TOML value (a string needs quotes: scenario.name=\"x\")")
+
+
+def overridden_sha256(sha256: str, overrides: Mapping[str, Any]) -> str:
+    """The sha256 a scenario with overrides is reported under: of its file's, then the overrides (sorted, as JSON)."""
+    text = json.dumps(sorted(overrides.items()), default=repr)
+    return hashlib.sha256(f"{sha256}\n{text}".encode()).hexdigest()
 
 
 class TableParser:
@@ -329,7 +401,7 @@ class TableParser:
             "bad_command": head.get("bad_command", BAD_COMMAND_POLICIES[0]),
             "max_overruns_pct": _optional_float(head.get("max_overruns_pct")),
             "max_tick_lateness_s": _optional_float(head.get("max_tick_lateness_s")),
-            "plant_preset": plant_preset, "sha256": self.sha256, "raw": self.raw,
+            "plant_preset": plant_preset, "sha256": self.sha256, "raw": self.raw, "overrides": (),
             "faults": self.faults(duration_s),
         }
 
