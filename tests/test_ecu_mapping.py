@@ -33,12 +33,16 @@ def load(path, scenario_name: str = "espina_table2_1khz"):
     return load_mapping(path, kind.ecu_roles, kind.ecu_motor(scenario), scenario.control_period_s)
 
 
+def native_text() -> str:
+    """The bench-protocol mapping's text, its DBC's path made absolute (a test writes it elsewhere)."""
+    return NATIVE.read_text().replace('dbc = "../../../dbc/hil_bench.dbc"', f'dbc = "{ROOT / "dbc" / "hil_bench.dbc"}"')
+
+
 def native_variant(tmp_path: Path, text: str) -> Path:
     """The bench-protocol mapping with ``text`` appended (a TOML key given twice is TOML's own error, so each
-    test writes the tables it changes instead), its DBC path made absolute."""
-    source = NATIVE.read_text().replace('dbc = "../../../dbc/hil_bench.dbc"', f'dbc = "{ROOT / "dbc" / "hil_bench.dbc"}"')
+    test writes the tables it changes instead)."""
     path = tmp_path / "mapping.toml"
-    path.write_text(source + text)
+    path.write_text(native_text() + text)
     return path
 
 
@@ -94,7 +98,7 @@ def test_a_bad_mapping_file_gives_one_line_per_mistake(tmp_path, capsys):
     """Five mistakes (a signal that does not exist, a conversion that cannot apply, a message that does not exist,
     a value that does not fit its frame, a role left unbound): five lines, each naming the file and the key, and
     exit status 2."""
-    text = NATIVE.read_text().replace('dbc = "../../../dbc/hil_bench.dbc"', f'dbc = "{ROOT / "dbc" / "hil_bench.dbc"}"')
+    text = native_text()
     text = text.replace('signal = "Speed"', 'signal = "Sped"')
     start, end = text.index("[reference.speed]"), text.index("[command.torque]")
     text = text[:start] + text[end:]                     # the speed reference left unbound
@@ -149,7 +153,7 @@ def test_each_mistake_names_its_key(tmp_path, text, wanted):
     ('running = ["RUNNING"]', 'running = []', "[heartbeat] running: missing"),
 ])
 def test_a_signal_claimed_twice_and_other_mistakes_are_one_line(tmp_path, old, new, wanted):
-    text = NATIVE.read_text().replace('dbc = "../../../dbc/hil_bench.dbc"', f'dbc = "{ROOT / "dbc" / "hil_bench.dbc"}"')
+    text = native_text()
     assert old in text
     path = tmp_path / "m.toml"
     path.write_text(text.replace(old, new, 1))
@@ -160,7 +164,7 @@ def test_a_signal_claimed_twice_and_other_mistakes_are_one_line(tmp_path, old, n
 
 
 def test_a_cycle_must_be_whole_control_periods(tmp_path):
-    text = NATIVE.read_text().replace('dbc = "../../../dbc/hil_bench.dbc"', f'dbc = "{ROOT / "dbc" / "hil_bench.dbc"}"')
+    text = native_text()
     path = tmp_path / "m.toml"
     path.write_text(text.replace('counter = "Sequence"', 'counter = "Sequence"\ncycle_s = 0.0015'))
     with pytest.raises(MappingError, match=r"\[reference.speed\] cycle_s: 0.0015 s is not a whole number"):
@@ -168,7 +172,7 @@ def test_a_cycle_must_be_whole_control_periods(tmp_path):
 
 
 def test_lockstep_needs_an_echo(tmp_path, capsys):
-    text = NATIVE.read_text().replace('dbc = "../../../dbc/hil_bench.dbc"', f'dbc = "{ROOT / "dbc" / "hil_bench.dbc"}"')
+    text = native_text()
     path = tmp_path / "m.toml"
     path.write_text("\n".join(line for line in text.splitlines() if not line.startswith("echo =")))
     status = main(["run", "espina_table2_1khz", "--strategy", "conditioned", "--ecu", str(path), "--mode", "lockstep",

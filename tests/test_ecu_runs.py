@@ -30,6 +30,7 @@ from harness.wire.bus import BusOptions
 from conftest import NETNS_RUN
 from ecu_record import ODRIVE, VESC, EcuCase, mapping_for_test, native_free_running, run_and_check_stand_in
 from realtime_record import NO_WATCHDOG
+from test_ecu_stand_ins import load_stand_in
 
 CASES = {"odrive_style": ODRIVE, "vesc_style": VESC}
 UDP_GROUP = "239.74.163.2"
@@ -56,7 +57,7 @@ def run_against_stand_in(case: EcuCase, tmp_path: Path, scenario_path: Path, *op
     """The stand-in on a virtual bus in a thread of this process, the plant free-running against it (the
     heartbeat's timeout the mapping's own with None)."""
     channel = f"ecu-{case.name}-{tmp_path.name}"
-    module = _load(case)
+    module = load_stand_in(case.name)
     stop = threading.Event()
     thread = threading.Thread(target=module.main, args=(["-i", "virtual", "-c", channel, *options],), kwargs={"stop": stop})
     scenario = load_scenario(scenario_path)
@@ -72,15 +73,6 @@ def run_against_stand_in(case: EcuCase, tmp_path: Path, scenario_path: Path, *op
         thread.join(timeout=30)
     assert not thread.is_alive()
     return json.loads(json.dumps(report))["results"]["external"], tmp_path / "out"
-
-
-def _load(case: EcuCase):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(f"stand_in_{case.name}", case.folder / "stand_in.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def disable_frames_after(out: Path, case: EcuCase, message: str, signal: str, value: str) -> list[float]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 import math
 import time
+from operator import attrgetter
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -57,7 +58,7 @@ class _Outgoing:
     """One message the bench sends: its roles' signals, its constants, its counter and checksum."""
 
     frame: Frame
-    signals: tuple[tuple[str, str, Callable[[float], float]], ...]  # (signal, side source, from SI)
+    signals: tuple[tuple[str, Callable[[LoopSide], float], Callable[[float], float]], ...]  # (signal, source, from SI)
     constants: dict[str, float]
     every_ticks: int
     counter: str | None
@@ -157,7 +158,8 @@ class EcuLink:
                 constants.update(binding.values)
             counter = next((b.counter for b in group if b.counter), None)
             out.append(_Outgoing(
-                frame, tuple((b.signal, sources[(b.table, b.role)], b.conversion.from_si) for b in group), constants,
+                frame, tuple((b.signal, attrgetter(sources[(b.table, b.role)]), b.conversion.from_si) for b in group),
+                constants,
                 max(1, round(min(b.cycle_s for b in group) / period_s)), counter,
                 modulus(self.mapping.codec, name, counter) if counter else 0, self._checksum(name)))
         return out
@@ -175,7 +177,7 @@ class EcuLink:
         side = self.side
         values = dict(out.constants)
         for signal, source, from_si in out.signals:
-            values[signal] = from_si(side.ecu_value(source))
+            values[signal] = from_si(source(side))
         if out.counter:
             values[out.counter] = out.count % out.counter_modulus
             if out.echoed:

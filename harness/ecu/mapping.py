@@ -379,7 +379,8 @@ class _Parser:
             if who == "the bench" and senders == [self.dbc_node]:
                 self.fail(where, f"{frame.name} is sent by the ECU ({self.dbc_node}) in the DBC, not by the bench")
 
-    def counter(self, where: str, frame: Frame, name: Any) -> str | None:
+    def counter(self, where: str, frame: Frame, name: Any, claim: bool = True) -> str | None:
+        """A rolling counter signal (``claim``: one of the message's roles', not a sequence frame's own)."""
         if name is None:
             return None
         signal = self.signal(where, frame, name, "counter")
@@ -389,7 +390,7 @@ class _Parser:
                 self.fail(f"{where} counter", f"{frame.name}.{signal} is not an unsigned integer with scale 1: "
                           "it cannot count")
                 return None
-            if not self.use(f"{where} counter", frame.name, signal):
+            if claim and not self.use(f"{where} counter", frame.name, signal):
                 return None
         return signal
 
@@ -632,7 +633,7 @@ class _Parser:
                 continue
             self.sender(where, frame, "the bench")
             values = self.values(where, frame, step.get("values"), bench=True)
-            frames.append(SequenceFrame(frame.name, values, self._step_counter(where, frame, step.get("counter"))))
+            frames.append(SequenceFrame(frame.name, values, self.counter(where, frame, step.get("counter"), claim=False)))
         timeout_s, repeat_s = table.get("timeout_s", ENABLE_TIMEOUT_S), table.get("repeat_s", REPEAT_S)
         for key, value in (("timeout_s", timeout_s), ("repeat_s", repeat_s)):
             if not _is_number(value) or value <= 0:
@@ -641,20 +642,6 @@ class _Parser:
             self.fail("[enable]", "needs a [heartbeat]: the state to wait for")
         return FrameSequence(tuple(frames), float(timeout_s) if _is_number(timeout_s) else ENABLE_TIMEOUT_S,
                              float(repeat_s) if _is_number(repeat_s) else REPEAT_S)
-
-    def _step_counter(self, where: str, frame: Frame, name: Any) -> str | None:
-        """A sequence frame's rolling counter (its own: the frame is sent on its own)."""
-        if name is None:
-            return None
-        signal = self.signal(where, frame, name, "counter")
-        if signal is None:
-            return None
-        definition = frame.message.get_signal_by_name(signal)
-        if definition.is_float or definition.scale != 1 or definition.offset != 0 or definition.is_signed:
-            self.fail(f"{where} counter", f"{frame.name}.{signal} is not an unsigned integer with scale 1: it cannot "
-                      "count")
-            return None
-        return signal
 
     def _checksums(self) -> dict[str, Checksum]:
         tables = self.raw.get("checksum", {})

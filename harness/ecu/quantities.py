@@ -98,7 +98,7 @@ class EcuRole:
     """A quantity a kind of loop exchanges with an ECU.
 
     ``family`` says which units can carry it; ``source`` is what the plant side gives for it
-    (:meth:`harness.loop.side.LoopSide.ecu_value`) or, for a command, what it becomes.
+    (an attribute path on it: ``plant.speed_rad_s``) or, for a command, what it becomes.
     """
 
     family: str

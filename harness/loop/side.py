@@ -200,13 +200,6 @@ class LoopSide:
         whose ``source`` it is (:class:`harness.ecu.quantities.EcuRole`)."""
         raise NotImplementedError
 
-    def ecu_value(self, source: str) -> float:
-        """The quantity an ECU role's ``source`` names (``plant.speed_rad_s``, ``speed_ref_rad_s``) now."""
-        value = self
-        for name in source.split("."):
-            value = getattr(value, name)
-        return float(value)
-
     # -- the mechanism --------------------------------------------------------
 
     def step(self, k: int, command: Any) -> None:
