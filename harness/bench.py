@@ -9,15 +9,19 @@ stop signal that comes while a run is written up waits until it is
 
 from __future__ import annotations
 
+import logging
 import shutil
 import signal
 import time
 import traceback
+from collections.abc import Mapping
 from pathlib import Path
+from types import MappingProxyType
+from typing import Any
 
 import numpy as np
 
-from harness import resources
+from harness import criteria, resources
 from harness.affinity import pinned, plan_cpus
 from harness.ecu.clock import EcuLockstepClock, FreeRunningClock
 from harness.ecu.link import ECU_COLUMNS, EcuLink
@@ -43,6 +47,7 @@ from harness.wire.codec import Codec
 MODES = ("lockstep", "realtime")
 EXTERNAL = "external"  # the result label of a controller the bench did not start
 UNFINISHED = "unfinished: the bench is still running, or it was killed"  # the report's "stopped" until the end
+log = logging.getLogger(__name__)
 
 
 def default_strategies(scenario) -> list[str]:
@@ -50,11 +55,17 @@ def default_strategies(scenario) -> list[str]:
     return kind_of(scenario).default_strategies(scenario)
 
 
-def check_strategies(scenario, strategies: list[str]) -> None:
-    """HilError (one line) if a strategy does not belong to the scenario's kind."""
+def check_strategies(scenario, strategies: list[str], laws: Mapping[str, Any] = MappingProxyType({})) -> None:
+    """HilError (one line) if a strategy does not belong to the scenario's kind (``laws``: the labels of your
+    own controllers, :mod:`harness.controllers.interface`, each allowed; a label may not be a strategy's)."""
     allowed = kind_of(scenario).strategies
+    for label in laws:
+        if label in allowed or label == EXTERNAL:
+            raise InputError(f"a controller of yours may not be labelled {label!r}, a reference strategy's name")
+    if len(set(strategies)) != len(strategies):
+        raise InputError(f"a strategy or controller given twice: {', '.join(strategies)}")
     for strategy in strategies:
-        if strategy not in allowed and strategy != EXTERNAL:
+        if strategy not in allowed and strategy != EXTERNAL and strategy not in laws:
             raise InputError(f"strategy {strategy!r} is not for {scenario.kind} scenarios; allowed: {', '.join(allowed)}")
 
 
@@ -63,13 +74,15 @@ def _clock(mode: str, side: LoopSide, busy_poll: bool) -> LockstepClock | Realti
 
 
 def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, controller_mode: str,
-                 codec: Codec, frame_writer: FrameLogWriter, mode: str = "lockstep", progress=print,
-                 rerun_log: RerunLog | None = None, ecu: EcuMapping | None = None) -> tuple[StrategyRun, str | None]:
+                 codec: Codec, frame_writer: FrameLogWriter, mode: str = "lockstep", progress=log.info,
+                 rerun_log: RerunLog | None = None, ecu: EcuMapping | None = None,
+                 law: Any = None) -> tuple[StrategyRun, str | None]:
     """Run one strategy (its frame log through ``frame_writer``); returns its result and, if a stop (Ctrl-C,
     SIGTERM, SIGHUP) came during the run or as it was written up, why the bench must stop.
 
     ``ecu``: the controller speaks its own protocol through this mapping (:mod:`harness.ecu`), on the
-    free-running clock."""
+    free-running clock. ``law``: your own controller (:mod:`harness.controllers.interface`), labelled
+    ``strategy``, run by the bench's node."""
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
     kind = kind_of(scenario)
@@ -100,7 +113,7 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
         bus = open_bus(options, own=own)
         try:
             with managed_controller(controller_mode, scenario, strategy, options, codec, controller_log,
-                                    cpus.controller if cpus else None) as controller:
+                                    cpus.controller if cpus else None, law) as controller:
                 layer = None
                 hooks = {}
                 if record is not None and any(spec.family != "plant" for spec in scenario.faults):
@@ -186,11 +199,15 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
                               "controller": sorted(cpus.controller) if controller_mode == "process" else None}
             timing["busy_poll"] = busy_poll
         fault = side.fault if side is not None else None
+        metrics = kind.score(scenario, strategy, columns, codec)
+        outcomes = criteria.check(scenario.criteria, strategy, metrics, kind.paper_scores(scenario, strategy),
+                                  kind.metric_units)
         run = StrategyRun(
             strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
             fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
-            metrics=kind.score(scenario, strategy, columns, codec), files=files, timing=timing,
+            metrics=metrics, files=files, timing=timing,
             faults=record.summary() if record is not None else [],
+            criteria=[outcome.as_dict() for outcome in outcomes],
         )
         del columns
         shutil.rmtree(spill_dir, ignore_errors=True)
@@ -214,11 +231,14 @@ def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray
 
 
 def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOptions,
-                 controller_mode: str, mode: str = "lockstep", progress=print,
-                 viewer: ViewerOptions = ViewerOptions(), on_report=None, ecu: EcuMapping | None = None) -> dict:
+                 controller_mode: str, mode: str = "lockstep", progress=log.info,
+                 viewer: ViewerOptions = ViewerOptions(), on_report=None, ecu: EcuMapping | None = None,
+                 laws: Mapping[str, Any] = MappingProxyType({})) -> dict:
     """Run every strategy in turn and write report.json and report.md into ``out_dir``.
 
     ``ecu``: the controller speaks its own protocol through this mapping (realtime only: free-running).
+    ``laws``: your own controllers by label (:mod:`harness.controllers.interface`); a strategy that names
+    one runs it. ``progress``: where a line on each run's progress goes (this module's logger).
 
     ``viewer`` says where the rerun recording goes (nowhere by default). ``on_report(report)`` is called
     once the runs are over and their report written, before the bench waits for a viewer to be closed.
@@ -226,7 +246,7 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
     if mode not in MODES:
         raise InputError(f"unknown mode {mode!r}; allowed: {', '.join(MODES)}")
     kind = kind_of(scenario)
-    check_strategies(scenario, strategies)
+    check_strategies(scenario, strategies, laws)
     options = options.resolved()
     controller_mode = resolve_mode(controller_mode, options, mode)
     open_bus(options).shutdown()  # a bus that cannot be opened is one error, not one per strategy
@@ -261,15 +281,18 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
         codec = Codec(resources.dbc_path())
         start_resource_tracker()  # before any shared memory
         frame_writer = FrameLogWriter()
-        rerun_log = RerunLog(viewer, scenario, strategies, warn=progress) if viewer.enabled else None
+        rerun_log = RerunLog(viewer, scenario, strategies, warn=log.warning) if viewer.enabled else None
         for strategy in strategies:
             started = time.perf_counter()
             run, stopped = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec,
-                                        frame_writer, mode, progress, rerun_log, ecu)
+                                        frame_writer, mode, progress, rerun_log, ecu, laws.get(strategy))
             runs.append(run)
             status = "ok" if run.complete else f"INCOMPLETE: {run.error}"
             if run.fault:
                 status += f"; PLANT FAULT: {run.fault}"
+            failed = [outcome["why"] for outcome in run.criteria if not outcome["passed"]]
+            if failed:
+                status += "; CRITERIA FAILED: " + "; ".join(failed)
             progress(f"{scenario.name} / {strategy}: {status} ({time.perf_counter() - started:.1f} s)")
             if stopped is not None:
                 break

@@ -14,11 +14,13 @@ this module again as its ``__main__``, and needs none of them (they were
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import signal
 import sys
 import threading
 import traceback
+from contextlib import contextmanager
 from pathlib import Path
 
 import harness
@@ -27,8 +29,9 @@ from harness.lifeline import STOP_SIGNALS, die_with_parent, stop_signals_held
 
 #: hil's exit statuses besides 0: a failure (the bus, the controller, the frame log), bad input (an
 #: InputError, as argparse's own usage errors), a run left incomplete, a plant fault, a realtime run whose
-#: timing was not held (its scenario's budget), an interruption.
-EXIT_FAILED, EXIT_USAGE, EXIT_INCOMPLETE, EXIT_FAULT, EXIT_TIMING, EXIT_INTERRUPTED = 1, 2, 3, 4, 5, 130
+#: timing was not held (its scenario's budget), a criterion of the scenario's [criteria] that failed, an
+#: interruption. The first that applies, in this order.
+EXIT_FAILED, EXIT_USAGE, EXIT_INCOMPLETE, EXIT_FAULT, EXIT_TIMING, EXIT_CRITERIA, EXIT_INTERRUPTED = 1, 2, 3, 4, 5, 6, 130
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -41,6 +44,9 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hil", description="HIL bench for motor-drive controllers over CAN")
     parser.add_argument("--version", action="version", version=f"hil-bench {harness.__version__}")  # pyproject's too
     parser.add_argument("--debug", action="store_true", help="show an error's traceback instead of one line")
+    loudness = parser.add_mutually_exclusive_group()
+    loudness.add_argument("-v", "--verbose", action="store_true", help="log what the bench does in detail (stderr)")
+    loudness.add_argument("-q", "--quiet", action="store_true", help="log only warnings and errors (stderr)")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def scenario_command(name: str, help_text: str) -> argparse.ArgumentParser:
@@ -76,6 +82,11 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--strategy", choices=all_strategies(),
                      help="the reference controller to start (required unless --controller external)")
     compare = scenario_command("compare", "run every strategy against a scenario and print the paper's table")
+    run.add_argument("--law", action="append", default=[], metavar="MODULE:FACTORY",
+                     help="your own controller instead of --strategy: FACTORY(scenario) returns it "
+                          "(harness.controllers.interface, docs/api.md)")
+    compare.add_argument("--law", action="append", default=[], metavar="MODULE:FACTORY",
+                         help="your own controller, run after the strategies; repeatable")
     for p in (run, compare):
         p.add_argument("--mode", choices=MODES,
                        help="lockstep (deterministic, as fast as the bus allows; the default) or realtime (on the "
@@ -107,7 +118,12 @@ def _parser() -> argparse.ArgumentParser:
     ctl = sub.add_parser("controller", help="serve a reference controller (speed or phase current) on a CAN bus",
                          description="serve a reference controller on a CAN bus until stopped: the scenario's "
                                      "loop says which (a speed PI, or three phase-current PI/PR controllers)")
-    ctl.add_argument("--strategy", required=True, choices=all_strategies())
+    who = ctl.add_mutually_exclusive_group(required=True)
+    who.add_argument("--strategy", choices=all_strategies())
+    who.add_argument("--law", metavar="MODULE:FACTORY", help="your own controller: FACTORY(scenario) returns it")
+    # For the bench that starts it (harness.launch.ProcessController): its law, pickled, and the run's label.
+    who.add_argument("--law-file", type=Path, help=argparse.SUPPRESS)
+    ctl.add_argument("--label", help=argparse.SUPPRESS)
     ctl.add_argument("--scenario", default="espina_table2_no_load",
                      help="scenario whose [controller] gains and period to use (espina_table2_no_load)")
     setting_argument(ctl)
@@ -134,61 +150,59 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from harness.bench import EXTERNAL, check_strategies, default_strategies, run_scenario
-    from harness.kinds import kind_of, load_scenario
-    from harness.launch import resolve_mode
-    from harness.limits import trace_disk_bytes
-    from harness.out_folder import prepare
+    """hil run, compare and plant: :class:`harness.api.Bench` with the command line's options."""
+    from harness.api import Bench, load_scenario
+    from harness.bench import default_strategies
+    from harness.controllers.interface import load_law
+    from harness.kinds import kind_of
     from harness.report import comparison_table
     from harness.view.options import ViewerOptions
     from harness.wire.bus import BusOptions
 
     if args.command == "plant":
-        args.mode, args.controller, args.strategy = "realtime", "external", None
+        args.mode, args.controller, args.strategy, args.law = "realtime", "external", None, []
     scenario = load_scenario(args.scenario, dict(args.settings))
-    options = BusOptions.from_args(args).resolved()
-    ecu = _mapping(args, scenario, options) if args.ecu is not None else None
-    args.mode = args.mode or ("realtime" if ecu is not None else "lockstep")
     if args.controller == "external":
         if args.command == "compare":
             raise InputError("compare starts each strategy's controller itself; use 'hil run --controller external'")
-        if options.interface == "virtual":
-            raise InputError("an external controller cannot reach a virtual bus, which lives inside this process; "
-                           "use -i socketcan, udp_multicast, pcan, ...")
-        strategies = [args.strategy or EXTERNAL]
+        if args.law:
+            raise InputError("--law: the bench runs your controller itself; not with --controller external")
+        controllers = [args.strategy]
     elif args.command == "run":
-        if args.strategy is None:
-            raise InputError("--strategy is required unless --controller external")
-        strategies = [args.strategy]
+        if args.strategy is not None and args.law:
+            raise InputError("give --strategy or --law, not both")
+        if args.strategy is None and len(args.law) != 1:
+            raise InputError("hil run takes one --law (hil compare takes several)" if args.law
+                             else "--strategy is required unless --controller external")
+        controllers = [args.strategy] if args.strategy else [load_law(args.law[0], scenario)]
     else:
-        strategies = default_strategies(scenario)
-    check_strategies(scenario, strategies)
-    resolve_mode(args.controller, options, args.mode)
-    if args.rrd is not None:
-        _check_rrd(args.rrd, scenario.path)
+        controllers = [*default_strategies(scenario), *(load_law(spec, scenario) for spec in args.law)]
     viewer = ViewerOptions(rrd_path=None if args.no_rrd else (args.rrd or args.out / "trace.rrd"),
                            spawn=args.view, connect_url=args.connect, serve_web_bind=args.serve_web)
+    bench = Bench(args.out, BusOptions.from_args(args), args.mode, args.controller, args.ecu, viewer=viewer,
+                  force=args.force)
     kind = kind_of(scenario)
-    prepare(args.out, args.force, trace_disk_bytes(scenario.periods + 1, len(kind.columns), len(strategies)))
 
     def show(report: dict) -> None:  # before the bench waits for a viewer to be closed
-        print(kind.headline(scenario, args.mode))
+        print(kind.headline(scenario, report["mode"]))
         print(comparison_table(kind, report))
         print(f"report: {args.out / 'report.md'}", flush=True)
 
-    report = run_scenario(scenario, strategies, args.out, options, args.controller, args.mode,
-                          progress=lambda line: print(line, file=sys.stderr, flush=True), viewer=viewer,
-                          on_report=show, ecu=ecu)
-    if not report["complete"]:
+    return _exit_status(bench.compare(scenario, controllers, folder=args.out, on_report=show))
+
+
+def _exit_status(report) -> int:
+    """hil's exit status for a :class:`harness.results.Report`, its reasons on stderr."""
+    if not report.complete:
         print("hil: error: some runs are incomplete; see report.md", file=sys.stderr)
         return EXIT_INCOMPLETE
-    if any(result["fault"] for result in report["results"].values()):
+    if report.faulted:
         print("hil: error: the plant faulted; see report.md", file=sys.stderr)
         return EXIT_FAULT
-    late = {name: result["timing"]["not_held"] for name, result in report["results"].items()
-            if result["timing"].get("held") is False}
-    for name, result in report["results"].items():
-        timing = result["timing"]
+    late = {name: result.timing["not_held"] for name, result in report.results.items()
+            if result.timing.get("held") is False}
+    for name, result in report.results.items():
+        timing = result.timing
         if timing.get("held") is None and timing.get("overruns"):  # realtime, no budget set
             print(f"hil: warning: {name}: {timing['overruns']} of {timing['periods']} periods overran (a budget: "
                   "[scenario] max_overruns_pct, max_tick_lateness_s)", file=sys.stderr)
@@ -196,25 +210,12 @@ def _run(args: argparse.Namespace) -> int:
         print("hil: error: the timing was not held: " + "; ".join(f"{name}: {why}" for name, why in late.items()),
               file=sys.stderr)
         return EXIT_TIMING
+    if report.passed is False:
+        for name, result in report.results.items():
+            for why in result.failed_criteria:
+                print(f"hil: error: {name}: criterion failed: {why}", file=sys.stderr)
+        return EXIT_CRITERIA
     return 0
-
-
-def _mapping(args: argparse.Namespace, scenario, options):
-    """--ecu: the mapping file, checked against its DBC, the scenario's kind and period, and the bus."""
-    from harness import resources
-    from harness.ecu.mapping import load_mapping
-    from harness.kinds import kind_of
-
-    kind = kind_of(scenario)
-    if kind.ecu_roles is None:
-        raise InputError(f"--ecu: a {scenario.kind} loop has no roles an ECU's protocol can be mapped onto")
-    mapping = load_mapping(args.ecu, kind.ecu_roles, kind.ecu_motor(scenario), scenario.control_period_s,
-                           fd=options.fd)
-    bench_dbc = resources.dbc_path().read_bytes()
-    if args.controller != "external" and args.command != "plant" and mapping.codec.path.read_bytes() != bench_dbc:
-        raise InputError(f"--ecu {args.ecu}: a reference strategy speaks the bench's own protocol, and this mapping's "
-                         f"DBC is {mapping.codec.path.name}: use hil plant, or --controller external")
-    return mapping
 
 
 def _controller(args: argparse.Namespace) -> int:
@@ -222,6 +223,7 @@ def _controller(args: argparse.Namespace) -> int:
 
     from harness import resources
     from harness.bench import check_strategies
+    from harness.controllers.interface import law_label, load_law, read_law
     from harness.kinds import load_scenario
     from harness.launch import make_node, open_node_bus
     from harness.wire.bus import BusOptions
@@ -230,15 +232,22 @@ def _controller(args: argparse.Namespace) -> int:
     if args.parent_pid is not None:
         die_with_parent(args.parent_pid)
     scenario = load_scenario(args.scenario, dict(args.settings))
-    check_strategies(scenario, [args.strategy])
+    law = None
+    if args.law_file is not None:
+        law = read_law(args.law_file)
+    elif args.law is not None:
+        law = load_law(args.law, scenario)
+    label = args.strategy or law_label(law, args.label)
+    if law is None:
+        check_strategies(scenario, [args.strategy])
     codec = Codec(resources.dbc_path())
     options = BusOptions.from_args(args).resolved()
     bus = open_node_bus(options, codec, scenario)
     node = None
     try:
-        node = make_node(bus, codec, scenario, args.strategy, answer_lag_periods=args.answer_lag,
+        node = make_node(bus, codec, scenario, label, law, answer_lag_periods=args.answer_lag,
                          silent_after_periods=args.silent_after)
-        print(f"hil controller: {args.strategy} on {options.interface}:{options.channel}, "
+        print(f"hil controller: {label} on {options.interface}:{options.channel}, "
               f"period {node.period_us} us", file=sys.stderr, flush=True)
         if args.ready_fd is not None:
             os.write(args.ready_fd, b"ready\n")
@@ -308,19 +317,6 @@ def _viewer_url(text: str) -> str:
         raise argparse.ArgumentTypeError(str(err)) from err
 
 
-def _check_rrd(path: Path, scenario_path: Path) -> None:
-    """--rrd: a recording's file (``.rrd``: never the DBC, a preset nor another file the run writes), and not
-    the scenario either, whatever its name."""
-    if path.suffix != ".rrd":
-        raise InputError(f"--rrd {path}: expected a file name ending in .rrd (a rerun recording)")
-    if path.is_dir():
-        raise InputError(f"--rrd {path}: a folder, not a file")
-    if path.exists() and path.samefile(scenario_path):
-        raise InputError(f"--rrd {path}: the scenario file itself")
-    if path.parent.exists() and not path.parent.is_dir():
-        raise InputError(f"--rrd {path}: {path.parent} is not a folder")
-
-
 def _setting(text: str):
     from harness.schema import parse_setting
 
@@ -359,6 +355,23 @@ def _scenarios(args: argparse.Namespace) -> int:
     for name, kind, description in rows:
         print(f"{name:<{name_width}}  {kind:<{kind_width}}  {description}".rstrip())
     return 0
+
+
+@contextmanager
+def _logging_to_stderr(level: int):
+    """The library's log (the ``harness`` loggers) on stderr, a line a record, from ``level`` up, until the
+    command ends (hil runs inside a test's process too: its logging is left as it was)."""
+    logger = logging.getLogger("harness")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    saved_level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(level)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(saved_level)
 
 
 RESEND_S = 0.01  # after a stop signal that landed in a finalizer (_Stops)
@@ -417,7 +430,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     commands = {"controller": _controller, "tune": _tune, "scenarios": _scenarios}
     try:
-        return commands.get(args.command, _run)(args)
+        with _logging_to_stderr(logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO):
+            return commands.get(args.command, _run)(args)
     except RunInterrupted as err:
         print(f"hil: {err}", file=sys.stderr)
         return EXIT_INTERRUPTED

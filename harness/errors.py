@@ -52,5 +52,10 @@ class ControllerError(HilError):
     """The controller under test misbehaved: died, faulted, or disagreed on the period."""
 
 
+class LawError(InputError):
+    """Your own controller (``harness.controllers.interface``) does not keep the interface: a missing method,
+    a command that is not a number, a ``--law`` that cannot be imported, a law that cannot be pickled."""
+
+
 class RunInterrupted(HilError):
     """The user stopped a run (Ctrl-C); its partial outputs were written."""

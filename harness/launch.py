@@ -24,7 +24,9 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
+from harness.controllers.interface import save_law
 from harness.errors import ControllerError, InputError
 from harness.kinds import kind_of
 from harness.loop.node import NodeBase
@@ -58,13 +60,16 @@ class ExternalController:
         return None
 
 
-def make_node(bus, codec: Codec, scenario, strategy: str, **options) -> NodeBase:
-    """The reference controller node of ``strategy`` for the scenario's kind, on ``bus``.
+def make_node(bus, codec: Codec, scenario, strategy: str, law: Any = None, **options) -> NodeBase:
+    """The reference controller node of ``strategy`` for the scenario's kind, on ``bus``; or, given a
+    ``law`` (:mod:`harness.controllers.interface`), the node that runs it (``strategy`` is then its label).
 
     ``options`` are NodeBase's (the fault injections, the log); its feedback watchdog is the scenario's
     ``controller_watchdog_s`` unless they say otherwise.
     """
     options = {"feedback_timeout_s": scenario.controller_watchdog_s, **options}
+    if law is not None:
+        return kind_of(scenario).make_law_node(bus, codec, scenario, law, **options)
     return kind_of(scenario).make_node(bus, codec, scenario, strategy, **options)
 
 
@@ -74,13 +79,13 @@ def open_node_bus(options: BusOptions, codec: Codec, scenario):
 
 
 class InlineController(ExternalController):
-    def __init__(self, scenario, strategy: str, options: BusOptions, codec: Codec) -> None:
-        self._args = (codec, scenario, strategy)
+    def __init__(self, scenario, strategy: str, options: BusOptions, codec: Codec, law: Any = None) -> None:
+        self._args = (codec, scenario, strategy, law)
         self._options = options
         self._node: NodeBase | None = None
 
     def __enter__(self) -> InlineController:
-        codec, scenario, _ = self._args
+        codec, scenario, _, _ = self._args
         self._node = make_node(open_node_bus(self._options, codec, scenario), *self._args)
         self._waiting = self._node.bus.queue.qsize  # inline runs on python-can's VirtualBus only
         return self
@@ -96,8 +101,9 @@ class InlineController(ExternalController):
 
 
 class ThreadController(ExternalController):
-    def __init__(self, scenario, strategy: str, options: BusOptions, codec: Codec) -> None:
+    def __init__(self, scenario, strategy: str, options: BusOptions, codec: Codec, law: Any = None) -> None:
         self._strategy = strategy
+        self._law = law
         self._scenario = scenario
         self._options = options
         self._codec = codec
@@ -109,7 +115,7 @@ class ThreadController(ExternalController):
 
     def _serve(self) -> None:
         try:
-            self._node = make_node(self._bus, self._codec, self._scenario, self._strategy)
+            self._node = make_node(self._bus, self._codec, self._scenario, self._strategy, self._law)
             self._node.serve(exit_on_stop=True, stop=self._stop)
         except Exception as err:  # reported to the bench by check()
             self._error = err
@@ -141,7 +147,9 @@ class ProcessController(ExternalController):
     killed one: :mod:`harness.lifeline`). Entered once the controller has said it is ready: its bus is
     open and its node made (``--ready-fd``), so that the START handshake's ``startup_timeout_s`` times the
     handshake, not a slow machine's Python start. It writes its account (``--account-file``) as it exits,
-    next to its log: ``controller_<strategy>.account.json``."""
+    next to its log: ``controller_<strategy>.account.json``. A law of yours goes to it pickled, next to its
+    log (``controller_<label>.law.pickle``), and the child imports its class from this process's
+    ``sys.path`` (its ``PYTHONPATH``)."""
 
     #: for a controller process to open its bus: a cold Python importing python-can and cantools took
     #: over 30 s in the vcan lane's emulated guest; a dead process is an error at once
@@ -149,10 +157,17 @@ class ProcessController(ExternalController):
     READY_POLL_S = 0.25  # its liveness is looked at this often meanwhile
 
     def __init__(self, scenario, strategy: str, options: BusOptions, log_path: Path,
-                 cpus: frozenset[int] | None = None) -> None:
+                 cpus: frozenset[int] | None = None, law: Any = None) -> None:
         self.account_path = log_path.with_suffix(".account.json")
         settings = [arg for key, value in scenario.overrides for arg in ("--set", f"{key}={toml_value(value)}")]
-        self.command = [sys.executable, "-m", "harness.cli", "controller", "--strategy", strategy,
+        who = ["--strategy", strategy]
+        self.env = None
+        if law is not None:
+            law_path = log_path.with_suffix(".law.pickle")
+            save_law(law, law_path)
+            who = ["--law-file", str(law_path), "--label", strategy]
+            self.env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+        self.command = [sys.executable, "-m", "harness.cli", "controller", *who,
                         "--scenario", str(scenario.path), *settings, "--exit-on-stop", "--account-file",
                         str(self.account_path), *options.cli_args()]
         self.log_path = log_path
@@ -167,7 +182,7 @@ class ProcessController(ExternalController):
                 self._process = subprocess.Popen(
                     [*self.command, "--ready-fd", str(said_ready_fd), "--parent-pid", str(os.getpid())],
                     stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, pass_fds=(said_ready_fd,),
-                    process_group=0)
+                    process_group=0, env=self.env)
             fd, said_ready_fd = said_ready_fd, None
             os.close(fd)
             if self.cpus:
@@ -252,15 +267,16 @@ def resolve_mode(mode: str, options: BusOptions, timing: str = "lockstep") -> st
 
 
 def managed_controller(mode: str, scenario, strategy: str, options: BusOptions, codec: Codec,
-                       log_path: Path, cpus: frozenset[int] | None = None):
-    """The context manager that runs the controller of one strategy's run (``mode`` from resolve_mode).
+                       log_path: Path, cpus: frozenset[int] | None = None, law: Any = None):
+    """The context manager that runs the controller of one strategy's run (``mode`` from resolve_mode):
+    the reference ``strategy``'s, or your own ``law`` (labelled ``strategy``).
 
     ``cpus``: where a controller process may run (realtime runs keep the plant's CPU for the plant).
     """
     if mode == "external":
         return ExternalController()
     if mode == "inline":
-        return InlineController(scenario, strategy, options, codec)
+        return InlineController(scenario, strategy, options, codec, law)
     if mode == "thread":
-        return ThreadController(scenario, strategy, options, codec)
-    return ProcessController(scenario, strategy, options, log_path, cpus)
+        return ThreadController(scenario, strategy, options, codec, law)
+    return ProcessController(scenario, strategy, options, log_path, cpus, law)

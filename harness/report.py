@@ -21,8 +21,9 @@ from harness.loop.kind import LoopKind
 
 #: 2: "kind", and the phase-current results and "paper"; 3: "stopped"; 4: each result's "faults", the seeds;
 #: 5: "ecu" (the mapping of an ECU on its own protocol), timing's "latency_definition" and "ecu", the scenario's
-#: "overrides" (its "file" the tables in force)
-REPORT_SCHEMA_VERSION = 5
+#: "overrides" (its "file" the tables in force); 6: "criteria" and "passed" (the report's and each result's),
+#: each result's "paper" (the paper's values of its scores)
+REPORT_SCHEMA_VERSION = 6
 
 
 @dataclass
@@ -39,6 +40,13 @@ class StrategyRun:
     timing: dict[str, float] = field(default_factory=dict)
     #: the scenario's [[faults]], each with what it injected and what was detected (harness.faults.record)
     faults: list[dict[str, Any]] = field(default_factory=list)
+    #: the scenario's [criteria] that apply, each checked (harness.criteria.Outcome.as_dict)
+    criteria: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool | None:
+        """Whether every criterion held; None if the scenario has none for this run."""
+        return all(outcome["passed"] for outcome in self.criteria) if self.criteria else None
 
 
 def versions() -> dict[str, str]:
@@ -69,6 +77,7 @@ def build_report(kind: LoopKind, scenario, runs: list[StrategyRun], *, mode: str
         "schema_version": REPORT_SCHEMA_VERSION,
         "kind": scenario.kind,
         "complete": bool(runs) and all(r.complete for r in runs) and stopped is None,
+        "passed": None if all(r.passed is None for r in runs) else all(r.passed is not False for r in runs),
         "stopped": stopped,
         "mode": mode,
         "bus": dict(bus),
@@ -82,11 +91,14 @@ def build_report(kind: LoopKind, scenario, runs: list[StrategyRun], *, mode: str
             "command_delay_periods": scenario.command_delay_periods, "plant_preset": scenario.plant_preset,
             "overrides": dict(scenario.overrides), "file": scenario.raw,
         },
+        "criteria": [criterion.describe() for criterion in scenario.criteria],
         "versions": versions(),
         "units": dict(kind.metric_units),
         "results": {
             r.strategy: {**r.metrics, "complete": r.complete, "error": r.error, "fault": r.fault,
-                         "fault_t_s": r.fault_t_s, "files": r.files, "timing": r.timing, "faults": r.faults}
+                         "fault_t_s": r.fault_t_s, "files": r.files, "timing": r.timing, "faults": r.faults,
+                         "passed": r.passed, "criteria": r.criteria,
+                         "paper": kind.paper_scores(scenario, r.strategy)}
             for r in runs
         },
         "paper": kind.paper(scenario),
@@ -104,12 +116,23 @@ def comparison_table(kind: LoopKind, report: Mapping[str, Any], markdown: bool =
     results = report["results"]
     header = ["", *results]
     rows = kind.table_rows(results, report["paper"])
+    if any(result.get("criteria") for result in results.values()):
+        rows.append(["criteria", *(_verdict(result) for result in results.values())])
     if markdown:
         lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         lines += ["| " + " | ".join(row) + " |" for row in rows]
         return "\n".join(lines)
     widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
     return "\n".join("  ".join(str(c).rjust(w) for c, w in zip(r, widths)) for r in [header, *rows])
+
+
+def _verdict(result: Mapping[str, Any]) -> str:
+    """A result's criteria in a table cell: ``pass 3/3``, ``FAIL 1/3``, or ``-`` if none applies."""
+    outcomes = result.get("criteria") or []
+    if not outcomes:
+        return "-"
+    held = sum(outcome["passed"] for outcome in outcomes)
+    return f"{'pass' if held == len(outcomes) else 'FAIL'} {held}/{len(outcomes)}"
 
 
 def _num(value: float | None, spec: str, scale: float = 1.0) -> str:
@@ -163,6 +186,8 @@ def write_reports(kind: LoopKind, report: Mapping[str, Any], out_dir: Path) -> N
            f"`{report['ecu']['dbc']}`)"] if report.get("ecu") else []),
         f"- complete: {'yes' if report['complete'] else '**no**'}"
         + (f"; stopped: {report['stopped']}" if report["stopped"] else ""),
+        *([f"- criteria: {'all held' if report['passed'] else '**some failed**'}"] if report.get("passed") is not None
+          else []),
         "",
         *kind.summary_lines(report, comparison_table(kind, report, markdown=True)),
         "## All scores",
@@ -180,6 +205,8 @@ def write_reports(kind: LoopKind, report: Mapping[str, Any], out_dir: Path) -> N
                 shown = "-" if value is None else f"{value:.6g} {units[key]}"
                 lines.append(f"- {key}: {shown}")
         lines += kind.result_lines(result)
+        for outcome in result.get("criteria") or []:
+            lines.append(f"- criterion {'held' if outcome['passed'] else '**FAILED**'}: {outcome['why']}")
         lines += _timing_lines(result["timing"])
         if result.get("faults"):
             lines += fault_lines(result["faults"])

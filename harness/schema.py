@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from harness import resources
+from harness.criteria import Criterion, parse_criteria
 from harness.errors import ScenarioError
 from harness.faults.spec import FaultParser, FaultSpec
 from harness.limits import MAX_PERIODS, MAX_SCENARIO_FILE_BYTES
@@ -182,6 +183,7 @@ class ScenarioHead:
     max_tick_lateness_s: float | None
     plant_preset: str
     faults: tuple[FaultSpec, ...]   # [[faults]] (harness.faults.spec)
+    criteria: tuple[Criterion, ...]  # [criteria]: bands on the scores, checked after every run (harness.criteria)
     sha256: str
     raw: Mapping[str, Any]          # the tables in force: the file's, with the overrides applied
     overrides: tuple[tuple[str, Any], ...]  # (dotted key, value) set over the file (harness.kinds.load_scenario)
@@ -306,14 +308,16 @@ def overridden_sha256(sha256: str, overrides: Mapping[str, Any]) -> str:
 class TableParser:
     """The checks every kind's parser shares; a kind's subclass sets ``schema`` (table: keys),
     ``required_tables``, ``plant_sections`` (the [plant] sub-tables its plant parses itself), ``roles``
-    (its frames, which ``[[faults]]`` may target) and ``plant_fault_kinds`` (the plant faults its plant
-    applies, :data:`harness.faults.spec.PLANT_KINDS`)."""
+    (its frames, which ``[[faults]]`` may target), ``plant_fault_kinds`` (the plant faults its plant
+    applies, :data:`harness.faults.spec.PLANT_KINDS`) and ``metric_units`` (its scores, which
+    ``[criteria]`` may put bands on)."""
 
     schema: dict[str, dict[str, Key]]
     required_tables: tuple[str, ...] = ("scenario", "controller")
     plant_sections: tuple[str, ...] = ()
     roles: FrameRoles
     plant_fault_kinds: frozenset[str] = frozenset()
+    metric_units: Mapping[str, str]
 
     def __init__(self, path: Path, raw: dict[str, Any], sha256: str) -> None:
         self.path, self.raw, self.sha256 = path, raw, sha256
@@ -342,10 +346,10 @@ class TableParser:
 
     def head(self) -> tuple[dict[str, Any], float, float]:
         """The [scenario] table, checked with the tables present; its duration and period."""
-        unknown = set(self.raw) - set(self.schema) - {"faults"}
+        unknown = set(self.raw) - set(self.schema) - {"faults", "criteria"}
         if unknown:
             raise self.fail(f"[{sorted(unknown)[0]}]", f"unknown table; allowed: {', '.join(self.schema)}, "
-                            "[[faults]]")
+                            "[[faults]], [criteria]")
         for name in self.required_tables:
             if name not in self.raw:
                 raise self.fail(f"[{name}]", "missing (required table)")
@@ -403,6 +407,7 @@ class TableParser:
             "max_tick_lateness_s": _optional_float(head.get("max_tick_lateness_s")),
             "plant_preset": plant_preset, "sha256": self.sha256, "raw": self.raw, "overrides": (),
             "faults": self.faults(duration_s),
+            "criteria": parse_criteria(self.raw.get("criteria"), self.metric_units, self.fail),
         }
 
     def faults(self, duration_s: float) -> tuple[FaultSpec, ...]:

@@ -87,6 +87,11 @@ class LoopKind(ABC):
                   **options: Any) -> NodeBase:
         """The reference controller node of ``strategy`` on ``bus`` (``options``: NodeBase's)."""
 
+    @abstractmethod
+    def make_law_node(self, bus: can.BusABC, codec: Codec, scenario: ScenarioHead, law: Any,
+                      **options: Any) -> NodeBase:
+        """The node that runs your own controller ``law`` (:mod:`harness.controllers.interface`) on ``bus``."""
+
     def ecu_motor(self, scenario: ScenarioHead) -> Motor:
         """The pole pairs and torque constant an ECU's units may need (erpm, a current command)."""
         raise NotImplementedError
@@ -101,6 +106,10 @@ class LoopKind(ABC):
     @abstractmethod
     def paper(self, scenario: ScenarioHead) -> dict[str, Any]:
         """What the paper says of this scenario (report.json's ``paper``)."""
+
+    def paper_scores(self, scenario: ScenarioHead, strategy: str) -> dict[str, float]:
+        """The paper's values of ``strategy``'s scores, in the scores' units (a key left out: none given)."""
+        return {}
 
     @abstractmethod
     def table_rows(self, results: Mapping[str, Mapping[str, Any]], paper: Mapping[str, Any]) -> list[list[str]]:

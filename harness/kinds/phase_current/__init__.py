@@ -14,7 +14,7 @@ from typing import Any
 from harness.controllers.current import STRATEGIES, PhaseCurrentController
 from harness.kinds.phase_current import scores, views
 from harness.kinds.phase_current.layout import COLUMNS, FRAMES
-from harness.kinds.phase_current.node import PhaseControllerNode
+from harness.kinds.phase_current.node import PhaseControllerNode, PhaseLawNode
 from harness.kinds.phase_current.scenario import PhaseParser, PhaseScenario
 from harness.kinds.phase_current.side import PhaseCurrentSide
 from harness.loop.kind import LoopKind
@@ -46,6 +46,9 @@ class PhaseCurrent(LoopKind):
 
     def make_node(self, bus, codec, scenario, strategy, **options: Any) -> PhaseControllerNode:
         return PhaseControllerNode(bus, codec, PhaseCurrentController(strategy, scenario.controller), **options)
+
+    def make_law_node(self, bus, codec, scenario, law, **options: Any) -> PhaseLawNode:
+        return PhaseLawNode(bus, codec, law, scenario.control_period_s, **options)
 
     def score(self, scenario, strategy, columns, codec) -> dict[str, Any]:
         telemetry_limit_v = codec.bounds(FRAMES.telemetry, "OutputA")[1]

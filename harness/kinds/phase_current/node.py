@@ -15,6 +15,7 @@ from types import MappingProxyType
 import can
 
 from harness.controllers.current import PhaseCurrentController
+from harness.controllers.interface import PhaseCurrentLaw, PhaseOutput, check_law, phase_commands_v
 from harness.kinds.phase_current.layout import FRAMES
 from harness.loop.node import NodeBase
 from harness.wire.codec import Codec
@@ -48,4 +49,34 @@ class PhaseControllerNode(NodeBase):
                 "Law": self.controller.law_id, "FixedPoint": int(self.controller.fixed_point), "CounterEcho": counter,
             }),
             self._command({"Va": commands_v[0], "Vb": commands_v[1], "Vc": commands_v[2]}, counter),
+        ]
+
+
+class PhaseLawNode(PhaseControllerNode):
+    """Your own phase-current law (:class:`~harness.controllers.interface.PhaseCurrentLaw`) behind the same
+    node: its answer three voltages (the command alone) or a PhaseOutput (with the telemetry), reported as
+    law ``external`` in floating point."""
+
+    def __init__(self, bus: can.BusABC, codec: Codec, law: PhaseCurrentLaw, period_s: float, **options) -> None:
+        check_law(law, PhaseCurrentLaw)
+        NodeBase.__init__(self, bus, codec, period_s, **options)
+        self.controller = law
+        self.references_a = (0.0, 0.0, 0.0)
+        self._telemetry = codec.frame("PhaseControllerTelemetry")
+        self._law_id = self._telemetry.choice("Law", "external")
+
+    def _on_feedback(self, feedback: dict[str, float]) -> list[can.Message]:
+        out = self.controller.update(self.references_a, (feedback["Ia"], feedback["Ib"], feedback["Ic"]))
+        counter = feedback["Counter"]
+        if not isinstance(out, PhaseOutput):
+            va, vb, vc = phase_commands_v(out)
+            return [self._command({"Va": va, "Vb": vb, "Vc": vc}, counter)]
+        va, vb, vc = phase_commands_v(out.commands_v)
+        (ya, yb, yc), (sa, sb, sc) = out.outputs_v, out.saturated
+        return [
+            self._telemetry.encode({
+                "OutputA": ya, "OutputB": yb, "OutputC": yc, "SaturatedA": int(sa), "SaturatedB": int(sb),
+                "SaturatedC": int(sc), "Law": self._law_id, "FixedPoint": 0, "CounterEcho": counter,
+            }),
+            self._command({"Va": va, "Vb": vb, "Vc": vc}, counter),
         ]

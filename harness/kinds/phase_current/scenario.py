@@ -26,6 +26,7 @@ from harness.controllers.current import STRATEGIES, PhaseControllerSettings, Pha
 from harness.controllers.current.arithmetic import FixedPointFormat
 from harness.controllers.current.laws import LawGains
 from harness.kinds.phase_current.layout import FRAMES
+from harness.kinds.phase_current.scores import PHASE_METRIC_UNITS
 from harness.schema import (COMMON_SCENARIO_KEYS, POSITIVE, Key, Profile, ScenarioHead, TableParser, choice, integer,
                             number, text)
 from harness.wire.codec import Codec
@@ -184,6 +185,7 @@ class PhaseParser(TableParser):
     schema = SCHEMA
     plant_sections = ("rl_load",)
     roles = FRAMES
+    metric_units = PHASE_METRIC_UNITS
 
     def scenario(self) -> PhaseScenario:
         head, duration_s, period_s = self.head()

@@ -36,7 +36,7 @@ from harness.analysis.ac import (TIME_TOLERANCE_S, analysis_window, analysis_win
                                  saturation_end_chunked, saturation_end_s, saturation_exit_chunked,
                                  saturation_exit_s, thd, tone_phasors, window_rows)
 from harness.analysis.chunks import CHUNK_ROWS, Column, blocks, where_span
-from harness.controllers.current import split_strategy
+from harness.controllers.current import STRATEGIES, split_strategy
 from harness.controllers.current.arithmetic import FixedPoint
 from harness.kinds.phase_current.layout import PHASES
 from harness.report import cell
@@ -64,7 +64,7 @@ def frequency_response(scenario, strategy: str, columns: Mapping[str, Column],
     waveform, settings, period_s = scenario.waveform, scenario.controller, scenario.control_period_s
     gains = settings.gains
     w_t = gains.resonant_rad_s * period_s
-    if split_strategy(strategy)[1] == "fixed":
+    if strategy in STRATEGIES and split_strategy(strategy)[1] == "fixed":  # a law of yours is in floats
         w_t = FixedPoint(settings.fixed_point).coefficient(w_t) / (1 << settings.fixed_point.coefficient_fraction_bits)
     w_d = discrete_resonance_rad_s(w_t, period_s)
     t_s, e, y = columns["t_s"], columns["ea_v"], columns["ya_v"]

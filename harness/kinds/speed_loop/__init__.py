@@ -13,7 +13,7 @@ from typing import Any
 from harness.controllers.speed import STRATEGIES, SpeedLoopController
 from harness.kinds.speed_loop import scores, views
 from harness.kinds.speed_loop.layout import COLUMNS, ECU_ROLES, FRAMES
-from harness.kinds.speed_loop.node import SpeedControllerNode
+from harness.kinds.speed_loop.node import SpeedControllerNode, SpeedLawNode
 from harness.kinds.speed_loop.scenario import KIND, Scenario, SpeedLoopParser
 from harness.kinds.speed_loop.side import SpeedPlantSide
 from harness.ecu.quantities import Motor
@@ -45,11 +45,17 @@ class SpeedLoop(LoopKind):
         return SpeedControllerNode(bus, codec, controller, STRATEGIES[strategy].telemetry_id,
                                    scenario.control_period_s, **options)
 
+    def make_law_node(self, bus, codec, scenario, law, **options: Any) -> SpeedLawNode:
+        return SpeedLawNode(bus, codec, law, scenario.control_period_s, **options)
+
     def score(self, scenario, strategy, columns, codec) -> dict[str, float]:
         return scores.score_trace(scenario, columns)
 
     def paper(self, scenario) -> dict[str, Any]:
         return {"table": scenario.paper_table, "results": scenario.paper_results}
+
+    def paper_scores(self, scenario, strategy) -> dict[str, float]:
+        return scores.paper_scores(scenario.paper_results, strategy)
 
     def table_rows(self, results, paper):
         return scores.table_rows(results, paper)

@@ -14,7 +14,8 @@ from types import MappingProxyType
 
 import can
 
-from harness.controllers.speed import SpeedLoopController
+from harness.controllers.interface import SpeedLaw, check_law, torque_command_nm
+from harness.controllers.speed import PiOutput, SpeedLoopController
 from harness.kinds.speed_loop.layout import FRAMES
 from harness.loop.node import NodeBase
 from harness.wire.codec import Codec
@@ -54,3 +55,29 @@ class SpeedControllerNode(NodeBase):
     def _warm_up(self) -> None:
         probe = self._feedback.encode({"Speed": 0.0, "Iq": 0.0, "Id": 0.0, "Counter": 0})
         self._answer(copy.deepcopy(self.controller), self._feedback.decode(probe)["Speed"], 0)
+
+
+class SpeedLawNode(SpeedControllerNode):
+    """Your own speed law (:class:`~harness.controllers.interface.SpeedLaw`) behind the same node: its
+    answer a float (the command alone) or a PiOutput (with the telemetry), reported as strategy
+    ``external``. No warm-up: a law of yours need not be copyable."""
+
+    def __init__(self, bus: can.BusABC, codec: Codec, law: SpeedLaw, period_s: float, **options) -> None:
+        check_law(law, SpeedLaw)
+        super().__init__(bus, codec, law, codec.frame("ControllerTelemetry").choice("Strategy", "external"),
+                         period_s, **options)
+
+    def _answer(self, controller, speed_rad_s: float, counter: float) -> list[can.Message]:
+        out = controller.update(self.speed_ref_rad_s, speed_rad_s)
+        if isinstance(out, PiOutput):
+            return [
+                self._telemetry.encode({
+                    "Integrator": out.integrator, "UnsaturatedOutput": out.unsaturated_output,
+                    "Saturated": int(out.saturated), "Strategy": self.strategy_id, "CounterEcho": counter,
+                }),
+                self._command({"TorqueRef": torque_command_nm(out.output)}, counter),
+            ]
+        return [self._command({"TorqueRef": torque_command_nm(out)}, counter)]
+
+    def _warm_up(self) -> None:
+        pass

@@ -16,6 +16,7 @@ from harness import resources
 from harness.analysis.step import StepScoreSettings
 from harness.controllers.speed import STRATEGIES, PiGains, SpeedControllerSettings
 from harness.kinds.speed_loop.layout import FRAMES
+from harness.kinds.speed_loop.scores import METRIC_UNITS
 from harness.limits import substeps_allowed
 from harness.schema import (COMMON_SCENARIO_KEYS, POSITIVE, Key, Profile, ScenarioHead, TableParser, boolean,
                             choice, fraction_pair, number, text)
@@ -80,6 +81,7 @@ class SpeedLoopParser(TableParser):
     plant_sections = PLANT_SECTIONS
     roles = FRAMES
     plant_fault_kinds = frozenset({"inertia_step", "load_step", "dc_bus_dip"})
+    metric_units = METRIC_UNITS
 
     def scenario(self) -> Scenario:
         head, duration_s, period_s = self.head()

@@ -101,6 +101,12 @@ def score_long_trace(scenario, columns: Mapping[str, Column], chunk_rows: int = 
     return scores
 
 
+def paper_scores(paper_results: Mapping[str, Mapping[str, float]], strategy: str) -> dict[str, float]:
+    """Tables II/III's values of ``strategy`` (the scenario's ``[paper.results]``) in the scores' units."""
+    given = paper_results.get(strategy, {})
+    return {key: given[paper_key] / scale for _, key, scale, paper_key in TABLE_ROWS if paper_key in given}
+
+
 def table_rows(results: Mapping[str, Mapping[str, Any]], paper: Mapping[str, Any]) -> list[list[str]]:
     """Tables II/III's layout: our value, the paper's in brackets."""
     paper_results = paper.get("results", {})

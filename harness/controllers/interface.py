@@ -1,0 +1,150 @@
+"""Your own controller in the loop: the interface the bench's controller node calls, for each kind of loop.
+
+A controller ("a law") is any object with ``reset`` and ``update``; the bench's
+controller node (:mod:`harness.loop.node`) does the CAN side: it decodes each
+feedback frame, calls ``update`` once for it, and sends the answer (and the
+telemetry, if the law gives it) with the feedback's counter echoed; it calls
+``reset`` at the bench's START and RESET. The node runs in the bench's own
+process (inline in lockstep, a thread in realtime, on python-can's virtual
+bus) or in a child process on any other bus (the law is pickled and loaded
+there). ``docs/api.md`` shows both, and ``examples/laws/`` has one.
+
+The bench's reference controllers have the same interface
+(:class:`harness.controllers.speed.SpeedLoopController`); a law you write
+sees the raw reference (the reference strategies put eq (10)'s pre-filter in
+front of their PI: do the same in yours if you want it).
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import pickle
+import re
+from pathlib import Path
+from typing import Any, NamedTuple, Protocol, runtime_checkable
+
+from harness.controllers.speed.base import PiOutput
+from harness.errors import LawError
+
+LABEL = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+
+
+@runtime_checkable
+class SpeedLaw(Protocol):
+    """A speed controller: the speed loop of Espina et al. Fig. 1 (``kind = "speed_loop"``).
+
+    ``update`` is one sample, every control period: the speed reference and the measured speed in rad/s
+    (``SpeedReference.SpeedRef`` and ``Feedback.Speed``), and it returns the torque command in N.m
+    (``Command.TorqueRef``: the plant applies it after the scenario's command delay, clipped to its torque
+    limit), as a float, or as a :class:`~harness.controllers.speed.base.PiOutput` to send its telemetry too
+    (``ControllerTelemetry``: the integrator, the output before saturation, whether it saturated; the trace's
+    ``integrator_nm``, ``unsaturated_output_nm`` and ``saturated`` columns, else left empty).
+    """
+
+    def reset(self, speed_ref_rad_s: float) -> None:
+        """Clear the controller's state (START, RESET); the newest speed reference is given."""
+
+    def update(self, speed_ref_rad_s: float, speed_rad_s: float) -> float | PiOutput:
+        """One sample: the torque command in N.m (or it with its telemetry)."""
+
+
+class PhaseOutput(NamedTuple):
+    """One sample of a phase-current law with its telemetry (``PhaseControllerTelemetry``)."""
+
+    commands_v: tuple[float, float, float]   # phase voltages a, b, c (PhaseVoltageCommand)
+    outputs_v: tuple[float, float, float]    # each phase's output y before saturation, in its own unit
+    saturated: tuple[bool, bool, bool]
+
+
+@runtime_checkable
+class PhaseCurrentLaw(Protocol):
+    """Three phase-current controllers: Ghoshal and John's loop (``kind = "phase_current"`` or ``open_loop``).
+
+    ``update`` is one sample: the three reference and measured phase currents in A
+    (``PhaseCurrentReference``, ``PhaseCurrents``), and it returns the three phase voltage commands in V
+    (``PhaseVoltageCommand``) as a sequence of floats, or as a :class:`PhaseOutput` to send its telemetry too.
+    """
+
+    def reset(self) -> None:
+        """Clear the controllers' states (START, RESET)."""
+
+    def update(self, references_a: tuple[float, float, float],
+               currents_a: tuple[float, float, float]) -> tuple[float, float, float] | PhaseOutput:
+        """One sample: the phase voltage commands in V (or them with the telemetry)."""
+
+
+def torque_command_nm(value: Any) -> float:
+    """A speed law's answer as a finite float (N.m); LawError (one line) for anything else."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+        return float(value)
+    raise LawError(f"the controller's update returned {value!r}: expected a finite torque command in N.m "
+                   "(a float) or a PiOutput")
+
+
+def phase_commands_v(value: Any) -> tuple[float, float, float]:
+    """A phase-current law's answer as three finite floats (V); LawError (one line) for anything else."""
+    try:
+        a, b, c = value
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in (a, b, c)):
+            return float(a), float(b), float(c)
+    except (TypeError, ValueError):
+        pass
+    raise LawError(f"the controller's update returned {value!r}: expected three finite phase voltages in V "
+                   "or a PhaseOutput")
+
+
+def check_law(law: Any, interface: type) -> None:
+    """LawError unless ``law`` has the interface's ``reset`` and ``update``."""
+    if not isinstance(law, interface):
+        missing = [name for name in ("reset", "update") if not callable(getattr(law, name, None))]
+        raise LawError(f"{type(law).__name__} is not a {interface.__name__}: it has no "
+                       f"{' or '.join(missing)} method (harness.controllers.interface)")
+
+
+def law_label(law: Any, label: str | None = None) -> str:
+    """The name a law's run is reported and filed under: ``label``, else the law's ``name`` attribute, else
+    its class's name; LawError unless it is a file-name-safe word (letters, digits, ``_ . -``)."""
+    label = label or getattr(law, "name", None) or type(law).__name__
+    if not isinstance(label, str) or not LABEL.fullmatch(label):
+        raise LawError(f"a controller's label {label!r}: expected up to 64 letters, digits, '_', '.' or '-', "
+                       "starting with a letter or digit")
+    return label
+
+
+def load_law(spec: str, scenario: Any) -> Any:
+    """``MODULE:ATTR`` (``hil run --law``): the module imported, ``ATTR(scenario)`` called; the law it returns.
+
+    LawError (one line) if the module cannot be imported or has no such attribute; what ``ATTR`` raises
+    is the law's own error."""
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise LawError(f"--law {spec!r}: expected MODULE:FACTORY (e.g. examples.laws.back_calculation:from_scenario)")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise LawError(f"--law {spec}: cannot import {module_name}: {err}") from err
+    try:
+        factory = getattr(module, attr)
+    except AttributeError:
+        raise LawError(f"--law {spec}: {module_name} has no {attr}") from None
+    return factory(scenario)
+
+
+def save_law(law: Any, path: Path) -> None:
+    """Pickle ``law`` for a controller process (:func:`read_law`); LawError if it cannot be pickled."""
+    try:
+        data = pickle.dumps(law)
+    except (pickle.PicklingError, TypeError, AttributeError) as err:
+        raise LawError(f"the controller {type(law).__name__} cannot be pickled for a controller process "
+                       f"({err}): define its class at a module's top level, or run it in this process "
+                       "(on the virtual bus)") from err
+    path.write_bytes(data)
+
+
+def read_law(path: Path) -> Any:
+    """The law :func:`save_law` wrote (its class imported as the bench's process imported it)."""
+    try:
+        return pickle.loads(path.read_bytes())
+    except (OSError, pickle.UnpicklingError, ImportError, AttributeError) as err:
+        raise LawError(f"cannot load the controller from {path}: {err}") from err
