@@ -27,7 +27,7 @@ from typing import Any
 
 from harness import resources
 from harness.analysis.step import StepScoreSettings
-from harness.controllers.interface import PhaseCurrentLaw, PhaseOutput, SpeedLaw, law_label, load_law
+from harness.controllers.interface import PhaseCurrentLaw, PhaseOutput, SpeedLaw, check_law, law_label, load_law
 from harness.controllers.speed import PiOutput, PreFilter
 from harness.criteria import Band, Criterion, Outcome, check_band
 from harness.errors import HilError, InputError, LawError, RunInterrupted, ScenarioError
@@ -136,6 +136,7 @@ class Bench:
             elif isinstance(controller, str):
                 strategies.append(controller)
             else:
+                check_law(controller, kind.law_interface)
                 name = law_label(controller, (labels or {}).get(i))
                 laws[name] = controller
                 strategies.append(name)

@@ -167,8 +167,7 @@ def check(criteria: tuple[Criterion, ...], strategy: str, scores: Mapping[str, f
         band = criterion.band_for(paper_value)
         against = ""
         if criterion.paper:
-            against = ("the paper gives no value for this strategy" if band is None
-                       else f"the paper's {paper_value:.6g}")
+            against = "the paper gives no value for this strategy" if band is None else "around the paper's value"
         value = scores.get(criterion.score)
         outcomes.append(check_band(criterion.score, math.nan if value is None else float(value), band,
                                    units.get(criterion.score, ""), against=against))

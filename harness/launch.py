@@ -86,7 +86,12 @@ class InlineController(ExternalController):
 
     def __enter__(self) -> InlineController:
         codec, scenario, _, _ = self._args
-        self._node = make_node(open_node_bus(self._options, codec, scenario), *self._args)
+        bus = open_node_bus(self._options, codec, scenario)
+        try:
+            self._node = make_node(bus, *self._args)
+        except BaseException:
+            bus.shutdown()
+            raise
         self._waiting = self._node.bus.queue.qsize  # inline runs on python-can's VirtualBus only
         return self
 

@@ -50,6 +50,7 @@ class LoopKind(ABC):
     frames                    its FrameRoles
     columns                   its trace columns, in file order
     strategies                every reference strategy its node can run
+    law_interface             what your own controller implements
     metric_units              every score a result has, and its unit
     series_views, end_marks   what :meth:`views` and :meth:`marks` give
     ========================  ===================================================
@@ -60,6 +61,8 @@ class LoopKind(ABC):
     columns: ClassVar[tuple[str, ...]]
     strategies: ClassVar[tuple[str, ...]]
     metric_units: ClassVar[Mapping[str, str]]
+    #: the interface your own controller keeps (harness.controllers.interface)
+    law_interface: ClassVar[type]
     #: what an ECU on its own protocol may exchange with this loop (None: no ECU can be mapped onto it)
     ecu_roles: ClassVar[EcuRoles | None] = None
     series_views: ClassVar[Mapping[str, Sequence[Series]]] = {}

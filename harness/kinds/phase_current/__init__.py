@@ -17,6 +17,7 @@ from harness.kinds.phase_current.layout import COLUMNS, FRAMES
 from harness.kinds.phase_current.node import PhaseControllerNode, PhaseLawNode
 from harness.kinds.phase_current.scenario import PhaseParser, PhaseScenario
 from harness.kinds.phase_current.side import PhaseCurrentSide
+from harness.controllers.interface import PhaseCurrentLaw
 from harness.loop.kind import LoopKind
 
 SUMMARY_NOTE = ("Phase a; y is the controller's output before saturation, in its own unit (its telemetry; '>=' "
@@ -30,6 +31,7 @@ class PhaseCurrent(LoopKind):
     name = "phase_current"
     frames = FRAMES
     columns = COLUMNS
+    law_interface = PhaseCurrentLaw
     strategies = STRATEGIES
     metric_units = scores.PHASE_METRIC_UNITS
     series_views = views.VIEWS

@@ -17,6 +17,7 @@ from harness.kinds.speed_loop.node import SpeedControllerNode, SpeedLawNode
 from harness.kinds.speed_loop.scenario import KIND, Scenario, SpeedLoopParser
 from harness.kinds.speed_loop.side import SpeedPlantSide
 from harness.ecu.quantities import Motor
+from harness.controllers.interface import SpeedLaw
 from harness.loop.kind import LoopKind
 
 
@@ -25,6 +26,7 @@ class SpeedLoop(LoopKind):
     frames = FRAMES
     ecu_roles = ECU_ROLES
     columns = COLUMNS
+    law_interface = SpeedLaw
     strategies = tuple(STRATEGIES)
     metric_units = scores.METRIC_UNITS
     series_views = views.VIEWS

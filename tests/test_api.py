@@ -1,0 +1,234 @@
+"""harness.api: typed results, your own controller in the loop, the CLI over it.
+
+The independent references: report.json and the trace file read with the csv
+module (the result is a view of them); the bench's own reference strategies,
+which the example law re-implements (Espina et al. eq (13) with K_b = 1/T_t is
+``tracking``; K_b = 0 is the PI with no anti-windup, ``none``); the paper's
+Table II values the scenario carries.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import NETNS_RUN, ROOT, run_hil, run_process
+from examples.laws.back_calculation import BackCalculation, from_scenario
+from harness.api import Bench, LawError, PiOutput, Score, load_scenario
+
+SHORT = {"scenario.duration_s": 0.12}  # past the step's first peak (~55 ms) and its settling (~60 ms)
+
+
+@pytest.fixture
+def bench(tmp_path):
+    return Bench(tmp_path, rrd=False)
+
+
+def test_a_result_is_its_report_typed_and_its_trace_the_file(bench):
+    result = bench.run("espina_table2_no_load", "conditioned", overrides=SHORT)
+    report = json.loads((result.files["folder"] / "report.json").read_text())["results"]["conditioned"]
+    assert result.complete and result.error is None and result.fault is None
+    for name, score in result.scores.items():
+        assert isinstance(score, Score) and score.unit == json.loads(
+            (result.files["folder"] / "report.json").read_text())["units"][name]
+        assert (float(score) == report[name]) if report[name] is not None else not score.defined
+    assert result.scores.rise_time_s == result.scores["rise_time_s"] == report["rise_time_s"]
+    with open(result.files["trace"], newline="") as file:
+        rows = list(csv.DictReader(file))
+    assert len(rows) == len(result.trace["t_s"]) == round(0.12 / 1e-4) + 1
+    for column in ("t_s", "speed_rad_s", "torque_command_nm", "integrator_nm"):
+        assert np.array_equal(result.trace[column], np.array([float(row[column]) for row in rows]), equal_nan=True)
+    assert np.allclose(result.trace.t_s, np.arange(len(rows)) * 1e-4, rtol=0, atol=1e-12)
+    # the paper's Table II, in seconds and rad/s
+    assert result.paper.rise_time_s == pytest.approx(50.9e-3) and result.paper.overshoot == pytest.approx(0.8)
+    assert not result.paper.iae.defined  # the paper gives no IAE
+
+
+def test_an_undefined_score_fails_every_comparison_instead_of_raising(bench):
+    # 50 ms: the response is still rising (t_r ~ 51 ms with the 10-90 % limits: it never reaches 90 % here)
+    result = bench.run("espina_table2_no_load", "conditioned", overrides={"scenario.duration_s": 0.03})
+    settling = result.scores.settling_time_s
+    assert not settling.defined and repr(settling) == "undefined" and settling.unit == "s"
+    assert not (settling < 1.0) and not (settling > 0.0) and not (settling == settling)
+    assert result.scores.iae.defined and result.scores.iae > 0
+
+
+def test_your_law_scores_bit_for_bit_like_the_reference_strategy_it_reimplements(bench):
+    scenario = load_scenario("espina_table2_no_load", SHORT)
+    law = bench.run(scenario, from_scenario(scenario))  # K_b = 1 / T_t: eq (13), the `tracking` strategy
+    reference = bench.run(scenario, "tracking")
+    assert law.strategy == "back_calculation" and law.complete
+    for column in ("speed_rad_s", "torque_command_nm", "integrator_nm", "unsaturated_output_nm", "saturated"):
+        assert np.array_equal(law.trace[column], reference.trace[column]), column
+    assert dict(law.scores) == dict(reference.scores)
+    # K_b = 0: no feedback of the excess, the PI that winds up (`none`); the codec's quantum is far below
+    # the difference between the two
+    plain = bench.run(scenario, from_scenario(scenario, back_gain_per_s=0.0), label="no_back_calculation")
+    none = bench.run(scenario, "none")
+    assert np.array_equal(plain.trace["torque_command_nm"], none.trace["torque_command_nm"])
+    assert plain.scores.overshoot > 5 * law.scores.overshoot  # windup: Table II's `none` row against tracking's
+
+
+class ProportionalOnly:
+    """A law that answers a float (no telemetry): u = Kp e, clipped."""
+
+    name = "p_only"
+
+    def __init__(self, kp: float, limit_nm: float) -> None:
+        self.kp, self.limit_nm = kp, limit_nm
+
+    def reset(self, speed_ref_rad_s: float) -> None:
+        pass
+
+    def update(self, speed_ref_rad_s: float, speed_rad_s: float) -> float:
+        return min(max(self.kp * (speed_ref_rad_s - speed_rad_s), -self.limit_nm), self.limit_nm)
+
+
+def test_a_law_without_telemetry_leaves_its_columns_empty(bench):
+    result = bench.run("espina_table2_no_load", ProportionalOnly(0.393, 1.6), overrides=SHORT)
+    assert result.complete
+    assert np.isnan(result.trace["integrator_nm"]).all() and not result.scores.saturated_time_s.defined
+    # a P controller against a plant with viscous friction keeps a steady-state error: the bench measures it
+    assert result.scores.steady_state_error > 0
+    assert np.max(np.abs(result.trace["torque_command_nm"])) == pytest.approx(1.6, abs=1e-3)
+
+
+class Broken:
+    name = "broken"
+
+    def reset(self, speed_ref_rad_s: float) -> None:
+        pass
+
+    def update(self, speed_ref_rad_s: float, speed_rad_s: float):
+        return "lots"
+
+
+def test_a_law_that_breaks_the_interface_is_one_line(bench):
+    result = bench.run("espina_table2_no_load", Broken(), overrides={"scenario.duration_s": 0.01})
+    assert not result.complete
+    assert "the controller's update returned 'lots': expected a finite torque command in N.m" in result.error
+    with pytest.raises(LawError, match="object is not a SpeedLaw: it has no reset or update method"):
+        bench.run("espina_table2_no_load", object(), label="object", overrides={"scenario.duration_s": 0.01})
+    with pytest.raises(LawError, match="label 'a b'"):
+        bench.run("espina_table2_no_load", ProportionalOnly(1, 1), label="a b")
+    with pytest.raises(Exception, match="may not be labelled 'tracking'"):
+        bench.run("espina_table2_no_load", ProportionalOnly(1, 1), label="tracking")
+
+
+def test_your_law_in_a_thread_in_realtime(bench):
+    """Realtime on the virtual bus: the law runs in a thread beside the plant's clock. Timing is the
+    machine's (2 busy cores): only what the bench guarantees is asserted."""
+    scenario = load_scenario("espina_table2_1khz", {"scenario.duration_s": 0.2})
+    result = Bench(bench.out, mode="realtime", rrd=False).run(scenario, from_scenario(scenario))
+    assert result.complete and result.timing["mode"] == "realtime"
+    assert result.timing["periods"] == 200 and math.isfinite(result.scores.iae)
+
+
+@pytest.mark.multiprocess
+def test_your_law_in_a_child_process_over_udp_scores_like_in_this_process(namespace, tmp_path):
+    """Lockstep across processes is deterministic: the law, pickled into a controller process on
+    udp_multicast, gives the trace it gives in this process."""
+    script = tmp_path / "law_run.py"
+    script.write_text(
+        "import sys\n"
+        "from harness.api import Bench, load_scenario\n"
+        "from examples.laws.back_calculation import from_scenario\n"
+        "if __name__ == '__main__':\n"
+        "    scenario = load_scenario('espina_table2_no_load', {'scenario.duration_s': 0.05})\n"
+        "    result = Bench(sys.argv[1], bus={'interface': 'udp_multicast'}, rrd=False).run(scenario, from_scenario(scenario))\n"
+        "    print(result.files['trace'])\n")
+    done = run_process([str(NETNS_RUN), sys.executable, str(script), str(tmp_path / "out")])
+    assert done.returncode == 0, done.stderr
+    trace = np.loadtxt(done.stdout.strip(), delimiter=",", skiprows=1)
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.05})
+    here = Bench(tmp_path / "here", rrd=False).run(scenario, from_scenario(scenario))
+    assert np.array_equal(trace, np.column_stack([here.trace[name] for name in here.trace]), equal_nan=True)
+    assert (tmp_path / "out" / "espina_table2_no_load-back_calculation" / "controller_back_calculation.log").exists()
+
+
+def test_hil_run_law_and_compare_with_laws(tmp_path):
+    law = "examples.laws.back_calculation:from_scenario"
+    result = run_hil("run", "espina_table2_no_load", "--law", law, "--set", "scenario.duration_s=0.06",
+                     "--no-rrd", "--out", str(tmp_path / "run"))
+    assert result.returncode == 0, result.stderr
+    assert "back_calculation" in result.stdout
+    report = json.loads((tmp_path / "run" / "report.json").read_text())
+    assert list(report["results"]) == ["back_calculation"] and report["complete"]
+    bad = run_hil("run", "espina_table2_no_load", "--law", "examples.laws.nothing:x", "--out", str(tmp_path / "bad"))
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith(
+        "hil: error: --law examples.laws.nothing:x: cannot import examples.laws.nothing")
+
+
+def test_criteria_fail_with_their_line_and_exit_6(tmp_path):
+    criteria = "criteria={overshoot_pct={max=0.5}, conditioned={rise_time_s={paper=true, tolerance_pct=10}}}"
+    result = run_hil("run", "espina_table2_no_load", "--strategy", "conditioned", "--set", "scenario.duration_s=0.12",
+                     "--set", criteria, "--no-rrd", "--out", str(tmp_path))
+    assert result.returncode == 6, result.stderr
+    failed = [line for line in result.stderr.splitlines() if line.startswith("hil: error:")]
+    assert len(failed) == 1 and failed[0].startswith(
+        "hil: error: conditioned: criterion failed: overshoot_pct = 0.9"), result.stderr
+    assert "band <= 0.5 %: outside by 0.4" in failed[0]
+    assert "FAIL 1/2" in result.stdout
+    report = json.loads((tmp_path / "report.json").read_text())
+    outcomes = report["results"]["conditioned"]["criteria"]
+    assert report["passed"] is False and [o["passed"] for o in outcomes] == [False, True]
+    # Table II's t_r, 50.9 ms, +- 10 %
+    assert outcomes[1]["low"] == pytest.approx(0.9 * 50.9e-3) and outcomes[1]["high"] == pytest.approx(1.1 * 50.9e-3)
+
+
+def test_criteria_are_checked_for_each_strategy_and_an_undefined_score_fails(bench):
+    criteria = {"settling_time_s": {"max": 1.0}, "none": {"rise_time_s": {"paper": True, "tolerance": 1.0}}}
+    report = bench.compare("espina_table2_no_load", ["none", "conditioned"],
+                           overrides={"scenario.duration_s": 0.03, "criteria": criteria})
+    none, conditioned = report["none"], report["conditioned"]
+    assert report.passed is False and none.passed is False and conditioned.passed is False
+    assert len(none.criteria) == 2 and len(conditioned.criteria) == 1
+    assert conditioned.failed_criteria == ["settling_time_s = undefined, band <= 1 s: undefined, so outside every band"]
+    # Table II has no row for `none` in this scenario's [paper]: a band around it cannot be made
+    assert none.failed_criteria[1] == "rise_time_s = undefined: no band (the paper gives no value for this strategy)"
+
+
+@pytest.mark.parametrize(("criteria", "expected"), [
+    ({"overshot": {"max": 1}}, "[criteria] overshot: unknown score (or a strategy's table of bands)"),
+    ({"iae": {"max": 1, "target": 2}}, "[criteria] iae: give min/max, or a target"),
+    ({"iae": {"target": 2}}, "[criteria] iae: a target (or paper = true) takes one of tolerance and tolerance_pct"),
+    ({"iae": {"min": 2, "max": 1}}, "[criteria] iae: a band's low end 2 is above its high end 1"),
+    ({"tracking": {"iae": {"maximum": 1}}}, "[criteria.tracking] iae maximum: unknown key; allowed: min, max"),
+    ({"iae": {"max": "1"}}, "[criteria] iae max: expected a finite number, got '1'"),
+])
+def test_a_criterion_that_cannot_be_checked_is_one_line(criteria, expected):
+    with pytest.raises(Exception) as raised:
+        load_scenario("espina_table2_no_load", {"criteria": criteria})
+    assert expected in str(raised.value) and "\n" not in str(raised.value)
+
+
+def test_the_library_logs_and_hil_quiet_silences_it(bench, tmp_path, caplog):
+    with caplog.at_level(logging.INFO, logger="harness"):
+        bench.run("espina_table2_no_load", "clamp", overrides={"scenario.duration_s": 0.01})
+    assert any(r.name == "harness.bench" and r.getMessage().endswith("clamp: running") for r in caplog.records)
+    loud = run_hil("run", "espina_table2_no_load", "--strategy", "clamp", "--set", "scenario.duration_s=0.01",
+                   "--no-rrd", "--out", str(tmp_path / "loud"))
+    quiet = run_hil("-q", "run", "espina_table2_no_load", "--strategy", "clamp", "--set", "scenario.duration_s=0.01",
+                    "--no-rrd", "--out", str(tmp_path / "quiet"))
+    assert loud.returncode == quiet.returncode == 0
+    assert "clamp: running" in loud.stderr and "running" not in quiet.stderr
+    assert "clamp: running" not in loud.stdout  # progress is never on stdout
+    assert quiet.stdout.splitlines()[0] == loud.stdout.splitlines()[0]  # the table is
+
+
+def test_a_pi_output_law_defined_in_a_test_is_fine_in_process(bench):
+    class Clamped(BackCalculation):
+        name = "clamped_local"
+
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.01})
+    settings = scenario.controller
+    law = Clamped(settings.gains.kp_nm_s_per_rad, settings.gains.ki_nm_per_rad, 1.6, 1e-4, 0.0)
+    result = bench.run(scenario, law)
+    assert result.complete and isinstance(law.update(0.0, 0.0), PiOutput)
+    assert str(ROOT) in str(sys.modules["examples.laws.back_calculation"].__file__)
