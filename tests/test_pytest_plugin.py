@@ -118,7 +118,8 @@ def test_bad_interface(hil_bench):
     result.assert_outcomes(failed=1)
     output = result.stdout.str()
     assert "hil-bench: unknown CAN interface 'nosuchbus'" in output
-    assert "Traceback" not in output and "harness/api.py" not in output
+    # (not "Traceback": an inline run shares this process's stderr with multiprocessing's resource tracker)
+    assert "BusOptionError" not in output and "harness/api.py" not in output and "wire/bus.py" not in output
 
 
 def test_options_are_listed_and_the_fixture_is_the_plugins(pytester):
