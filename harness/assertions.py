@@ -99,7 +99,7 @@ def check_limits(values: Mapping[str, float], limits: Mapping[str, Limit | None]
                                        against="the paper gives no value for this strategy"))
         else:
             outcomes.append(check_band(score, value, Band.around(paper_value, tolerance_pct=tolerance_pct),
-                                       units.get(score, ""), against=f"the paper's {paper_value:.6g}"))
+                                       units.get(score, ""), against="around the paper's value"))
     return outcomes
 
 

@@ -31,7 +31,7 @@ No autouse fixture, no output on import; the plugin's fixtures are ``hil_bench``
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path

@@ -20,7 +20,7 @@ import pytest
 
 from conftest import NETNS_RUN, ROOT, run_hil, run_process
 from examples.laws.back_calculation import BackCalculation, from_scenario
-from harness.api import Bench, LawError, PiOutput, Score, load_scenario
+from harness.api import Bench, LawError, PhaseOutput, PiOutput, Score, load_scenario
 
 SHORT = {"scenario.duration_s": 0.12}  # past the step's first peak (~55 ms) and its settling (~60 ms)
 
@@ -232,3 +232,40 @@ def test_a_pi_output_law_defined_in_a_test_is_fine_in_process(bench):
     result = bench.run(scenario, law)
     assert result.complete and isinstance(law.update(0.0, 0.0), PiOutput)
     assert str(ROOT) in str(sys.modules["examples.laws.back_calculation"].__file__)
+
+
+class PhaseAdapter:
+    """A phase-current law of one's own that is the bench's reference PR (Method 2, floats) behind the
+    interface: its answer with the telemetry (PhaseOutput) or, ``telemetry=False``, the voltages alone."""
+
+    def __init__(self, settings, telemetry: bool = True) -> None:
+        from harness.controllers.current import PhaseCurrentController
+
+        self.reference = PhaseCurrentController("pr_method2_float", settings)
+        self.telemetry = telemetry
+        self.name = "adapter" if telemetry else "adapter_bare"
+
+    def reset(self) -> None:
+        self.reference.reset()
+
+    def update(self, references_a, currents_a):
+        outputs, commands_v = self.reference.update(references_a, currents_a)
+        if not self.telemetry:
+            return commands_v
+        return PhaseOutput(tuple(commands_v), tuple(out.unsaturated_v for out in outputs),
+                           tuple(out.saturated for out in outputs))
+
+
+def test_your_phase_current_law_loses_nothing_through_the_node(bench):
+    """Ghoshal and John's Fig. 13 loop (PR, Method 2, eqs (10)-(13)): the reference law behind the interface
+    gives the reference strategy's trace to the last bit, telemetry included; without telemetry the same
+    currents, and y (the telemetry's) left empty."""
+    scenario = load_scenario("ghoshal_fig13_current_tracking", {"scenario.duration_s": 0.04})
+    reference = bench.run(scenario, "pr_method2_float")
+    law = bench.run(scenario, PhaseAdapter(scenario.controller))
+    bare = bench.run(scenario, PhaseAdapter(scenario.controller, telemetry=False))
+    assert reference.complete and law.complete and bare.complete
+    for column in reference.trace:
+        assert np.array_equal(law.trace[column], reference.trace[column], equal_nan=True), column
+    assert np.array_equal(bare.trace["ia_a"], reference.trace["ia_a"])
+    assert np.isnan(bare.trace["ya_v"]).all() and not np.isnan(reference.trace["ya_v"][1:]).any()

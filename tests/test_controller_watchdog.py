@@ -5,7 +5,6 @@ test moves (pure logic), except in one real-time test with generous margins."""
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import threading
@@ -109,14 +108,14 @@ def state(bench: Bench, name: str) -> int:
 
 
 @pytest.mark.parametrize("kind", list(KINDS))
-def test_feedback_stops_the_node_latches_fault_with_zero_output_until_start(kind):
+def test_feedback_stops_the_node_latches_fault_with_zero_output_until_start(kind, caplog):
     """Each kind's node (the shared NodeBase mechanism) on a fake clock: feedback every period is answered
     RUNNING; TIMEOUT_S without feedback is still fine, a microsecond more latches FAULT with one zero answer
     echoing the last counter; later feedback gets zero in FAULT; START runs again as a fresh node would
     (its answers the same bytes as a twin's that never timed out); RESET clears it too."""
     _, _, signals, outputs = KINDS[kind]
-    clock, log = FakeClock(), io.StringIO()
-    scenario, node, bench = started(kind, f"wd-{kind}", feedback_timeout_s=TIMEOUT_S, clock=clock, log=log)
+    clock = FakeClock()
+    scenario, node, bench = started(kind, f"wd-{kind}", feedback_timeout_s=TIMEOUT_S, clock=clock)
     _, twin, twin_bench = started(kind, f"wd-{kind}-twin", feedback_timeout_s=None)
     running, fault, idle = state(bench, "RUNNING"), state(bench, "FAULT"), state(bench, "IDLE")
     period_s = scenario.control_period_s
@@ -145,7 +144,7 @@ def test_feedback_stops_the_node_latches_fault_with_zero_output_until_start(kind
         clock.now_s += 10.0
         node.pump(node.bus.queue.qsize)
         assert bench.answers() == []  # one report only: latched
-        assert log.getvalue().count("feedback watchdog") == 1
+        assert sum("feedback watchdog" in r.getMessage() for r in caplog.records if r.name == "harness.loop.node") == 1
         account = node.account()
         assert account["feedback_timeouts"] == 1
         assert account["first_feedback_timeout_s"] == pytest.approx(5 * period_s + TIMEOUT_S + 1e-6, abs=1e-9)
@@ -184,11 +183,11 @@ def test_feedback_stops_the_node_latches_fault_with_zero_output_until_start(kind
             b.bus.shutdown()
 
 
-def test_no_feedback_at_all_after_start_latches_fault_without_a_report():
+def test_no_feedback_at_all_after_start_latches_fault_without_a_report(caplog):
     """The clock starts at START: no feedback for the timeout after it latches FAULT, with nothing to echo
     (no answer); the first feedback then gets zero torque in FAULT."""
-    clock, log = FakeClock(), io.StringIO()
-    _, node, bench = started("speed_loop", "wd-silent", feedback_timeout_s=TIMEOUT_S, clock=clock, log=log)
+    clock = FakeClock()
+    _, node, bench = started("speed_loop", "wd-silent", feedback_timeout_s=TIMEOUT_S, clock=clock)
     try:
         bench.control("START")
         node.pump(node.bus.queue.qsize)
@@ -196,7 +195,7 @@ def test_no_feedback_at_all_after_start_latches_fault_without_a_report():
         clock.now_s += TIMEOUT_S + 1e-6
         node.pump(node.bus.queue.qsize)
         assert bench.answers() == [] and node.feedback_timeouts == 1
-        assert "none since START" in log.getvalue()
+        assert "none since START" in caplog.text
         bench.feedback(KINDS["speed_loop"][2], 0)
         node.pump(node.bus.queue.qsize)
         assert bench.answers() == [{"TorqueRef": 0, "ControllerState": state(bench, "FAULT"), "CounterEcho": 0}]
@@ -211,7 +210,7 @@ def test_the_watchdog_trips_on_the_real_clock_in_serve():
     frames are queued before it
     runs; it answers them, then no more come and it reports FAULT on its own (waited for up to 30 s). The
     report echoes the last counter it answered RUNNING, and all it answers after is zero in FAULT."""
-    _, node, bench = started("speed_loop", "wd-real", feedback_timeout_s=2.0, log=io.StringIO())
+    _, node, bench = started("speed_loop", "wd-real", feedback_timeout_s=2.0)
     running, fault = state(bench, "RUNNING"), state(bench, "FAULT")
     stop = threading.Event()
     thread = threading.Thread(target=node.serve, kwargs={"exit_on_stop": True, "stop": stop}, daemon=True)
@@ -266,7 +265,7 @@ class WatchdogNode(SpeedControllerNode):
 
     def __init__(self, *args, **options) -> None:
         self.fake_clock = FakeClock()
-        super().__init__(*args, feedback_timeout_s=TIMEOUT_S, clock=self.fake_clock, log=io.StringIO(), **options)
+        super().__init__(*args, feedback_timeout_s=TIMEOUT_S, clock=self.fake_clock, **options)
         self.jumped = False
         self.feedbacks = 0
 

@@ -75,7 +75,7 @@ def test_fixture_junit_properties_marker_and_failure_message(pytester):
     assert re.search(r"tracking's step \(.*\): \d+ of \d+ checks failed", output)
     assert f"overshoot_pct = {overshoot_pct:.6g} %, band <= 1 %: outside by {overshoot_pct - 1:.3g} %" in output
     assert re.search(rf"overshoot = [0-9.]+ rad/s, band \[[0-9.]+, [0-9.]+\] rad/s \({paper_overshoot:.6g} \+- "
-                     rf"[0-9.]+\) \(the paper's {paper_overshoot:.6g}\): outside by [0-9.]+ rad/s", output)
+                     rf"[0-9.]+\) \(around the paper's value\): outside by [0-9.]+ rad/s", output)
     assert "rise_time_s = " not in output.split("checks failed", 1)[1]   # it held: not listed
 
     # the properties: every score, complete, passed, report.md and trace.rrd
@@ -195,6 +195,6 @@ def test_paper_tolerance_and_signed_limits():
     assert [(o.score, o.passed) for o in outcomes] == [("steady_state_error", True), ("rise_time_s", True),
                                                       ("overshoot", False)]
     assert outcomes[2].why.startswith("overshoot = 1.65 rad/s, band [1.176, 1.224] rad/s (1.2 +- 0.024) "
-                                      "(the paper's 1.2): outside by 0.426 rad/s")
+                                      "(around the paper's value): outside by 0.426 rad/s")
     none = check_limits(values, {}, paper={"rise_time_s": math.nan}, paper_tolerance_pct=2.0, strategy="mine")
     assert len(none) == 1 and not none[0].passed and "the paper gives no value for 'mine'" in none[0].why

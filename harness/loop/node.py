@@ -44,13 +44,13 @@ feedback frames (a dead one).
 
 from __future__ import annotations
 
-import sys
+import logging
 import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Mapping
 from types import MappingProxyType
-from typing import ClassVar, TextIO
+from typing import ClassVar
 
 import can
 
@@ -75,15 +75,16 @@ class NodeBase:
 
     def __init__(self, bus: can.BusABC, codec: Codec, period_s: float, *, answer_lag_periods: int = 0,
                  silent_after_periods: int | None = None, feedback_timeout_s: float | None = None,
-                 clock: Callable[[], float] = time.monotonic, log: TextIO = sys.stderr) -> None:
+                 clock: Callable[[], float] = time.monotonic, log: logging.Logger | None = None) -> None:
         """``feedback_timeout_s``: the feedback watchdog's timeout (None: no watchdog); ``clock``: the
-        node's monotonic clock in seconds (a test gives its own)."""
+        node's monotonic clock in seconds (a test gives its own); ``log``: where what it detects is logged
+        (this module's logger; ``hil controller`` puts it on its stderr, its log file)."""
         self.bus = bus
         self.codec = codec
         self.period_us = round(period_s * 1e6)
         self.answer_lag_periods = answer_lag_periods
         self.silent_after_periods = silent_after_periods
-        self.log = log
+        self.log = log or logging.getLogger(__name__)
         roles = self.roles
         self._feedback = codec.frame(roles.feedback)
         self._reference = codec.frame(roles.reference)
@@ -146,8 +147,8 @@ class NodeBase:
     def _bad_frame(self, kind: str, what: str) -> None:
         self.bad_frames[kind] += 1
         if self.bad_frames[kind] == 1:
-            print(f"hil controller: dropping a frame it cannot trust ({kind}: {what}); later ones are only "
-                  "counted", file=self.log, flush=True)
+            self.log.warning(f"hil controller: dropping a frame it cannot trust ({kind}: {what}); later ones "
+                             "are only counted")
 
     def _in_sequence(self, value: float, last: float | None, modulus: int, what: str) -> bool:
         """False for a repeat of the last counter or sequence (counted, dropped); a jump is counted."""
@@ -185,9 +186,9 @@ class NodeBase:
         if self.first_feedback_timeout_s is None:
             self.first_feedback_timeout_s = since_start_s
         last = "none since START" if self._last_counter is None else f"the last was counter {int(self._last_counter)}"
-        print(f"hil controller: feedback watchdog: no {self.roles.feedback} for {now_s - self._heard_s:.3f} s "
-              f"(timeout {self.feedback_timeout_s:g} s, {since_start_s:.3f} s after START; {last}): FAULT, "
-              "the idle answer until the next START or RESET", file=self.log, flush=True)
+        self.log.warning(f"hil controller: feedback watchdog: no {self.roles.feedback} for "
+                         f"{now_s - self._heard_s:.3f} s (timeout {self.feedback_timeout_s:g} s, {since_start_s:.3f} s "
+                         f"after START; {last}): FAULT, the idle answer until the next START or RESET")
         if self._last_counter is not None:
             self._send([self._command(self.idle_answer, self._last_counter)])
 
@@ -272,9 +273,9 @@ class NodeBase:
                     self._warm_up()
                 else:
                     self.state = self._fault
-                    print(f"hil controller: refusing START: the bench runs a {int(frame['ControlPeriod'])} us "
-                          f"control period, this controller is configured for {self.period_us} us",
-                          file=self.log, flush=True)
+                    self.log.warning(f"hil controller: refusing START: the bench runs a "
+                                     f"{int(frame['ControlPeriod'])} us control period, this controller is "
+                                     f"configured for {self.period_us} us")
         elif command == self._stop:
             self.state = self._idle
         self.bus.send(hand_over(self._command(self.idle_answer, frame["Sequence"])))
