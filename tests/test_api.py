@@ -18,7 +18,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import NETNS_RUN, ROOT, run_hil, run_process
+from conftest import NETNS_RUN, ROOT, run_against_hil_controller, run_hil, run_process
 from examples.laws.back_calculation import BackCalculation, from_scenario
 from harness.api import Bench, LawError, PhaseOutput, PiOutput, Score, load_scenario
 
@@ -269,3 +269,21 @@ def test_your_phase_current_law_loses_nothing_through_the_node(bench):
         assert np.array_equal(law.trace[column], reference.trace[column], equal_nan=True), column
     assert np.array_equal(bare.trace["ia_a"], reference.trace["ia_a"])
     assert np.isnan(bare.trace["ya_v"]).all() and not np.isnan(reference.trace["ya_v"][1:]).any()
+
+
+@pytest.mark.multiprocess
+def test_hil_controller_serves_your_law_for_another_bench(namespace, tmp_path):
+    """``hil controller --law`` on udp_multicast, the bench told ``--controller external``: the law's run
+    scores as the reference strategy it re-implements does in this process (lockstep: the same frames)."""
+    short = ["--set", "scenario.duration_s=0.05"]
+    out = tmp_path / "external"
+    result, report = run_against_hil_controller(
+        out, "espina_table2_no_load", ["--law", "examples.laws.back_calculation:from_scenario", *short],
+        ["run", "espina_table2_no_load", *short, "--controller", "external", "--no-rrd", "--out", str(out)])
+    assert result.returncode == 0, result.stderr
+    assert "hil controller: back_calculation on udp_multicast" in (out / "controller.log").read_text()
+    here = Bench(tmp_path / "here", rrd=False).run("espina_table2_no_load", "tracking",
+                                                   overrides={"scenario.duration_s": 0.05})
+    external = report["results"]["external"]
+    assert {name: external[name] for name in here.scores} == json.loads(json.dumps(
+        {name: here.raw[name] for name in here.scores}))
