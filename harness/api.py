@@ -27,11 +27,13 @@ from typing import Any
 
 from harness import resources
 from harness.analysis.step import StepScoreSettings
-from harness.controllers.interface import PhaseCurrentLaw, PhaseOutput, SpeedLaw, check_law, law_label, load_law
+from harness.controllers.interface import (PhaseCurrentLaw, PhaseOutput, SpeedLaw, check_law, check_picklable,
+                                          law_label, load_law)
 from harness.controllers.speed import PiOutput, PreFilter
 from harness.criteria import Band, Criterion, Outcome, check_band
 from harness.errors import HilError, InputError, LawError, RunInterrupted, ScenarioError
 from harness.kinds import kind_of, load_scenario as _load_scenario
+from harness.lifeline import stops_raised
 from harness.results import Fault, Report, RunResult, Score, Scores, TraceColumns
 from harness.schema import ScenarioHead
 from harness.view.options import ViewerOptions
@@ -126,38 +128,54 @@ class Bench:
         if controllers is None:
             controllers = [None] if external else default_strategies(scenario)
         strategies: list[str] = []
-        laws: dict[str, Any] = {}
+        laws: dict[str, Any] = {}  # by label; None: an external controller's run, labelled
         for i, controller in enumerate(controllers):
+            label = (labels or {}).get(i)
             if controller is None:
                 if not external:
                     raise InputError("no controller given: a strategy's name, your own controller, or "
                                      "Bench(controller='external') for someone else's on the bus")
-                strategies.append(EXTERNAL)
+                name = EXTERNAL if label is None else law_label(None, label)
+                laws[name] = None
+                strategies.append(name)
             elif isinstance(controller, str):
+                if label is not None:
+                    raise InputError(f"label {label!r}: a reference strategy's run is labelled with its name "
+                                     f"({controller!r})")
                 strategies.append(controller)
             else:
+                if external:
+                    raise InputError("a controller of yours is run by the bench: not with controller='external'")
                 check_law(controller, kind.law_interface)
-                name = law_label(controller, (labels or {}).get(i))
+                name = law_label(controller, label)
                 laws[name] = controller
                 strategies.append(name)
         if external:
             if len(strategies) != 1:
                 raise InputError("an external controller is one run: compare starts each strategy's controller itself")
-            if laws:
-                raise InputError("a controller of yours is run by the bench: not with controller='external'")
             if options.interface == "virtual":
                 raise InputError("an external controller cannot reach a virtual bus, which lives inside this process; "
                                  "use -i socketcan, udp_multicast, pcan, ...")
+        laws.pop(EXTERNAL, None)
         check_strategies(scenario, strategies, laws)
-        resolve_mode(self.controller, options, mode)
+        controller_mode = resolve_mode(self.controller, options, mode)
+        if controller_mode == "process":
+            for law in laws.values():
+                if law is not None:
+                    check_picklable(law)
+        _check_criteria_labels(scenario, strategies)
+        log.debug("%s: %s, bus %s, controller %s, strategies %s", scenario.name, mode, options.describe(),
+                  controller_mode, ", ".join(strategies))
         name = scenario.name if len(strategies) != 1 else f"{scenario.name}-{strategies[0]}"
         folder = Path(folder) if folder is not None else _new_folder(self.out, name)
         viewer = self.viewer or ViewerOptions(rrd_path=folder / "trace.rrd" if self.rrd else None)
         if viewer.rrd_path is not None and viewer.rrd_path != folder / "trace.rrd":  # a file of the user's choice
             _check_rrd(viewer.rrd_path, scenario.path)
         prepare(folder, self.force, trace_disk_bytes(scenario.periods + 1, len(kind.columns), len(strategies)))
-        report = run_scenario(scenario, strategies, folder, options, self.controller, mode, viewer=viewer,
-                              on_report=on_report, ecu=ecu, laws=laws)
+        log.debug("%s: into %s", scenario.name, folder)
+        with stops_raised():
+            report = run_scenario(scenario, strategies, folder, options, self.controller, mode, viewer=viewer,
+                                  on_report=on_report, ecu=ecu, laws=laws)
         return Report.from_report(scenario, report, folder)
 
     def _mapping(self, scenario: ScenarioHead, options: BusOptions):
@@ -193,6 +211,16 @@ def _bus_options(options: Mapping[str, Any]) -> BusOptions:
     given = {key: value for key, value in options.items() if key in fields}
     extra = {key: value for key, value in options.items() if key not in fields and key != "bus_kwargs"}
     return BusOptions(**given, bus_kwargs={**dict(options.get("bus_kwargs", {})), **extra})
+
+
+def _check_criteria_labels(scenario: ScenarioHead, strategies: list[str]) -> None:
+    """A warning for a [criteria.NAME] table that names neither a strategy of the kind nor a run of these
+    (a typo would otherwise check nothing)."""
+    known = set(kind_of(scenario).strategies) | set(strategies)
+    for name in dict.fromkeys(c.strategy for c in scenario.criteria if c.strategy is not None):
+        if name not in known:
+            log.warning("%s: [criteria.%s]: no strategy of a %s loop and no run here is called %r: its "
+                        "criteria check nothing", scenario.path, name, scenario.kind, name)
 
 
 def _new_folder(out: Path, name: str) -> Path:

@@ -200,10 +200,11 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
             timing["busy_poll"] = busy_poll
         fault = side.fault if side is not None else None
         metrics = kind.score(scenario, strategy, columns, codec)
+        complete = error is None and trace.length == scenario.periods + 1
         outcomes = criteria.check(scenario.criteria, strategy, metrics, kind.paper_scores(scenario, strategy),
-                                  kind.metric_units)
+                                  kind.metric_units, complete)
         run = StrategyRun(
-            strategy=strategy, complete=error is None and trace.length == scenario.periods + 1, error=error,
+            strategy=strategy, complete=complete, error=error,
             fault=fault.message if fault else None, fault_t_s=fault.t_s if fault else None,
             metrics=metrics, files=files, timing=timing,
             faults=record.summary() if record is not None else [],

@@ -18,14 +18,13 @@ import logging
 import os
 import signal
 import sys
-import threading
 import traceback
 from contextlib import contextmanager
 from pathlib import Path
 
 import harness
 from harness.errors import HilError, InputError, RunInterrupted, ScenarioError
-from harness.lifeline import STOP_SIGNALS, die_with_parent, stop_signals_held
+from harness.lifeline import STOP_SIGNALS, StopHandlers, die_with_parent
 
 #: hil's exit statuses besides 0: a failure (the bus, the controller, the frame log), bad input (an
 #: InputError, as argparse's own usage errors), a run left incomplete, a plant fault, a realtime run whose
@@ -374,55 +373,8 @@ def _logging_to_stderr(level: int):
         logger.setLevel(saved_level)
 
 
-RESEND_S = 0.01  # after a stop signal that landed in a finalizer (_Stops)
-
-
-def _in_finalizer(frame) -> bool:
-    """Whether ``frame`` or one of its callers is a ``__del__``."""
-    while frame is not None:
-        if frame.f_code.co_name == "__del__":
-            return True
-        frame = frame.f_back
-    return False
-
-
-class _Stops:
-    """SIGINT (Ctrl-C), SIGTERM and SIGHUP: the first is raised as KeyboardInterrupt (Ctrl-C's own, or one
-    naming the signal), which stops the run and writes what it has (``harness.bench``); the next ones are
-    only noted, so that they never cut that short (``docs/design.md``, "Stops")."""
-
-    def __init__(self) -> None:
-        self.first: str | None = None
-
-    def __call__(self, signum: int, frame: object) -> None:
-        name = signal.Signals(signum).name
-        if signum in signal.pthread_sigmask(signal.SIG_BLOCK, []):
-            # Held back in this thread (harness.lifeline.stop_signals_held) but delivered through another
-            # one: keep it waiting here until the block ends.
-            signal.pthread_kill(threading.get_ident(), signum)
-            return
-        if self.first is None:
-            if _in_finalizer(frame):
-                # Python swallows an exception raised in a __del__ ("Exception ignored in"), and the stop with
-                # it (the property test of tests/test_stops.py found one in python-can's BusABC.__del__): the
-                # signal comes again a moment later, once the finalizer has returned.
-                resend = threading.Timer(RESEND_S, signal.pthread_kill, (threading.main_thread().ident, signum))
-                resend.daemon = True
-                with stop_signals_held():  # the thread inherits the mask: no stop signal is ever delivered to it
-                    resend.start()
-                return
-            self.first = name
-            raise KeyboardInterrupt() if signum == signal.SIGINT else KeyboardInterrupt(f"signal {name}")
-        print(f"hil: {name}: stopping already (after {self.first}); writing what the run has", file=sys.stderr,
-              flush=True)
-
-    def install(self) -> None:
-        for signum in STOP_SIGNALS:
-            signal.signal(signum, self)
-
-
 def main(argv: list[str] | None = None) -> int:
-    _Stops().install()
+    StopHandlers().install()
     try:
         args = _parser().parse_args(argv)
     except KeyboardInterrupt:  # a stop while the modules load (a controller process stopped as it starts)

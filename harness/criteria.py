@@ -104,8 +104,8 @@ class Criterion:
         """The band a run is checked against (None: a paper-relative band, and the paper has no value)."""
         if not self.paper:
             return self.band
-        if math.isnan(paper_value):
-            return None
+        if math.isnan(paper_value) or (paper_value == 0 and self.tolerance_pct is not None):
+            return None  # no value, or a percentage of zero
         return Band.around(paper_value, self.tolerance, self.tolerance_pct)
 
     def describe(self) -> dict[str, Any]:
@@ -113,7 +113,8 @@ class Criterion:
         found = {"score": self.score, "strategy": self.strategy}
         if self.paper:
             return {**found, "paper": True, "tolerance": self.tolerance, "tolerance_pct": self.tolerance_pct}
-        return {**found, "min": _finite_or_none(self.band.low), "max": _finite_or_none(self.band.high)}
+        return {**found, "min": _finite_or_none(self.band.low), "max": _finite_or_none(self.band.high),
+                "target": self.band.target}
 
 
 @dataclass(frozen=True)
@@ -156,9 +157,10 @@ def check_band(score: str, value: float, band: Band | None, unit: str = "", *, a
 
 
 def check(criteria: tuple[Criterion, ...], strategy: str, scores: Mapping[str, float],
-          paper: Mapping[str, float], units: Mapping[str, str]) -> list[Outcome]:
+          paper: Mapping[str, float], units: Mapping[str, str], complete: bool = True) -> list[Outcome]:
     """Every criterion that applies to ``strategy``'s run, checked against its ``scores`` (NaN: undefined)
-    and the paper's values (``paper``, the same keys; missing or NaN where it gives none)."""
+    and the paper's values (``paper``, the same keys; missing or NaN where it gives none). A run that did not
+    go to its end (``complete`` False) fails too, whatever its scores so far: one more outcome says so."""
     outcomes = []
     for criterion in criteria:
         if criterion.strategy not in (None, strategy):
@@ -167,10 +169,16 @@ def check(criteria: tuple[Criterion, ...], strategy: str, scores: Mapping[str, f
         band = criterion.band_for(paper_value)
         against = ""
         if criterion.paper:
-            against = "the paper gives no value for this strategy" if band is None else "around the paper's value"
+            against = "around the paper's value"
+            if band is None:
+                against = ("the paper gives no value for this strategy" if math.isnan(paper_value)
+                           else "the paper's value is 0: a percentage of it is no band")
         value = scores.get(criterion.score)
         outcomes.append(check_band(criterion.score, math.nan if value is None else float(value), band,
                                    units.get(criterion.score, ""), against=against))
+    if outcomes and not complete:
+        outcomes.insert(0, Outcome("complete", math.nan, "", None, False, math.nan,
+                                   "the run did not go to its end: its scores are not the scenario's"))
     return outcomes
 
 
@@ -227,6 +235,9 @@ def parse_band(score: str, spec: Any, strategy: str | None, fail: Callable[[str,
         if around == ["paper"]:
             return Criterion(score, Band(), strategy, True, tolerance, tolerance_pct)
         if around:
+            if tolerance_pct is not None and spec["target"] == 0:
+                raise fail(f"{where} tolerance_pct", "a percentage of a zero target is a zero-width band: give "
+                           "tolerance (absolute) instead")
             return Criterion(score, Band.around(float(spec["target"]), tolerance, tolerance_pct), strategy)
         return Criterion(score, Band(float(spec.get("min", -math.inf)), float(spec.get("max", math.inf))), strategy)
     except ValueError as err:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
@@ -50,6 +51,72 @@ def stop_signals_held(kept: list[int] | None = None) -> Iterator[None]:
             while (info := signal.sigtimedwait(STOP_SIGNALS, 0)) is not None:
                 kept.append(info.si_signo)
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+RESEND_S = 0.01  # after a stop signal that landed in a finalizer (StopHandlers)
+
+
+def _in_finalizer(frame) -> bool:
+    """Whether ``frame`` or one of its callers is a ``__del__``."""
+    while frame is not None:
+        if frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
+
+
+class StopHandlers:
+    """SIGINT (Ctrl-C), SIGTERM and SIGHUP: the first is raised as KeyboardInterrupt (Ctrl-C's own, or one
+    naming the signal), which stops the run and writes what it has (``harness.bench``); the next ones are
+    only noted, so that they never cut that short (``docs/design.md``, "Stops")."""
+
+    def __init__(self) -> None:
+        self.first: str | None = None
+
+    def __call__(self, signum: int, frame: object) -> None:
+        name = signal.Signals(signum).name
+        if signum in signal.pthread_sigmask(signal.SIG_BLOCK, []):
+            # Held back in this thread (harness.lifeline.stop_signals_held) but delivered through another
+            # one: keep it waiting here until the block ends.
+            signal.pthread_kill(threading.get_ident(), signum)
+            return
+        if self.first is None:
+            if _in_finalizer(frame):
+                # Python swallows an exception raised in a __del__ ("Exception ignored in"), and the stop with
+                # it (the property test of tests/test_stops.py found one in python-can's BusABC.__del__): the
+                # signal comes again a moment later, once the finalizer has returned.
+                resend = threading.Timer(RESEND_S, signal.pthread_kill, (threading.main_thread().ident, signum))
+                resend.daemon = True
+                with stop_signals_held():  # the thread inherits the mask: no stop signal is ever delivered to it
+                    resend.start()
+                return
+            self.first = name
+            raise KeyboardInterrupt() if signum == signal.SIGINT else KeyboardInterrupt(f"signal {name}")
+        print(f"hil: {name}: stopping already (after {self.first}); writing what the run has", file=sys.stderr,
+              flush=True)
+
+    def install(self) -> None:
+        for signum in STOP_SIGNALS:
+            signal.signal(signum, self)
+
+
+@contextmanager
+def stops_raised() -> Iterator[None]:
+    """For the block, the stop signals raised as :class:`StopHandlers` raises them, in a program that is not
+    ``hil`` (the bench used as a library, in a script or a test): a SIGTERM then stops a run as Ctrl-C does,
+    its data kept. The program's own handlers are put back after. Nothing changes if hil's handlers are
+    installed already, or off the main thread (Python runs signal handlers in the main thread only)."""
+    if (threading.current_thread() is not threading.main_thread()
+            or isinstance(signal.getsignal(signal.SIGTERM), StopHandlers)):
+        yield
+        return
+    saved = {signum: signal.getsignal(signum) for signum in STOP_SIGNALS}
+    StopHandlers().install()
+    try:
+        yield
+    finally:
+        for signum, handler in saved.items():
+            signal.signal(signum, handler)
 
 
 def leave_process_group(handlers: dict[int, object]) -> int:

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -122,15 +121,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.skip(reason=REAL_BUS_SKIP))
 
 
-@contextmanager
-def _one_line():
-    """An InputError (a user's mistake: a scenario key, a bus option, a law) as a failed test's one line."""
+def _one_line(call: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """``call(*args, **kwargs)``; an InputError it raises (a user's mistake: a scenario key, a bus option, a
+    law) fails the test with its one line (raised outside the ``except``: no chained exception in the report)."""
     from harness.errors import InputError
 
     try:
-        yield
+        return call(*args, **kwargs)
     except InputError as err:
-        pytest.fail(f"hil-bench: {err}", pytrace=False)
+        mistake = str(err)
+    pytest.fail(f"hil-bench: {mistake}", pytrace=False)
 
 
 @dataclass(frozen=True)
@@ -144,15 +144,13 @@ class HilBench:
 
     def run(self, scenario, controller=None, **options: Any):
         """:meth:`harness.api.Bench.run`, recorded; a user's mistake (an InputError) fails the test, one line."""
-        with _one_line():
-            result = self.bench.run(scenario, controller, **options)
+        result = _one_line(self.bench.run, scenario, controller, **options)
         self._record(result)
         return result
 
     def compare(self, scenario, controllers: Sequence[Any] | None = None, **options: Any):
         """:meth:`harness.api.Bench.compare`, every run recorded; an InputError fails the test, one line."""
-        with _one_line():
-            report = self.bench.compare(scenario, controllers, **options)
+        report = _one_line(self.bench.compare, scenario, controllers, **options)
         for result in report.results.values():
             self._record(result)
         return report
@@ -190,11 +188,7 @@ def hil_bench(hil_bench_options: HilOptions, tmp_path: Path, record_property) ->
     """A Bench on the command line's bus, writing into the test's tmp_path; every run recorded in the JUnit
     XML (:class:`HilBench`)."""
     from harness.api import Bench
-    from harness.errors import HilError
 
-    try:
-        bench = Bench(tmp_path / "hil", bus=hil_bench_options.bus(), mode=hil_bench_options.mode,
+    bench = _one_line(Bench, tmp_path / "hil", bus=hil_bench_options.bus(), mode=hil_bench_options.mode,
                       controller=hil_bench_options.controller, rrd=hil_bench_options.rrd)
-    except HilError as err:
-        pytest.fail(f"hil-bench: {err}", pytrace=False)
     return HilBench(bench, record_property)

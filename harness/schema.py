@@ -269,6 +269,19 @@ def apply_overrides(path: Path, raw: dict[str, Any], overrides: Mapping[str, Any
     return tables
 
 
+def plain_value(value: Any) -> Any:
+    """``value`` with numpy's scalars and arrays (a sweep's values) as the Python numbers and lists TOML has."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [plain_value(item) for item in value]
+    if isinstance(value, Mapping):
+        return {key: plain_value(item) for key, item in value.items()}
+    return value
+
+
 def toml_value(value: Any) -> str:
     """``value`` as TOML writes it (a number, a boolean, a string, a list or an inline table of them): what
     ``--set KEY=VALUE`` takes, so that a process the bench starts gets the same overrides."""

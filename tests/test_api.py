@@ -13,12 +13,16 @@ import csv
 import json
 import logging
 import math
+import os
+import signal
+import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import NETNS_RUN, ROOT, run_against_hil_controller, run_hil, run_process
+from conftest import NETNS_RUN, run_against_hil_controller, run_hil, run_process, signal_mid_run
 from examples.laws.back_calculation import BackCalculation, from_scenario
 from harness.api import Bench, LawError, PhaseOutput, PiOutput, Score, load_scenario
 
@@ -160,9 +164,45 @@ def test_hil_run_law_and_compare_with_laws(tmp_path):
     assert "back_calculation" in result.stdout
     report = json.loads((tmp_path / "run" / "report.json").read_text())
     assert list(report["results"]) == ["back_calculation"] and report["complete"]
-    bad = run_hil("run", "espina_table2_no_load", "--law", "examples.laws.nothing:x", "--out", str(tmp_path / "bad"))
-    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith(
-        "hil: error: --law examples.laws.nothing:x: cannot import examples.laws.nothing")
+    compared = run_hil("compare", "espina_table2_no_load", "--law", law, "--set", "scenario.duration_s=0.03",
+                       "--no-rrd", "--out", str(tmp_path / "compare"))
+    assert compared.returncode == 0, compared.stderr
+    report = json.loads((tmp_path / "compare" / "report.json").read_text())
+    assert list(report["results"]) == ["none", "clamp", "dead_zone", "conditioned", "tracking", "tracking_gain",
+                                       "back_calculation"]
+
+
+def test_a_law_on_the_command_line_from_the_current_folder_and_its_mistakes(tmp_path):
+    """``hil`` (the console script, no PYTHONPATH) imports MODULE from the folder it is run in; every bad
+    factory is one line and exit 2."""
+    (tmp_path / "mylaws.py").write_text(
+        "class P:\n"
+        "    def reset(self, speed_ref_rad_s):\n        pass\n"
+        "    def update(self, speed_ref_rad_s, speed_rad_s):\n"
+        "        return max(-1.6, min(1.6, 0.393 * (speed_ref_rad_s - speed_rad_s)))\n"
+        "def make(scenario):\n    return P()\n"
+        "nothing = 3\n"
+        "def none(scenario):\n    return None\n")
+    (tmp_path / "broken.py").write_text("def make(scenario:\n")
+    env = {key: value for key, value in os.environ.items() if key != "PYTHONPATH"}
+    hil = str(Path(sys.executable).parent / "hil")
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([hil, *args], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+
+    done = run("run", "espina_table2_no_load", "--law", "mylaws:make", "--set", "scenario.duration_s=0.01",
+               "--no-rrd", "--out", "out")
+    assert done.returncode == 0, done.stderr
+    assert json.loads((tmp_path / "out" / "report.json").read_text())["results"]["P"]["complete"]
+    for spec, expected in (("mylaws:nothing", "--law mylaws:nothing: mylaws has no callable nothing"),
+                           ("mylaws:none", "--law mylaws:none: none(scenario) returned None, not a controller"),
+                           ("mylaws:absent", "--law mylaws:absent: mylaws has no absent"),
+                           ("broken:make", "--law broken:make: cannot import broken: SyntaxError"),
+                           ("os:getcwd", "--law os:getcwd: getcwd(scenario) failed"),
+                           ("nowhere:x", "--law nowhere:x: cannot import nowhere: ModuleNotFoundError")):
+        bad = run("run", "espina_table2_no_load", "--law", spec, "--out", "bad")
+        lines = bad.stderr.strip().splitlines()
+        assert bad.returncode == 2 and len(lines) == 1 and lines[0].startswith(f"hil: error: {expected}"), bad.stderr
 
 
 def test_criteria_fail_with_their_line_and_exit_6(tmp_path):
@@ -201,6 +241,7 @@ def test_criteria_are_checked_for_each_strategy_and_an_undefined_score_fails(ben
     ({"iae": {"min": 2, "max": 1}}, "[criteria] iae: a band's low end 2 is above its high end 1"),
     ({"tracking": {"iae": {"maximum": 1}}}, "[criteria.tracking] iae maximum: unknown key; allowed: min, max"),
     ({"iae": {"max": "1"}}, "[criteria] iae max: expected a finite number, got '1'"),
+    ({"iae": {"target": 0, "tolerance_pct": 5}}, "[criteria] iae tolerance_pct: a percentage of a zero target"),
 ])
 def test_a_criterion_that_cannot_be_checked_is_one_line(criteria, expected):
     with pytest.raises(Exception) as raised:
@@ -231,7 +272,6 @@ def test_a_pi_output_law_defined_in_a_test_is_fine_in_process(bench):
     law = Clamped(settings.gains.kp_nm_s_per_rad, settings.gains.ki_nm_per_rad, 1.6, 1e-4, 0.0)
     result = bench.run(scenario, law)
     assert result.complete and isinstance(law.update(0.0, 0.0), PiOutput)
-    assert str(ROOT) in str(sys.modules["examples.laws.back_calculation"].__file__)
 
 
 class PhaseAdapter:
@@ -287,3 +327,116 @@ def test_hil_controller_serves_your_law_for_another_bench(namespace, tmp_path):
     external = report["results"]["external"]
     assert {name: external[name] for name in here.scores} == json.loads(json.dumps(
         {name: here.raw[name] for name in here.scores}))
+
+
+class DiesAtTick:
+    """A law that raises once it has answered ``ticks`` feedback frames."""
+
+    name = "dies"
+
+    def __init__(self, ticks: int) -> None:
+        self.ticks, self.answered = ticks, 0
+
+    def reset(self, speed_ref_rad_s: float) -> None:
+        self.answered = 0
+
+    def update(self, speed_ref_rad_s: float, speed_rad_s: float) -> float:
+        self.answered += 1
+        if self.answered > self.ticks:
+            raise ZeroDivisionError("the law's own bug")
+        return 1.0
+
+
+def test_an_incomplete_run_fails_its_criteria_whatever_its_scores(bench):
+    """Ten ticks of full torque, then the law's own exception: the run is incomplete, its data kept, and a
+    criterion its few samples meet (an IAE below 1e6 rad) fails all the same."""
+    result = bench.run("espina_table2_no_load", DiesAtTick(10),
+                       overrides={"scenario.duration_s": 0.01, "criteria": {"iae": {"max": 1e6}}})
+    assert not result.complete and "ZeroDivisionError" in result.error
+    assert result.passed is False
+    assert result.failed_criteria == ["the run did not go to its end: its scores are not the scenario's"]
+    assert (result.files["folder"] / "error_dies.txt").exists() and result.files["trace"].exists()
+
+
+def test_a_bad_telemetry_value_is_the_laws_error(bench):
+    class NanTelemetry(ProportionalOnly):
+        name = "nan_telemetry"
+
+        def update(self, speed_ref_rad_s, speed_rad_s):
+            return PiOutput(0.1, math.nan, 0.0, False)
+
+    result = bench.run("espina_table2_no_load", NanTelemetry(1, 1), overrides={"scenario.duration_s": 0.01})
+    assert not result.complete
+    assert "a PiOutput's output, unsaturated_output and integrator must be finite numbers (N.m)" in result.error
+
+
+def test_a_law_that_cannot_reach_a_controller_process_is_refused_before_the_run(tmp_path):
+    """On any bus but virtual the law goes to a child process: a class the child cannot import (defined in
+    __main__) is refused before anything opens (socketcan here is never opened: refused first)."""
+    class InMain(ProportionalOnly):
+        name = "in_main"
+
+    InMain.__module__ = "__main__"
+    with pytest.raises(LawError, match="InMain is defined in __main__, which a controller process cannot import"):
+        Bench(tmp_path, bus={"interface": "socketcan", "channel": "vcan9"}, rrd=False).run(
+            "espina_table2_no_load", InMain(1, 1))
+    assert not any(tmp_path.iterdir())
+    with pytest.raises(LawError, match="PhaseAdapterLike.reset does not take what a SpeedLaw's does"):
+        Bench(tmp_path, rrd=False).run("espina_table2_no_load", PhaseAdapterLike())
+    assert not any(tmp_path.iterdir())
+
+
+class PhaseAdapterLike:
+    name = "phase_law"
+
+    def reset(self) -> None:
+        pass
+
+    def update(self, references_a, currents_a):
+        return (0.0, 0.0, 0.0)
+
+
+def test_a_criterion_for_a_name_nobody_has_is_warned_of(bench, caplog):
+    with caplog.at_level(logging.WARNING, logger="harness"):
+        bench.run("espina_table2_no_load", "clamp",
+                  overrides={"scenario.duration_s": 0.01, "criteria": {"conditoned": {"iae": {"max": 1}}}})
+    assert any("[criteria.conditoned]: no strategy of a speed_loop loop and no run here is called 'conditoned'"
+               in record.getMessage() for record in caplog.records)
+
+
+def test_an_external_controllers_run_takes_a_label_and_a_strategy_does_not(bench):
+    with pytest.raises(Exception, match="a reference strategy's run is labelled with its name"):
+        bench.run("espina_table2_no_load", "clamp", label="mine")
+    with pytest.raises(Exception, match="an external controller cannot reach a virtual bus"):
+        Bench(bench.out, controller="external", rrd=False).run("espina_table2_no_load", None, label="firmware")
+
+
+LIBRARY_RUN = """
+import logging, sys
+from harness.api import Bench, RunInterrupted
+
+if __name__ == "__main__":
+    logging.basicConfig(format="%(message)s", level=logging.INFO)
+    try:
+        Bench(sys.argv[1], rrd=False).run("espina_table2_no_load", "conditioned",
+                                          overrides={"scenario.duration_s": 3.0}, folder=sys.argv[1])
+    except RunInterrupted as err:
+        print(f"interrupted: {err}", file=sys.stderr)
+        sys.exit(7)
+"""
+
+
+def test_sigterm_stops_a_library_run_as_ctrl_c_does_and_keeps_its_data(tmp_path):
+    """A script (a CI job) using harness.api, stopped with SIGTERM mid-run (after its "running" line, an
+    event): RunInterrupted, the frame log, the trace so far and a report marked incomplete, naming the signal."""
+    script = tmp_path / "run.py"
+    script.write_text(LIBRARY_RUN)
+    out = tmp_path / "out"
+    status, stderr = signal_mid_run([sys.executable, str(script), str(out)], signal.SIGTERM,
+                                    "espina_table2_no_load / conditioned: running")
+    assert status == 7, stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["complete"] is False and report["stopped"] == "interrupted (signal SIGTERM)"
+    rows = (out / "trace_conditioned.csv").read_text().splitlines()  # the ticks run before the signal (any)
+    assert rows[0].startswith("t_s,speed_ref_rad_s") and len(rows) < 30002
+    assert (out / "frames_conditioned.blf").exists()

@@ -120,6 +120,16 @@ def test_bad_interface(hil_bench):
     assert "hil-bench: unknown CAN interface 'nosuchbus'" in output
     # (not "Traceback": an inline run shares this process's stderr with multiprocessing's resource tracker)
     assert "BusOptionError" not in output and "harness/api.py" not in output and "wire/bus.py" not in output
+    assert "During handling" not in output and output.count("unknown CAN interface 'nosuchbus'") == 1
+    # a scenario key that does not exist: the same one line
+    result = run_inner(pytester, '''
+def test_bad_key(hil_bench):
+    hil_bench.run("espina_table2_no_load", "tracking", overrides={"controller.kpp": 1})
+''')
+    result.assert_outcomes(failed=1)
+    output = result.stdout.str()
+    assert "hil-bench: " in output and "[controller] kpp: unknown key" in output
+    assert "During handling" not in output and output.count("kpp: unknown key") == 1
 
 
 def test_options_are_listed_and_the_fixture_is_the_plugins(pytester):

@@ -468,9 +468,9 @@ def test_a_stop_that_lands_in_a_finalizer_is_delivered_again():
     import sys
     import threading
 
-    from harness.cli import _Stops
+    from harness.lifeline import StopHandlers
 
-    stops = _Stops()
+    stops = StopHandlers()
     previous = signal.signal(signal.SIGHUP, stops)
     try:
         class Finalized:

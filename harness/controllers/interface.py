@@ -18,9 +18,12 @@ front of their PI: do the same in yours if you want it).
 from __future__ import annotations
 
 import importlib
+import inspect
 import math
+import os
 import pickle
 import re
+import sys
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
@@ -74,32 +77,79 @@ class PhaseCurrentLaw(Protocol):
         """One sample: the phase voltage commands in V (or them with the telemetry)."""
 
 
+def _finite(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def torque_command_nm(value: Any) -> float:
     """A speed law's answer as a finite float (N.m); LawError (one line) for anything else."""
-    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+    if _finite(value):
         return float(value)
     raise LawError(f"the controller's update returned {value!r}: expected a finite torque command in N.m "
                    "(a float) or a PiOutput")
 
 
-def phase_commands_v(value: Any) -> tuple[float, float, float]:
-    """A phase-current law's answer as three finite floats (V); LawError (one line) for anything else."""
+def speed_telemetry(out: PiOutput) -> tuple[float, float, float, bool]:
+    """A speed law's PiOutput checked: (command N.m, unsaturated N.m, integrator N.m, saturated); LawError."""
+    if not all(_finite(value) for value in out[:3]):
+        raise LawError(f"the controller's update returned {out!r}: a PiOutput's output, unsaturated_output and "
+                       "integrator must be finite numbers (N.m)")
+    return float(out.output), float(out.unsaturated_output), float(out.integrator), bool(out.saturated)
+
+
+def phase_commands_v(value: Any, what: str = "three finite phase voltages in V or a PhaseOutput") -> tuple[float, float, float]:
+    """Three finite floats (a phase law's voltages, V); LawError (one line) naming ``what`` was expected."""
     try:
         a, b, c = value
-        if all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in (a, b, c)):
+        if _finite(a) and _finite(b) and _finite(c):
             return float(a), float(b), float(c)
     except (TypeError, ValueError):
         pass
-    raise LawError(f"the controller's update returned {value!r}: expected three finite phase voltages in V "
-                   "or a PhaseOutput")
+    raise LawError(f"the controller's update returned {value!r}: expected {what}")
+
+
+def phase_telemetry(out: PhaseOutput) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[bool, ...]]:
+    """A phase law's PhaseOutput checked: (commands V, outputs V, three saturated flags); LawError."""
+    commands = phase_commands_v(out.commands_v, "a PhaseOutput whose commands_v are three finite voltages (V)")
+    outputs = phase_commands_v(out.outputs_v, "a PhaseOutput whose outputs_v are three finite numbers (V)")
+    try:
+        saturated = tuple(bool(flag) for flag in out.saturated)
+    except TypeError:
+        saturated = ()
+    if len(saturated) != 3:
+        raise LawError(f"the controller's update returned {out!r}: a PhaseOutput's saturated is three flags")
+    return commands, outputs, saturated
+
+
+#: what ``reset`` is called with, by interface (a phase law handed to a speed loop fails here, not at START)
+RESET_ARGUMENTS = {"SpeedLaw": (0.0,), "PhaseCurrentLaw": ()}
 
 
 def check_law(law: Any, interface: type) -> None:
-    """LawError unless ``law`` has the interface's ``reset`` and ``update``."""
-    if not isinstance(law, interface):
-        missing = [name for name in ("reset", "update") if not callable(getattr(law, name, None))]
+    """LawError (one line) unless ``law`` has the interface's ``reset`` and ``update``, callable with its
+    arguments."""
+    missing = [name for name in ("reset", "update") if not callable(getattr(law, name, None))]
+    if missing:
         raise LawError(f"{type(law).__name__} is not a {interface.__name__}: it has no "
                        f"{' or '.join(missing)} method (harness.controllers.interface)")
+    for name, arguments in (("reset", RESET_ARGUMENTS[interface.__name__]), ("update", (0.0, 0.0))):
+        try:
+            inspect.signature(getattr(law, name)).bind(*arguments)
+        except TypeError as err:
+            raise LawError(f"{type(law).__name__}.{name} does not take what a {interface.__name__}'s does "
+                           f"({len(arguments)} argument(s)): {err}") from None
+        except ValueError:  # no signature to look at (a builtin): its call will say
+            pass
+
+
+def check_picklable(law: Any) -> None:
+    """LawError (one line) unless ``law`` can go to a controller process: pickled, its class importable
+    there (not defined in ``__main__``, which the child does not run)."""
+    if type(law).__module__ == "__main__":
+        raise LawError(f"the controller {type(law).__name__} is defined in __main__, which a controller process "
+                       "cannot import: define its class in a module of its own, or run it in this process "
+                       "(on the virtual bus)")
+    law_bytes(law)
 
 
 def law_label(law: Any, label: str | None = None) -> str:
@@ -113,33 +163,44 @@ def law_label(law: Any, label: str | None = None) -> str:
 
 
 def load_law(spec: str, scenario: Any) -> Any:
-    """``MODULE:ATTR`` (``hil run --law``): the module imported, ``ATTR(scenario)`` called; the law it returns.
-
-    LawError (one line) if the module cannot be imported or has no such attribute; what ``ATTR`` raises
-    is the law's own error."""
+    """``MODULE:FACTORY`` (``hil run --law``): MODULE imported (from the current folder too, as ``python -m``
+    would), ``FACTORY(scenario)`` called; the law it returns. LawError (one line) if the module cannot be
+    imported, has no such callable, or it returns nothing; what the factory raises is the law's own error."""
     module_name, sep, attr = spec.partition(":")
     if not sep or not module_name or not attr:
         raise LawError(f"--law {spec!r}: expected MODULE:FACTORY (e.g. examples.laws.back_calculation:from_scenario)")
+    if os.getcwd() not in sys.path and "" not in sys.path:
+        sys.path.insert(0, os.getcwd())
     try:
         module = importlib.import_module(module_name)
-    except ImportError as err:
-        raise LawError(f"--law {spec}: cannot import {module_name}: {err}") from err
+    except Exception as err:  # ImportError, or the module's own error as it runs (a SyntaxError, ...)
+        raise LawError(f"--law {spec}: cannot import {module_name}: {type(err).__name__}: {err}") from err
+    factory = getattr(module, attr, None)
+    if not callable(factory):
+        raise LawError(f"--law {spec}: {module_name} has no callable {attr}" if factory is not None
+                       else f"--law {spec}: {module_name} has no {attr}")
     try:
-        factory = getattr(module, attr)
-    except AttributeError:
-        raise LawError(f"--law {spec}: {module_name} has no {attr}") from None
-    return factory(scenario)
+        law = factory(scenario)
+    except TypeError as err:
+        raise LawError(f"--law {spec}: {attr}(scenario) failed: {err}") from err
+    if law is None:
+        raise LawError(f"--law {spec}: {attr}(scenario) returned None, not a controller")
+    return law
 
 
-def save_law(law: Any, path: Path) -> None:
-    """Pickle ``law`` for a controller process (:func:`read_law`); LawError if it cannot be pickled."""
+def law_bytes(law: Any) -> bytes:
+    """``law`` pickled for a controller process; LawError (one line) if it cannot be."""
     try:
-        data = pickle.dumps(law)
+        return pickle.dumps(law)
     except (pickle.PicklingError, TypeError, AttributeError) as err:
         raise LawError(f"the controller {type(law).__name__} cannot be pickled for a controller process "
                        f"({err}): define its class at a module's top level, or run it in this process "
                        "(on the virtual bus)") from err
-    path.write_bytes(data)
+
+
+def save_law(law: Any, path: Path) -> None:
+    """Pickle ``law`` for a controller process (:func:`read_law`); LawError if it cannot be."""
+    path.write_bytes(law_bytes(law))
 
 
 def read_law(path: Path) -> Any:

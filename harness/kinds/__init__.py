@@ -16,7 +16,7 @@ from harness.errors import ScenarioError
 from harness.kinds.phase_current import OPEN_LOOP, PHASE_CURRENT
 from harness.kinds.speed_loop import SPEED_LOOP
 from harness.loop.kind import LoopKind
-from harness.schema import ScenarioHead, apply_overrides, overridden_sha256, read_scenario_file
+from harness.schema import ScenarioHead, apply_overrides, overridden_sha256, plain_value, read_scenario_file
 
 KINDS: MappingProxyType[str, LoopKind] = MappingProxyType(
     {kind.name: kind for kind in (SPEED_LOOP, PHASE_CURRENT, OPEN_LOOP)})
@@ -42,8 +42,10 @@ def all_strategies() -> list[str]:
 def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) -> ScenarioHead:
     """Parse and validate a scenario file (or a bundled scenario's name) by its kind; ScenarioError (one
     line) if anything is wrong. ``overrides``: dotted keys set over the file's tables
-    (``{"controller.kp_nm_s_per_rad": 0.3}``, :func:`harness.schema.apply_overrides`), checked as the file is."""
+    (``{"controller.kp_nm_s_per_rad": 0.3}``, :func:`harness.schema.apply_overrides`; numpy's scalars and
+    arrays taken as Python's numbers and lists), checked as the file is."""
     path, raw, sha256 = read_scenario_file(path)
+    overrides = {key: plain_value(value) for key, value in (overrides or {}).items()}
     if overrides:
         raw, sha256 = apply_overrides(path, raw, overrides), overridden_sha256(sha256, overrides)
     scenario_table = raw.get("scenario", {})

@@ -15,7 +15,7 @@ from types import MappingProxyType
 import can
 
 from harness.controllers.current import PhaseCurrentController
-from harness.controllers.interface import PhaseCurrentLaw, PhaseOutput, check_law, phase_commands_v
+from harness.controllers.interface import PhaseCurrentLaw, PhaseOutput, check_law, phase_commands_v, phase_telemetry
 from harness.kinds.phase_current.layout import FRAMES
 from harness.loop.node import NodeBase
 from harness.wire.codec import Codec
@@ -71,8 +71,7 @@ class PhaseLawNode(PhaseControllerNode):
         if not isinstance(out, PhaseOutput):
             va, vb, vc = phase_commands_v(out)
             return [self._command({"Va": va, "Vb": vb, "Vc": vc}, counter)]
-        va, vb, vc = phase_commands_v(out.commands_v)
-        (ya, yb, yc), (sa, sb, sc) = out.outputs_v, out.saturated
+        (va, vb, vc), (ya, yb, yc), (sa, sb, sc) = phase_telemetry(out)
         return [
             self._telemetry.encode({
                 "OutputA": ya, "OutputB": yb, "OutputC": yc, "SaturatedA": int(sa), "SaturatedB": int(sb),

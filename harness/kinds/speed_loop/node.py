@@ -14,7 +14,7 @@ from types import MappingProxyType
 
 import can
 
-from harness.controllers.interface import SpeedLaw, check_law, torque_command_nm
+from harness.controllers.interface import SpeedLaw, check_law, speed_telemetry, torque_command_nm
 from harness.controllers.speed import PiOutput, SpeedLoopController
 from harness.kinds.speed_loop.layout import FRAMES
 from harness.loop.node import NodeBase
@@ -70,12 +70,13 @@ class SpeedLawNode(SpeedControllerNode):
     def _answer(self, controller, speed_rad_s: float, counter: float) -> list[can.Message]:
         out = controller.update(self.speed_ref_rad_s, speed_rad_s)
         if isinstance(out, PiOutput):
+            torque_nm, unsaturated_nm, integrator_nm, saturated = speed_telemetry(out)
             return [
                 self._telemetry.encode({
-                    "Integrator": out.integrator, "UnsaturatedOutput": out.unsaturated_output,
-                    "Saturated": int(out.saturated), "Strategy": self.strategy_id, "CounterEcho": counter,
+                    "Integrator": integrator_nm, "UnsaturatedOutput": unsaturated_nm,
+                    "Saturated": int(saturated), "Strategy": self.strategy_id, "CounterEcho": counter,
                 }),
-                self._command({"TorqueRef": torque_command_nm(out.output)}, counter),
+                self._command({"TorqueRef": torque_nm}, counter),
             ]
         return [self._command({"TorqueRef": torque_command_nm(out)}, counter)]
 
