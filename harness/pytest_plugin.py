@@ -123,13 +123,18 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 def _one_line(call: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     """``call(*args, **kwargs)``; an InputError it raises (a user's mistake: a scenario key, a bus option, a
-    law) fails the test with its one line (raised outside the ``except``: no chained exception in the report)."""
-    from harness.errors import InputError
+    law) fails the test with its one line (raised outside the ``except``: no chained exception in the report);
+    a stop (Ctrl-C, SIGTERM: RunInterrupted, the run's data kept) ends the session, as Ctrl-C ends pytest's."""
+    from harness.errors import InputError, RunInterrupted
 
     try:
         return call(*args, **kwargs)
+    except RunInterrupted as err:
+        stopped, mistake = str(err), None
     except InputError as err:
-        mistake = str(err)
+        stopped, mistake = None, str(err)
+    if stopped is not None:
+        pytest.exit(f"hil-bench: {stopped}", returncode=pytest.ExitCode.INTERRUPTED)
     pytest.fail(f"hil-bench: {mistake}", pytrace=False)
 
 

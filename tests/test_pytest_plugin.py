@@ -12,6 +12,7 @@ import math
 import re
 import xml.etree.ElementTree as ET
 from importlib.metadata import entry_points
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -208,3 +209,38 @@ def test_paper_tolerance_and_signed_limits():
                                       "(around the paper's value): outside by 0.426 rad/s")
     none = check_limits(values, {}, paper={"rise_time_s": math.nan}, paper_tolerance_pct=2.0, strategy="mine")
     assert len(none) == 1 and not none[0].passed and "the paper gives no value for 'mine'" in none[0].why
+
+
+def test_a_stop_signal_ends_the_session_and_the_run_keeps_its_data(pytester):
+    """SIGTERM (a CI job cancelled) in the middle of a run: the bench writes what the run has and the session
+    ends there, as Ctrl-C ends pytest's (exit 2, interrupted); the next test does not run. The signal comes
+    from the law itself at its tenth answer: an event, not a time."""
+    pytester.makepyfile(test_inner='''
+import os, signal
+
+class SignalsItself:
+    name = "signals"
+    def __init__(self):
+        self.answered = 0
+    def reset(self, speed_ref_rad_s):
+        pass
+    def update(self, speed_ref_rad_s, speed_rad_s):
+        self.answered += 1
+        if self.answered == 10:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return 0.0
+
+def test_stopped(hil_bench):
+    hil_bench.run("espina_table2_no_load", SignalsItself(), overrides={"scenario.duration_s": 1.0})
+
+def test_never_run():
+    raise AssertionError("the session went on after the stop")
+''')
+    result = pytester.runpytest_subprocess(*PLUGIN, "-p", "no:cacheprovider", "--hil-no-rrd")
+    assert result.ret == pytest.ExitCode.INTERRUPTED, result.stdout.str()
+    output = result.stdout.str()
+    assert "hil-bench: interrupted; partial results in" in output and "the session went on" not in output
+    folder = Path(re.search(r"partial results in (\S+) !", output)[1])
+    assert folder.name == "espina_table2_no_load-signals"
+    report = (folder / "report.json").read_text()
+    assert '"stopped": "interrupted (signal SIGTERM)"' in report and (folder / "trace_signals.csv").exists()
