@@ -1,16 +1,17 @@
-"""Shared fixtures: paths from this file (never the working directory), scenario
-variants written to tmp_path, and a runner of the ``hil`` command."""
+"""Shared fixtures: paths from this file (never the working directory), a runner of the ``hil`` command, and
+scenario overrides as its ``--set`` arguments."""
 
 from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import signal
 import subprocess
 import sys
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -32,34 +33,23 @@ def stop_handlers():
         signal.signal(signum, handler)
 
 
-@pytest.fixture
-def scenario_variant(tmp_path):
-    """Write a copy of a bundled scenario with some ``key = value`` lines replaced.
+def set_args(overrides: Mapping[str, Any]) -> list[str]:
+    """``overrides`` (``load_scenario``'s dotted keys) as ``hil``'s ``--set KEY=VALUE`` arguments."""
+    from harness.schema import toml_value
 
-    ``scenario_variant("espina_table2_no_load", duration_s="0.08")`` replaces the
-    first line that assigns ``duration_s``.
-    """
-
-    def make(bundled: str, filename: str | None = None, **replacements: str) -> Path:
-        text = (SCENARIOS / f"{bundled}.toml").read_text()
-        for key, value in replacements.items():
-            text, count = re.subn(rf"(?m)^{key} = .*$", f"{key} = {value}", text, count=1)
-            assert count == 1, f"{key} not found in {bundled}.toml"
-        path = tmp_path / (filename or f"{bundled}.toml")
-        path.write_text(text)
-        return path
-
-    return make
+    return [arg for key, value in overrides.items() for arg in ("--set", f"{key}={toml_value(value)}")]
 
 
-def virtual_report(path: Path, strategy: str, out: Path) -> dict:
-    """``strategy`` on scenario ``path`` in this process over python-can's virtual bus: the reference
-    every other bus is compared with; its report after the same float round trip as report.json."""
+def virtual_report(scenario: str | Path, strategy: str, out: Path, overrides: Mapping[str, Any] | None = None) -> dict:
+    """``strategy`` on ``scenario`` (a bundled name or a path; ``overrides`` set over it) in this process over
+    python-can's virtual bus: the reference every other bus is compared with; its report after the same float
+    round trip as report.json."""
     from harness.bench import run_scenario
     from harness.wire.bus import BusOptions
     from harness.kinds import load_scenario
 
-    report = run_scenario(load_scenario(path), [strategy], out, BusOptions(), "auto", progress=lambda _: None)
+    report = run_scenario(load_scenario(scenario, overrides), [strategy], out, BusOptions(), "auto",
+                          progress=lambda _: None)
     return json.loads(json.dumps(report))
 
 
@@ -94,12 +84,13 @@ EXTERNAL_CONTROLLER_SCRIPT = (
 )
 
 
-def run_against_hil_controller(out: Path, scenario: Path, controller_args: list[str], hil_args: list[str]):
-    """In one network namespace: ``hil controller ARGS`` in the background, then ``hil HIL_ARGS``; the
-    controller is stopped by pid. Returns the result and the report."""
+def run_against_hil_controller(out: Path, scenario: str, controller_args: list[str], hil_args: list[str]):
+    """In one network namespace: ``hil controller --scenario SCENARIO ARGS`` in the background (ARGS split at
+    spaces: ``--set`` arguments among them too, :func:`set_args`), then ``hil HIL_ARGS``; the controller is
+    stopped by pid. Returns the result and the report."""
     out.mkdir()
     result = run_process([str(NETNS_RUN), "sh", "-c", EXTERNAL_CONTROLLER_SCRIPT, str(ROOT), sys.executable,
-                          str(scenario), str(out), " ".join(controller_args), *hil_args])
+                          scenario, str(out), " ".join(controller_args), *hil_args])
     return result, json.loads((out / "report.json").read_text())
 
 

@@ -24,8 +24,10 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import can
 import cantools
@@ -314,25 +316,27 @@ def check_free_running(trace: dict[str, np.ndarray]) -> None:
         assert applied[k] == held, k
 
 
-def run_and_check_stand_in(case: EcuCase, folder: Path, scenario_path: Path, bus_args: list[str],
-                           wrapper: list[str], stand_in_options: tuple[str, ...] = ()) -> dict[str, float]:
-    """``hil plant SCENARIO --ecu MAPPING`` against the stand-in in its own process on ``bus_args`` (inside
-    ``wrapper``: scripts/netns-run for udp_multicast), then every check of this module; prints the timing and
-    the scores, and returns the ECU's step scores."""
+def run_and_check_stand_in(case: EcuCase, folder: Path, bundled: str, settings: Mapping[str, Any],
+                           bus_args: list[str], wrapper: list[str],
+                           stand_in_options: tuple[str, ...] = ()) -> dict[str, float]:
+    """``hil plant BUNDLED --set KEY=VALUE... --ecu MAPPING`` (``settings``: the scenario's overrides) against the
+    stand-in in its own process on ``bus_args`` (inside ``wrapper``: scripts/netns-run for udp_multicast), then
+    every check of this module; prints the timing and the scores, and returns the ECU's step scores."""
     import json
     import shlex
     import sys
 
-    from conftest import run_process
+    from conftest import run_process, set_args
     from harness.kinds import load_scenario
     from realtime_record import check_drive_replay
 
-    scenario = load_scenario(scenario_path)
+    scenario = load_scenario(bundled, settings)
     out, log = folder / "run", folder / "ecu.csv"
     out.mkdir()
     stand_in = " ".join(shlex.quote(a) for a in [*case.stand_in_args(log), *stand_in_options, *bus_args])
     result = run_process([*wrapper, "sh", "-c", STAND_IN_SCRIPT, sys.executable, str(out), stand_in, "plant",
-                          str(scenario_path), "--ecu", str(mapping_for_test(case, folder, scenario.control_period_s)),
+                          bundled, *set_args(settings),
+                          "--ecu", str(mapping_for_test(case, folder, scenario.control_period_s)),
                           *bus_args, "--no-rrd", "--force", "--out", str(out)], timeout_s=900)
     assert result.returncode == 0, result.stderr + (out / "stand_in.log").read_text()
     report = json.loads((out / "report.json").read_text())
@@ -366,16 +370,17 @@ def run_and_check_stand_in(case: EcuCase, folder: Path, scenario_path: Path, bus
     return ours
 
 
-def native_free_running(folder: Path, scenario_path: Path, bus_args: list[str], wrapper: list[str]) -> dict:
+def native_free_running(folder: Path, bundled: str, settings: Mapping[str, Any], bus_args: list[str],
+                        wrapper: list[str]) -> dict:
     """The native reference itself, free-running on the bench's own protocol (examples/ecu/bench_protocol: the
     reference conditioned node in its own process): its result, for the scores beside the ECU's (printed: how
     they compare depends on the two runs' timing, the machine's business)."""
     import json
 
-    from conftest import run_hil
+    from conftest import run_hil, set_args
 
     out = folder / "native"
-    result = run_hil("run", str(scenario_path), "--strategy", "conditioned", "--ecu",
+    result = run_hil("run", bundled, *set_args(settings), "--strategy", "conditioned", "--ecu",
                      str(ECU_EXAMPLES / "bench_protocol" / "mapping.toml"), *bus_args, "--no-rrd", "--out", str(out),
                      wrapper=wrapper, timeout_s=900)
     assert result.returncode == 0, result.stderr

@@ -41,7 +41,7 @@ from plant.pmsm_drive import PmsmDrive
 DBC = Path(__file__).resolve().parents[1] / "dbc" / "hil_bench.dbc"
 #: ``watchdog_periods`` longer than any test's run: for the tests whose subject is not the watchdog, a pause of
 #: the machine must not trip it
-NO_WATCHDOG = "100000"
+NO_WATCHDOG = 100000
 
 
 @dataclass(frozen=True)

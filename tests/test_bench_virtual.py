@@ -37,10 +37,8 @@ def quiet(_line: str) -> None:
 def table2_compare(tmp_path_factory):
     """Every strategy on Table II's step, shortened to 0.12 s (past none's first peak at ~99 ms)."""
     out = tmp_path_factory.mktemp("table2")
-    path = out / "table2.toml"
-    text = load_scenario("espina_table2_no_load").path.read_text().replace("duration_s = 0.3", "duration_s = 0.12")
-    path.write_text(text)
-    return run_scenario(load_scenario(path), list(STRATEGIES), out, BusOptions(), "auto", progress=quiet), out
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.12})
+    return run_scenario(scenario, list(STRATEGIES), out, BusOptions(), "auto", progress=quiet), out
 
 
 def test_report_has_every_strategy_with_stable_keys(table2_compare):
@@ -62,9 +60,9 @@ def test_conditioned_rise_time_within_10_percent_of_table2(table2_compare):
     assert report["results"]["conditioned"]["rise_time_s"] == pytest.approx(50.9e-3, rel=0.10)
 
 
-def test_conditioned_rise_time_within_10_percent_of_table3(tmp_path, scenario_variant):
-    path = scenario_variant("espina_table3_full_load", duration_s="0.12")
-    report = run_scenario(load_scenario(path), ["conditioned"], tmp_path, BusOptions(), "auto", progress=quiet)
+def test_conditioned_rise_time_within_10_percent_of_table3(tmp_path):
+    scenario = load_scenario("espina_table3_full_load", {"scenario.duration_s": 0.12})
+    report = run_scenario(scenario, ["conditioned"], tmp_path, BusOptions(), "auto", progress=quiet)
     # Table III: 80.6 ms; (1.6 - 0.64) N.m / J = 1200 rad/s^2 gives 83 ms.
     assert report["results"]["conditioned"]["rise_time_s"] == pytest.approx(80.6e-3, rel=0.10)
 
@@ -133,12 +131,12 @@ def test_frame_log_replays_with_can_player_and_decodes_with_cantools(table2_comp
     assert "Feedback(" in decoded.stdout and "Command(" in decoded.stdout and "BenchControl(" in decoded.stdout
 
 
-def test_lockstep_runs_are_deterministic(tmp_path, scenario_variant):
-    path = scenario_variant("espina_table2_no_load", duration_s="0.06")
+def test_lockstep_runs_are_deterministic(tmp_path):
     traces = []
     for run in ("a", "b"):
         out = tmp_path / run
-        run_scenario(load_scenario(path), ["tracking_gain"], out, BusOptions(), "auto", progress=quiet)
+        scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.06})
+        run_scenario(scenario, ["tracking_gain"], out, BusOptions(), "auto", progress=quiet)
         traces.append((out / "trace_tracking_gain.csv").read_bytes())
     assert traces[0] == traces[1]
 
@@ -193,12 +191,12 @@ def run_against_external_node(node_class, scenario, out, period_s=None):
         bus.shutdown()
 
 
-def test_a_controller_that_dies_trips_the_watchdog_and_the_run_goes_on(tmp_path, scenario_variant):
+def test_a_controller_that_dies_trips_the_watchdog_and_the_run_goes_on(tmp_path):
     """Lockstep's watchdog, as realtime's: no answer to tick 25 within answer_timeout_s latches
     CONTROLLER_TIMEOUT there; zero torque from the next period (one of command delay: [25, 26) had its
     command already), and the run goes to its end without waiting: a whole trace and a fault."""
-    path = scenario_variant("espina_table2_no_load", duration_s="0.01", command_delay_periods="1\nanswer_timeout_s = 0.5")
-    report, codec = run_against_external_node(DyingControllerNode, load_scenario(path), tmp_path)
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.01, "scenario.answer_timeout_s": 0.5})
+    report, codec = run_against_external_node(DyingControllerNode, scenario, tmp_path)
     result = report["results"]["conditioned"]
     assert result["complete"] is True
     assert result["fault"].startswith("controller timeout: no Command answering Feedback counter 25 within 0.5 s; "
@@ -214,12 +212,12 @@ def test_a_controller_that_dies_trips_the_watchdog_and_the_run_goes_on(tmp_path,
     assert sum(f.arbitration_id == codec.frame("Command").frame_id for f in frames) == 26  # START ack + 25 answers
 
 
-def test_telemetry_that_came_without_its_answer_is_kept(tmp_path, scenario_variant):
+def test_telemetry_that_came_without_its_answer_is_kept(tmp_path):
     """From tick 25 the controller sends its telemetry and no Command: the watchdog trips at 25, and the 26th
     telemetry frame, which came while the bench waited for its answer, is filed all the same (after the
     trip the bench no longer waits: later frames are filed if they come before the run's end)."""
-    path = scenario_variant("espina_table2_no_load", duration_s="0.01", command_delay_periods="1\nanswer_timeout_s = 0.5")
-    report, _ = run_against_external_node(MuteAtTheEndNode, load_scenario(path), tmp_path)
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.01, "scenario.answer_timeout_s": 0.5})
+    report, _ = run_against_external_node(MuteAtTheEndNode, scenario, tmp_path)
     assert report["results"]["conditioned"]["fault"].startswith(
         "controller timeout: no Command answering Feedback counter 25 within 0.5 s")
     trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
@@ -227,17 +225,17 @@ def test_telemetry_that_came_without_its_answer_is_kept(tmp_path, scenario_varia
     assert np.isfinite(trace["integrator_nm"][:26]).all() and np.isfinite(trace["saturated"][:26]).all()
 
 
-def test_no_controller_on_the_bus_times_out_with_a_clear_error(tmp_path, scenario_variant):
-    path = scenario_variant("espina_table2_no_load", duration_s="0.01", command_delay_periods="1\nstartup_timeout_s = 0.3")
-    report = run_scenario(load_scenario(path), ["clamp"], tmp_path, BusOptions(), "external", progress=quiet)
+def test_no_controller_on_the_bus_times_out_with_a_clear_error(tmp_path):
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.01, "scenario.startup_timeout_s": 0.3})
+    report = run_scenario(scenario, ["clamp"], tmp_path, BusOptions(), "external", progress=quiet)
     error = report["results"]["clamp"]["error"]
     assert error == ("no controller acknowledged BenchControl START within 0.3 s; "
                      "no frame from the controller was seen")
     assert (tmp_path / "frames_clamp.blf").stat().st_size > 0
 
 
-def test_a_controller_on_another_control_period_is_refused(tmp_path, scenario_variant):
-    scenario = load_scenario(scenario_variant("espina_table2_no_load", duration_s="0.01"))
+def test_a_controller_on_another_control_period_is_refused(tmp_path):
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.01})
     report, codec = run_against_external_node(SpeedControllerNode, scenario, tmp_path, period_s=1e-3)
     error = report["results"]["conditioned"]["error"]
     assert "answered START in state 2 instead of RUNNING" in error and "100 us control period" in error
@@ -248,12 +246,12 @@ def test_a_controller_on_another_control_period_is_refused(tmp_path, scenario_va
     assert frames[-1][1]["ControllerState"] == codec.choice("Command", "ControllerState", "FAULT")
 
 
-def test_realtime_in_process_applies_what_came_in_time(tmp_path, scenario_variant):
+def test_realtime_in_process_applies_what_came_in_time(tmp_path):
     """Realtime with the controller in a thread: complete, timed, and every answer that
     came in time applied one period after its feedback (the lockstep delay). No watchdog: on a busy
     machine the controller thread may not run for 10 periods, and the trip would apply zero torque."""
-    path = scenario_variant("espina_table2_1khz", duration_s="0.05", command_delay_periods="1\nwatchdog_periods = 100000")
-    report = run_scenario(load_scenario(path), ["conditioned"], tmp_path, BusOptions(), "auto", mode="realtime",
+    scenario = load_scenario("espina_table2_1khz", {"scenario.duration_s": 0.05, "scenario.watchdog_periods": 100000})
+    report = run_scenario(scenario, ["conditioned"], tmp_path, BusOptions(), "auto", mode="realtime",
                           progress=quiet)
     result = report["results"]["conditioned"]
     assert report["mode"] == "realtime" and result["complete"]
@@ -270,11 +268,11 @@ def test_realtime_in_process_applies_what_came_in_time(tmp_path, scenario_varian
     assert timing_csv.dtype.names == ("tick", "t_s", "tick_lateness_s", "loop_latency_s")
 
 
-def test_overspeed_trips_the_plant_to_zero_torque(tmp_path, scenario_variant):
+def test_overspeed_trips_the_plant_to_zero_torque(tmp_path):
     """[plant.limits] overspeed_rad_s below the step: the plant trips, applies zero torque, the report says when."""
-    path = scenario_variant("espina_table2_no_load", duration_s="0.05",
-                            preset='"espina_table1"\n[plant.limits]\noverspeed_rad_s = 50.0')
-    report = run_scenario(load_scenario(path), ["conditioned"], tmp_path, BusOptions(), "auto", progress=quiet)
+    scenario = load_scenario("espina_table2_no_load",
+                             {"scenario.duration_s": 0.05, "plant.limits.overspeed_rad_s": 50.0})
+    report = run_scenario(scenario, ["conditioned"], tmp_path, BusOptions(), "auto", progress=quiet)
     result = report["results"]["conditioned"]
     assert result["complete"] is True and result["fault"].startswith("overspeed: ")
     trace = read_trace_csv(tmp_path / "trace_conditioned.csv")

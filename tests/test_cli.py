@@ -96,25 +96,25 @@ def test_a_scenario_that_is_a_folder_or_the_rrd_itself_is_refused(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_a_reused_out_folder_is_refused_unless_force_which_clears_only_the_benchs_files(tmp_path, scenario_variant):
+def test_a_reused_out_folder_is_refused_unless_force_which_clears_only_the_benchs_files(tmp_path):
     """A second run into a folder once left the first run's traces of other strategies beside a report that did
     not list them."""
-    path = scenario_variant("espina_table2_1khz", duration_s="0.05")
+    scenario = ["espina_table2_1khz", "--set", "scenario.duration_s=0.05"]
     out = tmp_path / "out"
-    assert run_hil("compare", str(path), "--out", str(out)).returncode == 0
+    assert run_hil("compare", *scenario, "--out", str(out)).returncode == 0
     first = sorted(p.name for p in out.iterdir())
     assert "trace_none.csv" in first and "frames_tracking_gain.blf" in first and "trace.rrd" in first
     assert [p.name for p in run_files(out)] == first  # every file a run writes is one of the bench's names
     (out / ".trace_none").mkdir()  # the spill a killed run leaves
     (out / "notes.txt").write_text("mine\n")
     (out / "controller.log").write_text("mine\n")  # not one of the bench's names (controller_*.log)
-    refused = run_hil("run", str(path), "--strategy", "conditioned", "--out", str(out))
+    refused = run_hil("run", *scenario, "--strategy", "conditioned", "--out", str(out))
     assert refused.returncode == 2
     assert _one_line_error(refused) == (f"hil: error: --out {out}: holds another run's files (.trace_none, "
                                         "frames_clamp.blf, frames_conditioned.blf, frames_dead_zone.blf, ...); give a "
                                         "new folder, or --force to delete them")
     assert sorted(p.name for p in out.iterdir()) == sorted([*first, ".trace_none", "notes.txt", "controller.log"])
-    forced = run_hil("run", str(path), "--strategy", "conditioned", "--no-rrd", "--out", str(out), "--force")
+    forced = run_hil("run", *scenario, "--strategy", "conditioned", "--no-rrd", "--out", str(out), "--force")
     assert forced.returncode == 0, forced.stderr
     report = json.loads((out / "report.json").read_text())
     listed = set(report["results"]["conditioned"]["files"].values())
@@ -149,17 +149,18 @@ def test_unknown_strategy_is_a_usage_error(tmp_path):
     assert result.returncode == 2 and "invalid choice: 'pid'" in result.stderr and "Traceback" not in result.stderr
 
 
-def test_bad_scenario_value_names_file_and_key(scenario_variant, tmp_path):
-    path = scenario_variant("espina_table2_no_load", ki_nm_per_rad="0")
-    result = run_hil("run", str(path), "--strategy", "clamp", "--out", str(tmp_path / "out"))
+def test_bad_scenario_value_names_file_and_key(tmp_path):
+    result = run_hil("run", "espina_table2_no_load", "--set", "controller.ki_nm_per_rad=0", "--strategy", "clamp",
+                     "--out", str(tmp_path / "out"))
     line = _one_line_error(result)
+    path = load_scenario("espina_table2_no_load").path
     assert line == f"hil: error: {path}: [controller] ki_nm_per_rad: expected a number > 0, got 0"
 
 
-def test_run_writes_the_outputs_and_prints_the_table(scenario_variant, tmp_path):
-    path = scenario_variant("espina_table2_no_load", duration_s="0.07")
+def test_run_writes_the_outputs_and_prints_the_table(tmp_path):
     out = tmp_path / "out"
-    result = run_hil("run", str(path), "--strategy", "conditioned", "--out", str(out))
+    result = run_hil("run", "espina_table2_no_load", "--set", "scenario.duration_s=0.07", "--strategy", "conditioned",
+                     "--out", str(out))
     assert result.returncode == 0, result.stderr
     assert "t_r (ms)" in result.stdout and "(50.9)" in result.stdout
     assert sorted(p.name for p in out.iterdir()) == [
@@ -167,11 +168,11 @@ def test_run_writes_the_outputs_and_prints_the_table(scenario_variant, tmp_path)
     assert json.loads((out / "report.json").read_text())["results"]["conditioned"]["complete"] is True
 
 
-def test_an_interrupted_run_keeps_its_frame_log_and_a_report_marked_incomplete(tmp_path, scenario_variant):
-    path = scenario_variant("espina_table2_no_load", duration_s="3.0")  # 30000 ticks: the signal lands mid-run
+def test_an_interrupted_run_keeps_its_frame_log_and_a_report_marked_incomplete(tmp_path):
     out = tmp_path / "out"
-    process = subprocess.Popen(
-        [sys.executable, "-m", "harness.cli", "compare", str(path), "--out", str(out)],
+    process = subprocess.Popen(  # 3 s, 30000 ticks: the signal lands mid-run
+        [sys.executable, "-m", "harness.cli", "compare", "espina_table2_no_load", "--set", "scenario.duration_s=3.0",
+         "--out", str(out)],
         stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, cwd=ROOT,
         env={**os.environ, "PYTHONPATH": str(ROOT)},
     )
@@ -197,10 +198,9 @@ def test_an_interrupted_run_keeps_its_frame_log_and_a_report_marked_incomplete(t
     assert ticks < 30001 and feedback in (ticks, ticks + 1)  # stopped early, every tick's frame logged
 
 
-def test_run_of_a_figure_prints_its_table(scenario_variant, tmp_path):
-    path = scenario_variant("ghoshal_fig2_pi_rollover", duration_s="0.4")
+def test_run_of_a_figure_prints_its_table(tmp_path):
     out = tmp_path / "out"
-    result = run_hil("compare", str(path), "--out", str(out))
+    result = run_hil("compare", "ghoshal_fig2_pi_rollover", "--set", "scenario.duration_s=0.4", "--out", str(out))
     assert result.returncode == 0, result.stderr
     assert result.stdout.startswith("Fig. 2: PI with saturation") and "1st rollover (ms)" in result.stdout
     assert "no rerun recording" not in result.stderr
@@ -221,13 +221,13 @@ def test_tune_prints_the_papers_gains_and_the_1khz_retune():
     assert impossible.returncode == 2 and "the plant alone is more damped" in _one_line_error(impossible)
 
 
-def test_a_run_stopped_with_sigterm_keeps_its_data_like_ctrl_c(tmp_path, scenario_variant):
+def test_a_run_stopped_with_sigterm_keeps_its_data_like_ctrl_c(tmp_path):
     """SIGTERM takes Ctrl-C's path: the trace so far, the frame log and a report marked incomplete with the
     reason (tests/test_stops.py has every other kind of stop)."""
-    path = scenario_variant("espina_table2_no_load", duration_s="3.0")
     out = tmp_path / "out"
-    returncode, stderr = signal_mid_run([sys.executable, "-m", "harness.cli", "run", str(path), "--strategy",
-                                         "tracking", "--no-rrd", "--out", str(out)], signal.SIGTERM,
+    returncode, stderr = signal_mid_run([sys.executable, "-m", "harness.cli", "run", "espina_table2_no_load", "--set",
+                                         "scenario.duration_s=3.0", "--strategy", "tracking", "--no-rrd", "--out",
+                                         str(out)], signal.SIGTERM,
                                         "espina_table2_no_load / tracking: running")
     assert returncode == 130, stderr
     assert "Traceback" not in stderr

@@ -287,12 +287,12 @@ class RealtimeWatchdogNode(WatchdogNode):
     warm_up_feedbacks = WARM_UP_PERIODS
 
 
-def test_the_bench_latches_controller_fault_and_runs_to_the_end(tmp_path, scenario_variant):
+def test_the_bench_latches_controller_fault_and_runs_to_the_end(tmp_path):
     """A lockstep run against the node whose watchdog trips after feedback 20: its report (FAULT echoing
     20) latches CONTROLLER_FAULT at tick 20 and is not taken for a second node's answer; the run is
     complete; the trace is the clean run's up to what was applied before the fault was met ([21, 22) had
     answer 20's torque, command delay 1), zero torque after; PlantStatus says CONTROLLER_FAULT."""
-    scenario = load_scenario(scenario_variant("espina_table2_no_load", duration_s="0.01"))
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.01})
     clean = run_against(SpeedControllerNode, scenario, tmp_path / "clean", "wd-bench-clean")["results"]["conditioned"]
     result = run_against(WatchdogNode, scenario, tmp_path / "fault", "wd-bench-fault")["results"]["conditioned"]
     assert clean["fault"] is None and clean["complete"]
@@ -316,14 +316,14 @@ def test_the_bench_latches_controller_fault_and_runs_to_the_end(tmp_path, scenar
     assert first_fault_status(tmp_path / "fault" / "frames_conditioned.blf") == ("CONTROLLER_FAULT", TRIP_AT_COUNTER + 2)
 
 
-def test_realtime_latches_controller_fault_at_the_tick_the_report_echoes(tmp_path, scenario_variant):
+def test_realtime_latches_controller_fault_at_the_tick_the_report_echoes(tmp_path):
     """The same node in a realtime run (1 kHz; the plant's own watchdog off, so that a busy machine's late
     answers cannot trip CONTROLLER_TIMEOUT first): whenever its report comes, the fault is CONTROLLER_FAULT
     at tick 20 and the report is no bad frame; zero torque is applied from the tick whose PlantStatus first
     says FAULT (sent as that period is applied; not before tick 20) to the end."""
-    path = scenario_variant("espina_table2_1khz", duration_s="0.1", command_delay_periods="1\nwatchdog_periods = 100000")
+    scenario = load_scenario("espina_table2_1khz", {"scenario.duration_s": 0.1, "scenario.watchdog_periods": 100000})
     out = tmp_path / "realtime"
-    result = run_against(RealtimeWatchdogNode, load_scenario(path), out, "wd-realtime", "realtime")
+    result = run_against(RealtimeWatchdogNode, scenario, out, "wd-realtime", "realtime")
     run = result["results"]["conditioned"]
     assert run["complete"], run
     assert run["fault"].startswith(f"the controller reported FAULT answering tick {TRIP_AT_COUNTER} ")
@@ -335,14 +335,14 @@ def test_realtime_latches_controller_fault_at_the_tick_the_report_echoes(tmp_pat
     assert (applied[latched_tick:] == 0).all()
 
 
-def test_hil_exits_4_when_the_inline_controller_times_out(tmp_path, scenario_variant):
+def test_hil_exits_4_when_the_inline_controller_times_out(tmp_path):
     """``hil run`` with its own (inline) controller and ``controller_watchdog_s`` far below what sending
     one answer takes: the node trips at its first look at the clock (after START's acknowledgement, or
     after answering feedback 0), the bench latches CONTROLLER_FAULT at tick 0, applies zero torque all
     run, and hil exits 4; the report has the controller's own account."""
-    path = scenario_variant("espina_table2_no_load", duration_s="0.01", command_delay_periods="1\ncontroller_watchdog_s = 1e-9")
     out = tmp_path / "out"
-    result = run_hil("run", str(path), "--strategy", "conditioned", "--out", str(out))
+    result = run_hil("run", "espina_table2_no_load", "--set", "scenario.duration_s=0.01", "--set",
+                     "scenario.controller_watchdog_s=1e-9", "--strategy", "conditioned", "--out", str(out))
     assert result.returncode == 4, result.stderr
     run = json.loads((out / "report.json").read_text())["results"]["conditioned"]
     assert run["complete"] and run["fault"].startswith("the controller reported FAULT answering tick 0 ")
@@ -353,16 +353,16 @@ def test_hil_exits_4_when_the_inline_controller_times_out(tmp_path, scenario_var
     assert account["answered"] - 101 in (0, 1)  # every feedback, and the report if it had a counter to echo
 
 
-def test_scenario_key_defaults_to_the_answer_timeout(scenario_variant):
+def test_scenario_key_defaults_to_the_answer_timeout():
     assert load_scenario("espina_table2_no_load").controller_watchdog_s == 5.0
-    path = scenario_variant("espina_table2_no_load", command_delay_periods="1\nanswer_timeout_s = 7")
-    assert load_scenario(path).controller_watchdog_s == 7.0
-    path = scenario_variant("espina_table2_no_load", command_delay_periods="1\nanswer_timeout_s = 7\ncontroller_watchdog_s = 0.25")
-    assert load_scenario(path).controller_watchdog_s == 0.25
+    assert load_scenario("espina_table2_no_load", {"scenario.answer_timeout_s": 7}).controller_watchdog_s == 7.0
+    scenario = load_scenario("espina_table2_no_load",
+                             {"scenario.answer_timeout_s": 7, "scenario.controller_watchdog_s": 0.25})
+    assert scenario.controller_watchdog_s == 0.25
     from harness.errors import ScenarioError
 
     with pytest.raises(ScenarioError, match="controller_watchdog_s: expected a number > 0"):
-        load_scenario(scenario_variant("espina_table2_no_load", command_delay_periods="1\ncontroller_watchdog_s = 0"))
+        load_scenario("espina_table2_no_load", {"scenario.controller_watchdog_s": 0})
 
 
 def test_a_controller_process_writes_its_account_as_it_exits(tmp_path):

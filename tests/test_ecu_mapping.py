@@ -203,13 +203,12 @@ def test_the_bench_protocol_as_a_mapping_runs_lockstep_bit_for_bit(tmp_path):
         assert native["results"]["conditioned"][score] == mapped["results"]["conditioned"][score]
 
 
-def test_free_running_applies_the_newest_command_before_each_tick(tmp_path, scenario_variant):
+def test_free_running_applies_the_newest_command_before_each_tick(tmp_path):
     """Free-running (realtime) through the bench-protocol mapping, the reference controller in a thread:
     over [k, k+1) the plant applies the newest command that came before tick k's feedback (the trace files it
     under tick k - 1), else holds what it applied; the drive's state is the replay of what was applied.
     Holds at any load: how many commands came in time is the machine's business (so no watchdog)."""
-    scenario = load_scenario(scenario_variant("espina_table2_1khz",
-                                              command_delay_periods=f"1\nwatchdog_periods = {NO_WATCHDOG}"))
+    scenario = load_scenario("espina_table2_1khz", {"scenario.watchdog_periods": NO_WATCHDOG})
     kind = kind_of(scenario)
     mapping = load_mapping(NATIVE, kind.ecu_roles, kind.ecu_motor(scenario), scenario.control_period_s)
     report = run_scenario(scenario, ["conditioned"], tmp_path, BusOptions(), "auto", mode="realtime",

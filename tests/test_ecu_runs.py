@@ -34,17 +34,17 @@ from test_ecu_stand_ins import load_stand_in
 
 CASES = {"odrive_style": ODRIVE, "vesc_style": VESC}
 UDP_GROUP = "239.74.163.2"
+NO_WATCHDOG_SETTINGS = {"scenario.watchdog_periods": NO_WATCHDOG}  # over espina_table2_1khz
 
 @pytest.mark.multiprocess
 @pytest.mark.parametrize("name", CASES)
 def test_a_stand_in_ecu_scores_as_the_native_law_under_the_same_timing_within_its_dbc_quantisation(
-        name, namespace, tmp_path, scenario_variant):
+        name, namespace, tmp_path):
     """Over udp_multicast, the stand-in in its own process: every check of tests/ecu_record.py; the native
     reference's own free-running run is printed beside (its timing is its own: not compared)."""
-    path = scenario_variant("espina_table2_1khz", command_delay_periods=f"1\nwatchdog_periods = {NO_WATCHDOG}")
     bus, wrapper = ["-i", "udp_multicast", "-c", UDP_GROUP], [str(NETNS_RUN)]
-    ours = run_and_check_stand_in(CASES[name], tmp_path, path, bus, wrapper)
-    native = native_free_running(tmp_path, path, bus, wrapper)
+    ours = run_and_check_stand_in(CASES[name], tmp_path, "espina_table2_1khz", NO_WATCHDOG_SETTINGS, bus, wrapper)
+    native = native_free_running(tmp_path, "espina_table2_1khz", NO_WATCHDOG_SETTINGS, bus, wrapper)
     print("  beside the native reference's own free-running run (its timing, not the ECU's): "
           + ", ".join(f"{score} {ours[score]:.6g} / {native[score]:.6g}" for score in ours)
           + f"; its periods without a command: {native['timing']['missing_commands']}")
@@ -52,7 +52,7 @@ def test_a_stand_in_ecu_scores_as_the_native_law_under_the_same_timing_within_it
 
 # -- faults, in process --------------------------------------------------------
 
-def run_against_stand_in(case: EcuCase, tmp_path: Path, scenario_path: Path, *options: str,
+def run_against_stand_in(case: EcuCase, tmp_path: Path, scenario, *options: str,
                          heartbeat_timeout_s: float | None = 30.0) -> tuple[dict, Path]:
     """The stand-in on a virtual bus in a thread of this process, the plant free-running against it (the
     heartbeat's timeout the mapping's own with None)."""
@@ -60,7 +60,6 @@ def run_against_stand_in(case: EcuCase, tmp_path: Path, scenario_path: Path, *op
     module = load_stand_in(case.name)
     stop = threading.Event()
     thread = threading.Thread(target=module.main, args=(["-i", "virtual", "-c", channel, *options],), kwargs={"stop": stop})
-    scenario = load_scenario(scenario_path)
     kind = kind_of(scenario)
     mapping = load_mapping(mapping_for_test(case, tmp_path, heartbeat_timeout_s=heartbeat_timeout_s), kind.ecu_roles,
                            kind.ecu_motor(scenario), scenario.control_period_s)
@@ -89,11 +88,11 @@ def disable_frames_after(out: Path, case: EcuCase, message: str, signal: str, va
 
 
 @pytest.mark.bus
-def test_an_ecu_that_reports_an_error_ends_the_run_as_a_fault_and_is_disabled(tmp_path, scenario_variant):
+def test_an_ecu_that_reports_an_error_ends_the_run_as_a_fault_and_is_disabled(tmp_path):
     """The ODrive-style ECU injects an error 0.15 s into closed loop (0.1 s of warm-up, then 0.05 s of the run):
     CONTROLLER_FAULT naming the error; Set_Axis_State IDLE goes out at the fault, not only at the end."""
-    path = scenario_variant("espina_table2_1khz", command_delay_periods=f"1\nwatchdog_periods = {NO_WATCHDOG}")
-    result, out = run_against_stand_in(ODRIVE, tmp_path, path, "--fail-after-s", "0.15", "--feedback-timeout-s", "30")
+    scenario = load_scenario("espina_table2_1khz", NO_WATCHDOG_SETTINGS)
+    result, out = run_against_stand_in(ODRIVE, tmp_path, scenario, "--fail-after-s", "0.15", "--feedback-timeout-s", "30")
     assert result["complete"]
     assert result["fault"] is not None and "Heartbeat.Axis_Error = INJECTED_FAULT (4096)" in result["fault"]
     trace = read_trace_csv(out / "trace_external.csv")
@@ -105,11 +104,11 @@ def test_an_ecu_that_reports_an_error_ends_the_run_as_a_fault_and_is_disabled(tm
 
 
 @pytest.mark.bus
-def test_an_ecu_that_falls_silent_ends_the_run_as_a_timeout(tmp_path, scenario_variant):
+def test_an_ecu_that_falls_silent_ends_the_run_as_a_timeout(tmp_path):
     """The VESC-style ECU stops every frame 0.15 s into closed loop (0.1 s of warm-up, then 0.05 s of the run): no
     ECU_STATE for the heartbeat's 0.1 s timeout is CONTROLLER_TIMEOUT, and SET_ENABLE DISABLE goes out."""
-    path = scenario_variant("espina_table2_1khz", command_delay_periods=f"1\nwatchdog_periods = {NO_WATCHDOG}")
-    result, out = run_against_stand_in(VESC, tmp_path, path, "--silent-after-s", "0.15", "--feedback-timeout-s", "30",
+    scenario = load_scenario("espina_table2_1khz", NO_WATCHDOG_SETTINGS)
+    result, out = run_against_stand_in(VESC, tmp_path, scenario, "--silent-after-s", "0.15", "--feedback-timeout-s", "30",
                                        heartbeat_timeout_s=None)
     assert result["complete"]
     assert result["fault"] is not None and "no ECU_STATE from the ECU for 0.1 s" in result["fault"]

@@ -25,7 +25,7 @@ import pytest
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
-from conftest import NETNS_RUN, SCENARIOS, run_hil
+from conftest import NETNS_RUN, SCENARIOS, run_hil, set_args
 from harness import resources
 from harness.errors import CrcError, ScenarioError
 from harness.faults.layer import FaultLayer
@@ -45,57 +45,58 @@ FEEDBACK, COMMAND = CODEC.frame("Feedback"), CODEC.frame("Command")
 PERIOD_S = 1e-3
 
 
-def faulted(scenario_variant, faults: str, bundled: str = "espina_table2_1khz", **keys: str):
-    """A copy of a bundled scenario (0.3 s, a short answer timeout) with ``faults`` appended."""
-    path = scenario_variant(bundled, duration_s=keys.pop("duration_s", "0.3\nanswer_timeout_s = 0.5"), **keys)
-    path.write_text(path.read_text() + "\n" + faults)
-    return path
+BUNDLED = "espina_table2_1khz"  # the scenario the faults are set over (it has none of its own)
+#: what a test sets over it besides its faults, unless it says otherwise: 0.3 s, a short answer timeout
+DEFAULT_RUN = {"scenario.duration_s": 0.3, "scenario.answer_timeout_s": 0.5}
+
+
+def faulted(*faults: dict, run: dict = DEFAULT_RUN) -> dict:
+    """The overrides of a bundled scenario that give it ``faults`` (its ``[[faults]]``) and ``run``."""
+    return {**run, "faults": list(faults)}
 
 
 # -- the [[faults]] entries -----------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("entry, message", [
-    ('kind = "smoke"', "[[faults]] #1 kind: expected one of drop, delay"),
-    ('kind = "drop"', "[[faults]] #1 frames: missing (a drop fault needs it)"),
-    ('kind = "drop"\nframes = ["Nope"]', "[[faults]] #1 frames: expected a message of the loop"),
-    ('kind = "drop"\nframes = ["Feedback"]\nprobability = 2', "[[faults]] #1 probability: expected a number >= 0 and <= 1"),
-    ('kind = "drop"\nframes = ["Feedback"]\nstart_s = 9', "[[faults]] #1 start_s: expected a number >= 0 and <= 0.3"),
-    ('kind = "delay"\nframes = ["Feedback"]', "[[faults]] #1 delay_s: missing"),
-    ('kind = "drop"\nframes = ["Feedback"]\nbits = 2', "[[faults]] #1 bits: unknown key for a drop fault"),
-    ('kind = "out_of_range"\nframes = ["Command"]\nsignal = "Speed"\nvalue = 1', "Command has no signal 'Speed'"),
-    ('kind = "sensor_noise"\nsignal = "Counter"\nstd = 1', "Feedback has no signal 'Counter' to change"),
-    ('kind = "freeze_counter"\nframes = ["Feedback"]\nseed = -1', "[[faults]] #1 seed: expected an integer"),
-    ('kind = "babble"\nframe_id = 4096', "[[faults]] #1 frame_id: expected an integer from 0 to 2047"),
-    ('kind = "out_of_range"\nframes = ["Command"]\nsignal = "CounterEcho"\nvalue = 1', "no signal 'CounterEcho' to change"),
-    ('kind = "drop"\nframes = ["BenchControl"]', "[[faults]] #1 frames: expected a message of the loop"),
-    ('kind = [1]', "[[faults]] #1 kind: expected one of drop"),
-    ('kind = "sensor_noise"\nsignal = "Speed"\nstd = 1e308', "[[faults]] #1 std: expected a number > 0 and <= 1e+06"),
-    ('kind = "sensor_quantisation"\nsignal = "Speed"\nstep = 1e-320', "[[faults]] #1 step: expected a number >= 1e-09"),
+    ({"kind": "smoke"}, "[[faults]] #1 kind: expected one of drop, delay"),
+    ({"kind": "drop"}, "[[faults]] #1 frames: missing (a drop fault needs it)"),
+    ({"kind": "drop", "frames": ["Nope"]}, "[[faults]] #1 frames: expected a message of the loop"),
+    ({"kind": "drop", "frames": ["Feedback"], "probability": 2}, "[[faults]] #1 probability: expected a number >= 0 and <= 1"),
+    ({"kind": "drop", "frames": ["Feedback"], "start_s": 9}, "[[faults]] #1 start_s: expected a number >= 0 and <= 0.3"),
+    ({"kind": "delay", "frames": ["Feedback"]}, "[[faults]] #1 delay_s: missing"),
+    ({"kind": "drop", "frames": ["Feedback"], "bits": 2}, "[[faults]] #1 bits: unknown key for a drop fault"),
+    ({"kind": "out_of_range", "frames": ["Command"], "signal": "Speed", "value": 1}, "Command has no signal 'Speed'"),
+    ({"kind": "sensor_noise", "signal": "Counter", "std": 1}, "Feedback has no signal 'Counter' to change"),
+    ({"kind": "freeze_counter", "frames": ["Feedback"], "seed": -1}, "[[faults]] #1 seed: expected an integer"),
+    ({"kind": "babble", "frame_id": 4096}, "[[faults]] #1 frame_id: expected an integer from 0 to 2047"),
+    ({"kind": "out_of_range", "frames": ["Command"], "signal": "CounterEcho", "value": 1}, "no signal 'CounterEcho' to change"),
+    ({"kind": "drop", "frames": ["BenchControl"]}, "[[faults]] #1 frames: expected a message of the loop"),
+    ({"kind": [1]}, "[[faults]] #1 kind: expected one of drop"),
+    ({"kind": "sensor_noise", "signal": "Speed", "std": 1e308}, "[[faults]] #1 std: expected a number > 0 and <= 1e+06"),
+    ({"kind": "sensor_quantisation", "signal": "Speed", "step": 1e-320}, "[[faults]] #1 step: expected a number >= 1e-09"),
 ])
-def test_a_bad_fault_entry_is_one_line_naming_it(scenario_variant, entry, message):
-    path = faulted(scenario_variant, f"[[faults]]\n{entry}\n")
+def test_a_bad_fault_entry_is_one_line_naming_it(entry, message):
     with pytest.raises(ScenarioError) as err:
-        load_scenario(path)
+        load_scenario(BUNDLED, faulted(entry))
     assert message in str(err.value) and "\n" not in str(err.value)
 
 
-def test_a_window_past_the_run_is_to_its_end(scenario_variant):
-    (spec,) = load_scenario(faulted(scenario_variant, '[[faults]]\nkind = "drop"\nframes = ["Feedback"]\n'
-                                                      'start_s = 0.1\nduration_s = 1e308\n')).faults
+def test_a_window_past_the_run_is_to_its_end():
+    (spec,) = load_scenario(BUNDLED, faulted({"kind": "drop", "frames": ["Feedback"], "start_s": 0.1,
+                                              "duration_s": 1e308})).faults
     assert spec.duration_s == float("inf") and spec.ticks(PERIOD_S) == (100, float("inf"))
 
 
-def test_a_plant_fault_the_kind_has_no_plant_for_is_refused(scenario_variant):
-    path = faulted(scenario_variant, '[[faults]]\nkind = "inertia_step"\nfactor = 2\n',
-                   bundled="ghoshal_fig2_pi_rollover", duration_s="0.1")
+def test_a_plant_fault_the_kind_has_no_plant_for_is_refused():
+    overrides = faulted({"kind": "inertia_step", "factor": 2}, run={"scenario.duration_s": 0.1})
     with pytest.raises(ScenarioError, match="not a fault of this kind of plant; its plant faults: none"):
-        load_scenario(path)
+        load_scenario("ghoshal_fig2_pi_rollover", overrides)
 
 
-def test_the_cli_refuses_a_bad_fault_with_exit_2(tmp_path, scenario_variant):
-    path = faulted(scenario_variant, '[[faults]]\nkind = "drop"\nframes = ["Command"]\nprobability = -1\n')
-    result = run_hil("run", str(path), "--strategy", "conditioned", "--out", str(tmp_path / "o"))
+def test_the_cli_refuses_a_bad_fault_with_exit_2(tmp_path):
+    overrides = faulted({"kind": "drop", "frames": ["Command"], "probability": -1})
+    result = run_hil("run", BUNDLED, *set_args(overrides), "--strategy", "conditioned", "--out", str(tmp_path / "o"))
     assert result.returncode == 2, result.stderr
     assert result.stderr.strip().count("\n") == 0 and "probability" in result.stderr
 
@@ -106,8 +107,8 @@ def test_the_cli_refuses_a_bad_fault_with_exit_2(tmp_path, scenario_variant):
 class Pair:
     """The bench's bus behind a FaultLayer and a node's bus on the same virtual channel; ``tick`` is the run's."""
 
-    def __init__(self, path) -> None:
-        self.scenario = load_scenario(path)
+    def __init__(self, scenario: ScenarioHead) -> None:
+        self.scenario = scenario
         channel = f"faults-{uuid.uuid4().hex[:8]}"
         self.bench_bus = can.Bus(interface="virtual", channel=channel)
         self.node = can.Bus(interface="virtual", channel=channel)
@@ -140,11 +141,11 @@ def drain(bus) -> list[can.Message]:
 
 
 @pytest.fixture
-def pair(scenario_variant):
+def pair():
     made = []
 
-    def make(faults: str) -> Pair:
-        made.append(Pair(faulted(scenario_variant, faults)))
+    def make(*faults: dict) -> Pair:
+        made.append(Pair(load_scenario(BUNDLED, faulted(*faults))))
         return made[-1]
 
     yield make
@@ -153,8 +154,8 @@ def pair(scenario_variant):
 
 
 def test_drop_draws_one_number_a_frame_in_its_window_from_its_seed(pair):
-    p = pair('[[faults]]\nkind = "drop"\nframes = ["Feedback"]\nstart_s = 0.01\nduration_s = 0.1\n'
-             'probability = 0.3\nseed = 42\n')
+    p = pair({"kind": "drop", "frames": ["Feedback"], "start_s": 0.01, "duration_s": 0.1, "probability": 0.3,
+              "seed": 42})
     got = [CODEC.frame("Feedback").decode(m)["Counter"] for m in p.send_ticks(range(200))]
     dropped = np.flatnonzero(np.random.default_rng(42).random(100) < 0.3) + 10  # ticks 10..109 are in the window
     assert got == [k for k in range(200) if k not in set(dropped)]
@@ -162,7 +163,7 @@ def test_drop_draws_one_number_a_frame_in_its_window_from_its_seed(pair):
 
 
 def test_nothing_is_injected_before_the_run(pair):
-    p = pair('[[faults]]\nkind = "drop"\nframes = ["Feedback"]\n')
+    p = pair({"kind": "drop", "frames": ["Feedback"]})
     p.tick = -1  # the START handshake, the warm-up
     p.layer.send(p.feedback(0))
     assert len(drain(p.node)) == 1 and p.record.summary()[0]["injected"] == 0
@@ -172,7 +173,7 @@ def test_nothing_is_injected_before_the_run(pair):
 def test_corrupt_flips_that_many_bits_and_the_crc_catches_each(pair, bits):
     """CRC-8 0x1D has a Hamming distance of 4 over a CAN frame's 56 data bits: every 1-, 2- and 3-bit error
     is caught (Koopman's CRC tables); the frames are compared with the ones sent bit by bit."""
-    p = pair(f'[[faults]]\nkind = "corrupt"\nframes = ["Feedback"]\nbits = {bits}\nseed = 5\n')
+    p = pair({"kind": "corrupt", "frames": ["Feedback"], "bits": bits, "seed": 5})
     sent = [p.feedback(k) for k in range(50)]
     got = p.send_ticks(range(50))
     for before, after in zip(sent, got):
@@ -183,8 +184,8 @@ def test_corrupt_flips_that_many_bits_and_the_crc_catches_each(pair, bits):
 
 
 def test_duplicate_and_reorder(pair):
-    p = pair('[[faults]]\nkind = "duplicate"\nframes = ["Feedback"]\nstart_s = 0.002\nduration_s = 0.001\n'
-             '[[faults]]\nkind = "reorder"\nframes = ["SpeedReference"]\nhold_s = 60\n')
+    p = pair({"kind": "duplicate", "frames": ["Feedback"], "start_s": 0.002, "duration_s": 0.001},
+             {"kind": "reorder", "frames": ["SpeedReference"], "hold_s": 60})
     counters = [FEEDBACK.decode(m)["Counter"] for m in p.send_ticks(range(4))]
     assert counters == [0, 1, 2, 2, 3]
     reference = CODEC.frame("SpeedReference").encode({"SpeedRef": 10.0, "Sequence": 7})
@@ -196,7 +197,7 @@ def test_duplicate_and_reorder(pair):
 def test_a_lost_answer_ends_the_wait_for_it(pair):
     """A corrupted answer is delivered (the bench counts it), and the next receive returns at once instead of
     waiting its 30 s out: that exchange is lost (lockstep then holds its command, harness/loop/lockstep.py)."""
-    p = pair('[[faults]]\nkind = "corrupt"\nframes = ["Command"]\n')
+    p = pair({"kind": "corrupt", "frames": ["Command"]})
     p.tick = 5
     p.node.send(COMMAND.encode({"TorqueRef": 0.5, "ControllerState": 1, "CounterEcho": 5}))
     with pytest.raises(CrcError):
@@ -208,7 +209,7 @@ def test_a_lost_answer_ends_the_wait_for_it(pair):
 
 def test_what_the_layer_holds_goes_out_before_the_stop(pair):
     """Once the run is over (tick -1) no fault acts, and a frame still delayed goes out before the STOP."""
-    p = pair('[[faults]]\nkind = "delay"\nframes = ["Feedback"]\ndelay_s = 60\n')
+    p = pair({"kind": "delay", "frames": ["Feedback"], "delay_s": 60})
     p.send_ticks([5])
     p.tick = -1
     control = CODEC.frame("BenchControl")
@@ -218,7 +219,7 @@ def test_what_the_layer_holds_goes_out_before_the_stop(pair):
 
 
 def test_delay_never_delivers_early(pair):
-    p = pair('[[faults]]\nkind = "delay"\nframes = ["Command"]\ndelay_s = 0.05\n')
+    p = pair({"kind": "delay", "frames": ["Command"], "delay_s": 0.05})
     p.tick = 1
     answer = COMMAND.encode({"TorqueRef": 0.5, "ControllerState": 1, "CounterEcho": 1})
     sent_s = time.perf_counter()
@@ -230,7 +231,7 @@ def test_delay_never_delivers_early(pair):
 
 def test_jitter_delays_each_frame_by_its_draw(pair):
     """Each answer is late by a uniform draw in [0, jitter_s] (the seed's stream, one a frame), never earlier."""
-    p = pair('[[faults]]\nkind = "jitter"\nframes = ["Command"]\njitter_s = 0.004\nseed = 6\n')
+    p = pair({"kind": "jitter", "frames": ["Command"], "jitter_s": 0.004, "seed": 6})
     p.tick = 3
     draws_s = np.random.default_rng(6).uniform(0.0, 0.004, 5)
     for counter, draw_s in enumerate(draws_s):
@@ -243,8 +244,8 @@ def test_jitter_delays_each_frame_by_its_draw(pair):
 
 
 def test_freeze_counter_and_out_of_range_reseal_the_crc(pair):
-    p = pair('[[faults]]\nkind = "freeze_counter"\nframes = ["Feedback"]\nstart_s = 0.003\n'
-             '[[faults]]\nkind = "out_of_range"\nframes = ["Command"]\nsignal = "TorqueRef"\nvalue = 50.0\n')
+    p = pair({"kind": "freeze_counter", "frames": ["Feedback"], "start_s": 0.003},
+             {"kind": "out_of_range", "frames": ["Command"], "signal": "TorqueRef", "value": 50.0})
     counters = [FEEDBACK.accept(m)["Counter"] for m in p.send_ticks(range(8))]
     assert counters == [0, 1, 2, 3, 3, 3, 3, 3]
     p.node.send(COMMAND.encode({"TorqueRef": 0.5, "ControllerState": 1, "CounterEcho": 7}))
@@ -254,9 +255,9 @@ def test_freeze_counter_and_out_of_range_reseal_the_crc(pair):
 def test_sensor_faults_change_what_the_controller_reads(pair):
     """Offset, then quantisation, then noise (in file order) on Speed; the noise is the seed's normal
     draws, to Speed's resolution (0.001 rad/s: half of it either way after rounding)."""
-    p = pair('[[faults]]\nkind = "sensor_offset"\nsignal = "Speed"\noffset = 5.0\n'
-             '[[faults]]\nkind = "sensor_quantisation"\nsignal = "Speed"\nstep = 2.0\n'
-             '[[faults]]\nkind = "sensor_noise"\nsignal = "Speed"\nstd = 0.5\nseed = 9\n')
+    p = pair({"kind": "sensor_offset", "signal": "Speed", "offset": 5.0},
+             {"kind": "sensor_quantisation", "signal": "Speed", "step": 2.0},
+             {"kind": "sensor_noise", "signal": "Speed", "std": 0.5, "seed": 9})
     read = [FEEDBACK.accept(m)["Speed"] for m in p.send_ticks(range(20), speed_rad_s=50.6)]
     expected = round((50.6 + 5.0) / 2.0) * 2.0 + np.random.default_rng(9).normal(0.0, 0.5, 20)
     resolution = FEEDBACK.message.get_signal_by_name("Speed").scale
@@ -264,8 +265,8 @@ def test_sensor_faults_change_what_the_controller_reads(pair):
 
 
 def test_babble_and_forge_come_from_another_node(pair):
-    p = pair('[[faults]]\nkind = "babble"\nframe_id = 0x7F0\nframes_per_period = 3\n'
-             '[[faults]]\nkind = "forge"\nframes = ["Feedback"]\nmessage = "Command"\nsignals = { TorqueRef = 1.6 }\n')
+    p = pair({"kind": "babble", "frame_id": 0x7F0, "frames_per_period": 3},
+             {"kind": "forge", "frames": ["Feedback"], "message": "Command", "signals": {"TorqueRef": 1.6}})
     on_the_node = p.send_ticks([0])
     assert [m.arbitration_id for m in on_the_node] == [0x7F0] * 3 + [FEEDBACK.frame_id]
     genuine = COMMAND.encode({"TorqueRef": 0.2, "ControllerState": 1, "CounterEcho": 0})
@@ -280,16 +281,16 @@ def test_babble_and_forge_come_from_another_node(pair):
 # -- whole runs -----------------------------------------------------------------------------------------
 
 
-def run(path, out) -> tuple[int, dict]:
-    result = run_hil("run", str(path), "--strategy", "conditioned", "--out", str(out))
+def run(overrides: dict, out) -> tuple[int, dict]:
+    result = run_hil("run", BUNDLED, *set_args(overrides), "--strategy", "conditioned", "--out", str(out))
     assert result.returncode in (0, 4), result.stderr
     return result.returncode, json.loads((out / "report.json").read_text())["results"]["conditioned"]
 
 
-def test_a_second_node_answering_is_detected_and_named(tmp_path, scenario_variant):
-    path = faulted(scenario_variant, '[[faults]]\nkind = "forge"\nframes = ["Feedback"]\nmessage = "Command"\n'
-                                     'signals = { TorqueRef = 1.6 }\nstart_s = 0.05\n')
-    status, result = run(path, tmp_path / "o")
+def test_a_second_node_answering_is_detected_and_named(tmp_path):
+    overrides = faulted({"kind": "forge", "frames": ["Feedback"], "message": "Command", "signals": {"TorqueRef": 1.6},
+                         "start_s": 0.05})
+    status, result = run(overrides, tmp_path / "o")
     assert status == 4 and "a second node answers the bench" in result["fault"]
     (fault,) = result["faults"]
     assert fault["first_t_s"] == pytest.approx(0.05)
@@ -298,13 +299,12 @@ def test_a_second_node_answering_is_detected_and_named(tmp_path, scenario_varian
     assert "fault BAD_FRAMES" in found
 
 
-def test_corrupted_answers_are_counted_and_never_applied(tmp_path, scenario_variant):
+def test_corrupted_answers_are_counted_and_never_applied(tmp_path):
     """Three corrupted answers (ticks 100-102): each a bad frame (crc), never applied; lockstep does not wait
     for them (the layer lost those exchanges): the plant holds answer 99's command over [101, 104), as a drive
     does, and three bad frames are within the budget (1 % of 300 periods): the run is complete."""
-    path = faulted(scenario_variant, '[[faults]]\nkind = "corrupt"\nframes = ["Command"]\nstart_s = 0.1\n'
-                                     'duration_s = 0.003\nseed = 1\n')
-    status, result = run(path, tmp_path / "o")
+    overrides = faulted({"kind": "corrupt", "frames": ["Command"], "start_s": 0.1, "duration_s": 0.003, "seed": 1})
+    status, result = run(overrides, tmp_path / "o")
     assert status == 0 and result["complete"] and result["fault"] is None
     assert result["timing"]["frame_checks"]["bad"] == {"crc": 3}
     assert result["timing"]["missing_commands"] == 3
@@ -318,34 +318,34 @@ def test_corrupted_answers_are_counted_and_never_applied(tmp_path, scenario_vari
 
 @pytest.mark.parametrize("body, fault, fault_tick, detected", [
     # the watchdog: more than watchdog_periods (10) exchanges lost in a row: the 11th, tick 110
-    ('kind = "silence"\nnode = "controller"\nstart_s = 0.1\nduration_s = 0.02\n', "controller timeout", 110,
+    ({"kind": "silence", "node": "controller", "start_s": 0.1, "duration_s": 0.02}, "controller timeout", 110,
      {"command_held"}),
     # the first frame frozen keeps its own counter (100); the controller refuses 101.. as repeats
-    ('kind = "freeze_counter"\nframes = ["Feedback"]\nstart_s = 0.1\nduration_s = 0.02\n', "controller timeout",
+    ({"kind": "freeze_counter", "frames": ["Feedback"], "start_s": 0.1, "duration_s": 0.02}, "controller timeout",
      111, {"command_held"}),
     # the budget: 1 % of 300 periods is 3 bad frames; the 4th, at tick 103, is past it
-    ('kind = "babble"\nframe_id = 0x101\nseed = 5\nstart_s = 0.1\nduration_s = 0.02\n', "bad frames", 103,
+    ({"kind": "babble", "frame_id": 0x101, "seed": 5, "start_s": 0.1, "duration_s": 0.02}, "bad frames", 103,
      {"crc"}),
     # a forged SpeedReference follows the bench's own next one (every 10 ms, its DBC cycle): the first at tick
     # 100, those of ticks 101-109 with the bench's at 110, past the budget
-    ('kind = "forge"\nframes = ["Feedback"]\nmessage = "SpeedReference"\nsignals = { SpeedRef = 150.0 }\n'
-     'start_s = 0.1\nduration_s = 0.02\n', "bad frames", 110, {"foreign_sender"}),
+    ({"kind": "forge", "frames": ["Feedback"], "message": "SpeedReference", "signals": {"SpeedRef": 150.0},
+      "start_s": 0.1, "duration_s": 0.02}, "bad frames", 110, {"foreign_sender"}),
 ])
-def test_lockstep_faults_end_where_the_bench_s_rules_say(tmp_path, scenario_variant, body, fault, fault_tick, detected):
-    status, result = run(faulted(scenario_variant, "[[faults]]\n" + body), tmp_path / "o")
+def test_lockstep_faults_end_where_the_bench_s_rules_say(tmp_path, body, fault, fault_tick, detected):
+    status, result = run(faulted(body), tmp_path / "o")
     assert status == 4 and result["fault"].startswith(fault)
     assert result["fault_t_s"] == pytest.approx(fault_tick * PERIOD_S)
     found = {d["what"] for d in result["faults"][0]["detected"]}
     assert found == detected | {"fault " + ("CONTROLLER_TIMEOUT" if fault == "controller timeout" else "BAD_FRAMES")}
 
 
-def test_lockstep_rides_through_dropped_feedback(tmp_path, scenario_variant):
+def test_lockstep_rides_through_dropped_feedback(tmp_path):
     """30 % of the feedback frames dropped for 20 ms (the seed's draws): each a command held, the run complete,
     and its scores those of the run without the fault (the step is over by 0.1 s: held commands there are
     the settled ones, to the loop's residual)."""
-    path = faulted(scenario_variant, '[[faults]]\nkind = "drop"\nframes = ["Feedback"]\nprobability = 0.3\n'
-                                     'start_s = 0.1\nduration_s = 0.02\nseed = 8\n')
-    status, result = run(path, tmp_path / "o")
+    overrides = faulted({"kind": "drop", "frames": ["Feedback"], "probability": 0.3, "start_s": 0.1,
+                         "duration_s": 0.02, "seed": 8})
+    status, result = run(overrides, tmp_path / "o")
     drops = int((np.random.default_rng(8).random(20) < 0.3).sum())
     assert status == 0 and result["complete"] and result["fault"] is None
     (fault,) = result["faults"]
@@ -354,16 +354,15 @@ def test_lockstep_rides_through_dropped_feedback(tmp_path, scenario_variant):
                                   "first_t_s": fault["detected"][0]["first_t_s"]}]
 
 
-def test_harmless_faults_leave_the_scores_as_they_were(tmp_path, scenario_variant):
+def test_harmless_faults_leave_the_scores_as_they_were(tmp_path):
     """Duplicated answers and a babbling node on a foreign id: counted, and the trace is the one without them.
     Ticks 100-300 are in the windows: 201 babbles of 2 frames, each read before its tick's answer; 200
     duplicates, each read while the bench waits for the next answer (the last one's comes after the run)."""
-    clean = scenario_variant("espina_table2_1khz", duration_s="0.3")
-    path = faulted(scenario_variant, '[[faults]]\nkind = "duplicate"\nframes = ["Command"]\nstart_s = 0.1\n'
-                                     '[[faults]]\nkind = "babble"\nframe_id = 0x7F0\nframes_per_period = 2\n'
-                                     'start_s = 0.1\n')
+    clean = {"scenario.duration_s": 0.3}
+    overrides = faulted({"kind": "duplicate", "frames": ["Command"], "start_s": 0.1},
+                        {"kind": "babble", "frame_id": 0x7F0, "frames_per_period": 2, "start_s": 0.1})
     _, base = run(clean, tmp_path / "clean")
-    status, result = run(path, tmp_path / "o")
+    status, result = run(overrides, tmp_path / "o")
     assert status == 0 and result["complete"] and result["fault"] is None
     assert result["timing"]["duplicate_commands"] == 200
     assert result["timing"]["frame_checks"]["ignored_by_id"] == {"0x7F0": 2 * 201}
@@ -376,38 +375,39 @@ def test_harmless_faults_leave_the_scores_as_they_were(tmp_path, scenario_varian
     assert {d["what"] for d in babble["detected"]} == {"ignored 0x7F0", "duplicate_command"}  # the same window
 
 
-def test_a_speed_sensor_offset_moves_the_true_speed_by_it(tmp_path, scenario_variant):
+def test_a_speed_sensor_offset_moves_the_true_speed_by_it(tmp_path):
     """The PI's integral drives the speed it reads to the reference: with the sensor reading 5 rad/s high, the
     rotor settles 5 rad/s below 100 (to Speed's resolution and the loop's residual at 0.6 s). Nothing on the
     bus shows it: the report says not detected."""
-    path = faulted(scenario_variant, '[[faults]]\nkind = "sensor_offset"\nsignal = "Speed"\noffset = 5.0\n'
-                                     'start_s = 0.2\n', duration_s="0.6")
-    status, result = run(path, tmp_path / "o")
+    overrides = faulted({"kind": "sensor_offset", "signal": "Speed", "offset": 5.0, "start_s": 0.2},
+                        run={"scenario.duration_s": 0.6})
+    status, result = run(overrides, tmp_path / "o")
     assert status == 0
     trace = read_trace_csv(tmp_path / "o" / "trace_conditioned.csv")
     assert trace["speed_rad_s"][-50:] == pytest.approx(95.0, abs=0.05)
     assert result["faults"][0]["detected"] == [] and result["faults"][0]["injected"] == 401
 
 
-def test_lockstep_runs_with_random_faults_are_identical(tmp_path, scenario_variant):
-    path = faulted(scenario_variant, '[[faults]]\nkind = "sensor_noise"\nsignal = "Speed"\nstd = 1.0\nseed = 3\n'
-                                     '[[faults]]\nkind = "duplicate"\nframes = ["Feedback"]\nprobability = 0.2\nseed = 4\n')
+def test_lockstep_runs_with_random_faults_are_identical(tmp_path):
+    overrides = faulted({"kind": "sensor_noise", "signal": "Speed", "std": 1.0, "seed": 3},
+                        {"kind": "duplicate", "frames": ["Feedback"], "probability": 0.2, "seed": 4})
     for name in ("a", "b"):
-        run(path, tmp_path / name)
+        run(overrides, tmp_path / name)
     a, b = (read_trace_csv(tmp_path / n / "trace_conditioned.csv") for n in "ab")
     assert all(np.array_equal(a[c], b[c], equal_nan=True) for c in a)
     assert (tmp_path / "a" / "faults_conditioned.csv").read_text() == (tmp_path / "b" / "faults_conditioned.csv").read_text()
     assert json.loads((tmp_path / "a" / "report.json").read_text())["seed"] == [3, 4]
 
 
-def test_realtime_rides_through_lost_feedback_as_a_drive_does(tmp_path, scenario_variant):
+def test_realtime_rides_through_lost_feedback_as_a_drive_does(tmp_path):
     """Realtime, 30 % of the feedback frames lost for 50 ms: the plant holds its command when an answer is not
     in (detected as command_held) and the watchdog stays quiet (never 10 losses in a row with this seed); the
     losses are the seed's draws, one a tick of the window."""
-    path = faulted(scenario_variant, '[[faults]]\nkind = "drop"\nframes = ["Feedback"]\nprobability = 0.3\n'
-                                     'start_s = 0.1\nduration_s = 0.05\nseed = 8\n',
-                   duration_s="0.3\nwatchdog_periods = 10")
-    result = run_hil("run", str(path), "--strategy", "conditioned", "--mode", "realtime", "--out", str(tmp_path / "o"))
+    overrides = faulted({"kind": "drop", "frames": ["Feedback"], "probability": 0.3, "start_s": 0.1,
+                         "duration_s": 0.05, "seed": 8},
+                        run={"scenario.duration_s": 0.3, "scenario.watchdog_periods": 10})
+    result = run_hil("run", BUNDLED, *set_args(overrides), "--strategy", "conditioned", "--mode", "realtime",
+                     "--out", str(tmp_path / "o"))
     report = json.loads((tmp_path / "o" / "report.json").read_text())["results"]["conditioned"]
     drops = np.random.default_rng(8).random(50) < 0.3
     assert not any(drops[i:i + 10].all() for i in range(41))
@@ -420,21 +420,20 @@ def test_realtime_rides_through_lost_feedback_as_a_drive_does(tmp_path, scenario
         assert report["fault"].startswith("controller timeout") and result.returncode == 4
 
 
-def test_faults_act_the_same_against_a_controller_process(namespace, tmp_path, scenario_variant):
+def test_faults_act_the_same_against_a_controller_process(namespace, tmp_path):
     """The layer is on the bench's side of the bus: against ``hil controller`` in a process on udp_multicast
     (inside scripts/netns-run), dropped feedback, corrupted answers and a second node answering give the
     trace, the injections and the detections of the same run on the virtual bus with the controller inline
     (three bad frames: the budget's 1 % of 300 periods, not past it).
     On udp the bus returns the second node's frames to the bench itself (the layer does not)."""
-    path = faulted(scenario_variant, '[[faults]]\nkind = "drop"\nframes = ["Feedback"]\nprobability = 0.3\n'
-                                     'start_s = 0.05\nduration_s = 0.02\nseed = 8\n'
-                                     '[[faults]]\nkind = "corrupt"\nframes = ["Command"]\nstart_s = 0.08\n'
-                                     'duration_s = 0.001\n'
-                                     '[[faults]]\nkind = "forge"\nframes = ["Feedback"]\nmessage = "Command"\n'
-                                     'signals = { TorqueRef = 0.0 }\nstart_s = 0.2\nduration_s = 0.002\n')
-    _, virtual = run(path, tmp_path / "virtual")
-    result = run_hil("run", str(path), "--strategy", "conditioned", "-i", "udp_multicast", "--out",
-                     str(tmp_path / "udp"), wrapper=[str(NETNS_RUN)])
+    overrides = faulted({"kind": "drop", "frames": ["Feedback"], "probability": 0.3, "start_s": 0.05,
+                         "duration_s": 0.02, "seed": 8},
+                        {"kind": "corrupt", "frames": ["Command"], "start_s": 0.08, "duration_s": 0.001},
+                        {"kind": "forge", "frames": ["Feedback"], "message": "Command", "signals": {"TorqueRef": 0.0},
+                         "start_s": 0.2, "duration_s": 0.002})
+    _, virtual = run(overrides, tmp_path / "virtual")
+    result = run_hil("run", BUNDLED, *set_args(overrides), "--strategy", "conditioned", "-i", "udp_multicast",
+                     "--out", str(tmp_path / "udp"), wrapper=[str(NETNS_RUN)])
     assert result.returncode == 0, result.stderr
     udp = json.loads((tmp_path / "udp" / "report.json").read_text())["results"]["conditioned"]
     assert udp["timing"]["frame_checks"]["bad"] == virtual["timing"]["frame_checks"]["bad"] == {"crc": 1,
@@ -490,19 +489,19 @@ def test_any_faults_entries_load_or_fail_in_one_line(fault_file, entries):
 
 
 VALID_FAULTS = [
-    'kind = "drop"\nframes = ["Feedback", "Command"]\nprobability = 0.5\n',
-    'kind = "delay"\nframes = ["Command"]\ndelay_s = 0.001\n',
-    'kind = "jitter"\nframes = ["Feedback"]\njitter_s = 0.001\n',
-    'kind = "duplicate"\nframes = ["ControllerTelemetry", "Feedback"]\n',
-    'kind = "reorder"\nframes = ["Feedback", "SpeedReference", "Command"]\nhold_s = 0.001\n',
-    'kind = "corrupt"\nframes = ["Feedback", "Command", "ControllerTelemetry"]\nbits = 9\n',
-    'kind = "freeze_counter"\nframes = ["Feedback", "Command"]\n',
-    'kind = "silence"\nnode = "plant"\nprobability = 0.3\n',
-    'kind = "babble"\nframe_id = 0x101\nframes_per_period = 2\ndlc = 3\n',
-    'kind = "out_of_range"\nframes = ["Command"]\nsignal = "TorqueRef"\nvalue = 1e9\n',
-    'kind = "forge"\nframes = ["Feedback", "Command"]\nmessage = "Command"\n',
-    'kind = "sensor_noise"\nsignal = "Speed"\nstd = 1e6\n',
-    'kind = "sensor_quantisation"\nsignal = "Iq"\nstep = 1e-9\n',
+    {"kind": "drop", "frames": ["Feedback", "Command"], "probability": 0.5},
+    {"kind": "delay", "frames": ["Command"], "delay_s": 0.001},
+    {"kind": "jitter", "frames": ["Feedback"], "jitter_s": 0.001},
+    {"kind": "duplicate", "frames": ["ControllerTelemetry", "Feedback"]},
+    {"kind": "reorder", "frames": ["Feedback", "SpeedReference", "Command"], "hold_s": 0.001},
+    {"kind": "corrupt", "frames": ["Feedback", "Command", "ControllerTelemetry"], "bits": 9},
+    {"kind": "freeze_counter", "frames": ["Feedback", "Command"]},
+    {"kind": "silence", "node": "plant", "probability": 0.3},
+    {"kind": "babble", "frame_id": 0x101, "frames_per_period": 2, "dlc": 3},
+    {"kind": "out_of_range", "frames": ["Command"], "signal": "TorqueRef", "value": 1e9},
+    {"kind": "forge", "frames": ["Feedback", "Command"], "message": "Command"},
+    {"kind": "sensor_noise", "signal": "Speed", "std": 1e6},
+    {"kind": "sensor_quantisation", "signal": "Iq", "step": 1e-9},
 ]
 frames_on_any_id = st.builds(
     lambda frame_id, extended, data, remote: can.Message(arbitration_id=frame_id, is_extended_id=extended,
@@ -514,11 +513,10 @@ frames_on_any_id = st.builds(
 @settings(max_examples=LAYER_EXAMPLES, **LOAD_SETTINGS)
 @given(faults=st.lists(st.sampled_from(VALID_FAULTS), min_size=1, max_size=4),
        steps=st.lists(st.tuples(st.booleans(), frames_on_any_id, st.integers(-1, 400)), max_size=30))
-def test_any_frame_through_any_faults_is_passed_on_never_raised(fault_file, faults, steps):
+def test_any_frame_through_any_faults_is_passed_on_never_raised(faults, steps):
     """Whatever the frames (any id, length, payload, remote or not) and the faults, the layer raises nothing,
     and everything it sends or delivers is a frame."""
-    fault_file.write_text(BASE_TEXT + "".join("\n[[faults]]\n" + body for body in faults))
-    p = Pair(fault_file)
+    p = Pair(load_scenario(BUNDLED, {"faults": faults}))
     try:
         for outgoing, msg, tick in steps:
             p.tick = tick

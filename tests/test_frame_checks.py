@@ -113,13 +113,8 @@ def run_against(node_class, scenario, out, channel: str, mode: str = "lockstep",
 def clean_and_stray(tmp_path_factory):
     """Table II's step for 50 ms (500 periods, so the default budget allows 5 bad frames), once against the
     reference controller and once against the same controller sending the stray frames."""
-    from conftest import SCENARIOS
-
-    text = (SCENARIOS / "espina_table2_no_load.toml").read_text().replace("duration_s = ", "duration_s = 0.05 #", 1)
     folder = tmp_path_factory.mktemp("stray")
-    path = folder / "short.toml"
-    path.write_text(text)
-    scenario = load_scenario(path)
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.05})
     clean = run_against(SpeedControllerNode, scenario, folder / "clean", "checks-clean")
     stray = run_against(StrayFramesNode, scenario, folder / "stray", "checks-stray")
     return folder, clean["results"]["conditioned"], stray["results"]["conditioned"]
@@ -153,11 +148,11 @@ def test_every_frame_the_bench_ignored_is_in_the_frame_log(clean_and_stray):
     assert stray["timing"]["frames_logged"] == len(frames)
 
 
-def test_bad_frames_past_the_budget_latch_the_fault(tmp_path, scenario_variant):
+def test_bad_frames_past_the_budget_latch_the_fault(tmp_path):
     """A budget of 2 bad frames (0.4 % of 500 periods): the stray node's 3 trip BAD_FRAMES at the tick they
     came; the plant applies zero torque from the next period on and the report names the fault."""
-    path = scenario_variant("espina_table2_no_load", duration_s="0.05", command_delay_periods="1\nbad_frames_pct = 0.4")
-    result = run_against(StrayFramesNode, load_scenario(path), tmp_path, "checks-budget")["results"]["conditioned"]
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.05, "scenario.bad_frames_pct": 0.4})
+    result = run_against(StrayFramesNode, scenario, tmp_path, "checks-budget")["results"]["conditioned"]
     assert result["fault"].startswith("bad frames: 3 bad frames, more than 0.4 % of the periods at t = ")
     fault_tick = round(result["fault_t_s"] / 1e-4)
     assert fault_tick == STRAY_AT_COUNTER  # met while the bench waited for answer 10
@@ -167,12 +162,12 @@ def test_bad_frames_past_the_budget_latch_the_fault(tmp_path, scenario_variant):
     assert (trace["torque_applied_nm"][fault_tick + 1:-1] == 0.0).all()
 
 
-def test_a_second_node_answering_the_bench_is_found_and_named(tmp_path, scenario_variant):
+def test_a_second_node_answering_the_bench_is_found_and_named(tmp_path):
     """The issue's rogue node: once took Table II's overshoot from 1.38 to 184.5 rad/s with exit 0. Now its
     answers disagree with the controller's, each is a bad frame, and past the budget (1 % of 500
     periods: 5) the run ends as the fault BAD_FRAMES, naming the second node."""
-    path = scenario_variant("espina_table2_no_load", duration_s="0.05")
-    report = run_against(SpeedControllerNode, load_scenario(path), tmp_path, "checks-rogue", second_node=True)
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.05})
+    report = run_against(SpeedControllerNode, scenario, tmp_path, "checks-rogue", second_node=True)
     result = report["results"]["conditioned"]
     assert "a second node answers the bench" in result["fault"], result
     checks = result["timing"]["frame_checks"]
@@ -233,7 +228,7 @@ def run_beside_other_node(mode: str, hil_args: list[str]):
 
 
 @pytest.mark.multiprocess
-def test_stray_datagrams_on_udp_multicast_are_counted_and_the_run_completes(namespace, tmp_path, scenario_variant):
+def test_stray_datagrams_on_udp_multicast_are_counted_and_the_run_completes(namespace, tmp_path):
     """The issue: one datagram that is not a frame ended the run (python-can's unpack error). Now the
     plant counts each (``undecodable``) and the frames on unknown ids, the controller process counts its
     own, and the trace is the clean run's over the virtual bus, bit for bit."""
@@ -241,11 +236,10 @@ def test_stray_datagrams_on_udp_multicast_are_counted_and_the_run_completes(name
 
     from conftest import virtual_report
 
-    path = scenario_variant("espina_table2_no_load", duration_s="0.08")
-    virtual_report(path, "conditioned", tmp_path / "virtual")
+    virtual_report("espina_table2_no_load", "conditioned", tmp_path / "virtual", {"scenario.duration_s": 0.08})
     out = tmp_path / "udp"
-    result = run_beside_other_node("stray", ["run", str(path), "--strategy", "conditioned", "-i", "udp_multicast",
-                                             "--out", str(out)])
+    result = run_beside_other_node("stray", ["run", "espina_table2_no_load", "--set", "scenario.duration_s=0.08",
+                                             "--strategy", "conditioned", "-i", "udp_multicast", "--out", str(out)])
     assert result.returncode == 0, result.stderr
     checks = json.loads((out / "report.json").read_text())["results"]["conditioned"]["timing"]["frame_checks"]
     # one of each at the first and every 100th of the run's 801 Feedback frames the other node saw (a

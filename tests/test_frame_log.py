@@ -358,13 +358,13 @@ def test_a_bench_killed_outright_leaves_a_complete_log_and_no_process(tmp_path, 
 @pytest.mark.bus
 @pytest.mark.parametrize(("sig", "error"), [(signal.SIGINT, "interrupted by the user"),
                                             (signal.SIGTERM, "interrupted (signal SIGTERM)")])
-def test_an_interrupted_bench_run_leaves_a_complete_log_and_no_process(tmp_path, scenario_variant, sig, error):
+def test_an_interrupted_bench_run_leaves_a_complete_log_and_no_process(tmp_path, sig, error):
     """Ctrl-C at a terminal, or a kill of the process group: the writer gets the signal too, and still waits
     for the bench to close the log."""
-    path = scenario_variant("espina_table2_no_load", duration_s="3.0")  # 30000 ticks: the signal lands mid-run
     out = tmp_path / "out"
-    bench = subprocess.Popen(
-        [sys.executable, "-m", "harness.cli", "compare", str(path), "--out", str(out), "--no-rrd"],
+    bench = subprocess.Popen(  # 3 s, 30000 ticks: the signal lands mid-run
+        [sys.executable, "-m", "harness.cli", "compare", "espina_table2_no_load", "--set", "scenario.duration_s=3.0",
+         "--out", str(out), "--no-rrd"],
         stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, cwd=ROOT,
         env={**os.environ, "PYTHONPATH": str(ROOT)}, start_new_session=True,
     )

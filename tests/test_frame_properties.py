@@ -158,8 +158,7 @@ def junk_beside(answer: can.Message, junk: list[can.Message]) -> list[can.Messag
     return out
 
 
-def run_with_junk(junk: dict[int, list[can.Message]], path, out, channel: str) -> dict:
-    scenario = load_scenario(path)
+def run_with_junk(junk: dict[int, list[can.Message]], scenario, out, channel: str) -> dict:
     options = BusOptions(interface="virtual", channel=channel)
     bus = open_bus(options, JunkNode.accepted_frames(CODEC))
     node = JunkNode(bus, CODEC, SpeedLoopController.from_settings("conditioned", scenario.controller), 3,
@@ -181,21 +180,19 @@ def run_with_junk(junk: dict[int, list[can.Message]], path, out, channel: str) -
 def clean_run(tmp_path_factory):
     """Table II's step for 100 periods, with a budget that never trips (every junk frame is counted)."""
     folder = tmp_path_factory.mktemp("junk")
-    path = folder / "short.toml"
-    text = (resources.scenario_path("espina_table2_no_load")).read_text()
-    path.write_text(text.replace("duration_s = 0.3", "duration_s = 0.01\nbad_frames_pct = 100\n"
-                                                      "bad_frames_in_a_row = 1000", 1))
-    result = run_with_junk({}, path, folder / "clean", "junk-clean")
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.01, "scenario.bad_frames_pct": 100,
+                                                       "scenario.bad_frames_in_a_row": 1000})
+    result = run_with_junk({}, scenario, folder / "clean", "junk-clean")
     assert result["complete"]
-    return path, read_trace_csv(folder / "clean" / "trace_conditioned.csv")
+    return scenario, read_trace_csv(folder / "clean" / "trace_conditioned.csv")
 
 
 @settings(max_examples=RUN_EXAMPLES, **SETTINGS)
 @given(junk=st.dictionaries(st.integers(0, 99), st.lists(any_frames(fd=False), min_size=1, max_size=6), max_size=8))
 def test_junk_on_the_bus_is_counted_and_never_applied(clean_run, tmp_path_factory, junk):
-    path, clean = clean_run
+    scenario, clean = clean_run
     out = tmp_path_factory.mktemp("junk-run")
-    result = run_with_junk(junk, path, out, "junk-run")
+    result = run_with_junk(junk, scenario, out, "junk-run")
     assert result["complete"] and result["fault"] is None, result
     trace = read_trace_csv(out / "trace_conditioned.csv")
     for column in ("speed_rad_s", "torque_applied_nm", "torque_command_nm", "iq_a"):

@@ -10,8 +10,8 @@ import sys
 
 import pytest
 
-from conftest import (NETNS_RUN, processes_naming, run_against_hil_controller, run_hil, run_process, signal_mid_run,
-                      virtual_report)
+from conftest import (NETNS_RUN, processes_naming, run_against_hil_controller, run_hil, run_process, set_args,
+                      signal_mid_run, virtual_report)
 
 pytestmark = pytest.mark.multiprocess
 
@@ -25,13 +25,12 @@ def _metrics(report: dict, strategy: str) -> dict:
 
 
 @pytest.mark.parametrize("strategy", ["conditioned", "none"])
-def test_bench_managed_controller_process_scores_like_the_virtual_bus(namespace, tmp_path, scenario_variant,
-                                                                        strategy):
-    path = scenario_variant("espina_table2_no_load", duration_s="0.08")
-    virtual = virtual_report(path, strategy, tmp_path / "virtual")
+def test_bench_managed_controller_process_scores_like_the_virtual_bus(namespace, tmp_path, strategy):
+    settings = {"scenario.duration_s": 0.08}
+    virtual = virtual_report("espina_table2_no_load", strategy, tmp_path / "virtual", settings)
     out = tmp_path / "udp"
-    result = run_hil("run", str(path), "--strategy", strategy, "-i", "udp_multicast", "--out", str(out),
-                     wrapper=[str(NETNS_RUN)])
+    result = run_hil("run", "espina_table2_no_load", *set_args(settings), "--strategy", strategy, "-i", "udp_multicast",
+                     "--out", str(out), wrapper=[str(NETNS_RUN)])
     assert result.returncode == 0, result.stderr
     report = json.loads((out / "report.json").read_text())
     assert report["bus"]["interface"] == "udp_multicast" and report["controller"] == "process"
@@ -39,25 +38,26 @@ def test_bench_managed_controller_process_scores_like_the_virtual_bus(namespace,
     assert (out / f"trace_{strategy}.csv").read_bytes() == (tmp_path / "virtual" / f"trace_{strategy}.csv").read_bytes()
 
 
-def test_hil_controller_as_an_external_process(namespace, tmp_path, scenario_variant):
+def test_hil_controller_as_an_external_process(namespace, tmp_path):
     """``hil controller`` started by hand, the bench told ``--controller external``; stopped by pid."""
-    path = scenario_variant("espina_table2_no_load", duration_s="0.05")
-    virtual = virtual_report(path, "tracking", tmp_path / "virtual")
+    settings = {"scenario.duration_s": 0.05}
+    virtual = virtual_report("espina_table2_no_load", "tracking", tmp_path / "virtual", settings)
     out = tmp_path / "external"
     result, report = run_against_hil_controller(
-        out, path, ["--strategy", "tracking"],
-        ["run", str(path), "--strategy", "tracking", "--controller", "external", "--out", str(out)])
+        out, "espina_table2_no_load", [*set_args(settings), "--strategy", "tracking"],
+        ["run", "espina_table2_no_load", *set_args(settings), "--strategy", "tracking", "--controller", "external",
+         "--out", str(out)])
     assert result.returncode == 0, result.stderr
     assert report["controller"] == "external"
     assert _metrics(report, "tracking") == _metrics(virtual, "tracking")
 
 
-def test_an_incomplete_run_exits_non_zero_and_says_so(namespace, tmp_path, scenario_variant):
+def test_an_incomplete_run_exits_non_zero_and_says_so(namespace, tmp_path):
     """Nobody answers: the run ends in one line, exit 3, a report marked incomplete and its frame log."""
-    path = scenario_variant("espina_table2_no_load", duration_s="0.01", command_delay_periods="1\nstartup_timeout_s = 0.3")
     out = tmp_path / "out"
-    result = run_hil("run", str(path), "--controller", "external", "-i", "udp_multicast", "--out", str(out),
-                     wrapper=[str(NETNS_RUN)])
+    result = run_hil("run", "espina_table2_no_load", "--set", "scenario.duration_s=0.01", "--set",
+                     "scenario.startup_timeout_s=0.3", "--controller", "external", "-i", "udp_multicast", "--out",
+                     str(out), wrapper=[str(NETNS_RUN)])
     assert result.returncode == 3, result.stderr
     assert "external: INCOMPLETE: no controller acknowledged BenchControl START within 0.3 s" in result.stderr
     assert "Traceback" not in result.stderr
@@ -66,31 +66,32 @@ def test_an_incomplete_run_exits_non_zero_and_says_so(namespace, tmp_path, scena
     assert (out / "frames_external.blf").exists()
 
 
-def test_phase_current_controller_process_scores_like_the_virtual_bus(namespace, tmp_path, scenario_variant):
+def test_phase_current_controller_process_scores_like_the_virtual_bus(namespace, tmp_path):
     """Fig. 13's loop with ``hil controller`` (the 16-bit PR) in its own process: the same trace, byte for byte."""
-    path = scenario_variant("ghoshal_fig13_current_tracking", duration_s="0.05")
+    settings = {"scenario.duration_s": 0.05}
     strategy = "pr_method2_fixed"
-    virtual_report(path, strategy, tmp_path / "virtual")
+    virtual_report("ghoshal_fig13_current_tracking", strategy, tmp_path / "virtual", settings)
     out = tmp_path / "udp"
-    result = run_hil("run", str(path), "--strategy", strategy, "-i", "udp_multicast", "--out", str(out),
-                     wrapper=[str(NETNS_RUN)])
+    result = run_hil("run", "ghoshal_fig13_current_tracking", *set_args(settings), "--strategy", strategy,
+                     "-i", "udp_multicast", "--out", str(out), wrapper=[str(NETNS_RUN)])
     assert result.returncode == 0, result.stderr
     report = json.loads((out / "report.json").read_text())
     assert report["controller"] == "process" and report["kind"] == "phase_current"
     assert (out / f"trace_{strategy}.csv").read_bytes() == (tmp_path / "virtual" / f"trace_{strategy}.csv").read_bytes()
 
 
-def test_sigterm_stops_the_controller_process_too(namespace, tmp_path, scenario_variant):
+def test_sigterm_stops_the_controller_process_too(namespace, tmp_path):
     """The bench stopped with SIGTERM mid-run stops the controller process it started (by pid) and keeps
     its data: no child outlives the bench."""
-    path = scenario_variant("espina_table2_no_load", duration_s="3.0")
     out = tmp_path / "out"
-    returncode, stderr = signal_mid_run([str(NETNS_RUN), sys.executable, "-m", "harness.cli", "run", str(path),
+    returncode, stderr = signal_mid_run([str(NETNS_RUN), sys.executable, "-m", "harness.cli", "run",
+                                         "espina_table2_no_load", "--set", "scenario.duration_s=3.0",
                                          "--strategy", "conditioned", "-i", "udp_multicast", "--no-rrd",
                                          "--out", str(out)], signal.SIGTERM,
                                         "espina_table2_no_load / conditioned: running")
     assert returncode == 130, stderr
-    assert processes_naming(str(path)) == []  # the controller was started with --scenario PATH
+    # the controller was started with --account-file OUT/controller_conditioned.account.json
+    assert processes_naming(str(out / "controller_conditioned.account.json")) == []
     report = json.loads((out / "report.json").read_text())
     assert report["complete"] is False and report["results"]["conditioned"]["error"] == "interrupted (signal SIGTERM)"
     assert (out / "trace_conditioned.csv").is_file() and (out / "frames_conditioned.blf").is_file()

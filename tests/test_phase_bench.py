@@ -44,8 +44,8 @@ def quiet(_line: str) -> None:
     pass
 
 
-def run(path, out, strategies=None):
-    scenario = load_scenario(path)
+def run(name, out, strategies=None, overrides=None):
+    scenario = load_scenario(name, overrides)
     report = run_scenario(scenario, strategies or list(scenario.strategies), out, BusOptions(), "auto",
                           progress=quiet)
     return scenario, json.loads(json.dumps(report))
@@ -102,23 +102,22 @@ def test_fig2_trace_is_the_law_itself_through_the_frames(fig2):
     assert sum(f.arbitration_id == codec.frame("PhaseVoltageCommand").frame_id for f in frames) == len(trace["t_s"]) + 1
 
 
-def test_lockstep_phase_runs_are_deterministic(tmp_path, scenario_variant):
-    path = scenario_variant("ghoshal_fig12_pr_method2", duration_s="0.05")
+def test_lockstep_phase_runs_are_deterministic(tmp_path):
     traces = []
     for name in ("one", "two"):
-        run(path, tmp_path / name, ["pr_method2_fixed"])
+        run("ghoshal_fig12_pr_method2", tmp_path / name, ["pr_method2_fixed"], {"scenario.duration_s": 0.05})
         traces.append((tmp_path / name / "trace_pr_method2_fixed.csv").read_bytes())
     assert traces[0] == traces[1]
 
 
-def test_fig7_outputs_are_the_realisation_of_what_the_controller_saw(tmp_path, scenario_variant):
+def test_fig7_outputs_are_the_realisation_of_what_the_controller_saw(tmp_path):
     """The bench's y is the transfer function of (11)-(13), Kp + Ki T (1 - z^-1) / (1 - (2 - (wT)^2) z^-1 + z^-2),
     applied (scipy's lfilter) to the e the bench recorded (what the controller computed from the frames),
     to the telemetry's resolution; the fitted gains are those of the same function at each tone (the fit
     itself is tested on synthetic data in test_phase_scoring). The 16-bit controller is compared with the
     law run on the same e without a bus: the frames change nothing."""
-    path = scenario_variant("ghoshal_fig7_pr_frequency_response", duration_s="1.2", dwell_s="0.1")
-    scenario, report = run(path, tmp_path, ["pr_float", "pr_fixed"])
+    scenario, report = run("ghoshal_fig7_pr_frequency_response", tmp_path, ["pr_float", "pr_fixed"],
+                           {"scenario.duration_s": 1.2, "stimulus.dwell_s": 0.1})
     gains, period_s = scenario.controller.gains, scenario.control_period_s
     b = gains.resonant_rad_s * period_s
     ki_t = gains.ki_per_s * period_s
@@ -212,7 +211,7 @@ def test_fig6_tracking_settles_at_eq9(tmp_path):
                                                                                      abs=TELEMETRY_V)
 
 
-def test_the_phase_node_answers_and_start_rearms_method1(scenario_variant):
+def test_the_phase_node_answers_and_start_rearms_method1():
     """PhaseControllerNode on a virtual bus, frame by frame: START acknowledged RUNNING, each PhaseCurrents
     answered by telemetry then the command (counter echoed), and a second START (Fig. 9's "manual
     reset") brings Method 1's withdrawn resonant part back."""

@@ -16,7 +16,7 @@ from harness.kinds import load_scenario
 from harness.wire.bus import BusOptions
 from plant.rl_load import RlInverterLoad
 
-from conftest import NETNS_RUN, run_against_hil_controller, run_hil
+from conftest import NETNS_RUN, run_against_hil_controller, run_hil, set_args
 from realtime_record import NO_WATCHDOG, PHASE_CURRENT, check_run
 
 SCENARIO = "ghoshal_fig13_realtime_1khz"
@@ -49,10 +49,9 @@ def check_load_replay(scenario, trace: dict[str, np.ndarray]) -> None:
 
 
 @pytest.mark.bus
-def test_realtime_in_process_applies_what_came_as_the_protocol_says(tmp_path, scenario_variant):
+def test_realtime_in_process_applies_what_came_as_the_protocol_says(tmp_path):
     """The reference controller in a thread on python-can's virtual bus."""
-    path = scenario_variant(SCENARIO, duration_s="0.05", watchdog_periods=NO_WATCHDOG)
-    scenario = load_scenario(path)
+    scenario = load_scenario(SCENARIO, {"scenario.duration_s": 0.05, "scenario.watchdog_periods": NO_WATCHDOG})
     report = run_scenario(scenario, [STRATEGY], tmp_path, BusOptions(), "auto", mode="realtime", progress=quiet)
     assert report["mode"] == "realtime" and report["controller"] == "thread"
     outcome, trace, run = check_run(tmp_path, STRATEGY, scenario, PHASE_CURRENT, clipped_to_the_bus(scenario))
@@ -63,12 +62,12 @@ def test_realtime_in_process_applies_what_came_as_the_protocol_says(tmp_path, sc
 
 
 @pytest.mark.multiprocess
-def test_realtime_across_processes_applies_what_came_as_the_protocol_says(namespace, tmp_path, scenario_variant):
+def test_realtime_across_processes_applies_what_came_as_the_protocol_says(namespace, tmp_path):
     """A controller process on udp_multicast, the plant on the wall clock."""
-    path = scenario_variant(SCENARIO, watchdog_periods=NO_WATCHDOG)
-    scenario = load_scenario(path)
+    settings = {"scenario.watchdog_periods": NO_WATCHDOG}
+    scenario = load_scenario(SCENARIO, settings)
     out = tmp_path / "realtime"
-    result = run_hil("run", str(path), "--strategy", STRATEGY, "--mode", "realtime", "--no-rrd",
+    result = run_hil("run", SCENARIO, *set_args(settings), "--strategy", STRATEGY, "--mode", "realtime", "--no-rrd",
                      "-i", "udp_multicast", "--out", str(out), wrapper=[str(NETNS_RUN)])
     assert result.returncode == 0, result.stderr
     report = json.loads((out / "report.json").read_text())
@@ -80,15 +79,16 @@ def test_realtime_across_processes_applies_what_came_as_the_protocol_says(namesp
 
 
 @pytest.mark.multiprocess
-def test_a_silent_phase_controller_trips_the_watchdog(namespace, tmp_path, scenario_variant):
+def test_a_silent_phase_controller_trips_the_watchdog(namespace, tmp_path):
     """``hil plant`` (realtime, external controller) against a phase controller that falls silent after 50
     answers: the plant latches CONTROLLER_TIMEOUT at the tick the frame log says and applies zero volts
     from then on."""
-    path = scenario_variant(SCENARIO, duration_s="0.2", watchdog_periods="10")
-    scenario = load_scenario(path)
+    settings = {"scenario.duration_s": 0.2, "scenario.watchdog_periods": 10}
+    scenario = load_scenario(SCENARIO, settings)
     out = tmp_path / "silent"
-    result, report = run_against_hil_controller(out, path, ["--strategy", STRATEGY, "--silent-after", "50"],
-                                                ["plant", str(path), "--no-rrd", "--out", str(out)])
+    result, report = run_against_hil_controller(
+        out, SCENARIO, [*set_args(settings), "--strategy", STRATEGY, "--silent-after", "50"],
+        ["plant", SCENARIO, *set_args(settings), "--no-rrd", "--out", str(out)])
     assert result.returncode == 4, result.stderr  # the plant faulted
     assert report["mode"] == "realtime"
     outcome, trace, run = check_run(out, "external", scenario, PHASE_CURRENT, clipped_to_the_bus(scenario))

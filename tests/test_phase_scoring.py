@@ -78,10 +78,10 @@ def _phase_columns(ticks: int, period_s: float) -> dict[str, np.ndarray]:
     return columns
 
 
-def test_no_telemetry_means_no_output_scores(scenario_variant):
+def test_no_telemetry_means_no_output_scores():
     """An external controller that sends no PhaseControllerTelemetry: its output's scores are NaN, not 0."""
-    scenario = load_scenario(scenario_variant("ghoshal_pi_error_reversal", duration_s="0.1", event_time_s="0.05",
-                                              steps="[{ time_s = 0.05, error_v = -1.25 }]"))
+    scenario = load_scenario("ghoshal_pi_error_reversal", {"scenario.duration_s": 0.1, "scoring.event_time_s": 0.05,
+                                                           "stimulus.steps": [{"time_s": 0.05, "error_v": -1.25}]})
     columns = _phase_columns(scenario.periods + 1, scenario.control_period_s)
     columns["va_command_v"][:] = 3.0
     scores = score_phase_trace(scenario, "pi_fixed", columns)
@@ -100,11 +100,10 @@ def test_telemetry_at_the_frame_limit_is_counted():
     assert scores["telemetry_clipped_time_s"] == pytest.approx(3 * scenario.control_period_s)
 
 
-def test_frequency_response_of_a_synthetic_resonator_is_its_own(scenario_variant):
+def test_frequency_response_of_a_synthetic_resonator_is_its_own():
     """Feed the exact discrete response (11)-(13) of a known e into the fit: it must return that response,
     whatever ringing at w_d the tone changes leave (here a deliberate one on every dwell)."""
-    scenario = load_scenario(scenario_variant("ghoshal_fig7_pr_frequency_response", duration_s="1.2",
-                                              dwell_s="0.1"))
+    scenario = load_scenario("ghoshal_fig7_pr_frequency_response", {"scenario.duration_s": 1.2, "stimulus.dwell_s": 0.1})
     period_s, gains, waveform = scenario.control_period_s, scenario.controller.gains, scenario.waveform
     columns = _phase_columns(scenario.periods + 1, period_s)
     t = columns["t_s"]

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import SCENARIOS, run_hil
+from conftest import run_hil, set_args
 from harness.faults.plant import PlantChange, PlantFaultSchedule
 from harness.faults.record import FaultRecord
 from harness.faults.spec import FaultSpec
@@ -322,51 +322,17 @@ def test_no_plant_fault_no_schedule():
 # (c) Whole bench runs through hil run (lockstep, python-can's virtual bus)
 
 
-LOAD_STEP = """
-[[faults]]
-kind = "load_step"
-start_s = 0.15
-load_nm = 0.5
-"""
+LOAD_STEP = [{"kind": "load_step", "start_s": 0.15, "load_nm": 0.5}]
 
-COMBINED = """
-[[faults]]
-kind = "load_step"
-start_s = 0.1
-duration_s = 0.1
-load_nm = 0.3
+COMBINED = [
+    {"kind": "load_step", "start_s": 0.1, "duration_s": 0.1, "load_nm": 0.3},
+    {"kind": "load_step", "start_s": 0.15, "load_nm": 0.2},
+    {"kind": "inertia_step", "start_s": 0.12, "duration_s": 0.05, "factor": 2.0},
+    {"kind": "dc_bus_dip", "start_s": 0.14, "duration_s": 0.03, "factor": 0.5},
+    {"kind": "dc_bus_dip", "start_s": 0.15, "duration_s": 0.01, "factor": 0.8},
+]
 
-[[faults]]
-kind = "load_step"
-start_s = 0.15
-load_nm = 0.2
-
-[[faults]]
-kind = "inertia_step"
-start_s = 0.12
-duration_s = 0.05
-factor = 2.0
-
-[[faults]]
-kind = "dc_bus_dip"
-start_s = 0.14
-duration_s = 0.03
-factor = 0.5
-
-[[faults]]
-kind = "dc_bus_dip"
-start_s = 0.15
-duration_s = 0.01
-factor = 0.8
-"""
-
-DC_BUS_DIP = """
-[[faults]]
-kind = "dc_bus_dip"
-start_s = 0.04
-duration_s = 0.03
-factor = 0.5
-"""
+DC_BUS_DIP = [{"kind": "dc_bus_dip", "start_s": 0.04, "duration_s": 0.03, "factor": 0.5}]
 
 
 def read_trace(path: Path) -> dict[str, np.ndarray]:
@@ -379,20 +345,17 @@ def read_trace(path: Path) -> dict[str, np.ndarray]:
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
     """``bench(name, bundled, faults, strategy, duration_s)``: the report and trace of ``hil run`` of a
-    copy of a bundled scenario with ``faults`` appended; each distinct run once per module."""
+    bundled scenario that lasts ``duration_s`` and has ``faults`` (its ``[[faults]]``, none if empty); each
+    distinct run once per module."""
     runs: dict[tuple, tuple[dict, dict[str, np.ndarray], Path]] = {}
 
-    def run(name: str, bundled: str, faults: str, strategy: str, duration_s: float):
-        key = (name, bundled, faults, strategy, duration_s)
+    def run(name: str, bundled: str, faults: list[dict], strategy: str, duration_s: float):
+        key = (name, bundled, json.dumps(faults), strategy, duration_s)
         if key not in runs:
             folder = tmp_path_factory.mktemp(name)
-            text = (SCENARIOS / f"{bundled}.toml").read_text()
-            lines = text.splitlines()
-            lines = [f"duration_s = {duration_s}" if line.startswith("duration_s =") else line for line in lines]
-            scenario = folder / f"{bundled}.toml"
-            scenario.write_text("\n".join(lines) + "\n" + faults)
+            overrides = {"scenario.duration_s": duration_s, **({"faults": faults} if faults else {})}
             out = folder / "out"
-            done = run_hil("run", str(scenario), "--strategy", strategy, "--out", str(out))
+            done = run_hil("run", bundled, *set_args(overrides), "--strategy", strategy, "--out", str(out))
             assert done.returncode == 0, done.stderr
             report = json.loads((out / "report.json").read_text())
             runs[key] = (report, read_trace(out / f"trace_{strategy}.csv"), out)
@@ -401,13 +364,13 @@ def bench(tmp_path_factory):
     return run
 
 
-def speed_run(bench, name: str, faults: str):
+def speed_run(bench, name: str, faults: list[dict]):
     return bench(name, "espina_table2_1khz", faults, "conditioned", 0.3)
 
 
 def test_bench_load_step_dips_the_speed_and_the_integral_action_recovers_it(bench):
     report, trace, out = speed_run(bench, "load_step", LOAD_STEP)
-    _, clean, _ = speed_run(bench, "no_fault", "")
+    _, clean, _ = speed_run(bench, "no_fault", [])
     result = report["results"]["conditioned"]
     assert result["complete"] and result["fault"] is None
     (fault,) = result["faults"]

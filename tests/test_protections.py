@@ -44,8 +44,7 @@ class OutOfRangeNode(SpeedControllerNode):
         return [telemetry, command]
 
 
-def run(node_class, path, out, channel: str) -> dict:
-    scenario = load_scenario(path)
+def run(node_class, scenario, out, channel: str) -> dict:
     options = BusOptions(interface="virtual", channel=channel)
     bus = open_bus(options, node_class.accepted_frames(CODEC))
     node = node_class(bus, CODEC, SpeedLoopController.from_settings("conditioned", scenario.controller), 3,
@@ -62,14 +61,12 @@ def run(node_class, path, out, channel: str) -> dict:
 
 
 @pytest.mark.parametrize("policy", ["clip", "refuse", "fault"])
-def test_a_command_beyond_the_torque_limit_is_counted_and_handled_as_the_scenario_says(policy, tmp_path,
-                                                                                       scenario_variant):
+def test_a_command_beyond_the_torque_limit_is_counted_and_handled_as_the_scenario_says(policy, tmp_path):
     """The issue: 50 N.m became 1.6 N.m without a word. Each bad command is counted; ``clip`` lets the
     drive's limiter apply +1.6 N.m (the iq limit, eq (3): 1.6 / (1.5 P lambda_m) = 5.80 A), ``refuse``
     holds the last good command, ``fault`` latches BAD_COMMAND at the first and applies zero torque."""
-    path = scenario_variant("espina_table2_no_load", duration_s="0.01",
-                            command_delay_periods=f'1\nbad_command = "{policy}"')
-    result = run(OutOfRangeNode, path, tmp_path, f"protections-{policy}")
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.01, "scenario.bad_command": policy})
+    result = run(OutOfRangeNode, scenario, tmp_path, f"protections-{policy}")
     trace = read_trace_csv(tmp_path / "trace_conditioned.csv")
     applied, iq_ref = trace["torque_applied_nm"], trace["iq_ref_a"]
     bad = slice(BAD_FROM + 1, BAD_UNTIL + 1)  # one period of command delay
@@ -88,30 +85,29 @@ def test_a_command_beyond_the_torque_limit_is_counted_and_handled_as_the_scenari
         assert (applied[bad] == applied[BAD_FROM]).all() and abs(applied[BAD_FROM]) <= 1.6
 
 
-def test_over_current_trips_at_the_first_tick_beyond_the_limit(tmp_path, scenario_variant):
+def test_over_current_trips_at_the_first_tick_beyond_the_limit(tmp_path):
     """With the trip lowered to 3 A (the step drives iq to its 5.8 A limit), the fault latches at the first
     tick whose |i_dq| exceeds 3 A in the same run without the trip, and zero torque follows."""
-    clean_path = scenario_variant("espina_table2_no_load", "clean.toml", duration_s="0.01")
-    clean = run(SpeedControllerNode, clean_path, tmp_path / "clean", "protections-clean")
+    short = {"scenario.duration_s": 0.01}
+    clean = run(SpeedControllerNode, load_scenario("espina_table2_no_load", short), tmp_path / "clean",
+                "protections-clean")
     assert clean["fault"] is None
     reference = read_trace_csv(tmp_path / "clean" / "trace_conditioned.csv")
     first = int(np.argmax(np.hypot(reference["iq_a"], reference["id_a"]) > 3.0))
-    path = tmp_path / "tripped.toml"
-    path.write_text(clean_path.read_text() + "\n[plant.limits]\novercurrent_a = 3.0\n")
-    result = run(SpeedControllerNode, path, tmp_path / "tripped", "protections-trip")
+    tripped = load_scenario("espina_table2_no_load", {**short, "plant.limits.overcurrent_a": 3.0})
+    result = run(SpeedControllerNode, tripped, tmp_path / "tripped", "protections-trip")
     assert result["fault"].startswith("over-current: |i_dq| ") and " A beyond 3 A at t = " in result["fault"]
     assert round(result["fault_t_s"] / 1e-4) == first
     trace = read_trace_csv(tmp_path / "tripped" / "trace_conditioned.csv")
     assert (trace["torque_applied_nm"][first:-1] == 0.0).all()
 
 
-def test_a_state_that_is_not_finite_trips_and_ends_the_run(tmp_path, scenario_variant):
+def test_a_state_that_is_not_finite_trips_and_ends_the_run(tmp_path):
     """The issue: an inertia of 1e-300 blew the integration up, NaN reached the encoder ("cannot convert
     float NaN to integer") and the overspeed trip never fired on NaN. Now the trip fires on the first
     state that is not finite and the run ends there, its trace kept."""
-    path = scenario_variant("espina_table2_no_load", duration_s="0.01")
-    path.write_text(path.read_text() + "\n[plant.motor]\ninertia_kg_m2 = 1e-300\n")
-    result = run(SpeedControllerNode, path, tmp_path, "protections-nan")
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.01, "plant.motor.inertia_kg_m2": 1e-300})
+    result = run(SpeedControllerNode, scenario, tmp_path, "protections-nan")
     assert not result["complete"]
     assert result["error"].startswith("the plant's state is not finite at tick ")
     assert result["fault"].startswith("the plant's state is not finite (speed ")
@@ -120,7 +116,7 @@ def test_a_state_that_is_not_finite_trips_and_ends_the_run(tmp_path, scenario_va
     assert not math.isnan(result["fault_t_s"])
 
 
-def test_a_realtime_run_whose_timing_was_not_held_says_so_and_exits_5(tmp_path, scenario_variant):
+def test_a_realtime_run_whose_timing_was_not_held_says_so_and_exits_5(tmp_path):
     """The issue: a realtime run with 300 of 300 overruns was marked complete with no warning. A plant that
     needs more than a period for each period's work (500 RK4 sub-steps of 2 us for each 1 ms: several ms on
     any machine) overruns every period; past the scenario's budget the run is marked so, and hil exits 5.
@@ -129,16 +125,14 @@ def test_a_realtime_run_whose_timing_was_not_held_says_so_and_exits_5(tmp_path, 
 
     from conftest import run_hil
 
-    slow = scenario_variant("espina_table2_1khz", duration_s="0.05", command_delay_periods="1\nwatchdog_periods = 100000")
-    slow.write_text(slow.read_text() + "\n[plant.integration]\nmax_substep_s = 2e-6\n")
-    result = run_hil("run", str(slow), "--strategy", "conditioned", "--mode", "realtime", "--no-rrd",
+    slow = ["espina_table2_1khz", "--set", "scenario.duration_s=0.05", "--set", "scenario.watchdog_periods=100000",
+            "--set", "plant.integration.max_substep_s=2e-6"]
+    result = run_hil("run", *slow, "--strategy", "conditioned", "--mode", "realtime", "--no-rrd",
                      "--out", str(tmp_path / "warned"))
     assert result.returncode == 0, result.stderr
     assert "hil: warning: conditioned: " in result.stderr and "periods overran" in result.stderr
-    budgeted = tmp_path / "budgeted.toml"
-    budgeted.write_text(slow.read_text().replace("[scenario]\n", "[scenario]\nmax_overruns_pct = 1\n", 1))
-    result = run_hil("run", str(budgeted), "--strategy", "conditioned", "--mode", "realtime", "--no-rrd",
-                     "--out", str(tmp_path / "budgeted"))
+    result = run_hil("run", *slow, "--set", "scenario.max_overruns_pct=1", "--strategy", "conditioned", "--mode",
+                     "realtime", "--no-rrd", "--out", str(tmp_path / "budgeted"))
     assert result.returncode == 5, result.stderr
     timing = json.loads((tmp_path / "budgeted" / "report.json").read_text())["results"]["conditioned"]["timing"]
     assert timing["held"] is False and timing["not_held"].endswith("periods overran, more than 1 %")

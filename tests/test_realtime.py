@@ -17,7 +17,7 @@ import pytest
 
 from harness.kinds import load_scenario
 
-from conftest import NETNS_RUN, first_fault_status, run_against_hil_controller, run_hil
+from conftest import NETNS_RUN, first_fault_status, run_against_hil_controller, run_hil, set_args
 from realtime_record import NO_WATCHDOG, SPEED_LOOP, check_drive_replay, check_run
 
 pytestmark = pytest.mark.multiprocess
@@ -29,15 +29,15 @@ TIMING_KEYS = {"mode", "periods", "wall_s", "tick_lateness_s", "overruns", "loop
                "bad_commands", "controller_account"}
 
 
-def test_realtime_applies_what_came_as_the_protocol_says(namespace, tmp_path, scenario_variant):
+def test_realtime_applies_what_came_as_the_protocol_says(namespace, tmp_path):
     """``hil run`` in realtime with its controller process: every period applies the answer to the tick
     before if it had come, else the newest one before it, exactly as the frame log shows them; the drive's
     state follows from what was applied."""
-    path = scenario_variant("espina_table2_1khz", command_delay_periods=f"1\nwatchdog_periods = {NO_WATCHDOG}")
-    scenario = load_scenario(path)
+    settings = {"scenario.watchdog_periods": NO_WATCHDOG}
+    scenario = load_scenario("espina_table2_1khz", settings)
     out = tmp_path / "realtime"
-    result = run_hil("run", str(path), "--strategy", "conditioned", "--mode", "realtime", "--no-rrd",
-                     "-i", "udp_multicast", "--out", str(out), wrapper=[str(NETNS_RUN)])
+    result = run_hil("run", "espina_table2_1khz", *set_args(settings), "--strategy", "conditioned", "--mode",
+                     "realtime", "--no-rrd", "-i", "udp_multicast", "--out", str(out), wrapper=[str(NETNS_RUN)])
     assert result.returncode == 0, result.stderr
     report = json.loads((out / "report.json").read_text())
     assert report["mode"] == "realtime" and report["controller"] == "process"
@@ -58,16 +58,16 @@ def test_realtime_applies_what_came_as_the_protocol_says(namespace, tmp_path, sc
     check_drive_replay(scenario, trace)
 
 
-def test_a_slow_controller_is_reported_late(namespace, tmp_path, scenario_variant):
+def test_a_slow_controller_is_reported_late(namespace, tmp_path):
     """Each answer held back two feedback frames: it always arrives after the tick it was due at, so every
     answer that came is late, and each period holds the newest answer the log shows had come."""
-    path = scenario_variant("espina_table2_1khz", duration_s="0.1",
-                            command_delay_periods=f"1\nwatchdog_periods = {NO_WATCHDOG}")
-    scenario = load_scenario(path)
+    settings = {"scenario.duration_s": 0.1, "scenario.watchdog_periods": NO_WATCHDOG}
+    scenario = load_scenario("espina_table2_1khz", settings)
     out = tmp_path / "slow"
     result, report = run_against_hil_controller(
-        out, path, ["--strategy", "conditioned", "--answer-lag", "2"],
-        ["run", str(path), "--mode", "realtime", "--controller", "external", "--no-rrd", "--out", str(out)])
+        out, "espina_table2_1khz", [*set_args(settings), "--strategy", "conditioned", "--answer-lag", "2"],
+        ["run", "espina_table2_1khz", *set_args(settings), "--mode", "realtime", "--controller", "external",
+         "--no-rrd", "--out", str(out)])
     assert result.returncode == 0, result.stderr
     outcome, trace, run = check_run(out, "external", scenario, SPEED_LOOP)
     assert outcome["fault"] is None  # late is not silent: no watchdog trip
@@ -77,16 +77,17 @@ def test_a_slow_controller_is_reported_late(namespace, tmp_path, scenario_varian
     check_drive_replay(scenario, trace)
 
 
-def test_a_silent_controller_trips_the_watchdog(namespace, tmp_path, scenario_variant):
+def test_a_silent_controller_trips_the_watchdog(namespace, tmp_path):
     """``hil plant`` (realtime, external controller) against a controller that falls silent after 50 answers:
     the watchdog latches CONTROLLER_TIMEOUT at the tick the frame log says (the first more than 10 periods
     after an answer was last heard), the drive gets zero torque from there on, and the plant says so on the
     bus at that tick."""
-    path = scenario_variant("espina_table2_1khz", duration_s="0.2", command_delay_periods="1\nwatchdog_periods = 10")
-    scenario = load_scenario(path)
+    settings = {"scenario.duration_s": 0.2, "scenario.watchdog_periods": 10}
+    scenario = load_scenario("espina_table2_1khz", settings)
     out = tmp_path / "silent"
-    result, report = run_against_hil_controller(out, path, ["--strategy", "conditioned", "--silent-after", "50"],
-                                                ["plant", str(path), "--no-rrd", "--out", str(out)])
+    result, report = run_against_hil_controller(
+        out, "espina_table2_1khz", [*set_args(settings), "--strategy", "conditioned", "--silent-after", "50"],
+        ["plant", "espina_table2_1khz", *set_args(settings), "--no-rrd", "--out", str(out)])
     assert result.returncode == 4, result.stderr  # the plant faulted
     assert "the plant faulted" in result.stderr
     assert report["mode"] == "realtime"

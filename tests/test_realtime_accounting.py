@@ -31,8 +31,8 @@ def make_clock(scenario, tmp_path, channel: str):
 
 
 @pytest.fixture
-def clock(tmp_path, scenario_variant):
-    clock, close = make_clock(load_scenario(scenario_variant("espina_table2_1khz", duration_s="1.0")), tmp_path,
+def clock(tmp_path):
+    clock, close = make_clock(load_scenario("espina_table2_1khz", {"scenario.duration_s": 1.0}), tmp_path,
                               "accounting")
     yield clock
     close()
@@ -88,9 +88,9 @@ def test_an_answer_in_another_state_is_an_error(clock):
         clock._on_answer(0.0, {"TorqueRef": 0.0, "ControllerState": 0, "CounterEcho": 5})
 
 
-def test_the_phase_current_side_files_its_answers_the_same_way(tmp_path, scenario_variant):
+def test_the_phase_current_side_files_its_answers_the_same_way(tmp_path):
     """The same accounting, for the phase-current kind: three phase voltages per answer."""
-    scenario = load_scenario(scenario_variant("ghoshal_fig13_current_tracking", duration_s="0.1"))
+    scenario = load_scenario("ghoshal_fig13_current_tracking", {"scenario.duration_s": 0.1})
     clock, close = make_clock(scenario, tmp_path, "phase-accounting")
     try:
         answer(clock, 0, {"Va": 10.0, "Vb": -5.0, "Vc": -5.0}, sent_at_tick=0, decided=-1)
@@ -107,8 +107,8 @@ def test_the_phase_current_side_files_its_answers_the_same_way(tmp_path, scenari
         close()
 
 
-def test_realtime_refuses_zero_command_delay(tmp_path, scenario_variant):
-    scenario = load_scenario(scenario_variant("espina_table2_1khz", command_delay_periods="0"))
+def test_realtime_refuses_zero_command_delay(tmp_path):
+    scenario = load_scenario("espina_table2_1khz", {"scenario.command_delay_periods": 0})
     clock, close = make_clock(scenario, tmp_path, "no-delay")
     try:
         with pytest.raises(ScenarioError, match="command_delay_periods: realtime needs >= 1"):

@@ -13,7 +13,7 @@ from harness.errors import ScenarioError
 from harness.kinds import load_scenario
 from harness.schema import parse_setting, toml_value
 
-from conftest import NETNS_RUN, run_hil, virtual_report
+from conftest import NETNS_RUN, SCENARIOS, run_hil, set_args, virtual_report
 
 
 def test_an_override_sets_the_key_and_is_recorded():
@@ -28,9 +28,11 @@ def test_an_override_sets_the_key_and_is_recorded():
     assert scenario.sha256 == load_scenario("espina_table2_1khz", {"faults": [], "controller.kp_nm_s_per_rad": 0.3}).sha256
 
 
-def test_an_overridden_key_is_checked_as_the_file_is(scenario_variant):
+def test_an_overridden_key_is_checked_as_the_file_is(tmp_path):
     """The same one line as a file that has the key, but for the file's name."""
-    variant = scenario_variant("espina_table2_1khz", kp_nm_s_per_rad="0.2209\nkp = 0.3")
+    variant = tmp_path / "espina_table2_1khz.toml"  # the bundled file with the key in it: this test's subject
+    variant.write_text((SCENARIOS / "espina_table2_1khz.toml").read_text().replace(
+        "kp_nm_s_per_rad = 0.2209\n", "kp_nm_s_per_rad = 0.2209\nkp = 0.3\n", 1))
     with pytest.raises(ScenarioError) as in_file:
         load_scenario(variant)
     with pytest.raises(ScenarioError) as overridden:
@@ -82,8 +84,7 @@ def test_a_controller_process_gets_the_overrides(namespace, tmp_path):
     inline = run_scenario(load_scenario(path, settings), ["conditioned"], tmp_path / "inline", BusOptions(), "auto",
                           progress=lambda _: None)["results"]["conditioned"]
     out = tmp_path / "udp"
-    result = run_hil("run", str(path), "--strategy", "conditioned", *[a for k, v in settings.items()
-                                                                       for a in ("--set", f"{k}={toml_value(v)}")],
+    result = run_hil("run", str(path), "--strategy", "conditioned", *set_args(settings),
                      "-i", "udp_multicast", "--no-rrd", "--out", str(out), wrapper=[str(NETNS_RUN)])
     assert result.returncode == 0, result.stderr
     report = json.loads((out / "report.json").read_text())

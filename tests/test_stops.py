@@ -202,16 +202,15 @@ def assert_nothing_lost(out: Path, reason: str) -> dict:
     return report
 
 
-def _long_run(scenario_variant) -> Path:
-    return scenario_variant("espina_table2_no_load", duration_s="5.0")  # 50,001 ticks: a stop lands mid-run
+#: the scenario of a long run: 50,001 ticks, a stop lands mid-run
+LONG_RUN = ["espina_table2_no_load", "--set", "scenario.duration_s=5.0"]
 
 
 @pytest.mark.bus
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
-def test_sigterm_and_sighup_keep_everything_like_ctrl_c(tmp_path, scenario_variant, signum):
-    path = _long_run(scenario_variant)
+def test_sigterm_and_sighup_keep_everything_like_ctrl_c(tmp_path, signum):
     out = tmp_path / "out"
-    bench = Bench(["run", str(path), "--strategy", "tracking", "--out", str(out)])
+    bench = Bench(["run", *LONG_RUN, "--strategy", "tracking", "--out", str(out)])
     bench.wait_for_line("espina_table2_no_load / tracking: running")
     bench.look()
     bench.send(signum)
@@ -226,11 +225,10 @@ def test_sigterm_and_sighup_keep_everything_like_ctrl_c(tmp_path, scenario_varia
 
 
 @pytest.mark.bus
-def test_two_ctrl_c_in_a_row_keep_the_run(tmp_path, scenario_variant):
+def test_two_ctrl_c_in_a_row_keep_the_run(tmp_path):
     """The second Ctrl-C once cut the first one's clean-up short: a report with empty results."""
-    path = _long_run(scenario_variant)
     out = tmp_path / "out"
-    bench = Bench(["run", str(path), "--strategy", "tracking", "--out", str(out)])
+    bench = Bench(["run", *LONG_RUN, "--strategy", "tracking", "--out", str(out)])
     bench.wait_for_line("espina_table2_no_load / tracking: running")
     bench.look()
     bench.send(signal.SIGINT)
@@ -245,11 +243,10 @@ def test_two_ctrl_c_in_a_row_keep_the_run(tmp_path, scenario_variant):
 
 
 @pytest.mark.bus
-def test_a_sigterm_while_the_recorder_starts_stops_it_too(tmp_path, scenario_variant):
+def test_a_sigterm_while_the_recorder_starts_stops_it_too(tmp_path):
     """It once left the recorder orphaned, deadlocked on an Event the bench held."""
-    path = _long_run(scenario_variant)
     out = tmp_path / "out"
-    bench = Bench(["run", str(path), "--strategy", "tracking", "--out", str(out)])
+    bench = Bench(["run", *LONG_RUN, "--strategy", "tracking", "--out", str(out)])
     bench.wait_for_children(spawned=2)  # the frame-log writer, then the recorder, importing rerun
     bench.look()
     bench.send(signal.SIGTERM)
@@ -264,13 +261,11 @@ def test_a_sigterm_while_the_recorder_starts_stops_it_too(tmp_path, scenario_var
 
 
 @pytest.mark.multiprocess
-def test_a_sigterm_to_the_whole_process_group_lets_the_bench_close_its_children(namespace, tmp_path,
-                                                                               scenario_variant):
+def test_a_sigterm_to_the_whole_process_group_lets_the_bench_close_its_children(namespace, tmp_path):
     """``kill -- -PGID`` (timeout, systemd, CI): the controller process still gets STOP and leaves on it,
     the BLF and the .rrd are complete. It once left a 0-byte BLF and an .rrd without a footer."""
-    path = _long_run(scenario_variant)
     out = tmp_path / "out"
-    bench = Bench(["run", str(path), "--strategy", "conditioned", "-i", "udp_multicast", "--out", str(out)],
+    bench = Bench(["run", *LONG_RUN, "--strategy", "conditioned", "-i", "udp_multicast", "--out", str(out)],
                   wrapper=[str(NETNS_RUN)])
     bench.wait_for_line("espina_table2_no_load / conditioned: running")
     bench.look()
@@ -287,15 +282,14 @@ def test_a_sigterm_to_the_whole_process_group_lets_the_bench_close_its_children(
 
 @pytest.mark.multiprocess
 @pytest.mark.parametrize("group", [False, True], ids=["the bench", "its process group"])
-def test_sigkill_leaves_no_child_no_shared_memory_and_readable_files(namespace, tmp_path, scenario_variant, group):
+def test_sigkill_leaves_no_child_no_shared_memory_and_readable_files(namespace, tmp_path, group):
     """A SIGKILL cannot be handled: the bench writes nothing more. Its children end with it (the controller
     by its parent-death signal, the writer and the recorder once their parent's pipe closes), and they
     finish their files first: the BLF and the .rrd read back whole. The report is the one written before the
     runs, marked unfinished; the shared memory goes (multiprocessing's resource tracker unlinks it, or, with
     the whole group killed, the tracker with it, the children)."""
-    path = _long_run(scenario_variant)
     out = tmp_path / "out"
-    bench = Bench(["run", str(path), "--strategy", "conditioned", "-i", "udp_multicast", "--out", str(out)],
+    bench = Bench(["run", *LONG_RUN, "--strategy", "conditioned", "-i", "udp_multicast", "--out", str(out)],
                   wrapper=[str(NETNS_RUN)])
     bench.wait_for_line("espina_table2_no_load / conditioned: running")
     blf = out / "frames_conditioned.blf"
@@ -315,12 +309,12 @@ def test_sigkill_leaves_no_child_no_shared_memory_and_readable_files(namespace, 
 
 
 @pytest.mark.multiprocess
-def test_a_web_viewer_stays_open_until_ctrl_c_then_closes_with_the_bench(namespace, tmp_path, scenario_variant):
+def test_a_web_viewer_stays_open_until_ctrl_c_then_closes_with_the_bench(namespace, tmp_path):
     """``--serve-web`` (the rerun binary, headless; in a network namespace, so its ports are its own): after
     the runs the bench waits while the viewer shows the recording; Ctrl-C ends both, and the run is kept."""
-    path = scenario_variant("espina_table2_no_load", duration_s="0.05")
     out = tmp_path / "out"
-    bench = Bench(["run", str(path), "--strategy", "clamp", "--serve-web", "--out", str(out)], wrapper=[str(NETNS_RUN)])
+    bench = Bench(["run", "espina_table2_no_load", "--set", "scenario.duration_s=0.05", "--strategy", "clamp",
+                   "--serve-web", "--out", str(out)], wrapper=[str(NETNS_RUN)])
     bench.wait_for_line("hil: the rerun viewer")
     bench.look()
     assert any("--serve-web" in c.command for c in bench.children)
@@ -333,10 +327,9 @@ def test_a_web_viewer_stays_open_until_ctrl_c_then_closes_with_the_bench(namespa
 
 
 @pytest.mark.multiprocess
-def test_a_killed_bench_takes_its_web_viewer_with_it(namespace, tmp_path, scenario_variant):
-    path = _long_run(scenario_variant)
+def test_a_killed_bench_takes_its_web_viewer_with_it(namespace, tmp_path):
     out = tmp_path / "out"
-    bench = Bench(["run", str(path), "--strategy", "clamp", "--serve-web", "--out", str(out)], wrapper=[str(NETNS_RUN)])
+    bench = Bench(["run", *LONG_RUN, "--strategy", "clamp", "--serve-web", "--out", str(out)], wrapper=[str(NETNS_RUN)])
     bench.wait_for_line("espina_table2_no_load / clamp: running")
     bench.look()
     assert any("--serve-web" in c.command for c in bench.children)
@@ -369,17 +362,15 @@ def _controller_starting(tmp_path: Path, how: str) -> dict[str, str]:
 
 
 @pytest.mark.multiprocess
-def test_the_bench_waits_for_a_slow_controller_process_before_the_start_handshake(namespace, tmp_path,
-                                                                                 scenario_variant):
+def test_the_bench_waits_for_a_slow_controller_process_before_the_start_handshake(namespace, tmp_path):
     """The vcan lane failed twice with "no controller acknowledged BenchControl START within 30 s" when the
     guest was slow to start Python: the handshake's timeout now starts once the controller says its bus is
     open. Here the controller is held as it starts: the bench is still waiting 3 s later, six times the
     scenario's startup_timeout_s (it would have ended with that error), and the run goes on once released."""
-    path = scenario_variant("espina_table2_no_load", duration_s="0.02",
-                            command_delay_periods="1\nstartup_timeout_s = 0.5")
     out = tmp_path / "out"
-    bench = Bench(["run", str(path), "--strategy", "conditioned", "-i", "udp_multicast", "--no-rrd", "--out", str(out)],
-                  wrapper=[str(NETNS_RUN)], env=_controller_starting(tmp_path, "slow"))
+    bench = Bench(["run", "espina_table2_no_load", "--set", "scenario.duration_s=0.02", "--set",
+                   "scenario.startup_timeout_s=0.5", "--strategy", "conditioned", "-i", "udp_multicast", "--no-rrd",
+                   "--out", str(out)], wrapper=[str(NETNS_RUN)], env=_controller_starting(tmp_path, "slow"))
     assert not bench.ended_within(3.0), "".join(bench.lines)
     with (tmp_path / "hold").open("w") as hold:  # the controller process goes on
         hold.write("go")
@@ -389,10 +380,10 @@ def test_the_bench_waits_for_a_slow_controller_process_before_the_start_handshak
 
 
 @pytest.mark.multiprocess
-def test_a_controller_process_that_dies_as_it_starts_is_an_error_at_once(namespace, tmp_path, scenario_variant):
-    path = scenario_variant("espina_table2_no_load", duration_s="0.02")
+def test_a_controller_process_that_dies_as_it_starts_is_an_error_at_once(namespace, tmp_path):
     out = tmp_path / "out"
-    bench = Bench(["run", str(path), "--strategy", "conditioned", "-i", "udp_multicast", "--no-rrd", "--out", str(out)],
+    bench = Bench(["run", "espina_table2_no_load", "--set", "scenario.duration_s=0.02", "--strategy", "conditioned",
+                   "-i", "udp_multicast", "--no-rrd", "--out", str(out)],
                   wrapper=[str(NETNS_RUN)], env=_controller_starting(tmp_path, "dead"))
     returncode, stderr = bench.finish()
     assert returncode == 3, stderr
@@ -421,16 +412,16 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(event=st.sampled_from(EVENTS),
        stops=st.lists(st.tuples(st.sampled_from(SIGNALS), st.booleans(), st.booleans()), min_size=1, max_size=3))
-def test_any_sequence_of_stops_loses_nothing(tmp_path_factory, scenario_variant, event, stops):
+def test_any_sequence_of_stops_loses_nothing(tmp_path_factory, event, stops):
     """Property: one to three stop signals (SIGINT, SIGTERM, SIGHUP; each to the bench or to its process
     group), the first at an event of a ``hil compare`` (:data:`EVENTS`), each next one at once or at the
     bench's next stderr line. Each example is a bench process of its own: 8 examples (about a minute here, at a
     load of 2-4), and no shrinking (a failing example is reported as it was found: shrinking took minutes).
     Whatever the sequence: exit 130, report.json marked incomplete with the first stop's reason, every run's
     trace, BLF and recording readable and consistent, no child left, nothing left in /dev/shm."""
-    path = scenario_variant("espina_table2_no_load", duration_s="1.0")  # 10,001 ticks a strategy
     out = tmp_path_factory.mktemp("stops") / "out"
-    bench = Bench(["compare", str(path), "--out", str(out)])
+    # 1 s: 10,001 ticks a strategy
+    bench = Bench(["compare", "espina_table2_no_load", "--set", "scenario.duration_s=1.0", "--out", str(out)])
     if event == "writer":
         bench.wait_for_children(spawned=1)
     else:

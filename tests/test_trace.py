@@ -82,10 +82,10 @@ def test_a_ring_must_hold_whole_chunks(tmp_path):
 
 
 @pytest.mark.bus
-def test_a_bench_run_that_spills_scores_and_writes_like_one_that_does_not(tmp_path, scenario_variant, monkeypatch):
+def test_a_bench_run_that_spills_scores_and_writes_like_one_that_does_not(tmp_path, monkeypatch):
     """Table II's step over 2.5 s at 10 kHz (25,001 ticks) with a ring of 16,384 rows, against the same run
     kept whole: the same trace file to the byte, the same scores; the spill is gone afterwards."""
-    scenario = load_scenario(scenario_variant("espina_table2_no_load", duration_s="2.5"))
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 2.5})
     whole = run_scenario(scenario, ["conditioned"], tmp_path / "whole", BusOptions(), "auto", progress=lambda _: None)
     monkeypatch.setattr(Trace, "CAPACITY", 4 * CHUNK)
     spills = []

@@ -31,7 +31,7 @@ from harness import resources
 from harness.record.trace import read_trace_csv
 from harness.kinds import load_scenario
 
-from conftest import ROOT, run_hil, run_process, virtual_report
+from conftest import ROOT, run_hil, run_process, set_args, virtual_report
 from ecu_record import ODRIVE, VESC, run_and_check_stand_in
 
 pytestmark = pytest.mark.vcan
@@ -67,7 +67,7 @@ def test_table2_over_vcan0_scores_exactly_as_over_the_virtual_bus(tmp_path):
     assert vcan["rise_time_s"] == pytest.approx(50.9e-3, rel=0.10)    # Table II: conditioned t_r = 50.9 ms
 
 
-def test_can_fd_round_trip_and_the_bench_on_an_fd_bus(tmp_path, scenario_variant):
+def test_can_fd_round_trip_and_the_bench_on_an_fd_bus(tmp_path):
     options = BusOptions(interface="socketcan", channel="vcan1", fd=True)
     sender, receiver = open_bus(options), open_bus(options)
     try:
@@ -80,18 +80,16 @@ def test_can_fd_round_trip_and_the_bench_on_an_fd_bus(tmp_path, scenario_variant
     finally:
         sender.shutdown()
         receiver.shutdown()
-    path = scenario_variant("espina_table2_no_load", duration_s="0.005")
-    result = run_hil("run", str(path), "--strategy", "tracking", "-i", "socketcan", "-c", "vcan1", "--fd",
-                     "--no-rrd", "--out", str(tmp_path / "fd"), timeout_s=600)
+    result = run_hil("run", "espina_table2_no_load", "--set", "scenario.duration_s=0.005", "--strategy", "tracking",
+                     "-i", "socketcan", "-c", "vcan1", "--fd", "--no-rrd", "--out", str(tmp_path / "fd"), timeout_s=600)
     assert result.returncode == 0, result.stderr
     assert json.loads((tmp_path / "fd" / "report.json").read_text())["bus"]["fd"] is True
 
 
-def test_the_frame_log_replays_with_the_player_and_decodes_with_cantools(tmp_path, scenario_variant):
-    path = scenario_variant("espina_table2_no_load", duration_s="0.005")
+def test_the_frame_log_replays_with_the_player_and_decodes_with_cantools(tmp_path):
     out = tmp_path / "run"
-    result = run_hil("run", str(path), "--strategy", "conditioned", "-i", "socketcan", "-c", "vcan0", "--no-rrd",
-                     "--out", str(out), timeout_s=600)
+    result = run_hil("run", "espina_table2_no_load", "--set", "scenario.duration_s=0.005", "--strategy", "conditioned",
+                     "-i", "socketcan", "-c", "vcan0", "--no-rrd", "--out", str(out), timeout_s=600)
     assert result.returncode == 0, result.stderr
     logged = list(can.LogReader(str(out / "frames_conditioned.blf")))
     listener = open_bus(BusOptions(interface="socketcan", channel="vcan0"))
@@ -126,7 +124,7 @@ def _firmware() -> Path:
 
 
 @pytest.mark.parametrize("strategy", ["conditioned", "tracking"])
-def test_c_firmware_scores_as_the_python_reference(tmp_path, scenario_variant, strategy):
+def test_c_firmware_scores_as_the_python_reference(tmp_path, strategy):
     """The C firmware on vcan0 as an external controller (``--controller external``), stopped by pid,
     on Table II's step cut to 0.1 s (past settling at 57 ms; the lane is slow under TCG).
 
@@ -137,9 +135,10 @@ def test_c_firmware_scores_as_the_python_reference(tmp_path, scenario_variant, s
     trace and peak within 1e-5 N.m, the times within one control period, the overshoot within
     1e-3 rad/s (one quantum held for the whole 0.1 s moves the speed by 1e-5 x 0.1 / J = 1.3e-6 rad/s).
     """
-    scenario = load_scenario(scenario_variant("espina_table2_no_load", duration_s="0.1"))
+    overrides = {"scenario.duration_s": 0.1}
+    scenario = load_scenario("espina_table2_no_load", overrides)
     settings = scenario.controller
-    virtual = virtual_report(scenario.path, strategy, tmp_path / "python")["results"][strategy]
+    virtual = virtual_report("espina_table2_no_load", strategy, tmp_path / "python", overrides)["results"][strategy]
     out = tmp_path / "firmware"
     out.mkdir()
     command = [str(_firmware()), "--interface", "vcan0", "--strategy", strategy,
@@ -151,8 +150,9 @@ def test_c_firmware_scores_as_the_python_reference(tmp_path, scenario_variant, s
     with (out / "firmware.log").open("w") as log:
         firmware = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        result = run_hil("run", str(scenario.path), "--strategy", strategy, "--controller", "external",
-                         "-i", "socketcan", "-c", "vcan0", "--no-rrd", "--out", str(out), timeout_s=900)
+        result = run_hil("run", "espina_table2_no_load", *set_args(overrides), "--strategy", strategy,
+                         "--controller", "external", "-i", "socketcan", "-c", "vcan0", "--no-rrd", "--out", str(out),
+                         timeout_s=900)
     finally:
         try:
             firmware.wait(timeout=10)      # --exit-on-stop: it leaves after the bench's STOP
@@ -184,11 +184,11 @@ ECU_PERIOD_S, ECU_KP, ECU_KI = 4e-3, 0.0552248, 1.58148
 
 
 @pytest.mark.parametrize("case", [ODRIVE, VESC], ids=lambda case: case.name)
-def test_stand_in_ecus_through_their_mappings_on_vcan0(tmp_path, scenario_variant, case):
+def test_stand_in_ecus_through_their_mappings_on_vcan0(tmp_path, case):
     """Each stand-in ECU in its own process on vcan0 (11-bit and 29-bit ids, a 6-byte frame), the plant
     free-running against it through the example's mapping: Table II's step at 4 ms with gains tuned for it."""
-    path = scenario_variant("espina_table2_1khz", control_period_s=repr(ECU_PERIOD_S), duration_s="0.4",
-                            kp_nm_s_per_rad=repr(ECU_KP), ki_nm_per_rad=repr(ECU_KI),
-                            command_delay_periods="1\nwatchdog_periods = 100000")
-    run_and_check_stand_in(case, tmp_path, path, ["-i", "socketcan", "-c", "vcan0"], [],
+    settings = {"scenario.control_period_s": ECU_PERIOD_S, "scenario.duration_s": 0.4,
+                "controller.kp_nm_s_per_rad": ECU_KP, "controller.ki_nm_per_rad": ECU_KI,
+                "scenario.watchdog_periods": 100000}
+    run_and_check_stand_in(case, tmp_path, "espina_table2_1khz", settings, ["-i", "socketcan", "-c", "vcan0"], [],
                            ("--period-s", repr(ECU_PERIOD_S), "--kp", repr(ECU_KP), "--ki", repr(ECU_KI)))

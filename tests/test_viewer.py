@@ -75,8 +75,8 @@ def assert_series_are_the_trace(series, kind, scenario, strategy: str, folder) -
     return ticks
 
 
-def test_every_series_holds_the_trace_values_at_the_trace_instants(tmp_path, scenario_variant):
-    scenario = load_scenario(scenario_variant("espina_table2_no_load", duration_s="0.08"))
+def test_every_series_holds_the_trace_values_at_the_trace_instants(tmp_path):
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.08})
     rrd = tmp_path / "trace.rrd"
     report = run_scenario(scenario, ["conditioned", "none"], tmp_path, BusOptions(), "auto",
                           progress=lambda _: None, viewer=ViewerOptions(rrd_path=rrd))
@@ -94,9 +94,9 @@ def test_every_series_holds_the_trace_values_at_the_trace_instants(tmp_path, sce
         assert f"/{strategy}/bus/tick_lateness" not in series  # lockstep has no deadlines
 
 
-def test_a_phase_current_run_logs_every_phase_signal(tmp_path, scenario_variant):
+def test_a_phase_current_run_logs_every_phase_signal(tmp_path):
     """Fig. 13's loop: each phase's current, error, output y, commands and flags, at the trace's instants."""
-    scenario = load_scenario(scenario_variant("ghoshal_fig13_current_tracking", duration_s="0.02"))
+    scenario = load_scenario("ghoshal_fig13_current_tracking", {"scenario.duration_s": 0.02})
     rrd = tmp_path / "trace.rrd"
     run_scenario(scenario, ["pr_method2_fixed", "pr_fixed"], tmp_path, BusOptions(), "auto", progress=lambda _: None,
                  viewer=ViewerOptions(rrd_path=rrd))
@@ -109,8 +109,8 @@ def test_a_phase_current_run_logs_every_phase_signal(tmp_path, scenario_variant)
     assert "/pr_fixed/controller/output/c" in series and "/pr_fixed/plant/torque_limit" not in series
 
 
-def test_realtime_adds_a_wall_time_timeline(tmp_path, scenario_variant):
-    scenario = load_scenario(scenario_variant("espina_table2_1khz", duration_s="0.03"))
+def test_realtime_adds_a_wall_time_timeline(tmp_path):
+    scenario = load_scenario("espina_table2_1khz", {"scenario.duration_s": 0.03})
     run_scenario(scenario, ["clamp"], tmp_path, BusOptions(), "auto", mode="realtime", progress=lambda _: None,
                  viewer=ViewerOptions(rrd_path=tmp_path / "trace.rrd"))
     series, timelines, _ = read_series(tmp_path / "trace.rrd")
@@ -118,33 +118,31 @@ def test_realtime_adds_a_wall_time_timeline(tmp_path, scenario_variant):
     assert len(series["/clamp/plant/speed"][0]) == 31
 
 
-def test_a_viewer_that_cannot_start_is_a_warning_and_the_run_goes_on(tmp_path, scenario_variant, monkeypatch):
-    path = scenario_variant("espina_table2_no_load", duration_s="0.01")
+def test_a_viewer_that_cannot_start_is_a_warning_and_the_run_goes_on(tmp_path, monkeypatch):
     out = tmp_path / "out"
     # No viewer binary to spawn (run_process copies the environment). Not PATH: the bench finds the binary
     # through the rerun_cli package, and a real viewer without a display may listen a moment before it
     # exits, which made this test pass or fail by timing.
     monkeypatch.setenv("HIL_RERUN_BINARY", str(tmp_path / "no-such-rerun"))
-    result = run_process([sys.executable, "-m", "harness.cli", "run", str(path), "--strategy", "clamp",
-                          "--view", "--out", str(out)])
+    result = run_process([sys.executable, "-m", "harness.cli", "run", "espina_table2_no_load", "--set",
+                          "scenario.duration_s=0.01", "--strategy", "clamp", "--view", "--out", str(out)])
     assert result.returncode == 0, result.stderr
     assert "the rerun viewer could not start" in result.stderr
     assert (out / "trace.rrd").stat().st_size > 0
 
 
-def test_no_rrd_writes_no_recording(tmp_path, scenario_variant):
-    path = scenario_variant("espina_table2_no_load", duration_s="0.01")
+def test_no_rrd_writes_no_recording(tmp_path):
     out = tmp_path / "out"
-    result = run_process([sys.executable, "-m", "harness.cli", "run", str(path), "--strategy", "clamp", "--no-rrd",
-                          "--out", str(out)])
+    result = run_process([sys.executable, "-m", "harness.cli", "run", "espina_table2_no_load", "--set",
+                          "scenario.duration_s=0.01", "--strategy", "clamp", "--no-rrd", "--out", str(out)])
     assert result.returncode == 0, result.stderr
     assert not (out / "trace.rrd").exists() and (out / "report.json").exists()
 
 
-def test_a_run_longer_than_a_batch_goes_to_the_file_in_batches_and_whole(tmp_path, scenario_variant):
+def test_a_run_longer_than_a_batch_goes_to_the_file_in_batches_and_whole(tmp_path):
     """10,001 ticks to a file alone: every row, sent a batch at a time (each chunk but the last of a series
     holds at least BATCH_ROWS rows), not every 50 ms."""
-    scenario = load_scenario(scenario_variant("espina_table2_no_load", duration_s="1.0"))
+    scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 1.0})
     assert scenario.periods + 1 > BATCH_ROWS
     rrd = tmp_path / "trace.rrd"
     run_scenario(scenario, ["conditioned"], tmp_path, BusOptions(), "auto", progress=lambda _: None,
