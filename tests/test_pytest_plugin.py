@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.assertions import Band, assert_step_response, check_limits, step_info
+from harness.assertions import Band, assert_ac, assert_step_response, check_limits, step_info
 from harness.analysis.step import StepScoreSettings
 
 pytest_plugins = ["pytester"]
@@ -244,3 +244,34 @@ def test_never_run():
     assert folder.name == "espina_table2_no_load-signals"
     report = (folder / "report.json").read_text()
     assert '"stopped": "interrupted (signal SIGTERM)"' in report and (folder / "trace_signals.csv").exists()
+
+
+def test_ac_tracking_of_a_closed_form_and_of_a_phase_current_run(tmp_path):
+    """A sine 5 % short of its reference, lagging it by 0.1 rad, with a third harmonic of 0.5 A: amplitude
+    error -5 %, phase error -5.7296 deg, THD 0.5/9.5 = 5.263 % exactly (a least-squares fit over five whole
+    cycles of 200 samples: exact to rounding, 1e-9 relative). Then a Fig. 13 run (whole: its scores are
+    fitted over its last cycles): the same numbers as its scores, and a band it misses fails with value,
+    band and margin."""
+    omega_rad_s = 2 * math.pi * 50
+    t_s = np.arange(1000) * 1e-4
+    reference = 10 * np.sin(omega_rad_s * t_s)
+    y = 9.5 * np.sin(omega_rad_s * t_s - 0.1) + 0.5 * np.sin(3 * omega_rad_s * t_s)
+    values = assert_ac(t_s, y, reference=reference, omega_rad_s=omega_rad_s, amplitude_error_pct=5.0001,
+                       phase_error_deg=Band(-6, -5), thd_pct=5.3)
+    assert values["amplitude_error_pct"] == pytest.approx(-5.0, rel=1e-9)
+    assert values["phase_error_deg"] == pytest.approx(-math.degrees(0.1), rel=1e-9)
+    assert values["thd_pct"] == pytest.approx(100 * 0.5 / 9.5, rel=1e-9)
+    with pytest.raises(AssertionError) as failed:
+        assert_ac(t_s, y, reference=reference, omega_rad_s=omega_rad_s, thd_pct=5.0)
+    assert "thd_pct = 5.26316 %, band <= 5 %: outside by 0.263 %" in str(failed.value)
+
+    from harness.api import Bench
+
+    result = Bench(tmp_path, rrd=False).run("ghoshal_fig13_current_tracking", "pr_method2_float")
+    scores = assert_ac(result, amplitude_error_pct=100.0, phase_error_deg=180.0, thd_pct=100.0)
+    assert scores == {name: float(result.scores[name]) for name in ("amplitude_error_pct", "phase_error_deg",
+                                                                    "current_thd_pct")}
+    assert all(math.isfinite(value) for value in scores.values())
+    with pytest.raises(AssertionError) as failed:
+        assert_ac(result, thd_pct=Band(high=scores["current_thd_pct"] / 2))
+    assert f"current_thd_pct = {scores['current_thd_pct']:.6g} %, band <= " in str(failed.value)
