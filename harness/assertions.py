@@ -33,7 +33,7 @@ from typing import Any, Union
 import numpy as np
 from numpy.typing import ArrayLike
 
-from harness.analysis.ac import harmonic_phasors, thd
+from harness.analysis.ac import tracking
 from harness.analysis.step import StepScores, StepScoreSettings, score_step
 from harness.criteria import Band, Outcome, check_band
 
@@ -211,13 +211,9 @@ def assert_ac(result_or_t_s: Any, y: ArrayLike | None = None, *, reference: Arra
                                                               "current_thd_pct")}
     if reference is None or omega_rad_s is None:
         raise TypeError("assert_ac on arrays needs reference= (samples) and omega_rad_s=")
-    t = np.asarray(result_or_t_s, dtype=float)
-    measured = harmonic_phasors(t, np.asarray(y, dtype=float), omega_rad_s, harmonics)
-    wanted = harmonic_phasors(t, np.asarray(reference, dtype=float), omega_rad_s, 1)[0]
-    values = {"thd_pct": 100 * thd(measured)}
-    if abs(wanted) > 0:
-        values["amplitude_error_pct"] = 100 * (abs(measured[0]) - abs(wanted)) / abs(wanted)
-        values["phase_error_deg"] = math.degrees(float(np.angle(measured[0] / wanted)))
+    found = tracking(np.asarray(result_or_t_s, dtype=float), np.asarray(y, dtype=float),
+                     np.asarray(reference, dtype=float), omega_rad_s, harmonics)
+    values = {name: found[name] for name in ("thd_pct", "amplitude_error_pct", "phase_error_deg") if name in found}
     units = {"amplitude_error_pct": "%", "phase_error_deg": "deg", "thd_pct": "%"}
     _raise_failed(check_limits(values, {**limits, "thd_pct": thd_pct}, units), "AC tracking")
     return values

@@ -42,6 +42,22 @@ def thd(phasors: np.ndarray) -> float:
     return math.nan if fundamental == 0 else float(np.sqrt(np.sum(np.abs(phasors[1:]) ** 2)) / fundamental)
 
 
+def tracking(t_s: np.ndarray, y: np.ndarray, reference: np.ndarray, omega_rad_s: float,
+             harmonics: int) -> dict[str, float]:
+    """How ``y`` tracks ``reference`` at ``omega_rad_s`` (Ghoshal and John Fig. 13): the fundamentals'
+    amplitudes (``reference_amplitude``, ``amplitude``), ``y``'s THD over harmonics 2..``harmonics``
+    (``thd_pct``), and its fundamental's amplitude and phase errors (``amplitude_error_pct``,
+    ``phase_error_deg``, left out for a zero reference). Pass whole cycles."""
+    fitted = harmonic_phasors(t_s, y, omega_rad_s, harmonics)
+    wanted = harmonic_phasors(t_s, reference, omega_rad_s, 1)[0]
+    found = {"reference_amplitude": float(abs(wanted)), "amplitude": float(abs(fitted[0])),
+             "thd_pct": 100 * thd(fitted)}
+    if abs(wanted):
+        found.update(amplitude_error_pct=100 * (abs(fitted[0]) - abs(wanted)) / abs(wanted),
+                     phase_error_deg=math.degrees(np.angle(fitted[0] / wanted)))
+    return found
+
+
 def analysis_window(t_s: np.ndarray, omega_rad_s: float, cycles: int, end_s: float | None) -> np.ndarray | None:
     """The samples of the last ``cycles`` whole cycles before ``end_s`` (or the end); None if the run is shorter."""
     end_s = t_s[-1] if end_s is None else end_s

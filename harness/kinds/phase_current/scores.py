@@ -34,7 +34,7 @@ import numpy as np
 from harness.analysis.ac import (TIME_TOLERANCE_S, analysis_window, analysis_window_rows, count_rollovers,
                                  count_rollovers_chunked, discrete_resonance_rad_s, harmonic_phasors, pr_response,
                                  saturation_end_chunked, saturation_end_s, saturation_exit_chunked,
-                                 saturation_exit_s, thd, tone_phasors, window_rows)
+                                 saturation_exit_s, thd, tone_phasors, tracking, window_rows)
 from harness.analysis.chunks import CHUNK_ROWS, Column, blocks, where_span
 from harness.controllers.current import STRATEGIES, split_strategy
 from harness.controllers.current.arithmetic import FixedPoint
@@ -102,14 +102,10 @@ def _tracking_scores(t_s: np.ndarray, current_a: np.ndarray, reference_a: np.nda
                      harmonics: int) -> dict[str, float]:
     """Phase a's tracking over the analysis window (Fig. 13): the reference's and the current's fundamental
     amplitudes, the current's THD, and the amplitude and phase errors of its fundamental."""
-    current = harmonic_phasors(t_s, current_a, omega_rad_s, harmonics)
-    reference = harmonic_phasors(t_s, reference_a, omega_rad_s, 1)[0]
-    scores = {"reference_amplitude_a": float(abs(reference)), "current_amplitude_a": float(abs(current[0])),
-              "current_thd_pct": 100 * thd(current)}
-    if abs(reference):
-        scores.update(amplitude_error_pct=100 * (abs(current[0]) - abs(reference)) / abs(reference),
-                      phase_error_deg=math.degrees(np.angle(current[0] / reference)))
-    return scores
+    found = tracking(t_s, current_a, reference_a, omega_rad_s, harmonics)
+    names = {"reference_amplitude": "reference_amplitude_a", "amplitude": "current_amplitude_a",
+             "thd_pct": "current_thd_pct"}
+    return {names.get(key, key): value for key, value in found.items()}
 
 
 def score_phase_trace(scenario, strategy: str, columns: Mapping[str, Column],
