@@ -114,7 +114,7 @@ class Bench:
         strategy of the scenario's kind by default, as ``hil compare``). ``labels``: a label by position for
         your controllers. A stop (Ctrl-C, SIGTERM) raises RunInterrupted once the partial report is written.
         ``on_report(report dict)``: called once it is written, before the bench waits for a live viewer."""
-        from harness.bench import EXTERNAL, check_strategies, default_strategies, run_scenario
+        from harness.bench import check_strategies, default_strategies, run_scenario
         from harness.launch import resolve_mode
         from harness.limits import trace_disk_bytes
         from harness.out_folder import prepare
@@ -127,36 +127,13 @@ class Bench:
         external = self.controller == "external"
         if controllers is None:
             controllers = [None] if external else default_strategies(scenario)
-        strategies: list[str] = []
-        laws: dict[str, Any] = {}  # by label; None: an external controller's run, labelled
-        for i, controller in enumerate(controllers):
-            label = (labels or {}).get(i)
-            if controller is None:
-                if not external:
-                    raise InputError("no controller given: a strategy's name, your own controller, or "
-                                     "Bench(controller='external') for someone else's on the bus")
-                name = EXTERNAL if label is None else law_label(None, label)
-                laws[name] = None
-                strategies.append(name)
-            elif isinstance(controller, str):
-                if label is not None:
-                    raise InputError(f"label {label!r}: a reference strategy's run is labelled with its name "
-                                     f"({controller!r})")
-                strategies.append(controller)
-            else:
-                if external:
-                    raise InputError("a controller of yours is run by the bench: not with controller='external'")
-                check_law(controller, kind.law_interface)
-                name = law_label(controller, label)
-                laws[name] = controller
-                strategies.append(name)
+        strategies, laws = _labelled(kind, controllers, labels or {}, external)
         if external:
             if len(strategies) != 1:
                 raise InputError("an external controller is one run: compare starts each strategy's controller itself")
             if options.interface == "virtual":
                 raise InputError("an external controller cannot reach a virtual bus, which lives inside this process; "
                                  "use -i socketcan, udp_multicast, pcan, ...")
-        laws.pop(EXTERNAL, None)
         check_strategies(scenario, strategies, laws)
         controller_mode = resolve_mode(self.controller, options, mode)
         if controller_mode == "process":
@@ -211,6 +188,38 @@ def _bus_options(options: Mapping[str, Any]) -> BusOptions:
     given = {key: value for key, value in options.items() if key in fields}
     extra = {key: value for key, value in options.items() if key not in fields and key != "bus_kwargs"}
     return BusOptions(**given, bus_kwargs={**dict(options.get("bus_kwargs", {})), **extra})
+
+
+def _labelled(kind, controllers: Sequence[str | Any | None], labels: Mapping[int, str],
+              external: bool) -> tuple[list[str], dict[str, Any]]:
+    """Each run's label, in order, and your controllers by label (None for an external controller's run
+    labelled ``labels[i]``): a strategy is its name; a controller of yours is checked for its interface."""
+    from harness.bench import EXTERNAL
+
+    strategies: list[str] = []
+    laws: dict[str, Any] = {}
+    for i, controller in enumerate(controllers):
+        label = labels.get(i)
+        if controller is None:
+            if not external:
+                raise InputError("no controller given: a strategy's name, your own controller, or "
+                                 "Bench(controller='external') for someone else's on the bus")
+            name = EXTERNAL if label is None else law_label(None, label)
+            if name != EXTERNAL:
+                laws[name] = None
+        elif isinstance(controller, str):
+            if label is not None:
+                raise InputError(f"label {label!r}: a reference strategy's run is labelled with its name "
+                                 f"({controller!r})")
+            name = controller
+        else:
+            if external:
+                raise InputError("a controller of yours is run by the bench: not with controller='external'")
+            check_law(controller, kind.law_interface)
+            name = law_label(controller, label)
+            laws[name] = controller
+        strategies.append(name)
+    return strategies, laws
 
 
 def _check_criteria_labels(scenario: ScenarioHead, strategies: list[str]) -> None:
