@@ -440,3 +440,15 @@ def test_sigterm_stops_a_library_run_as_ctrl_c_does_and_keeps_its_data(tmp_path)
     rows = (out / "trace_conditioned.csv").read_text().splitlines()  # the ticks run before the signal (any)
     assert rows[0].startswith("t_s,speed_ref_rad_s") and len(rows) < 30002
     assert (out / "frames_conditioned.blf").exists()
+
+
+def test_an_unguarded_script_is_told_why_the_bench_cannot_start(tmp_path):
+    """multiprocessing's spawn imports a script again in the bench's writer process: one without
+    ``if __name__ == "__main__"`` would start the bench again there; the error says what to do."""
+    script = tmp_path / "unguarded.py"
+    script.write_text("from harness.api import Bench\n"
+                      f"Bench({str(tmp_path / 'out')!r}, rrd=False).run('espina_table2_no_load', 'clamp', "
+                      "overrides={'scenario.duration_s': 0.01})\n")
+    done = run_process([sys.executable, str(script)])
+    assert done.returncode != 0
+    assert "a script that runs the bench must guard its top level with if __name__ == '__main__'" in done.stderr

@@ -114,7 +114,14 @@ class FrameLogWriter:
             cpus = plan_cpus()
             if cpus:  # never on the CPU a realtime plant's loop will have to itself
                 os.sched_setaffinity(self._process.pid, cpus.controller)
-            self._reply("start", self.START_TIMEOUT_S)
+            try:
+                self._reply("start", self.START_TIMEOUT_S)
+            except FrameLogError as err:
+                if self._process.exitcode is None:
+                    raise
+                raise FrameLogError(f"{err}: its error is above; a script that runs the bench must guard its top "
+                                    "level with if __name__ == '__main__' (the writer is a process spawned by "
+                                    "multiprocessing, which imports the script again: docs/api.md)") from None
             ready = True
         finally:  # whatever stops the start (Ctrl-C included), the process ends and the ring is released
             if not ready:
