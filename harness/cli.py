@@ -33,119 +33,157 @@ from harness.lifeline import STOP_SIGNALS, StopHandlers, die_with_parent
 EXIT_FAILED, EXIT_USAGE, EXIT_INCOMPLETE, EXIT_FAULT, EXIT_TIMING, EXIT_CRITERIA, EXIT_INTERRUPTED = 1, 2, 3, 4, 5, 6, 130
 
 
-def _parser() -> argparse.ArgumentParser:
-    from harness.bench import MODES
-    from harness.kinds import all_strategies
-    from harness.launch import CONTROLLER_MODES
-    from harness.out_folder import RUN_FILES
-    from harness.wire.bus import add_bus_arguments, whole_number
+#: The subcommands: (one-line help, description); only the one on the command line gets its arguments
+#: (:func:`_parser`), so that ``hil --help`` imports none of the bench (numpy, python-can, the kinds).
+COMMANDS = {
+    "run": ("run one strategy against a scenario", None),
+    "compare": ("run every strategy against a scenario and print the paper's table", None),
+    "plant": ("run only the plant emulator, in realtime, for an external controller (an ECU)", None),
+    "controller": ("serve a reference controller (speed or phase current) on a CAN bus",
+                   "serve a reference controller on a CAN bus until stopped: the scenario's loop says which (a speed "
+                   "PI, or three phase-current PI/PR controllers)"),
+    "tune": ("PI gains by root locus in closed form (harness.analysis.tuning)",
+             "PI gains for the speed or current loop: continuous (--wn) as Espina et al. eqs (5) and (7), or for "
+             "a sampled loop with command delay (--period)"),
+    "scenarios": ("list the bundled scenarios: name, kind and description",
+                  "list the bundled scenarios (scenarios/NAME.toml): name, kind and description"),
+}
+EXIT_STATUSES = ("exit status: 0 all went well; 1 a failure (the bus, the controller, the frame log); 2 bad input; "
+                 "3 a run left incomplete; 4 a plant fault; 5 a realtime run whose timing budget was not held; "
+                 "6 a criterion of the scenario's [criteria] failed; 130 interrupted (the first that applies)")
 
-    parser = argparse.ArgumentParser(prog="hil", description="HIL bench for motor-drive controllers over CAN")
+
+def _parser(argv: list[str]) -> argparse.ArgumentParser:
+    """hil's parser, with the arguments of the subcommand ``argv`` names (its first word that is not an
+    option: hil's own options take no value) and only the names and help of the others."""
+    parser = argparse.ArgumentParser(prog="hil", description="HIL bench for motor-drive controllers over CAN",
+                                     epilog=EXIT_STATUSES)
     parser.add_argument("--version", action="version", version=f"hil-bench {harness.__version__}")  # pyproject's too
     parser.add_argument("--debug", action="store_true", help="show an error's traceback instead of one line")
     loudness = parser.add_mutually_exclusive_group()
     loudness.add_argument("-v", "--verbose", action="store_true", help="log what the bench does in detail (stderr)")
     loudness.add_argument("-q", "--quiet", action="store_true", help="log only warnings and errors (stderr)")
     sub = parser.add_subparsers(dest="command", required=True)
+    named = next((word for word in argv if not word.startswith("-")), None)
+    for name, (help_text, description) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=description or help_text,
+                           epilog=EXIT_STATUSES if name in ("run", "compare", "plant") else None)
+        if name == named:
+            ARGUMENTS[name](p)
+    return parser
 
-    def scenario_command(name: str, help_text: str) -> argparse.ArgumentParser:
-        p = sub.add_parser(name, help=help_text, description=help_text)
-        p.add_argument("scenario", help="a scenario file's path (with a slash or the .toml suffix), or the name of a "
-                                        "bundled one (scenarios/NAME.toml)")
-        p.add_argument("--out", type=_folder, required=True,
-                       help="output folder (created if missing); one that holds another run's files is refused")
-        p.add_argument("--force", action="store_true",
-                       help="delete another run's files in --out first (the bench's own names only: "
-                            + ", ".join(RUN_FILES) + ")")
-        setting_argument(p)
-        add_bus_arguments(p)
-        return p
 
-    def setting_argument(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--set", dest="settings", action="append", type=_setting, default=[], metavar="KEY=VALUE",
-                       help="set a scenario key over the file's, checked as the file is: a dotted key and a TOML "
-                            "value (controller.kp_nm_s_per_rad=0.3, plant.motor.inertia_kg_m2=1e-3); repeatable")
+def _scenario_arguments(p: argparse.ArgumentParser) -> None:
+    """run, compare and plant: the scenario, the output folder, --set, the bus, --ecu and the viewer."""
+    from harness.out_folder import RUN_FILES
+    from harness.wire.bus import add_bus_arguments
 
-    def viewer_arguments(p: argparse.ArgumentParser) -> None:
-        group = p.add_argument_group("rerun viewer")
-        group.add_argument("--view", action="store_true", help="spawn the rerun viewer and stream to it")
-        group.add_argument("--connect", metavar="URL", type=_viewer_url,
-                           help="stream to a running viewer (rerun+http://HOST:PORT/proxy)")
-        files = group.add_mutually_exclusive_group()
-        files.add_argument("--rrd", type=Path, metavar="FILE", help="save the recording here (default OUT/trace.rrd)")
-        files.add_argument("--no-rrd", action="store_true", help="save no recording")
-        group.add_argument("--serve-web", nargs="?", const="127.0.0.1", metavar="ADDRESS",
-                           help="serve the web viewer (on 127.0.0.1 unless an address is given)")
+    p.add_argument("scenario", help="a scenario file's path (with a slash or the .toml suffix), or the name of a "
+                                    "bundled one (scenarios/NAME.toml)")
+    p.add_argument("--out", type=_folder, required=True,
+                   help="output folder (created if missing); one that holds another run's files is refused")
+    p.add_argument("--force", action="store_true",
+                   help="delete another run's files in --out first (the bench's own names only: "
+                        + ", ".join(RUN_FILES) + ")")
+    _setting_argument(p)
+    add_bus_arguments(p)
+    p.add_argument("--ecu", type=Path, metavar="MAPPING",
+                   help="the controller speaks its own protocol: a mapping file onto its DBC (docs/ecu-mapping.md); "
+                        "free-running in realtime by default, lockstep if its command echoes the feedback's counter")
+    group = p.add_argument_group("rerun viewer")
+    group.add_argument("--view", action="store_true", help="spawn the rerun viewer and stream to it")
+    group.add_argument("--connect", metavar="URL", type=_viewer_url,
+                       help="stream to a running viewer (rerun+http://HOST:PORT/proxy)")
+    files = group.add_mutually_exclusive_group()
+    files.add_argument("--rrd", type=Path, metavar="FILE", help="save the recording here (default OUT/trace.rrd)")
+    files.add_argument("--no-rrd", action="store_true", help="save no recording")
+    group.add_argument("--serve-web", nargs="?", const="127.0.0.1", metavar="ADDRESS",
+                       help="serve the web viewer (on 127.0.0.1 unless an address is given)")
 
-    run = scenario_command("run", "run one strategy against a scenario")
-    run.add_argument("--strategy", choices=all_strategies(),
-                     help="the reference controller to start (required unless --controller external)")
-    compare = scenario_command("compare", "run every strategy against a scenario and print the paper's table")
-    run.add_argument("--law", action="append", default=[], metavar="MODULE:FACTORY",
-                     help="your own controller instead of --strategy: FACTORY(scenario) returns it "
-                          "(harness.controllers.interface, docs/api.md)")
-    compare.add_argument("--law", action="append", default=[], metavar="MODULE:FACTORY",
-                         help="your own controller, run after the strategies; repeatable")
-    for p in (run, compare):
-        p.add_argument("--mode", choices=MODES,
-                       help="lockstep (deterministic, as fast as the bus allows; the default) or realtime (on the "
-                            "wall clock; the default with --ecu)")
-        p.add_argument("--controller", default="auto", choices=CONTROLLER_MODES,
-                       help="who answers on the bus: auto = in this process on virtual (inline in lockstep, a thread "
-                            "in realtime), a child process otherwise; "
-                            "external = someone else's controller (hil controller, firmware, an ECU)")
-    plant = scenario_command("plant", "run only the plant emulator, in realtime, for an external controller (an ECU)")
-    for p in (run, compare, plant):
-        p.add_argument("--ecu", type=Path, metavar="MAPPING",
-                       help="the controller speaks its own protocol: a mapping file onto its DBC (docs/ecu-mapping.md); "
-                            "free-running in realtime by default, lockstep if its command echoes the feedback's counter")
-        viewer_arguments(p)
 
-    tune = sub.add_parser("tune", help="PI gains by root locus in closed form (harness.analysis.tuning)",
-                          description="PI gains for the speed or current loop: continuous (--wn) as Espina et al. "
-                                      "eqs (5) and (7), or for a sampled loop with command delay (--period)")
-    tune.add_argument("--loop", choices=("speed", "current"), default="speed")
-    tune.add_argument("--preset", default="espina_table1", help="plant preset (plant/presets/NAME.toml)")
-    tune.add_argument("--zeta", type=float, default=0.707, help="damping ratio (0.707)")
-    target = tune.add_mutually_exclusive_group(required=True)
+def _setting_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", dest="settings", action="append", type=_setting, default=[], metavar="KEY=VALUE",
+                   help="set a scenario key over the file's, checked as the file is: a dotted key and a TOML "
+                        "value (controller.kp_nm_s_per_rad=0.3, plant.motor.inertia_kg_m2=1e-3); repeatable")
+
+
+def _runs_arguments(p: argparse.ArgumentParser) -> None:
+    """run and compare: the clock and who answers."""
+    from harness.bench import MODES
+    from harness.launch import CONTROLLER_MODES
+
+    _scenario_arguments(p)
+    p.add_argument("--mode", choices=MODES,
+                   help="lockstep (deterministic, as fast as the bus allows; the default) or realtime (on the "
+                        "wall clock; the default with --ecu)")
+    p.add_argument("--controller", default="auto", choices=CONTROLLER_MODES,
+                   help="who answers on the bus: auto = in this process on virtual (inline in lockstep, a thread "
+                        "in realtime), a child process otherwise; "
+                        "external = someone else's controller (hil controller, firmware, an ECU)")
+
+
+def _run_arguments(p: argparse.ArgumentParser) -> None:
+    from harness.kinds import all_strategies
+
+    _runs_arguments(p)
+    p.add_argument("--strategy", choices=all_strategies(),
+                   help="the reference controller to start (required unless --controller external)")
+    p.add_argument("--law", action="append", default=[], metavar="MODULE:FACTORY",
+                   help="your own controller instead of --strategy: FACTORY(scenario) returns it "
+                        "(harness.controllers.interface, docs/api.md)")
+
+
+def _compare_arguments(p: argparse.ArgumentParser) -> None:
+    _runs_arguments(p)
+    p.add_argument("--law", action="append", default=[], metavar="MODULE:FACTORY",
+                   help="your own controller, run after the strategies; repeatable")
+
+
+def _tune_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--loop", choices=("speed", "current"), default="speed")
+    p.add_argument("--preset", default="espina_table1", help="plant preset (plant/presets/NAME.toml)")
+    p.add_argument("--zeta", type=float, default=0.707, help="damping ratio (0.707)")
+    target = p.add_mutually_exclusive_group(required=True)
     target.add_argument("--wn", type=float, help="natural frequency in rad/s, continuous design")
     target.add_argument("--period", type=float, help="control period in s, design for its delay")
-    tune.add_argument("--delay-periods", type=int, default=1, help="command delay in periods (1)")
-    tune.add_argument("--friction", type=float, help="viscous friction in N.m.s instead of the preset's "
-                                                     "(0.05 reproduces the paper's eq (7))")
+    p.add_argument("--delay-periods", type=int, default=1, help="command delay in periods (1)")
+    p.add_argument("--friction", type=float, help="viscous friction in N.m.s instead of the preset's "
+                                                  "(0.05 reproduces the paper's eq (7))")
 
-    ctl = sub.add_parser("controller", help="serve a reference controller (speed or phase current) on a CAN bus",
-                         description="serve a reference controller on a CAN bus until stopped: the scenario's "
-                                     "loop says which (a speed PI, or three phase-current PI/PR controllers)")
-    who = ctl.add_mutually_exclusive_group(required=True)
+
+def _controller_arguments(p: argparse.ArgumentParser) -> None:
+    from harness.kinds import all_strategies
+    from harness.wire.bus import add_bus_arguments, whole_number
+
+    who = p.add_mutually_exclusive_group(required=True)
     who.add_argument("--strategy", choices=all_strategies())
     who.add_argument("--law", metavar="MODULE:FACTORY", help="your own controller: FACTORY(scenario) returns it")
     # For the bench that starts it (harness.launch.ProcessController): its law, pickled, and the run's label.
     who.add_argument("--law-file", type=Path, help=argparse.SUPPRESS)
-    ctl.add_argument("--label", help=argparse.SUPPRESS)
-    ctl.add_argument("--scenario", default="espina_table2_no_load",
-                     help="scenario whose [controller] gains and period to use (espina_table2_no_load)")
-    setting_argument(ctl)
-    ctl.add_argument("--exit-on-stop", action="store_true", help="exit after the bench's STOP (one run)")
-    ctl.add_argument("--account-file", type=Path, metavar="PATH",
-                     help="write what the node detected (frames dropped, feedback timeouts, answers) here as JSON "
-                          "when it exits")
-    ctl.add_argument("--busy-poll", action="store_true",
-                     help="poll the bus without sleeping (realtime, on a CPU of its own)")
-    faults = ctl.add_argument_group("fault injection (to test a bench's timing reports)")
+    p.add_argument("--label", help=argparse.SUPPRESS)
+    p.add_argument("--scenario", default="espina_table2_no_load",
+                   help="scenario whose [controller] gains and period to use (espina_table2_no_load)")
+    _setting_argument(p)
+    p.add_argument("--exit-on-stop", action="store_true", help="exit after the bench's STOP (one run)")
+    p.add_argument("--account-file", type=Path, metavar="PATH",
+                   help="write what the node detected (frames dropped, feedback timeouts, answers) here as JSON "
+                        "when it exits")
+    p.add_argument("--busy-poll", action="store_true",
+                   help="poll the bus without sleeping (realtime, on a CPU of its own)")
+    faults = p.add_argument_group("fault injection (to test a bench's timing reports)")
     periods = whole_number(0, "a number of periods (0 or more)")
     faults.add_argument("--answer-lag", type=periods, default=0, metavar="PERIODS",
                         help="hold each answer until this many later feedback frames have arrived")
     faults.add_argument("--silent-after", type=periods, metavar="PERIODS", help="stop answering after this many")
     # For the bench that starts it (harness.launch.ProcessController): say "ready" on this pipe once the bus
     # is open, and end with that process.
-    ctl.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)
-    ctl.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
-    add_bus_arguments(ctl)
+    p.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
+    add_bus_arguments(p)
 
-    sub.add_parser("scenarios", help="list the bundled scenarios: name, kind and description",
-                   description="list the bundled scenarios (scenarios/NAME.toml): name, kind and description")
-    return parser
+
+ARGUMENTS = {"run": _run_arguments, "compare": _compare_arguments, "plant": _scenario_arguments,
+             "controller": _controller_arguments, "tune": _tune_arguments, "scenarios": lambda p: None}
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -376,7 +414,8 @@ def _logging_to_stderr(level: int):
 def main(argv: list[str] | None = None) -> int:
     StopHandlers().install()
     try:
-        args = _parser().parse_args(argv)
+        argv = sys.argv[1:] if argv is None else argv
+        args = _parser(argv).parse_args(argv)
     except KeyboardInterrupt:  # a stop while the modules load (a controller process stopped as it starts)
         print("hil: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
