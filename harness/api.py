@@ -109,11 +109,13 @@ class Bench:
 
     def compare(self, scenario: str | Path | ScenarioHead, controllers: Sequence[str | Any] | None = None, *,
                 overrides: Mapping[str, Any] | None = None, labels: Mapping[int, str] | None = None,
-                folder: Path | None = None, on_report=None) -> Report:
+                folder: Path | None = None, on_report=None, watch=None) -> Report:
         """Runs in turn, one report: ``controllers`` strategy names and your own controllers, mixed (every
         strategy of the scenario's kind by default, as ``hil compare``). ``labels``: a label by position for
         your controllers. A stop (Ctrl-C, SIGTERM) raises RunInterrupted once the partial report is written.
-        ``on_report(report dict)``: called once it is written, before the bench waits for a live viewer."""
+        ``on_report(report dict)``: called once it is written, before the bench waits for a live viewer;
+        ``watch(label, ticks_done, ticks)``: a context manager each run's clock runs in (``hil``'s progress bar,
+        :func:`harness.view.progress.progress_bar`)."""
         from harness.bench import check_strategies, default_strategies, run_scenario
         from harness.launch import resolve_mode
         from harness.limits import trace_disk_bytes
@@ -152,7 +154,7 @@ class Bench:
         log.debug("%s: into %s", scenario.name, folder)
         with stops_raised():
             report = run_scenario(scenario, strategies, folder, options, self.controller, mode, viewer=viewer,
-                                  on_report=on_report, ecu=ecu, laws=laws)
+                                  on_report=on_report, ecu=ecu, laws=laws, watch=watch)
         return Report.from_report(scenario, report, folder)
 
     def _mapping(self, scenario: ScenarioHead, options: BusOptions):

@@ -15,6 +15,7 @@ import signal
 import time
 import traceback
 from collections.abc import Mapping
+from contextlib import nullcontext
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -76,13 +77,14 @@ def _clock(mode: str, side: LoopSide, busy_poll: bool) -> LockstepClock | Realti
 def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, controller_mode: str,
                  codec: Codec, frame_writer: FrameLogWriter, mode: str = "lockstep", progress=log.info,
                  rerun_log: RerunLog | None = None, ecu: EcuMapping | None = None,
-                 law: Any = None) -> tuple[StrategyRun, str | None]:
+                 law: Any = None, watch=None) -> tuple[StrategyRun, str | None]:
     """Run one strategy (its frame log through ``frame_writer``); returns its result and, if a stop (Ctrl-C,
     SIGTERM, SIGHUP) came during the run or as it was written up, why the bench must stop.
 
     ``ecu``: the controller speaks its own protocol through this mapping (:mod:`harness.ecu`), on the
     free-running clock. ``law``: your own controller (:mod:`harness.controllers.interface`), labelled
-    ``strategy``, run by the bench's node."""
+    ``strategy``, run by the bench's node. ``watch(label, ticks_done, ticks)``: a context manager the clock
+    runs in, that may follow its progress (:func:`harness.view.progress.progress_bar`)."""
     files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
     controller_log = out_dir / f"controller_{strategy}.log"
     kind = kind_of(scenario)
@@ -134,7 +136,9 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
                 if rerun_log is not None:
                     rerun_log.follow(strategy, trace, clock.settled_ticks)
                 try:
-                    with pinned(cpus.plant if cpus else None):
+                    watching = (watch(f"{scenario.name} / {strategy}", lambda: trace.length, ticks)
+                                if watch is not None else nullcontext())
+                    with pinned(cpus.plant if cpus else None), watching:
                         clock.run()
                 except KeyboardInterrupt:
                     # The loop sends no STOP after a signal (a virtual bus's lock may be held); a controller
@@ -234,12 +238,13 @@ def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray
 def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOptions,
                  controller_mode: str, mode: str = "lockstep", progress=log.info,
                  viewer: ViewerOptions = ViewerOptions(), on_report=None, ecu: EcuMapping | None = None,
-                 laws: Mapping[str, Any] = MappingProxyType({})) -> dict:
+                 laws: Mapping[str, Any] = MappingProxyType({}), watch=None) -> dict:
     """Run every strategy in turn and write report.json and report.md into ``out_dir``.
 
     ``ecu``: the controller speaks its own protocol through this mapping (realtime only: free-running).
     ``laws``: your own controllers by label (:mod:`harness.controllers.interface`); a strategy that names
-    one runs it. ``progress``: where a line on each run's progress goes (this module's logger).
+    one runs it. ``progress``: where a line on each run's progress goes (this module's logger); ``watch``:
+    what follows each run's clock (:func:`run_strategy`).
 
     ``viewer`` says where the rerun recording goes (nowhere by default). ``on_report(report)`` is called
     once the runs are over and their report written, before the bench waits for a viewer to be closed.
@@ -286,7 +291,7 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
         for strategy in strategies:
             started = time.perf_counter()
             run, stopped = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec,
-                                        frame_writer, mode, progress, rerun_log, ecu, laws.get(strategy))
+                                        frame_writer, mode, progress, rerun_log, ecu, laws.get(strategy), watch)
             runs.append(run)
             status = "ok" if run.complete else f"INCOMPLETE: {run.error}"
             if run.fault:

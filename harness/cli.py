@@ -194,6 +194,7 @@ def _run(args: argparse.Namespace) -> int:
     from harness.kinds import kind_of
     from harness.report import comparison_table
     from harness.view.options import ViewerOptions
+    from harness.view.progress import progress_bar
     from harness.wire.bus import BusOptions
 
     if args.command == "plant":
@@ -225,7 +226,8 @@ def _run(args: argparse.Namespace) -> int:
         print(comparison_table(kind, report))
         print(f"report: {args.out / 'report.md'}", flush=True)
 
-    return _exit_status(bench.compare(scenario, controllers, folder=args.out, on_report=show))
+    return _exit_status(bench.compare(scenario, controllers, folder=args.out, on_report=show,
+                                      watch=None if args.quiet else progress_bar))
 
 
 def _exit_status(report) -> int:
