@@ -257,3 +257,13 @@ def test_a_run_whose_traces_would_not_fit_on_the_disk_is_refused(tmp_path):
                                          r"\(harness/limits.py\), but the disk has .* GB free"):
         prepare(tmp_path / "out", needed_bytes=free)
     prepare(tmp_path / "out")  # the folder was made and is writable: the next check passes
+
+
+def test_a_reader_that_stops_early_gets_no_traceback():
+    """``hil scenarios | head``: the pipe's reader is gone before hil writes (closed here before the child has
+    even imported the bench): hil ends quietly, status 1, no traceback."""
+    process = subprocess.Popen([sys.executable, "-m", "harness.cli", "scenarios"], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    process.stdout.close()
+    stderr = process.stderr.read().decode()
+    assert process.wait(timeout=120) == 1 and stderr == "", stderr
