@@ -158,8 +158,9 @@ def _controller_arguments(p: argparse.ArgumentParser) -> None:
     who = p.add_mutually_exclusive_group(required=True)
     who.add_argument("--strategy", choices=all_strategies())
     who.add_argument("--law", metavar="MODULE:FACTORY", help="your own controller: FACTORY(scenario) returns it")
-    # For the bench that starts it (harness.launch.ProcessController): its law, pickled, and the run's label.
-    who.add_argument("--law-file", type=Path, help=argparse.SUPPRESS)
+    # For the bench that starts it (harness.launch.ProcessController): its law, pickled on stdin, and the
+    # run's label.
+    who.add_argument("--law-stdin", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--label", help=argparse.SUPPRESS)
     p.add_argument("--scenario", default="espina_table2_no_load",
                    help="scenario whose [controller] gains and period to use (espina_table2_no_load)")
@@ -272,8 +273,8 @@ def _controller(args: argparse.Namespace) -> int:
         die_with_parent(args.parent_pid)
     scenario = load_scenario(args.scenario, dict(args.settings))
     law = None
-    if args.law_file is not None:
-        law = read_law(args.law_file)
+    if args.law_stdin:
+        law = read_law(sys.stdin.buffer.read())
     elif args.law is not None:
         law = load_law(args.law, scenario)
     label = args.strategy or law_label(law, args.label)

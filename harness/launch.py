@@ -23,10 +23,11 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
-from harness.controllers.interface import save_law
+from harness.controllers.interface import law_bytes
 from harness.errors import ControllerError, InputError
 from harness.kinds import kind_of
 from harness.loop.node import NodeBase
@@ -87,11 +88,10 @@ class InlineController(ExternalController):
     def __enter__(self) -> InlineController:
         codec, scenario, _, _ = self._args
         bus = open_node_bus(self._options, codec, scenario)
-        try:
+        with ExitStack() as unless_made:  # a node that cannot be made leaves no bus open
+            unless_made.callback(bus.shutdown)
             self._node = make_node(bus, *self._args)
-        except BaseException:
-            bus.shutdown()
-            raise
+            unless_made.pop_all()
         self._waiting = self._node.bus.queue.qsize  # inline runs on python-can's VirtualBus only
         return self
 
@@ -152,9 +152,9 @@ class ProcessController(ExternalController):
     killed one: :mod:`harness.lifeline`). Entered once the controller has said it is ready: its bus is
     open and its node made (``--ready-fd``), so that the START handshake's ``startup_timeout_s`` times the
     handshake, not a slow machine's Python start. It writes its account (``--account-file``) as it exits,
-    next to its log: ``controller_<strategy>.account.json``. A law of yours goes to it pickled, next to its
-    log (``controller_<label>.law.pickle``), and the child imports its class from this process's
-    ``sys.path`` (its ``PYTHONPATH``)."""
+    next to its log: ``controller_<strategy>.account.json``. A law of yours goes to it pickled over its
+    stdin (a pipe, never a file), and the child imports its class from this process's ``sys.path`` (its
+    ``PYTHONPATH``)."""
 
     #: for a controller process to open its bus: a cold Python importing python-can and cantools took
     #: over 30 s in the vcan lane's emulated guest; a dead process is an error at once
@@ -167,10 +167,9 @@ class ProcessController(ExternalController):
         settings = [arg for key, value in scenario.overrides for arg in ("--set", f"{key}={toml_value(value)}")]
         who = ["--strategy", strategy]
         self.env = None
+        self._law = None if law is None else law_bytes(law)
         if law is not None:
-            law_path = log_path.with_suffix(".law.pickle")
-            save_law(law, law_path)
-            who = ["--law-file", str(law_path), "--label", strategy]
+            who = ["--law-stdin", "--label", strategy]
             self.env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
         self.command = [sys.executable, "-m", "harness.cli", "controller", *who,
                         "--scenario", str(scenario.path), *settings, "--exit-on-stop", "--account-file",
@@ -186,10 +185,16 @@ class ProcessController(ExternalController):
             with self.log_path.open("wb") as log:
                 self._process = subprocess.Popen(
                     [*self.command, "--ready-fd", str(said_ready_fd), "--parent-pid", str(os.getpid())],
-                    stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, pass_fds=(said_ready_fd,),
-                    process_group=0, env=self.env)
+                    stdin=subprocess.DEVNULL if self._law is None else subprocess.PIPE, stdout=log,
+                    stderr=subprocess.STDOUT, pass_fds=(said_ready_fd,), process_group=0, env=self.env)
             fd, said_ready_fd = said_ready_fd, None
             os.close(fd)
+            if self._law is not None:
+                try:
+                    self._process.stdin.write(self._law)
+                    self._process.stdin.close()
+                except BrokenPipeError:  # the child exited first: _await_ready's check() says why
+                    pass
             if self.cpus:
                 try:
                     os.sched_setaffinity(self._process.pid, self.cpus)

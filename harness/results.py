@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from harness.record.trace import read_trace_csv
+
 
 class Score(float):
     """One score in its unit (:attr:`unit`): a float, or undefined (:attr:`defined` False, NaN underneath)."""
@@ -83,12 +85,7 @@ class TraceColumns(Mapping[str, np.ndarray]):
 
     @cached_property
     def _columns(self) -> dict[str, np.ndarray]:
-        with self.path.open() as file:
-            names = file.readline().strip().split(",")
-            data = np.loadtxt(file, delimiter=",", ndmin=2, dtype=np.float64)
-        if data.size == 0:
-            data = np.empty((0, len(names)))
-        return {name: np.ascontiguousarray(data[:, i]) for i, name in enumerate(names)}
+        return read_trace_csv(self.path)
 
     def __getattr__(self, name: str) -> np.ndarray:
         if name.startswith("_") or name == "path":

@@ -24,7 +24,6 @@ import os
 import pickle
 import re
 import sys
-from pathlib import Path
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 from harness.controllers.speed.base import PiOutput
@@ -198,14 +197,11 @@ def law_bytes(law: Any) -> bytes:
                        "(on the virtual bus)") from err
 
 
-def save_law(law: Any, path: Path) -> None:
-    """Pickle ``law`` for a controller process (:func:`read_law`); LawError if it cannot be."""
-    path.write_bytes(law_bytes(law))
-
-
-def read_law(path: Path) -> Any:
-    """The law :func:`save_law` wrote (its class imported as the bench's process imported it)."""
+def read_law(data: bytes) -> Any:
+    """The law :func:`law_bytes` pickled, in the controller process the bench started: ``data`` comes only
+    over that process's stdin, a pipe the bench alone holds (never a file another could have written);
+    its class is imported as the bench's process imported it."""
     try:
-        return pickle.loads(path.read_bytes())
-    except (OSError, pickle.UnpicklingError, ImportError, AttributeError) as err:
-        raise LawError(f"cannot load the controller from {path}: {err}") from err
+        return pickle.loads(data)
+    except (pickle.UnpicklingError, ImportError, AttributeError, EOFError) as err:
+        raise LawError(f"cannot load the controller the bench sent: {err}") from err

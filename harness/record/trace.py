@@ -221,7 +221,13 @@ class SpilledColumn:
 
 
 def read_trace_csv(path: Path) -> dict[str, np.ndarray]:
-    data = np.genfromtxt(path, delimiter=",", names=True)
-    return {name: np.asarray(data[name], dtype=float) for name in data.dtype.names}
+    """A trace file (:meth:`Trace.write_csv`) as a float64 array by column; a file of one row or none gives
+    arrays of that length."""
+    with path.open() as file:
+        names = file.readline().strip().split(",")
+        data = np.loadtxt(file, delimiter=",", ndmin=2, dtype=np.float64)
+    if data.size == 0:
+        data = np.empty((0, len(names)))
+    return {name: np.ascontiguousarray(data[:, i]) for i, name in enumerate(names)}
 
 
