@@ -217,7 +217,7 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
         del columns
         shutil.rmtree(spill_dir, ignore_errors=True)
         if rerun_log is not None:
-            rerun_log.log_run_end(strategy, run.metrics)
+            rerun_log.log_run_end(strategy, run, stopped)
     return run, stopped or (_held_stop(kept[0]) if kept else None)
 
 
@@ -287,7 +287,7 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
         codec = Codec(resources.dbc_path())
         start_resource_tracker()  # before any shared memory
         frame_writer = FrameLogWriter()
-        rerun_log = RerunLog(viewer, scenario, strategies, warn=log.warning) if viewer.enabled else None
+        rerun_log = RerunLog(viewer, scenario, strategies, warn=log.warning, mode=mode) if viewer.enabled else None
         for strategy in strategies:
             started = time.perf_counter()
             run, stopped = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec,
@@ -314,6 +314,7 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
                 write_reports(kind, report, out_dir)
             finally:
                 if rerun_log is not None:
+                    rerun_log.log_compare_end({run.strategy: run.metrics for run in runs})
                     rerun_log.close(interrupted=stopped is not None)
     if stopped is not None or kept:
         raise RunInterrupted(f"interrupted; partial results in {out_dir}")

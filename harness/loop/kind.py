@@ -27,7 +27,7 @@ import numpy as np
 
 from harness.ecu.quantities import EcuRoles, Motor
 from harness.loop.roles import FrameRoles
-from harness.view.series import Mark, Series
+from harness.view.series import Mark, Series, Zoom
 
 if TYPE_CHECKING:  # annotations only: the mechanism's modules import this one
     import can
@@ -144,3 +144,9 @@ class LoopKind(ABC):
                     t_end_s: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Each mark's (times in s, values), by path; a mark without values is left out."""
         return {}
+
+    def zoom(self, scenario: ScenarioHead, results: Mapping[str, Mapping[str, Any]] | None) -> Zoom | None:
+        """The compare view's panel zoomed on what the comparison is about, from the scores of each strategy
+        (``results``: its metrics, by strategy) once the compare has ended, or guessed from the scenario
+        alone (None) as it starts; None: nothing is zoomed."""
+        return None

@@ -9,8 +9,9 @@ was tried first: its ~2 ms of GIL per flush made a 1 kHz realtime loop miss
 500-1300 deadlines in 5 s (benchmarks/streaming_cost.py).
 
 The recorder is told the scenario as plain data (:class:`RecordingPlan`),
-and a run's end-of-run marks are worked out here, once the run is over: the
-recorder imports rerun, numpy and the trace, not the kinds.
+and a run's end-of-run marks, its events and the compare's zoom are worked
+out here, once the run (or the compare) is over: the recorder imports rerun,
+numpy and the trace, not the kinds.
 """
 
 from __future__ import annotations
@@ -18,13 +19,21 @@ from __future__ import annotations
 import multiprocessing
 import os
 from multiprocessing.connection import wait
+from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from harness.affinity import plan_cpus
 from harness.lifeline import stop_signals_held
 from harness.record.trace import Trace
 from harness.view.options import ViewerOptions, warn
 from harness.view.series import RecordingPlan, views_of
+
+if TYPE_CHECKING:
+    from harness.report import StrategyRun
+
+#: an event of the recording's ``/events`` log: (time in s on the scenario's timeline, level, text)
+Event = tuple[float, str, str]
 
 
 def _record(*args) -> None:
@@ -38,8 +47,10 @@ class RerunLog:
     """The loop's side of the recording: a recorder process, told what to follow.
 
     ``new_trace`` makes a run's trace in shared memory, ``follow`` hands it to
-    the recorder, ``log_run_end`` gives it the marks of the run's scores;
+    the recorder, ``log_run_end`` gives it the marks of the run's scores and
+    its events, ``log_compare_end`` the zoom of the compare's scores;
     ``close`` waits for it to write everything, then frees the shared memory.
+    ``mode``: the runs' (the bus's wall-clock timing is logged in realtime only).
     """
 
     START_TIMEOUT_S = 30.0
@@ -47,14 +58,17 @@ class RerunLog:
     INTERRUPTED_TIMEOUT_S = 5.0   # after Ctrl-C: the user wants out
     EXIT_TIMEOUT_S = 5.0          # from its last word to its exit
 
-    def __init__(self, options: ViewerOptions, scenario, strategies: list[str], warn=warn) -> None:
+    def __init__(self, options: ViewerOptions, scenario, strategies: list[str], warn=warn,
+                 mode: str = "lockstep") -> None:
         from harness.kinds import kind_of  # here, not at the top: the recorder process imports this module
 
         self._scenario = scenario
         self._kind = kind_of(scenario)
+        self.warn = warn
         plan = RecordingPlan(scenario_name=scenario.name, control_period_s=scenario.control_period_s,
-                             strategies=tuple(strategies), views=views_of(self._kind, scenario),
-                             marks=tuple(self._kind.marks(scenario)))
+                             strategies=tuple(strategies), views=views_of(self._kind, scenario, mode),
+                             marks=tuple(self._kind.marks(scenario)), zoom=self._zoom(None),
+                             ticks=scenario.periods + 1)
         context = multiprocessing.get_context("spawn")
         # Pipes, not a Queue and an Event: no semaphore to leak, no lock a stop could leave held, no thread.
         commands, self._commands = context.Pipe(duplex=False)
@@ -64,7 +78,6 @@ class RerunLog:
         self._traces: list[Trace] = []
         self._followed: dict[str, Trace] = {}
         self._viewers: list[int] = []  # the pids of the viewers it started, once it has closed the recording
-        self.warn = warn
         # The recorder leaves the bench's process group as it starts (harness.lifeline): a signal to the
         # group reaches the bench alone, which closes the recording first.
         started = False
@@ -103,20 +116,31 @@ class RerunLog:
         self._followed[strategy] = trace
         self._tell(("stream", strategy, trace.shm.name, trace.ticks, trace.capacity, trace.data_columns, lag_rows))
 
-    def log_run_end(self, strategy: str, metrics: dict) -> None:
-        """The run of ``strategy`` is over: the recorder sends its last rows, then the kind's marks of ``metrics``
-        (its limits, its scores' instants); a kind whose marks fail is a warning, the recording goes on."""
+    def log_run_end(self, strategy: str, run: StrategyRun, stopped: str | None = None) -> None:
+        """The run of ``strategy`` is over: the recorder sends its last rows, then the kind's marks of its
+        metrics (its limits, its scores' instants), then its events (:func:`run_events`; ``stopped``: why a
+        stop ended it); a kind whose marks fail is a warning, the recording goes on."""
         trace = self._followed.pop(strategy, None)
-        if trace is None:  # never followed (the run failed before it began): nothing was recorded
-            return
+        t_end_s = max((trace.length - 1) if trace is not None else 0, 0) * self._scenario.control_period_s
         marks: dict = {}
-        if trace.length:
-            t_end_s = (trace.length - 1) * self._scenario.control_period_s
+        if trace is not None and trace.length:
             try:
-                marks = self._kind.mark_values(self._scenario, metrics, t_end_s)
+                marks = self._kind.mark_values(self._scenario, run.metrics, t_end_s)
             except Exception as err:  # a kind's bug must not cost the run its report
                 self.warn(f"hil: warning: the rerun marks of {strategy} are left out ({type(err).__name__}: {err})")
-        self._tell(("end", strategy, marks))
+        self._tell(("end", strategy, marks, run_events(run, t_end_s, stopped)))
+
+    def log_compare_end(self, results: Mapping[str, Mapping[str, Any]]) -> None:
+        """The compare is over: the blueprint again, zoomed as the kind says from every strategy's metrics."""
+        self._tell(("blueprint", self._zoom(results)))
+
+    def _zoom(self, results: Mapping[str, Mapping[str, Any]] | None):
+        """The kind's zoom (:meth:`harness.loop.kind.LoopKind.zoom`); one that fails is a warning and no zoom."""
+        try:
+            return self._kind.zoom(self._scenario, results)
+        except Exception as err:  # a kind's bug must not cost the run its recording
+            self.warn(f"hil: warning: the rerun zoom is left out ({type(err).__name__}: {err})")
+            return None
 
     def _tell(self, command: tuple) -> None:
         """Send the recorder a command; one that has died hears nothing (:meth:`close` says it failed)."""
@@ -177,3 +201,30 @@ class RerunLog:
             self.warn(f"hil: warning: the rerun recorder failed (exit code {self._process.exitcode}); "
                       "see its message above")
         self._replies.close()
+
+
+def run_events(run: StrategyRun, t_end_s: float, stopped: str | None = None) -> list[Event]:
+    """What happened in ``run``, for the recording's ``/events`` log: a plant fault (its message at its
+    time), each ``[[faults]]`` entry's injections and what was detected of them (as its FaultRecord summary
+    says), a criterion failed, an interruption (``stopped``), a run incomplete; at ``t_end_s`` what is known
+    only at the run's end."""
+    name = run.strategy
+    events: list[Event] = []
+    if run.fault:
+        events.append((run.fault_t_s if run.fault_t_s is not None else t_end_s, "ERROR", f"{name}: PLANT FAULT: {run.fault}"))
+    for fault in run.faults:
+        what = f"fault #{fault['index'] + 1} {fault['kind']}" + (f" on {', '.join(fault['frames'])}" if fault.get("frames") else "")
+        if not fault["injected"]:
+            events.append((fault["start_s"], "INFO", f"{name}: {what}: nothing injected"))
+            continue
+        events.append((fault["first_t_s"], "WARN", f"{name}: {what}: {fault['injected']} injected from "
+                       f"{fault['first_t_s'] * 1e3:.1f} ms to {fault['last_t_s'] * 1e3:.1f} ms"))
+        events += [(found["first_t_s"], "WARN", f"{name}: {what}: {found['by']} detected {found['what']} "
+                    f"x{found['count']}") for found in fault["detected"]]
+    events += [(t_end_s, "ERROR", f"{name}: CRITERION FAILED: {outcome['why']}")
+               for outcome in run.criteria if not outcome["passed"]]
+    if stopped is not None:
+        events.append((t_end_s, "ERROR", f"{name}: INTERRUPTED: {stopped}"))
+    elif not run.complete:
+        events.append((t_end_s, "ERROR", f"{name}: INCOMPLETE: {run.error or 'the run ended early'}"))
+    return events

@@ -11,8 +11,19 @@ send costs ~0.7 ms whatever its length: a lockstep run's 50 ms of rows,
 A run's last rows go at its end, with what the run knows then (its kind's
 marks, worked out by the bench: the torque limit, the score markers and
 the settling band of a speed loop; a phase-current controller's output
-limits). What is logged, and how the blueprint lays it out, is the kind's
-(``LoopKind.views`` and ``marks``); the bus's timing is every kind's.
+limits) and its events (``/events``: its START, a plant fault, what a
+``[[faults]]`` entry injected and what was detected of it, a criterion
+failed, an interruption, a run incomplete). What is logged, and how the
+blueprint lays it out, is the kind's (``LoopKind.views``, ``marks`` and
+``zoom``: the compare's panel zoomed on the transient, guessed from the
+scenario at the start and sent again from the scores at the compare's end);
+the bus's timing is every kind's, in realtime.
+
+A file gets few chunks: one a series if its rows went in one send (a run
+that fits the trace's ring, to a file alone); otherwise (a viewer on the
+recording got them every ``FLUSH_S``, or a ring was sent a quarter at a
+time) the file is compacted as it closes (``rerun rrd optimize``: one chunk a
+series, besides its static style).
 """
 
 from __future__ import annotations
@@ -29,6 +40,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection, wait
 
+from collections import Counter
+from pathlib import Path
+
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
@@ -37,14 +51,18 @@ from harness.lifeline import forget_shared_memory, leave_process_group
 from harness.record.trace import Trace
 from harness.view.options import (FLUSH_S, GRPC_PORT, SERVE_WEB_GRPC_PORT, WEB_VIEWER_PORT, ViewerOptions,
                                   rerun_binary, warn)
-from harness.view.series import Mark, RecordingPlan, Series
+from harness.view.series import Mark, RecordingPlan, Series, Zoom
 
 SCENARIO_TIMELINE = "scenario_time"
 WALL_TIMELINE = "wall_time"
 FLUSH_TIMEOUT_S = 5.0   # a viewer that never answers must not hold the run's end
 PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
            (227, 119, 194), (127, 127, 127))  # one colour per strategy, the same in every view
+GREY = (110, 110, 110)  # what is the scenario's, the same in every strategy's run (a reference, a limit)
 BATCH_ROWS = 2 * Trace.SPILL_ROWS  # rows a send, to a file alone
+EVENTS = "/events"
+COMPACT_TIMEOUT_S = 30.0    # rerun rrd optimize of a long compare's file (~0.3 s for Table II's 6 MB)
+COMPACT_BYTES_A_ROW = 64    # a chunk's bytes a row at most: a scalar, two timelines, a row id
 
 
 @dataclass(frozen=True)
@@ -90,30 +108,61 @@ def _ns(seconds: np.ndarray) -> np.ndarray:
     return np.round(np.asarray(seconds) * 1e9).astype("int64").astype("timedelta64[ns]")
 
 
-def blueprint(strategies: list[str], views: Mapping[str, Sequence[Series]], marks: Sequence[Mark] = ()) -> rrb.Blueprint:
-    """One strategy: the views stacked, each with its marks. Several: one view per compared signal,
-    every strategy overlaid.
+def _legend(corner: str | None = None) -> rrb.PlotLegend:
+    """A legend that shows on a screenshot, not only on hovering."""
+    return rrb.PlotLegend(visible=True, **({"corner": corner} if corner else {}))
 
-    Time axes are linked; only the first view carries a legend (the series are
-    named after their strategy, which hovering shows everywhere).
+
+def _compare_panes(strategies: list[str], views: Mapping[str, Sequence[Series]], marks: Sequence[Mark],
+                   zoom: Zoom | None, link) -> list[tuple[rrb.TimeSeriesView, int]]:
+    """One pane per compared signal, every strategy overlaid, with what is drawn on it (the reference once,
+    each strategy's marks, a limit once); the zoomed signal gets the zoom above a pane of the whole run."""
+    first = strategies[0]
+    signals = [s for group in views.values() for s in group]
+    panes = []
+    for signal_ in sorted((s for s in signals if s.in_compare), key=lambda s: -s.compare_share):
+        name = f"{signal_.label} ({signal_.unit})" if signal_.unit else signal_.label
+        lines = [f"/{strategy}/{signal_.path}" for strategy in strategies]
+        lines += [f"/{first}/{s.path}" for s in signals if s.drawn_on == signal_.path]
+        limits = [f"/{first}/{m.path}" for m in marks if m.drawn_on == signal_.path and m.common]
+        scores = [f"/{strategy}/{m.path}" for m in marks if m.drawn_on == signal_.path and not m.common
+                  for strategy in strategies]
+        if zoom is None or zoom.path != signal_.path:
+            panes.append((rrb.TimeSeriesView(name=name, contents=lines + limits + scores, axis_x=link,
+                                             plot_legend=_legend()), signal_.compare_share))
+            continue
+        window = rr.TimeRange(start=rr.TimeRangeBoundary.absolute(seconds=zoom.time_s[0]),
+                              end=rr.TimeRangeBoundary.absolute(seconds=zoom.time_s[1]))
+        panes.append((rrb.TimeSeriesView(
+            name=f"{name}: the transient", contents=lines + limits + scores,
+            axis_x=rrb.archetypes.TimeAxis(link=rrb.components.LinkAxis.Independent, view_range=window),
+            axis_y=rrb.ScalarAxis(range=zoom.value, zoom_lock=False), plot_legend=_legend("LeftTop")),
+            signal_.compare_share))
+        panes.append((rrb.TimeSeriesView(name=f"{name}: the whole run", contents=lines + limits, axis_x=link,
+                                         plot_legend=_legend()), max(1, signal_.compare_share // 2)))
+    return panes
+
+
+def blueprint(strategies: list[str], views: Mapping[str, Sequence[Series]], marks: Sequence[Mark] = (),
+              zoom: Zoom | None = None) -> rrb.Blueprint:
+    """One strategy: the views stacked, each with its marks. Several: one view per compared signal, every
+    strategy overlaid, the kind's ``zoom`` (Espina et al., Fig. 13) above the whole run of its signal.
+    Then the run's events (a text log).
+
+    Time axes are linked (the zoom's excepted); every view has a legend.
     """
     link = rrb.archetypes.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal)
-    hidden = rrb.archetypes.PlotLegend(visible=False)
     if len(strategies) == 1:
         (strategy,) = strategies
-        groups = [(name, [f"/{strategy}/{s.path}" for s in series]
-                   + [f"/{strategy}/{m.path}" for m in marks if m.view == name])
-                  for name, series in views.items()]
-        shares = [3] + [1] * (len(groups) - 1)
+        panes = [(rrb.TimeSeriesView(name=name, contents=[f"/{strategy}/{s.path}" for s in series]
+                                     + [f"/{strategy}/{m.path}" for m in marks if m.view == name],
+                                     axis_x=link, plot_legend=_legend()), 3 if i == 0 else 1)
+                 for i, (name, series) in enumerate(views.items())]
     else:
-        compared = [s for group in views.values() for s in group if s.in_compare]
-        ordered = sorted(compared, key=lambda s: -s.compare_share)
-        groups = [(f"{s.label} ({s.unit})" if s.unit else s.label,
-                   [f"/{strategy}/{s.path}" for strategy in strategies]) for s in ordered]
-        shares = [s.compare_share for s in ordered]
-    panes = [rrb.TimeSeriesView(name=name, contents=contents, axis_x=link, plot_legend=None if i == 0 else hidden)
-             for i, (name, contents) in enumerate(groups)]
-    return rrb.Blueprint(rrb.Vertical(*panes, row_shares=shares), collapse_panels=True)
+        panes = _compare_panes(strategies, views, marks, zoom, link)
+    panes.append((rrb.TextLogView(name="events", origin=EVENTS), 1))
+    return rrb.Blueprint(rrb.Vertical(*(pane for pane, _ in panes), row_shares=[share for _, share in panes]),
+                         collapse_panels=True)
 
 
 def _style(style: str, name: str, colour: tuple[int, int, int]):
@@ -126,16 +175,20 @@ def _style(style: str, name: str, colour: tuple[int, int, int]):
 
 
 class _Recording:
-    """The rerun recording itself: sinks, styling, rows, end-of-run marks."""
+    """The rerun recording itself: sinks, styling, rows, end-of-run marks, events, the blueprint."""
 
     def __init__(self, options: ViewerOptions, plan: RecordingPlan) -> None:
         self.period_ns = round(plan.control_period_s * 1e9)
         self.recording = rr.RecordingStream("hil-bench")
         self.recording.send_recording_name(plan.scenario_name)
+        self.plan = plan
         self.series = plan.series
         self.marks = plan.marks
+        self.rrd_path = options.rrd_path
+        self.live = options.live
+        self.sends: Counter[str] = Counter()  # the chunks sent of each entity path (its data, not its style)
+        self.events: list[tuple[float, str, str]] = []  # to a file alone: sent as one chunk when it closes
         strategies = list(plan.strategies)
-        self._blueprint = blueprint(strategies, plan.views, self.marks)
         sinks: list = []
         self.viewers: list[subprocess.Popen] = []  # the rerun binaries started for a viewer
         if options.rrd_path:
@@ -149,7 +202,7 @@ class _Recording:
         if options.spawn:
             urls.append(self._start_viewer(["--bind", "127.0.0.1"], GRPC_PORT, "rerun viewer"))
         sinks += [rr.GrpcSink(url) for url in urls if url]
-        self.recording.set_sinks(*sinks, default_blueprint=self._blueprint)
+        self.recording.set_sinks(*sinks, default_blueprint=blueprint(strategies, plan.views, self.marks, plan.zoom))
         for i, strategy in enumerate(strategies):
             self._log_styles(strategy, PALETTE[i % len(PALETTE)])
 
@@ -181,9 +234,16 @@ class _Recording:
         log = self.recording.log
         for series in self.series:
             style = "dots" if series.path.startswith("bus/") else "line"
-            log(f"/{strategy}/{series.path}", _style(style, f"{strategy}: {series.label}", colour), static=True)
+            log(f"/{strategy}/{series.path}", _style(style, *self._named(strategy, series.label, series.common, colour)),
+                static=True)
         for mark in self.marks:
-            log(f"/{strategy}/{mark.path}", _style(mark.style, f"{strategy}: {mark.label}", colour), static=True)
+            log(f"/{strategy}/{mark.path}", _style(mark.style, *self._named(strategy, mark.label, mark.common, colour)),
+                static=True)
+
+    @staticmethod
+    def _named(strategy: str, label: str, common: bool, colour: tuple[int, int, int]) -> tuple[str, tuple]:
+        """A legend's name and colour: the scenario's own (``common``) in grey, without a strategy's name."""
+        return (label, GREY) if common else (f"{strategy}: {label}", colour)
 
     def send_rows(self, strategy: str, trace: Trace, start: int, end: int) -> None:
         """Rows [start, end) of every trace series, one ``send_columns`` each (with wall time in realtime).
@@ -217,6 +277,7 @@ class _Recording:
                 continue
             self.recording.send_columns(f"/{strategy}/{series.path}", indexes=indexes,
                                         columns=rr.Scalars.columns(scalars=values))
+            self.sends[f"/{strategy}/{series.path}"] += 1
 
     def send_marks(self, strategy: str, marks: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> None:
         """A run's marks, once it has ended (its limits, its scores' instants): (times in s, values) by path."""
@@ -226,12 +287,62 @@ class _Recording:
     def _send(self, path: str, t_s: np.ndarray, values: np.ndarray) -> None:
         self.recording.send_columns(path, indexes=[rr.TimeColumn(SCENARIO_TIMELINE, duration=_ns(t_s))],
                                     columns=rr.Scalars.columns(scalars=values))
+        self.sends[path] += 1
 
-    def close(self) -> None:
+    def log_events(self, events: Sequence[tuple[float, str, str]]) -> None:
+        """Events (time in s, ``INFO``/``WARN``/``ERROR``, text) on ``/events``: at once to a viewer, else kept
+        for one send as the recording closes."""
+        self.events += events
+        if self.live and self.events:
+            self._send_events()
+
+    def _send_events(self) -> None:
+        events = sorted(self.events, key=lambda event: event[0])
+        self.events = []
+        self.recording.send_columns(EVENTS, indexes=[rr.TimeColumn(SCENARIO_TIMELINE,
+                                                                   duration=_ns([t for t, _, _ in events]))],
+                                    columns=rr.TextLog.columns(text=[text for _, _, text in events],
+                                                               level=[level for _, level, _ in events]))
+        self.sends[EVENTS] += 1
+
+    def send_blueprint(self, zoom: Zoom | None) -> None:
+        """The blueprint again, with the zoom the compare's scores give (made active: a viewer switches to it)."""
+        self.recording.send_blueprint(blueprint(list(self.plan.strategies), self.plan.views, self.marks, zoom),
+                                      make_active=True, make_default=True)
+
+    def close(self, compact: bool = True) -> None:
+        """Send the events kept, write the .rrd's footer, then compact the file if a series went to it in
+        several chunks (not when ``compact`` is False: a recorder stopped closes at once)."""
         try:
+            if self.events:
+                self._send_events()
             self.recording.flush(timeout_sec=FLUSH_TIMEOUT_S)
         finally:
             self.recording.disconnect()  # writes the .rrd's footer
+        if compact and self.rrd_path is not None and self.sends and max(self.sends.values()) > 1:
+            compact_rrd(self.rrd_path, max(self.plan.ticks, 1))
+
+
+def compact_rrd(path: Path, max_rows: int) -> None:
+    """Rewrite the .rrd at ``path`` with each entity's data in one chunk (``rerun rrd optimize``, up to
+    ``max_rows`` rows a chunk); one that cannot be compacted is kept as it is, with a warning."""
+    partial = path.with_name(path.name + ".partial")
+    command = [rerun_binary(), "rrd", "optimize", str(path), "-o", str(partial), "--max-rows", str(max_rows),
+               "--max-size", f"{max(2 << 20, COMPACT_BYTES_A_ROW * max_rows)}B"]
+    try:
+        try:
+            done = subprocess.run(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.PIPE, text=True, timeout=COMPACT_TIMEOUT_S)
+        except (OSError, subprocess.TimeoutExpired) as err:
+            why = str(err)
+        else:
+            why = (done.stderr.strip().splitlines() or [f"exit code {done.returncode}"])[-1]
+            if done.returncode == 0 and partial.is_file():
+                os.replace(partial, path)
+                return
+        warn(f"hil: warning: {path} is left in many chunks (rerun rrd optimize: {why})")
+    finally:  # a recorder stopped as it compacted (SIGTERM) keeps the file it had
+        partial.unlink(missing_ok=True)
 
 
 def _terminated(signum: int, frame: object) -> None:
@@ -258,7 +369,7 @@ def record(commands: Connection, replies: Connection, options: ViewerOptions, pl
     parent = multiprocessing.parent_process()
     streams: dict[str, _Stream] = {}
     followed: list[str] = []  # the names of the traces' shared memory blocks
-    keep_viewers = False
+    keep_viewers = False  # the runs were not interrupted: the viewers stay open, the file is compacted
     try:
         _say(replies, ("ready",))
         while parent is None or parent.is_alive():
@@ -274,6 +385,9 @@ def record(commands: Connection, replies: Connection, options: ViewerOptions, pl
                 trace = Trace.attach(name, ticks, capacity, columns)
                 streams[strategy] = _Stream(trace, lag_rows, policy)
                 followed.append(name)
+                recording.log_events([(0.0, "INFO", f"{strategy}: START")])
+            if command is not None and command[0] == "blueprint":
+                recording.send_blueprint(command[1])
             now_s = time.monotonic()
             for strategy, stream in streams.items():
                 final = stream.trace.length - stream.lag_rows
@@ -281,12 +395,13 @@ def record(commands: Connection, replies: Connection, options: ViewerOptions, pl
                     recording.send_rows(strategy, stream.trace, stream.sent, final)
                     stream.sent, stream.sent_at_s = final, now_s
             if command is not None and command[0] == "end":
-                _, strategy, marks = command
+                _, strategy, marks, events = command
                 if strategy in streams:
                     stream = streams.pop(strategy)
                     recording.send_rows(strategy, stream.trace, stream.sent, stream.trace.length)
                     recording.send_marks(strategy, marks)
                     stream.trace.release()
+                recording.log_events(events)
     finally:
         try:
             for strategy, stream in streams.items():
@@ -295,7 +410,7 @@ def record(commands: Connection, replies: Connection, options: ViewerOptions, pl
             for stream in streams.values():
                 stream.trace.release()
             try:
-                recording.close()
+                recording.close(compact=keep_viewers)
             finally:
                 if parent is not None and not parent.is_alive():  # killed: the bench cannot unlink them
                     forget_shared_memory(bench_group, blocks=tuple(followed))

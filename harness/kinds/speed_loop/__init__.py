@@ -79,5 +79,8 @@ class SpeedLoop(LoopKind):
     def mark_values(self, scenario, metrics, t_end_s):
         return views.mark_values(scenario, metrics, t_end_s)
 
+    def zoom(self, scenario, results):
+        return views.zoom(scenario, results)
+
 
 SPEED_LOOP = SpeedLoop()

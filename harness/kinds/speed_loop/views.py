@@ -1,4 +1,5 @@
-"""The speed loop in rerun: what is logged from its trace, and what is marked once a run ends."""
+"""The speed loop in rerun: what is logged from its trace, what is marked once a run ends, and the compare's
+zoom on the step response (Espina et al., Fig. 13)."""
 
 from __future__ import annotations
 
@@ -8,12 +9,13 @@ from typing import Any
 
 import numpy as np
 
-from harness.view.series import Mark, Series
+from harness.view.series import Mark, Series, Zoom
 
 #: What is logged from the speed loop's trace, grouped as the default blueprint stacks them.
 VIEWS: dict[str, tuple[Series, ...]] = {
     "speed (rad/s)": (
-        Series("reference/speed", "speed_ref_rad_s", "reference", "rad/s"),
+        Series("reference/speed", "speed_ref_rad_s", "reference", "rad/s", in_compare=False, common=True,
+               drawn_on="plant/speed"),
         Series("plant/speed", "speed_rad_s", "speed", "rad/s", compare_share=5),
     ),
     "torque (N.m)": (
@@ -41,13 +43,54 @@ VIEWS: dict[str, tuple[Series, ...]] = {
 
 #: Logged once a run ends: the torque limit it ran against, the score markers, the settling band.
 MARKS = (
-    Mark("plant/torque_limit", "torque limit", "line", "torque (N.m)"),
-    Mark("scores/rise", "rise", "points", "speed (rad/s)"),
-    Mark("scores/peak", "peak", "points", "speed (rad/s)"),
-    Mark("scores/settling", "settling", "points", "speed (rad/s)"),
-    Mark("scores/settling_band/upper", "settling band", "thin", "speed (rad/s)"),
-    Mark("scores/settling_band/lower", "settling band", "thin", "speed (rad/s)"),
+    Mark("plant/torque_limit", "torque limit", "line", "torque (N.m)", drawn_on="controller/torque_command",
+         common=True),
+    Mark("scores/rise", "rise", "points", "speed (rad/s)", drawn_on="plant/speed"),
+    Mark("scores/peak", "peak", "points", "speed (rad/s)", drawn_on="plant/speed"),
+    Mark("scores/settling", "settling", "points", "speed (rad/s)", drawn_on="plant/speed"),
+    Mark("scores/settling_band/upper", "settling band", "thin", "speed (rad/s)", drawn_on="plant/speed"),
+    Mark("scores/settling_band/lower", "settling band", "thin", "speed (rad/s)", drawn_on="plant/speed"),
 )
+ZOOMED = "plant/speed"
+ZOOM_MARGIN = 0.1     # of the slowest settling time, before the step and after that settling
+ZOOM_HEADROOM = 1.25  # times the largest excursion from the final value (a peak, or the settling band)
+GUESSED_SETTLING = 0.25  # of the run after the step, when the paper gives no settling time
+GUESSED_EXCURSION = 0.05  # of the step, when the paper gives no overshoot
+
+
+def _band(scenario, final: float) -> float:
+    """The settling band's half-width around ``final`` (the scenario's [scoring])."""
+    scoring = scenario.scoring
+    basis = abs(final if scoring.settling_band_basis == "final_value" else final - scenario.step_start_rad_s)
+    return scoring.settling_band * basis
+
+
+def zoom(scenario, results: Mapping[str, Mapping[str, Any]] | None) -> Zoom:
+    """Fig. 13's zoom of the step response: from a little before the step to a little after the slowest
+    settling, the speed from the lowest to the highest final value, widened by the largest excursion of the
+    strategies that settle (their peak, or their settling band). One that never settles (no anti-windup)
+    is still drawn but does not set the scale. Before the scores (``results`` None), or when no strategy
+    settles: the paper's settling times and overshoots (its Table II or III), else a share of the run."""
+    settled = [m for m in (results or {}).values()
+               if math.isfinite(m.get("settling_time_s", math.nan)) and math.isfinite(m.get("final_value", math.nan))]
+    if settled:
+        slowest_s = max(m["settling_time_s"] for m in settled)
+        finals = [m["final_value"] for m in settled]
+        excursions = [max(abs(m.get("peak_value", math.nan) - m["final_value"]) if math.isfinite(
+            m.get("peak_value", math.nan)) else 0.0, _band(scenario, m["final_value"])) for m in settled]
+    else:
+        paper = scenario.paper_results.values()
+        settling_s = [r["settling_time_ms"] * 1e-3 for r in paper if "settling_time_ms" in r]
+        overshoot = [r["overshoot_rad_s"] for r in paper if "overshoot_rad_s" in r]
+        step = scenario.step_target_rad_s - scenario.step_start_rad_s
+        slowest_s = max(settling_s) if settling_s else GUESSED_SETTLING * (scenario.duration_s - scenario.step_time_s)
+        finals = [scenario.step_target_rad_s]
+        excursions = [max(overshoot) if overshoot else GUESSED_EXCURSION * abs(step),
+                      _band(scenario, scenario.step_target_rad_s)]
+    excursion = ZOOM_HEADROOM * max(excursions)
+    start_s = scenario.step_time_s - ZOOM_MARGIN * slowest_s
+    end_s = min(scenario.step_time_s + (1 + ZOOM_MARGIN) * slowest_s, scenario.duration_s)
+    return Zoom(ZOOMED, (start_s, end_s), (min(finals) - excursion, max(finals) + excursion))
 
 
 def mark_values(scenario, metrics: Mapping[str, Any], t_end_s: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -65,8 +108,7 @@ def mark_values(scenario, metrics: Mapping[str, Any], t_end_s: float) -> dict[st
         if math.isfinite(instant) and math.isfinite(value):
             values[path] = (np.array([scenario.step_time_s + instant]), np.array([value]))
     if math.isfinite(final):
-        basis = abs(final if scoring.settling_band_basis == "final_value" else final - start)
-        band = scoring.settling_band * basis
+        band = _band(scenario, final)
         window = np.array([scenario.step_time_s, t_end_s])
         values["scores/settling_band/upper"] = (window, np.full(2, final + band))
         values["scores/settling_band/lower"] = (window, np.full(2, final - band))
