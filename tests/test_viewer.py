@@ -90,8 +90,9 @@ def test_every_series_holds_the_trace_values_at_the_trace_instants(tmp_path):
         assert peak_t[0] == round(result["peak_time_s"] * 1e9) and peak_v[0] == result["peak_value"]
         upper = series[f"/{strategy}/scores/settling_band/upper"][1]
         assert upper[0] == pytest.approx(100.0 * 1.005)
-        assert len(series[f"/{strategy}/bus/latency"][0]) == len(ticks)  # every tick's round trip
-        assert f"/{strategy}/bus/tick_lateness" not in series  # lockstep has no deadlines
+        assert len(series[f"/{strategy}/plant/speed"][0]) == len(ticks)  # every tick
+        # lockstep's round trip is the host's speed, and it has no deadlines: no wall-clock series
+        assert f"/{strategy}/bus/latency" not in series and f"/{strategy}/bus/tick_lateness" not in series
 
 
 def test_a_phase_current_run_logs_every_phase_signal(tmp_path):
@@ -116,6 +117,7 @@ def test_realtime_adds_a_wall_time_timeline(tmp_path):
     series, timelines, _ = read_series(tmp_path / "trace.rrd")
     assert timelines == {SCENARIO_TIMELINE, WALL_TIMELINE}
     assert len(series["/clamp/plant/speed"][0]) == 31
+    assert "/clamp/bus/latency" in series  # the round trips on the wall clock
 
 
 def test_a_viewer_that_cannot_start_is_a_warning_and_the_run_goes_on(tmp_path, monkeypatch):
@@ -140,8 +142,8 @@ def test_no_rrd_writes_no_recording(tmp_path):
 
 
 def test_a_run_longer_than_a_batch_goes_to_the_file_in_batches_and_whole(tmp_path):
-    """10,001 ticks to a file alone: every row, sent a batch at a time (each chunk but the last of a series
-    holds at least BATCH_ROWS rows), not every 50 ms."""
+    """10,001 ticks to a file alone: every row, sent a batch at a time, not every 50 ms, and the file
+    compacted as it closes: each series in one chunk."""
     scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 1.0})
     assert scenario.periods + 1 > BATCH_ROWS
     rrd = tmp_path / "trace.rrd"
@@ -152,9 +154,8 @@ def test_a_run_longer_than_a_batch_goes_to_the_file_in_batches_and_whole(tmp_pat
     assert len(ticks) == scenario.periods + 1
     speed_chunks = chunk_rows["/conditioned/plant/speed"]
     assert sum(speed_chunks) == len(ticks)
-    for entity, rows in chunk_rows.items():
-        if not entity.startswith("/conditioned/scores/") and entity != "/conditioned/plant/torque_limit":
-            assert all(n >= BATCH_ROWS for n in rows[:-1]), (entity, rows)
+    assert speed_chunks == [len(ticks)]
+    assert all(len(rows) == 1 for rows in chunk_rows.values()), chunk_rows
 
 
 def test_a_run_cut_short_keeps_every_row_it_had(tmp_path):

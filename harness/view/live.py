@@ -211,9 +211,11 @@ def run_events(run: StrategyRun, t_end_s: float, stopped: str | None = None) -> 
     name = run.strategy
     events: list[Event] = []
     if run.fault:
-        events.append((run.fault_t_s if run.fault_t_s is not None else t_end_s, "ERROR", f"{name}: PLANT FAULT: {run.fault}"))
+        at_s = run.fault_t_s if run.fault_t_s is not None else t_end_s
+        events.append((at_s, "ERROR", f"{name}: PLANT FAULT: {run.fault}"))
     for fault in run.faults:
-        what = f"fault #{fault['index'] + 1} {fault['kind']}" + (f" on {', '.join(fault['frames'])}" if fault.get("frames") else "")
+        frames = f" on {', '.join(fault['frames'])}" if fault.get("frames") else ""
+        what = f"fault #{fault['index'] + 1} {fault['kind']}{frames}"
         if not fault["injected"]:
             events.append((fault["start_s"], "INFO", f"{name}: {what}: nothing injected"))
             continue

@@ -61,6 +61,7 @@ PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
 GREY = (110, 110, 110)  # what is the scenario's, the same in every strategy's run (a reference, a limit)
 BATCH_ROWS = 2 * Trace.SPILL_ROWS  # rows a send, to a file alone
 EVENTS = "/events"
+EVENTS_SHARE = 2  # the events view's height, relative to a compared signal's of share 1: a few lines
 COMPACT_TIMEOUT_S = 30.0    # rerun rrd optimize of a long compare's file (~0.3 s for Table II's 6 MB)
 COMPACT_BYTES_A_ROW = 64    # a chunk's bytes a row at most: a scalar, two timelines, a row id
 
@@ -129,7 +130,8 @@ def _compare_panes(strategies: list[str], views: Mapping[str, Sequence[Series]],
                   for strategy in strategies]
         if zoom is None or zoom.path != signal_.path:
             panes.append((rrb.TimeSeriesView(name=name, contents=lines + limits + scores, axis_x=link,
-                                             plot_legend=_legend()), signal_.compare_share))
+                                             plot_legend=_legend(), visible=signal_.compare_shown),
+                          signal_.compare_share))
             continue
         window = rr.TimeRange(start=rr.TimeRangeBoundary.absolute(seconds=zoom.time_s[0]),
                               end=rr.TimeRangeBoundary.absolute(seconds=zoom.time_s[1]))
@@ -139,7 +141,7 @@ def _compare_panes(strategies: list[str], views: Mapping[str, Sequence[Series]],
             axis_y=rrb.ScalarAxis(range=zoom.value, zoom_lock=False), plot_legend=_legend("LeftTop")),
             signal_.compare_share))
         panes.append((rrb.TimeSeriesView(name=f"{name}: the whole run", contents=lines + limits, axis_x=link,
-                                         plot_legend=_legend()), max(1, signal_.compare_share // 2)))
+                                         plot_legend=_legend()), (signal_.compare_share + 1) // 2))
     return panes
 
 
@@ -160,7 +162,7 @@ def blueprint(strategies: list[str], views: Mapping[str, Sequence[Series]], mark
                  for i, (name, series) in enumerate(views.items())]
     else:
         panes = _compare_panes(strategies, views, marks, zoom, link)
-    panes.append((rrb.TextLogView(name="events", origin=EVENTS), 1))
+    panes.append((rrb.TextLogView(name="events", origin=EVENTS), EVENTS_SHARE))
     return rrb.Blueprint(rrb.Vertical(*(pane for pane, _ in panes), row_shares=[share for _, share in panes]),
                          collapse_panels=True)
 
@@ -234,8 +236,8 @@ class _Recording:
         log = self.recording.log
         for series in self.series:
             style = "dots" if series.path.startswith("bus/") else "line"
-            log(f"/{strategy}/{series.path}", _style(style, *self._named(strategy, series.label, series.common, colour)),
-                static=True)
+            named = self._named(strategy, series.label, series.common, colour)
+            log(f"/{strategy}/{series.path}", _style(style, *named), static=True)
         for mark in self.marks:
             log(f"/{strategy}/{mark.path}", _style(mark.style, *self._named(strategy, mark.label, mark.common, colour)),
                 static=True)

@@ -11,7 +11,9 @@ class Series:
     """One logged signal: its entity path under the strategy, the trace column, its label and unit.
 
     ``in_compare``: it gets a view of its own, every strategy overlaid, when several strategies run;
-    ``compare_share``: that view's height, relative to the others' (1). ``common``: the scenario's, the
+    ``compare_share``: that view's height, relative to the others' (1); ``compare_shown``: that view is shown
+    (False: it is in the blueprint, hidden, for the viewer's blueprint panel to show; a compare's screen
+    holds the few views whose legends fit). ``common``: the scenario's, the
     same in every strategy's run (a reference): drawn in grey, named without a strategy; ``drawn_on``: a
     compare draws it once (the first strategy's) in the view of the compared series at that path.
     """
@@ -22,6 +24,7 @@ class Series:
     unit: str
     in_compare: bool = True
     compare_share: int = 1
+    compare_shown: bool = True
     common: bool = False
     drawn_on: str = ""
 

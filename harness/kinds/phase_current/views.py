@@ -13,25 +13,26 @@ OUTPUT_VIEW = "controller output y (V)"
 
 
 def _per_phase(path: str, column: str, label: str, unit: str, compare_share: int = 1,
-               drawn_on: str = "") -> tuple[Series, ...]:
+               drawn_on: str = "", compare_shown: bool = True) -> tuple[Series, ...]:
     """``path/a`` etc. from ``column`` with its phase letter at ``{}``; phase a is compared: in a view of its
-    own, or, the scenario's (a reference), once in the view of ``drawn_on``'s phase a."""
+    own (shown, or at hand), or, the scenario's (a reference), once in the view of ``drawn_on``'s phase a."""
     return tuple(Series(f"{path}/{p}", column.format(p), f"{label} {p}", unit, in_compare=p == "a" and not drawn_on,
-                        compare_share=compare_share, common=bool(drawn_on),
+                        compare_share=compare_share, compare_shown=compare_shown, common=bool(drawn_on),
                         drawn_on=f"{drawn_on}/a" if drawn_on and p == "a" else "")
                  for p in "abc")
 
 
-#: The phase-current loop's views (Ghoshal & John): y is the controller's output before saturation.
+#: The phase-current loop's views (Ghoshal & John): y is the controller's output before saturation. (In a
+#: compare the applied voltage and the saturation flags are at hand, not shown.)
 VIEWS: dict[str, tuple[Series, ...]] = {
     OUTPUT_VIEW: _per_phase("controller/output", "y{}_v", "y", "V", compare_share=5),
     "error e (V)": _per_phase("controller/error", "e{}_v", "e", "V"),
     "phase voltage (V)": (*_per_phase("controller/voltage_command", "v{}_command_v", "command", "V", compare_share=2),
-                          *_per_phase("plant/voltage_applied", "v{}_applied_v", "applied", "V")),
+                          *_per_phase("plant/voltage_applied", "v{}_applied_v", "applied", "V", compare_shown=False)),
     "phase current (A)": (*_per_phase("reference/current", "i{}_ref_a", "reference", "A", drawn_on="plant/current"),
                           *_per_phase("plant/current", "i{}_a", "current", "A", compare_share=2)),
-    "saturated": (*_per_phase("controller/saturated", "saturated_{}", "saturated", ""),
-                  *_per_phase("plant/voltage_limited", "voltage_limited_{}", "bus limit", "")),
+    "saturated": (*_per_phase("controller/saturated", "saturated_{}", "saturated", "", compare_shown=False),
+                  *_per_phase("plant/voltage_limited", "voltage_limited_{}", "bus limit", "", compare_shown=False)),
 }
 
 #: Open loop has no plant, and its stimulus is the error view.

@@ -12,6 +12,7 @@ import numpy as np
 from harness.view.series import Mark, Series, Zoom
 
 #: What is logged from the speed loop's trace, grouped as the default blueprint stacks them.
+#: (In a compare the speed, the torque command and the integrator are shown, the rest at hand.)
 VIEWS: dict[str, tuple[Series, ...]] = {
     "speed (rad/s)": (
         Series("reference/speed", "speed_ref_rad_s", "reference", "rad/s", in_compare=False, common=True,
@@ -19,26 +20,27 @@ VIEWS: dict[str, tuple[Series, ...]] = {
         Series("plant/speed", "speed_rad_s", "speed", "rad/s", compare_share=5),
     ),
     "torque (N.m)": (
-        Series("controller/torque_command", "torque_command_nm", "command", "N.m", compare_share=2),
-        Series("plant/torque_applied", "torque_applied_nm", "applied", "N.m"),
-        Series("plant/torque", "torque_nm", "electrical", "N.m"),
-        Series("plant/load_torque", "load_torque_nm", "load", "N.m"),
+        Series("controller/torque_command", "torque_command_nm", "command", "N.m", compare_share=3),
+        Series("plant/torque_applied", "torque_applied_nm", "applied", "N.m", compare_shown=False),
+        Series("plant/torque", "torque_nm", "electrical", "N.m", compare_shown=False),
+        Series("plant/load_torque", "load_torque_nm", "load", "N.m", compare_shown=False),
     ),
     "currents (A)": (
-        Series("plant/iq_ref", "iq_ref_a", "iq reference", "A"),
-        Series("plant/iq", "iq_a", "iq", "A"),
-        Series("plant/id", "id_a", "id", "A"),
+        Series("plant/iq_ref", "iq_ref_a", "iq reference", "A", compare_shown=False),
+        Series("plant/iq", "iq_a", "iq", "A", compare_shown=False),
+        Series("plant/id", "id_a", "id", "A", compare_shown=False),
     ),
     "voltages (V)": (
-        Series("plant/vd", "vd_v", "vd", "V"),
-        Series("plant/vq", "vq_v", "vq", "V"),
-        Series("plant/voltage_limit", "voltage_limit_v", "limit", "V"),
+        Series("plant/vd", "vd_v", "vd", "V", compare_shown=False),
+        Series("plant/vq", "vq_v", "vq", "V", compare_shown=False),
+        Series("plant/voltage_limit", "voltage_limit_v", "limit", "V", compare_shown=False),
     ),
     "speed PI (N.m)": (
-        Series("controller/integrator", "integrator_nm", "integrator", "N.m", compare_share=2),
-        Series("controller/unsaturated_output", "unsaturated_output_nm", "unsaturated output", "N.m"),
+        Series("controller/integrator", "integrator_nm", "integrator", "N.m", compare_share=3),
+        Series("controller/unsaturated_output", "unsaturated_output_nm", "unsaturated output", "N.m",
+               compare_shown=False),
     ),
-    "saturated": (Series("controller/saturated", "saturated", "saturated", ""),),
+    "saturated": (Series("controller/saturated", "saturated", "saturated", "", compare_shown=False),),
 }
 
 #: Logged once a run ends: the torque limit it ran against, the score markers, the settling band.

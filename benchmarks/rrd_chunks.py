@@ -1,0 +1,144 @@
+"""How many chunks a run's .rrd holds, before and after, side by side in one run (issue 14, item 2).
+
+Each case is run with an earlier commit (``git archive REV``, bf36724 by
+default: before the recorder compacted its file) and with this checkout, the
+same virtualenv, the virtual bus; ``rerun rrd stats`` of each .rrd gives its
+chunks, its entity paths and the most chunks of one entity path (a series'
+static style is one chunk of its own):
+
+* lockstep: ``hil compare espina_table2_no_load`` to a file alone;
+* realtime: ``hil compare espina_table2_1khz --mode realtime``;
+* ring: ``hil run espina_table2_no_load --strategy conditioned`` for 7 s
+  (70,001 ticks: longer than the trace's ring of 65,536 rows, sent a batch at
+  a time);
+* live: the lockstep compare streamed to a viewer's gRPC server as well
+  (``rerun --serve-grpc --bind 127.0.0.1``, started and stopped here by pid),
+  which the recorder flushes every ``FLUSH_S``.
+
+Each case's wall time is hil's whole run (the compaction included).
+
+    .venv/bin/python benchmarks/rrd_chunks.py
+    .venv/bin/python benchmarks/rrd_chunks.py --before HEAD~3 --cases lockstep live
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from _common import ROOT, export_commit
+
+PYTHON = ROOT / ".venv" / "bin" / "python"
+RERUN = ROOT / ".venv" / "bin" / "rerun"
+BASE = "bf36724"
+GRPC_PORT = 9879  # not the bench's 9876/9877/9090 nor the screenshot script's 9878
+CASES = {
+    "lockstep": ["compare", "espina_table2_no_load"],
+    "realtime": ["compare", "espina_table2_1khz", "--mode", "realtime"],
+    "ring": ["run", "espina_table2_no_load", "--strategy", "conditioned", "--set", "scenario.duration_s=7.0"],
+    "live": ["compare", "espina_table2_no_load"],
+}
+RUN_TIMEOUT_S = 600.0
+
+
+@dataclass(frozen=True)
+class Stats:
+    chunks: int
+    entity_paths: int
+    most_chunks_a_path: int
+    wall_s: float
+
+
+def rrd_stats(path: Path, wall_s: float) -> Stats:
+    """``rerun rrd stats`` of ``path``: its overview and its chunks per entity path."""
+    text = subprocess.run([str(RERUN), "rrd", "stats", str(path)], capture_output=True, text=True, check=True).stdout
+    chunks = int(re.search(r"^num_chunks = ([\d ]+)$", text, re.M).group(1).replace(" ", ""))
+    paths = int(re.search(r"^num_entity_paths = ([\d ]+)$", text, re.M).group(1).replace(" ", ""))
+    per_path = [int(n) for n in re.findall(r"^/\S*: (\d+)$", text, re.M)]
+    return Stats(chunks, paths, max(per_path), wall_s)
+
+
+class GrpcServer:
+    """``rerun --serve-grpc`` on 127.0.0.1, stopped by pid."""
+
+    def __init__(self, port: int) -> None:
+        self.port = port
+        self.process = subprocess.Popen([str(RERUN), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)],
+                                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                        stderr=subprocess.DEVNULL, start_new_session=True)
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and self.process.poll() is None:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                return
+            except OSError:
+                time.sleep(0.1)  # waiting for the server to listen
+        self.stop()
+        raise SystemExit(f"rrd_chunks: rerun --serve-grpc did not listen on 127.0.0.1:{port}")
+
+    @property
+    def url(self) -> str:
+        return f"rerun+http://127.0.0.1:{self.port}/proxy"
+
+    def stop(self) -> None:
+        if self.process.poll() is None:
+            os.killpg(self.process.pid, signal.SIGTERM)  # its own session: the console script and its binary
+            self.process.wait(timeout=10)
+
+
+def run_case(tree: Path, case: str, out: Path, server: GrpcServer | None) -> Stats:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(tree)  # ahead of the editable install's mapping onto this checkout
+    command = [str(PYTHON), "-m", "harness.cli", "-q", *CASES[case], "--out", str(out)]
+    if server is not None:
+        command += ["--connect", server.url]
+    started = time.perf_counter()
+    done = subprocess.run(command, env=env, cwd=tempfile.gettempdir(), capture_output=True, text=True,
+                          timeout=RUN_TIMEOUT_S)
+    wall_s = time.perf_counter() - started
+    if done.returncode not in (0, 3, 4, 5):  # ok, incomplete, plant fault, a realtime budget not held
+        sys.stderr.write(done.stderr)
+        raise SystemExit(f"rrd_chunks: {' '.join(command)} exited with {done.returncode}")
+    return rrd_stats(out / "trace.rrd", wall_s)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--before", default=BASE, metavar="REV", help=f"the commit to compare with ({BASE})")
+    parser.add_argument("--cases", nargs="+", choices=tuple(CASES), default=list(CASES))
+    args = parser.parse_args()
+    print(f"{os.cpu_count()} cores, load average {', '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    with tempfile.TemporaryDirectory() as tmp:
+        before = Path(tmp) / "before"
+        before.mkdir()
+        export_commit(args.before, before)
+        trees = (("before", before), ("after", ROOT))
+        rows = []
+        for case in args.cases:
+            server = GrpcServer(GRPC_PORT) if case == "live" else None
+            try:
+                stats = {label: run_case(tree, case, Path(tmp) / f"{case}-{label}", server) for label, tree in trees}
+            finally:
+                if server is not None:
+                    server.stop()
+            rows.append((case, stats))
+    print(f"chunks of each .rrd (before = {args.before}, after = this checkout), rerun rrd stats")
+    print(f"{'case':10s} {'':6s} {'chunks':>7s} {'paths':>6s} {'max/path':>9s} {'hil wall s':>11s}")
+    for case, stats in rows:
+        for label in ("before", "after"):
+            s = stats[label]
+            print(f"{case if label == 'before' else '':10s} {label:6s} {s.chunks:7d} {s.entity_paths:6d} "
+                  f"{s.most_chunks_a_path:9d} {s.wall_s:11.1f}")
+
+
+if __name__ == "__main__":
+    main()
