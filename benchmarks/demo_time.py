@@ -2,9 +2,9 @@
 
 * rows: the rerun recorder's CPU per trace row by rows per send (one
   ``send_columns`` per series, a 48,001-row speed-loop trace to an .rrd
-  file, in this process): ~60 rows, what a lockstep run's 50 ms came to
-  before the recorder sent a file its rows in batches, against
-  ``BATCH_ROWS``;
+  file, in this process, and the file's compaction as it closes, in a
+  child): ~60 rows, what a lockstep run's 50 ms came to before the
+  recorder sent a file its rows in batches, against ``BATCH_ROWS``;
 * start-up: a fresh interpreter's ``import harness.cli`` (what every
   process the bench spawns imports again as its ``__main__``) against
   ``import harness.bench`` (what the bench's own process needs), and the
@@ -73,12 +73,12 @@ def rows_part() -> None:
     cost = {}
     with tempfile.TemporaryDirectory() as tmp:
         for rows_a_send in (60, 1000, BATCH_ROWS):
-            started = cpu_s()
+            started = cpu_s() + cpu_s(resource.RUSAGE_CHILDREN)  # a file compacted as it closes: rerun's
             recording = _Recording(ViewerOptions(rrd_path=Path(tmp) / f"{rows_a_send}.rrd"), plan)
             for start in range(0, TICKS, rows_a_send):
                 recording.send_rows("conditioned", trace, start, min(start + rows_a_send, TICKS))
             recording.close()
-            cost[rows_a_send] = (cpu_s() - started) / TICKS
+            cost[rows_a_send] = (cpu_s() + cpu_s(resource.RUSAGE_CHILDREN) - started) / TICKS
             size_mb = (Path(tmp) / f"{rows_a_send}.rrd").stat().st_size / 1e6
             print(f"  {rows_a_send:5d} rows a send: {cost[rows_a_send] * 1e6:6.1f} us a row, {size_mb:5.1f} MB")
     print(f"  60 rows a send / {BATCH_ROWS}: {cost[60] / cost[BATCH_ROWS]:.0f} x the CPU")

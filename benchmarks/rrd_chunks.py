@@ -61,8 +61,10 @@ class Stats:
 def rrd_stats(path: Path, wall_s: float) -> Stats:
     """``rerun rrd stats`` of ``path``: its overview and its chunks per entity path."""
     text = subprocess.run([str(RERUN), "rrd", "stats", str(path)], capture_output=True, text=True, check=True).stdout
-    chunks = int(re.search(r"^num_chunks = ([\d ]+)$", text, re.M).group(1).replace(" ", ""))
-    paths = int(re.search(r"^num_entity_paths = ([\d ]+)$", text, re.M).group(1).replace(" ", ""))
+    def number(name: str) -> int:  # rerun groups the digits with a thin space: 1 343
+        return int(re.sub(r"\D", "", re.search(rf"^{name} = (.+)$", text, re.M).group(1)))
+
+    chunks, paths = number("num_chunks"), number("num_entity_paths")
     per_path = [int(n) for n in re.findall(r"^/\S*: (\d+)$", text, re.M)]
     return Stats(chunks, paths, max(per_path), wall_s)
 
@@ -122,22 +124,18 @@ def main() -> None:
         before.mkdir()
         export_commit(args.before, before)
         trees = (("before", before), ("after", ROOT))
-        rows = []
+        print(f"chunks of each .rrd (before = {args.before}, after = this checkout), rerun rrd stats")
+        print(f"{'case':10s} {'':6s} {'chunks':>7s} {'paths':>6s} {'max/path':>9s} {'hil wall s':>11s}", flush=True)
         for case in args.cases:
             server = GrpcServer(GRPC_PORT) if case == "live" else None
             try:
-                stats = {label: run_case(tree, case, Path(tmp) / f"{case}-{label}", server) for label, tree in trees}
+                for label, tree in trees:
+                    s = run_case(tree, case, Path(tmp) / f"{case}-{label}", server)
+                    print(f"{case if label == 'before' else '':10s} {label:6s} {s.chunks:7d} {s.entity_paths:6d} "
+                          f"{s.most_chunks_a_path:9d} {s.wall_s:11.1f}", flush=True)
             finally:
                 if server is not None:
                     server.stop()
-            rows.append((case, stats))
-    print(f"chunks of each .rrd (before = {args.before}, after = this checkout), rerun rrd stats")
-    print(f"{'case':10s} {'':6s} {'chunks':>7s} {'paths':>6s} {'max/path':>9s} {'hil wall s':>11s}")
-    for case, stats in rows:
-        for label in ("before", "after"):
-            s = stats[label]
-            print(f"{case if label == 'before' else '':10s} {label:6s} {s.chunks:7d} {s.entity_paths:6d} "
-                  f"{s.most_chunks_a_path:9d} {s.wall_s:11.1f}")
 
 
 if __name__ == "__main__":

@@ -67,8 +67,7 @@ class RerunLog:
         self.warn = warn
         plan = RecordingPlan(scenario_name=scenario.name, control_period_s=scenario.control_period_s,
                              strategies=tuple(strategies), views=views_of(self._kind, scenario, mode),
-                             marks=tuple(self._kind.marks(scenario)), zoom=self._zoom(None),
-                             ticks=scenario.periods + 1)
+                             marks=tuple(self._kind.marks(scenario)), zoom=self._zoom(None))
         context = multiprocessing.get_context("spawn")
         # Pipes, not a Queue and an Event: no semaphore to leak, no lock a stop could leave held, no thread.
         commands, self._commands = context.Pipe(duplex=False)

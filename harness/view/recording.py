@@ -121,17 +121,17 @@ def _compare_panes(strategies: list[str], views: Mapping[str, Sequence[Series]],
     first = strategies[0]
     signals = [s for group in views.values() for s in group]
     panes = []
-    for signal_ in sorted((s for s in signals if s.in_compare), key=lambda s: -s.compare_share):
-        name = f"{signal_.label} ({signal_.unit})" if signal_.unit else signal_.label
-        lines = [f"/{strategy}/{signal_.path}" for strategy in strategies]
-        lines += [f"/{first}/{s.path}" for s in signals if s.drawn_on == signal_.path]
-        limits = [f"/{first}/{m.path}" for m in marks if m.drawn_on == signal_.path and m.common]
-        scores = [f"/{strategy}/{m.path}" for m in marks if m.drawn_on == signal_.path and not m.common
+    for compared in sorted((s for s in signals if s.in_compare), key=lambda s: -s.compare_share):
+        name = f"{compared.label} ({compared.unit})" if compared.unit else compared.label
+        lines = [f"/{strategy}/{compared.path}" for strategy in strategies]
+        lines += [f"/{first}/{s.path}" for s in signals if s.drawn_on == compared.path]
+        limits = [f"/{first}/{m.path}" for m in marks if m.drawn_on == compared.path and m.common]
+        scores = [f"/{strategy}/{m.path}" for m in marks if m.drawn_on == compared.path and not m.common
                   for strategy in strategies]
-        if zoom is None or zoom.path != signal_.path:
+        if zoom is None or zoom.path != compared.path:
             panes.append((rrb.TimeSeriesView(name=name, contents=lines + limits + scores, axis_x=link,
-                                             plot_legend=_legend(), visible=signal_.compare_shown),
-                          signal_.compare_share))
+                                             plot_legend=_legend(), visible=compared.compare_shown),
+                          compared.compare_share))
             continue
         window = rr.TimeRange(start=rr.TimeRangeBoundary.absolute(seconds=zoom.time_s[0]),
                               end=rr.TimeRangeBoundary.absolute(seconds=zoom.time_s[1]))
@@ -139,9 +139,9 @@ def _compare_panes(strategies: list[str], views: Mapping[str, Sequence[Series]],
             name=f"{name}: the transient", contents=lines + limits + scores,
             axis_x=rrb.archetypes.TimeAxis(link=rrb.components.LinkAxis.Independent, view_range=window),
             axis_y=rrb.ScalarAxis(range=zoom.value, zoom_lock=False), plot_legend=_legend("LeftTop")),
-            signal_.compare_share))
+            compared.compare_share))
         panes.append((rrb.TimeSeriesView(name=f"{name}: the whole run", contents=lines + limits, axis_x=link,
-                                         plot_legend=_legend()), (signal_.compare_share + 1) // 2))
+                                         plot_legend=_legend()), (compared.compare_share + 1) // 2))
     return panes
 
 
@@ -189,6 +189,7 @@ class _Recording:
         self.rrd_path = options.rrd_path
         self.live = options.live
         self.sends: Counter[str] = Counter()  # the chunks sent of each entity path (its data, not its style)
+        self.rows: Counter[str] = Counter()   # and their rows
         self.events: list[tuple[float, str, str]] = []  # to a file alone: sent as one chunk when it closes
         strategies = list(plan.strategies)
         sinks: list = []
@@ -279,7 +280,7 @@ class _Recording:
                 continue
             self.recording.send_columns(f"/{strategy}/{series.path}", indexes=indexes,
                                         columns=rr.Scalars.columns(scalars=values))
-            self.sends[f"/{strategy}/{series.path}"] += 1
+            self._sent(f"/{strategy}/{series.path}", len(values))
 
     def send_marks(self, strategy: str, marks: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> None:
         """A run's marks, once it has ended (its limits, its scores' instants): (times in s, values) by path."""
@@ -289,7 +290,11 @@ class _Recording:
     def _send(self, path: str, t_s: np.ndarray, values: np.ndarray) -> None:
         self.recording.send_columns(path, indexes=[rr.TimeColumn(SCENARIO_TIMELINE, duration=_ns(t_s))],
                                     columns=rr.Scalars.columns(scalars=values))
+        self._sent(path, len(values))
+
+    def _sent(self, path: str, rows: int) -> None:
         self.sends[path] += 1
+        self.rows[path] += rows
 
     def log_events(self, events: Sequence[tuple[float, str, str]]) -> None:
         """Events (time in s, ``INFO``/``WARN``/``ERROR``, text) on ``/events``: at once to a viewer, else kept
@@ -305,7 +310,7 @@ class _Recording:
                                                                    duration=_ns([t for t, _, _ in events]))],
                                     columns=rr.TextLog.columns(text=[text for _, _, text in events],
                                                                level=[level for _, level, _ in events]))
-        self.sends[EVENTS] += 1
+        self._sent(EVENTS, len(events))
 
     def send_blueprint(self, zoom: Zoom | None) -> None:
         """The blueprint again, with the zoom the compare's scores give (made active: a viewer switches to it)."""
@@ -322,7 +327,7 @@ class _Recording:
         finally:
             self.recording.disconnect()  # writes the .rrd's footer
         if compact and self.rrd_path is not None and self.sends and max(self.sends.values()) > 1:
-            compact_rrd(self.rrd_path, max(self.plan.ticks, 1))
+            compact_rrd(self.rrd_path, max(self.rows.values()))
 
 
 def compact_rrd(path: Path, max_rows: int) -> None:

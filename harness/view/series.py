@@ -82,8 +82,7 @@ class RecordingPlan:
     (their import is ~0.3 s of every recorder's start-up).
 
     ``views``: the series by view, as :func:`views_of` gives them; ``marks``: the kind's end-of-run marks;
-    ``zoom``: the kind's guess from the scenario alone (its scores come at the compare's end), or None;
-    ``ticks``: the rows of a run's trace.
+    ``zoom``: the kind's guess from the scenario alone (its scores come at the compare's end), or None.
     """
 
     scenario_name: str
@@ -92,7 +91,6 @@ class RecordingPlan:
     views: dict[str, tuple[Series, ...]]
     marks: tuple[Mark, ...]
     zoom: Zoom | None = None
-    ticks: int = 0
 
     @property
     def series(self) -> tuple[Series, ...]:
