@@ -6,6 +6,9 @@ legend on every panel, the bus's wall-clock panels in realtime only, the ``/even
 from __future__ import annotations
 
 import math
+import socket
+import subprocess
+import time
 from collections import Counter
 
 import numpy as np
@@ -16,7 +19,7 @@ from harness.bench import run_scenario
 from harness.kinds import load_scenario
 from harness.kinds.speed_loop import views as speed_views
 from harness.record.trace import Trace
-from harness.view.options import ViewerOptions
+from harness.view.options import ViewerOptions, rerun_binary
 from harness.view.recording import EVENTS, SCENARIO_TIMELINE
 from harness.wire.bus import BusOptions
 
@@ -176,3 +179,49 @@ def test_the_zoom_is_set_by_the_strategies_that_settle_else_guessed_from_the_pap
     assert guessed.value[0] <= 96.0 and 104.0 <= guessed.value[1] and guessed.time_s[1] > 0.0585
     assert speed_views.zoom(scenario, {"none": results["none"]}) == guessed
     assert np.isfinite(guessed.value).all()
+
+
+def test_a_phase_current_compare_draws_the_limits_and_the_reference_on_phase_a(tmp_path):
+    """Ghoshal and John's loop zooms nothing: its output y with the controller's output limits, once, and the
+    current with its reference, once."""
+    scenario = load_scenario("ghoshal_fig13_current_tracking", {"scenario.duration_s": 0.02})
+    rrd = tmp_path / "trace.rrd"
+    run_scenario(scenario, ["pr_method2_fixed", "pr_fixed"], tmp_path, BusOptions(), "auto", progress=lambda _: None,
+                 viewer=ViewerOptions(rrd_path=rrd))
+    final = blueprints(rrd)[-1]
+    assert not any(name.endswith(": the transient") for name in final)
+    output = final["y a (V)"]["ViewContents:query"]
+    assert sorted(p for p in output if "output_limit" in p) == ["/pr_method2_fixed/controller/output_limit/lower",
+                                                               "/pr_method2_fixed/controller/output_limit/upper"]
+    assert [p for p in final["current a (A)"]["ViewContents:query"] if "/reference/" in p] == [
+        "/pr_method2_fixed/reference/current/a"]
+    assert "reference a (A)" not in final
+    assert max(chunks_per_path(rrd).values()) <= 2
+
+
+def test_a_run_watched_live_leaves_a_file_of_few_chunks(tmp_path):
+    """A viewer's gRPC server (rerun's own, on 127.0.0.1) gets the rows every FLUSH_S, the file too, in many
+    sends: the file is compacted as the recorder closes it; the server saw the recording."""
+    with socket.socket() as probe:  # a free port on loopback
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    server = subprocess.Popen([rerun_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)],
+                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60.0
+        while True:  # until it listens
+            assert server.poll() is None and time.monotonic() < deadline, "rerun --serve-grpc did not start"
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+                break
+            except OSError:
+                time.sleep(0.1)  # polling for the port (the result is read from the file, after the run)
+        scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.08})
+        rrd = tmp_path / "trace.rrd"
+        run_scenario(scenario, ["clamp", "conditioned"], tmp_path, BusOptions(), "auto", progress=lambda _: None,
+                     viewer=ViewerOptions(rrd_path=rrd, connect_url=f"rerun+http://127.0.0.1:{port}/proxy"))
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+    assert max(chunks_per_path(rrd).values()) <= 2
+    assert [text for _, _, text in events(rrd)] == ["clamp: START", "conditioned: START"]
