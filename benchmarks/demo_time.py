@@ -4,7 +4,8 @@
   ``send_columns`` per series, a 48,001-row speed-loop trace to an .rrd
   file, in this process, and the file's compaction as it closes, in a
   child): ~60 rows, what a lockstep run's 50 ms came to before the
-  recorder sent a file its rows in batches, against ``BATCH_ROWS``;
+  recorder sent a file its rows in batches, against ``BATCH_ROWS`` (what a
+  viewer gets at most a send) and the whole run (what a file gets);
 * start-up: a fresh interpreter's ``import harness.cli`` (what every
   process the bench spawns imports again as its ``__main__``) against
   ``import harness.bench`` (what the bench's own process needs), and the
@@ -72,16 +73,20 @@ def rows_part() -> None:
     print(f"rows: the recorder's CPU for {TICKS:,} rows of the speed loop ({len(plan.series)} series) to an .rrd")
     cost = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for rows_a_send in (60, 1000, BATCH_ROWS):
+        for rows_a_send in (60, 1000, BATCH_ROWS, TICKS):
             started = cpu_s() + cpu_s(resource.RUSAGE_CHILDREN)  # a file compacted as it closes: rerun's
             recording = _Recording(ViewerOptions(rrd_path=Path(tmp) / f"{rows_a_send}.rrd"), plan)
             for start in range(0, TICKS, rows_a_send):
                 recording.send_rows("conditioned", trace, start, min(start + rows_a_send, TICKS))
+            sent = cpu_s() + cpu_s(resource.RUSAGE_CHILDREN)
             recording.close()
             cost[rows_a_send] = (cpu_s() + cpu_s(resource.RUSAGE_CHILDREN) - started) / TICKS
+            closing = (cpu_s() + cpu_s(resource.RUSAGE_CHILDREN) - sent) / TICKS
             size_mb = (Path(tmp) / f"{rows_a_send}.rrd").stat().st_size / 1e6
-            print(f"  {rows_a_send:5d} rows a send: {cost[rows_a_send] * 1e6:6.1f} us a row, {size_mb:5.1f} MB")
-    print(f"  60 rows a send / {BATCH_ROWS}: {cost[60] / cost[BATCH_ROWS]:.0f} x the CPU")
+            print(f"  {rows_a_send:6d} rows a send: {cost[rows_a_send] * 1e6:6.1f} us a row, of which "
+                  f"{closing * 1e6:5.1f} closing the file; {size_mb:5.1f} MB")
+    print(f"  60 rows a send / {BATCH_ROWS}: {cost[60] / cost[BATCH_ROWS]:.0f} x the CPU; "
+          f"{BATCH_ROWS} / the whole run: {cost[BATCH_ROWS] / cost[TICKS]:.1f} x")
 
 
 def fresh_import_s(module: str) -> tuple[float, float]:

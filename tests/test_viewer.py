@@ -141,9 +141,9 @@ def test_no_rrd_writes_no_recording(tmp_path):
     assert not (out / "trace.rrd").exists() and (out / "report.json").exists()
 
 
-def test_a_run_longer_than_a_batch_goes_to_the_file_in_batches_and_whole(tmp_path):
-    """10,001 ticks to a file alone: every row, sent a batch at a time, not every 50 ms, and the file
-    compacted as it closes: each series in one chunk."""
+def test_a_run_longer_than_a_batch_goes_to_the_file_whole_in_one_chunk_a_series(tmp_path):
+    """10,001 ticks to a file alone: every row, sent at the run's end (not every 50 ms, nor a batch at a
+    time): each series in one chunk."""
     scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 1.0})
     assert scenario.periods + 1 > BATCH_ROWS
     rrd = tmp_path / "trace.rrd"
@@ -182,9 +182,9 @@ def test_a_run_cut_short_keeps_every_row_it_had(tmp_path):
     assert "/clamp/scores/peak" not in series  # no end, no marks
 
 
-def test_a_file_alone_waits_for_a_batch_and_a_viewer_gets_the_rows_every_flush(tmp_path):
+def test_a_file_alone_waits_for_the_run_s_end_and_a_viewer_gets_the_rows_every_flush(tmp_path):
     to_file = FlushPolicy.of(ViewerOptions(rrd_path=tmp_path / "trace.rrd"))
-    assert not to_file.due(BATCH_ROWS - 1, waited_s=3600.0) and to_file.due(BATCH_ROWS, waited_s=0.0)
+    assert not to_file.due(10 * BATCH_ROWS, waited_s=3600.0)
     live = FlushPolicy.of(ViewerOptions(rrd_path=tmp_path / "trace.rrd", connect_url="rerun+http://127.0.0.1:1/proxy"))
     assert not live.due(10, waited_s=FLUSH_S / 2) and live.due(10, waited_s=FLUSH_S) and live.due(BATCH_ROWS, 0.0)
     assert not live.due(0, waited_s=3600.0)  # nothing final yet
@@ -195,7 +195,10 @@ def test_a_file_alone_waits_for_a_batch_and_a_viewer_gets_the_rows_every_flush(t
 def test_a_ring_that_is_reused_gets_batches_of_a_quarter_of_it_at_most(tmp_path):
     columns = ("speed_rad_s",)
     fits = Trace(3 * BATCH_ROWS, columns, spill_dir=tmp_path / "a")  # the default ring holds it whole
-    assert FlushPolicy.of(ViewerOptions()).for_trace(fits).batch_rows == BATCH_ROWS
+    assert FlushPolicy.of(ViewerOptions()).for_trace(fits).batch_rows is None  # the whole run at its end
+    viewer = ViewerOptions(spawn=True)
+    assert FlushPolicy.of(viewer).for_trace(fits).batch_rows == BATCH_ROWS
     capacity = 4 * Trace.SPILL_ROWS
     ring = Trace(10 * capacity, columns, spill_dir=tmp_path / "b", capacity=capacity)
-    assert FlushPolicy.of(ViewerOptions()).for_trace(ring).batch_rows == min(BATCH_ROWS, capacity // 4)
+    assert FlushPolicy.of(ViewerOptions()).for_trace(ring).batch_rows == capacity // 4
+    assert FlushPolicy.of(viewer).for_trace(ring).batch_rows == min(BATCH_ROWS, capacity // 4)

@@ -4,10 +4,11 @@ Everything that imports rerun lives here, so the loop's own process never
 loads it; the recorder is told the scenario as plain data
 (:class:`~harness.view.series.RecordingPlan`) and never imports the kinds.
 It follows the shared traces it is told about and sends their final rows,
-one ``rr.send_columns`` per series: every ``FLUSH_S`` when a viewer watches
-the recording, :data:`BATCH_ROWS` at a time when it only goes to a file (a
-send costs ~0.7 ms whatever its length: a lockstep run's 50 ms of rows,
-~60, cost ~190 us a row, a batch of 8192 ~8 us; benchmarks/demo_time.py).
+one ``rr.send_columns`` per series: every ``FLUSH_S`` to a viewer, and to
+the file the whole run at its end (two streams of one recording; a send
+costs ~0.7 ms whatever its length: a lockstep run's 50 ms of rows, ~60,
+cost ~190 us a row, a batch of 8192 ~8 us; benchmarks/demo_time.py), or, a
+run longer than the trace's ring, a quarter of the ring at a time.
 A run's last rows go at its end, with what the run knows then (its kind's
 marks, worked out by the bench: the torque limit, the score markers and
 the settling band of a speed loop; a phase-current controller's output
@@ -19,11 +20,9 @@ blueprint lays it out, is the kind's (``LoopKind.views``, ``marks`` and
 scenario at the start and sent again from the scores at the compare's end);
 the bus's timing is every kind's, in realtime.
 
-A file gets few chunks: one a series if its rows went in one send (a run
-that fits the trace's ring, to a file alone); otherwise (a viewer on the
-recording got them every ``FLUSH_S``, or a ring was sent a quarter at a
-time) the file is compacted as it closes (``rerun rrd optimize``: one chunk a
-series, besides its static style).
+A file gets few chunks (each send is one): one a series, whether a viewer
+watched or not, besides its static style; a run longer than the ring is
+compacted as the file closes (``rerun rrd optimize``).
 """
 
 from __future__ import annotations
@@ -36,6 +35,7 @@ import socket
 import subprocess
 import sys
 import time
+import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection, wait
@@ -59,7 +59,7 @@ FLUSH_TIMEOUT_S = 5.0   # a viewer that never answers must not hold the run's en
 PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
            (227, 119, 194), (127, 127, 127))  # one colour per strategy, the same in every view
 GREY = (110, 110, 110)  # what is the scenario's, the same in every strategy's run (a reference, a limit)
-BATCH_ROWS = 2 * Trace.SPILL_ROWS  # rows a send, to a file alone
+BATCH_ROWS = 2 * Trace.SPILL_ROWS  # rows a send at most, to a viewer
 EVENTS = "/events"
 EVENTS_SHARE = 2  # the events view's height, relative to a compared signal's of share 1: a few lines
 COMPACT_TIMEOUT_S = 30.0    # rerun rrd optimize of a long compare's file (~0.3 s for Table II's 6 MB)
@@ -68,16 +68,26 @@ COMPACT_BYTES_A_ROW = 64    # a chunk's bytes a row at most: a scalar, two timel
 
 @dataclass(frozen=True)
 class FlushPolicy:
-    """When the recorder sends a run's final rows: once ``batch_rows`` of them wait, or, with a viewer on
-    the recording, once ``latency_s`` has passed since the last send (None: full batches only; the rest at
-    the run's end)."""
+    """When the recorder sends a run's final rows: once ``batch_rows`` of them wait (None: at the run's end,
+    in one send), or, to a viewer, once ``latency_s`` has passed since the last send (None: full batches
+    only; the rest at the run's end)."""
 
-    batch_rows: int
+    batch_rows: int | None
     latency_s: float | None
 
     @classmethod
     def of(cls, options: ViewerOptions) -> FlushPolicy:
-        return cls(BATCH_ROWS, FLUSH_S if options.live else None)
+        """The policy of the stream a viewer is on, if any; else the file's."""
+        return cls.to_viewer() if options.live else cls.to_file()
+
+    @classmethod
+    def to_file(cls) -> FlushPolicy:
+        """A file gets a run whole at its end: one chunk a series, and nothing sent while the loop runs."""
+        return cls(None, None)
+
+    @classmethod
+    def to_viewer(cls) -> FlushPolicy:
+        return cls(BATCH_ROWS, FLUSH_S)
 
     def for_trace(self, trace: Trace) -> FlushPolicy:
         """The policy for ``trace``: a ring that is reused gets batches of at most a quarter of it (the loop
@@ -85,24 +95,48 @@ class FlushPolicy:
         left out of the recording)."""
         if trace.capacity >= trace.ticks:
             return self
-        return replace(self, batch_rows=min(self.batch_rows, trace.capacity // 4))
+        return replace(self, batch_rows=min(self.batch_rows or trace.capacity, trace.capacity // 4))
 
     def due(self, waiting_rows: int, waited_s: float) -> bool:
         """Whether ``waiting_rows`` final rows go now, ``waited_s`` after the run's last send."""
         if waiting_rows <= 0:
             return False
-        return waiting_rows >= self.batch_rows or (self.latency_s is not None and waited_s >= self.latency_s)
+        return ((self.batch_rows is not None and waiting_rows >= self.batch_rows)
+                or (self.latency_s is not None and waited_s >= self.latency_s))
+
+
+class _Outlet:
+    """One recording stream and its sinks (the .rrd file, or the viewers), with when it is sent rows, and
+    what it has been sent (the chunks and rows of each entity path's data)."""
+
+    def __init__(self, recording_id: str, sinks: list, policy: FlushPolicy) -> None:
+        self.stream = rr.RecordingStream("hil-bench", recording_id=recording_id)
+        self.sinks = sinks
+        self.policy = policy
+        self.sends: Counter[str] = Counter()
+        self.rows: Counter[str] = Counter()
+        self.events: list[tuple[float, str, str]] = []  # kept for one send as it closes (a file's)
+
+    @property
+    def live(self) -> bool:
+        return self.policy.latency_s is not None
+
+    def send_columns(self, path: str, indexes: list, columns, rows: int) -> None:
+        self.stream.send_columns(path, indexes=indexes, columns=columns)
+        self.sends[path] += 1
+        self.rows[path] += rows
 
 
 class _Stream:
-    """A run the recorder follows: its trace, how many rows are not final yet (``lag_rows``), what is sent."""
+    """A run the recorder follows: its trace, how many rows are not final yet (``lag_rows``), and for each
+    outlet when it is due rows and how many it has been sent."""
 
-    def __init__(self, trace: Trace, lag_rows: int, policy: FlushPolicy) -> None:
+    def __init__(self, trace: Trace, lag_rows: int, outlets: Sequence[_Outlet]) -> None:
         self.trace = trace
         self.lag_rows = lag_rows
-        self.policy = policy.for_trace(trace)
-        self.sent = 0
-        self.sent_at_s = time.monotonic()
+        self.policies = [outlet.policy.for_trace(trace) for outlet in outlets]
+        self.sent = [0] * len(outlets)
+        self.sent_at_s = [time.monotonic()] * len(outlets)
 
 
 def _ns(seconds: np.ndarray) -> np.ndarray:
@@ -177,26 +211,26 @@ def _style(style: str, name: str, colour: tuple[int, int, int]):
 
 
 class _Recording:
-    """The rerun recording itself: sinks, styling, rows, end-of-run marks, events, the blueprint."""
+    """The rerun recording itself: its outlets, styling, rows, end-of-run marks, events, the blueprint.
+
+    The file and the viewers are two streams of one recording (its id): a viewer gets the rows every
+    ``FLUSH_S``, the file a batch at a time, so that a run watched live leaves a file of few chunks too.
+    """
 
     def __init__(self, options: ViewerOptions, plan: RecordingPlan) -> None:
         self.period_ns = round(plan.control_period_s * 1e9)
-        self.recording = rr.RecordingStream("hil-bench")
-        self.recording.send_recording_name(plan.scenario_name)
         self.plan = plan
         self.series = plan.series
         self.marks = plan.marks
         self.rrd_path = options.rrd_path
-        self.live = options.live
-        self.sends: Counter[str] = Counter()  # the chunks sent of each entity path (its data, not its style)
-        self.rows: Counter[str] = Counter()   # and their rows
-        self.events: list[tuple[float, str, str]] = []  # to a file alone: sent as one chunk when it closes
-        strategies = list(plan.strategies)
-        sinks: list = []
+        recording_id = str(uuid.uuid4())
+        self.outlets: list[_Outlet] = []
+        self.file: _Outlet | None = None
         self.viewers: list[subprocess.Popen] = []  # the rerun binaries started for a viewer
         if options.rrd_path:
             options.rrd_path.parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(str(options.rrd_path)))
+            self.file = _Outlet(recording_id, [rr.FileSink(str(options.rrd_path))], FlushPolicy.to_file())
+            self.outlets.append(self.file)
         urls = [options.connect_url] if options.connect_url else []
         if options.serve_web_bind:
             urls.append(self._start_viewer(["--serve-web", "--bind", options.serve_web_bind,
@@ -204,10 +238,33 @@ class _Recording:
                                            f"web viewer on http://{options.serve_web_bind}:{WEB_VIEWER_PORT}"))
         if options.spawn:
             urls.append(self._start_viewer(["--bind", "127.0.0.1"], GRPC_PORT, "rerun viewer"))
-        sinks += [rr.GrpcSink(url) for url in urls if url]
-        self.recording.set_sinks(*sinks, default_blueprint=blueprint(strategies, plan.views, self.marks, plan.zoom))
-        for i, strategy in enumerate(strategies):
-            self._log_styles(strategy, PALETTE[i % len(PALETTE)])
+        if any(urls):
+            self.outlets.append(_Outlet(recording_id, [rr.GrpcSink(url) for url in urls if url],
+                                        FlushPolicy.to_viewer()))
+        strategies = list(plan.strategies)
+        for outlet in self.outlets:
+            outlet.stream.send_recording_name(plan.scenario_name)
+            outlet.stream.set_sinks(*outlet.sinks,
+                                    default_blueprint=blueprint(strategies, plan.views, self.marks, plan.zoom))
+            for i, strategy in enumerate(strategies):
+                self._log_styles(outlet.stream, strategy, PALETTE[i % len(PALETTE)])
+
+    def follow(self, trace: Trace, lag_rows: int) -> _Stream:
+        return _Stream(trace, lag_rows, self.outlets)
+
+    def send_due(self, strategy: str, stream: _Stream, now_s: float) -> None:
+        """The final rows of ``stream`` to each outlet that is due them."""
+        final = stream.trace.length - stream.lag_rows
+        for i, outlet in enumerate(self.outlets):
+            if stream.policies[i].due(final - stream.sent[i], now_s - stream.sent_at_s[i]):
+                self.send_rows(strategy, stream.trace, stream.sent[i], final, outlet)
+                stream.sent[i], stream.sent_at_s[i] = final, now_s
+
+    def send_rest(self, strategy: str, stream: _Stream) -> None:
+        """Every row of ``stream`` not sent yet, to each outlet (the run's end, or the recorder's)."""
+        for i, outlet in enumerate(self.outlets):
+            self.send_rows(strategy, stream.trace, stream.sent[i], stream.trace.length, outlet)
+            stream.sent[i] = stream.trace.length
 
     def _start_viewer(self, arguments: list[str], port: int, what: str) -> str | None:
         """Start the ``rerun`` binary (a viewer window, or the web viewer) and return its gRPC URL, or None."""
@@ -233,8 +290,8 @@ class _Recording:
              "taken?); the run goes on without it")
         return None
 
-    def _log_styles(self, strategy: str, colour: tuple[int, int, int]) -> None:
-        log = self.recording.log
+    def _log_styles(self, recording: rr.RecordingStream, strategy: str, colour: tuple[int, int, int]) -> None:
+        log = recording.log
         for series in self.series:
             style = "dots" if series.path.startswith("bus/") else "line"
             named = self._named(strategy, series.label, series.common, colour)
@@ -248,8 +305,9 @@ class _Recording:
         """A legend's name and colour: the scenario's own (``common``) in grey, without a strategy's name."""
         return (label, GREY) if common else (f"{strategy}: {label}", colour)
 
-    def send_rows(self, strategy: str, trace: Trace, start: int, end: int) -> None:
-        """Rows [start, end) of every trace series, one ``send_columns`` each (with wall time in realtime).
+    def send_rows(self, strategy: str, trace: Trace, start: int, end: int, outlet: _Outlet | None = None) -> None:
+        """Rows [start, end) of every trace series, one ``send_columns`` each (with wall time in realtime), to
+        ``outlet`` (None: every one).
 
         Rows the loop has already reused (a recorder more than the ring behind, seconds) are left out.
         """
@@ -278,9 +336,9 @@ class _Recording:
                 indexes, values = indexes_at(keep), values[keep]
             else:
                 continue
-            self.recording.send_columns(f"/{strategy}/{series.path}", indexes=indexes,
-                                        columns=rr.Scalars.columns(scalars=values))
-            self._sent(f"/{strategy}/{series.path}", len(values))
+            columns = rr.Scalars.columns(scalars=values)
+            for to in [outlet] if outlet is not None else self.outlets:
+                to.send_columns(f"/{strategy}/{series.path}", indexes, columns, len(values))
 
     def send_marks(self, strategy: str, marks: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> None:
         """A run's marks, once it has ended (its limits, its scores' instants): (times in s, values) by path."""
@@ -288,46 +346,48 @@ class _Recording:
             self._send(f"/{strategy}/{path}", t_s, values)
 
     def _send(self, path: str, t_s: np.ndarray, values: np.ndarray) -> None:
-        self.recording.send_columns(path, indexes=[rr.TimeColumn(SCENARIO_TIMELINE, duration=_ns(t_s))],
-                                    columns=rr.Scalars.columns(scalars=values))
-        self._sent(path, len(values))
-
-    def _sent(self, path: str, rows: int) -> None:
-        self.sends[path] += 1
-        self.rows[path] += rows
+        indexes = [rr.TimeColumn(SCENARIO_TIMELINE, duration=_ns(t_s))]
+        for outlet in self.outlets:
+            outlet.send_columns(path, indexes, rr.Scalars.columns(scalars=values), len(values))
 
     def log_events(self, events: Sequence[tuple[float, str, str]]) -> None:
-        """Events (time in s, ``INFO``/``WARN``/``ERROR``, text) on ``/events``: at once to a viewer, else kept
-        for one send as the recording closes."""
-        self.events += events
-        if self.live and self.events:
-            self._send_events()
+        """Events (time in s, ``INFO``/``WARN``/``ERROR``, text) on ``/events``: at once to a viewer, kept for
+        one send as it closes to a file."""
+        for outlet in self.outlets:
+            outlet.events += events
+            if outlet.live and outlet.events:
+                self._send_events(outlet)
 
-    def _send_events(self) -> None:
-        events = sorted(self.events, key=lambda event: event[0])
-        self.events = []
-        self.recording.send_columns(EVENTS, indexes=[rr.TimeColumn(SCENARIO_TIMELINE,
-                                                                   duration=_ns([t for t, _, _ in events]))],
-                                    columns=rr.TextLog.columns(text=[text for _, _, text in events],
-                                                               level=[level for _, level, _ in events]))
-        self._sent(EVENTS, len(events))
+    @staticmethod
+    def _send_events(outlet: _Outlet) -> None:
+        events = sorted(outlet.events, key=lambda event: event[0])
+        outlet.events = []
+        outlet.send_columns(EVENTS, [rr.TimeColumn(SCENARIO_TIMELINE, duration=_ns([t for t, _, _ in events]))],
+                            rr.TextLog.columns(text=[text for _, _, text in events],
+                                               level=[level for _, level, _ in events]), len(events))
 
     def send_blueprint(self, zoom: Zoom | None) -> None:
         """The blueprint again, with the zoom the compare's scores give (made active: a viewer switches to it)."""
-        self.recording.send_blueprint(blueprint(list(self.plan.strategies), self.plan.views, self.marks, zoom),
-                                      make_active=True, make_default=True)
+        layout = blueprint(list(self.plan.strategies), self.plan.views, self.marks, zoom)
+        for outlet in self.outlets:
+            outlet.stream.send_blueprint(layout, make_active=True, make_default=True)
 
     def close(self, compact: bool = True) -> None:
         """Send the events kept, write the .rrd's footer, then compact the file if a series went to it in
-        several chunks (not when ``compact`` is False: a recorder stopped closes at once)."""
+        several chunks (a run longer than a batch, or than the trace's ring; not when ``compact`` is False: a
+        recorder stopped closes at once)."""
         try:
-            if self.events:
-                self._send_events()
-            self.recording.flush(timeout_sec=FLUSH_TIMEOUT_S)
+            for outlet in self.outlets:
+                try:
+                    if outlet.events:
+                        self._send_events(outlet)
+                    outlet.stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
+                finally:
+                    outlet.stream.disconnect()  # writes the .rrd's footer
         finally:
-            self.recording.disconnect()  # writes the .rrd's footer
-        if compact and self.rrd_path is not None and self.sends and max(self.sends.values()) > 1:
-            compact_rrd(self.rrd_path, max(self.rows.values()))
+            file = self.file
+            if compact and file is not None and file.sends and max(file.sends.values()) > 1:
+                compact_rrd(self.rrd_path, max(file.rows.values()))
 
 
 def compact_rrd(path: Path, max_rows: int) -> None:
@@ -372,7 +432,6 @@ def record(commands: Connection, replies: Connection, options: ViewerOptions, pl
     bench_group = leave_process_group({signal.SIGINT: signal.SIG_IGN, signal.SIGHUP: signal.SIG_IGN,
                                        signal.SIGTERM: _terminated})
     recording = _Recording(options, plan)
-    policy = FlushPolicy.of(options)
     parent = multiprocessing.parent_process()
     streams: dict[str, _Stream] = {}
     followed: list[str] = []  # the names of the traces' shared memory blocks
@@ -390,29 +449,26 @@ def record(commands: Connection, replies: Connection, options: ViewerOptions, pl
             if command is not None and command[0] == "stream":
                 _, strategy, name, ticks, capacity, columns, lag_rows = command
                 trace = Trace.attach(name, ticks, capacity, columns)
-                streams[strategy] = _Stream(trace, lag_rows, policy)
+                streams[strategy] = recording.follow(trace, lag_rows)
                 followed.append(name)
                 recording.log_events([(0.0, "INFO", f"{strategy}: START")])
             if command is not None and command[0] == "blueprint":
                 recording.send_blueprint(command[1])
             now_s = time.monotonic()
             for strategy, stream in streams.items():
-                final = stream.trace.length - stream.lag_rows
-                if stream.policy.due(final - stream.sent, now_s - stream.sent_at_s):
-                    recording.send_rows(strategy, stream.trace, stream.sent, final)
-                    stream.sent, stream.sent_at_s = final, now_s
+                recording.send_due(strategy, stream, now_s)
             if command is not None and command[0] == "end":
                 _, strategy, marks, events = command
                 if strategy in streams:
                     stream = streams.pop(strategy)
-                    recording.send_rows(strategy, stream.trace, stream.sent, stream.trace.length)
+                    recording.send_rest(strategy, stream)
                     recording.send_marks(strategy, marks)
                     stream.trace.release()
                 recording.log_events(events)
     finally:
         try:
             for strategy, stream in streams.items():
-                recording.send_rows(strategy, stream.trace, stream.sent, stream.trace.length)
+                recording.send_rest(strategy, stream)
         finally:
             for stream in streams.values():
                 stream.trace.release()
