@@ -15,7 +15,12 @@ static style is one chunk of its own):
   (``rerun --serve-grpc --bind 127.0.0.1``, started and stopped here by pid),
   which the recorder flushes every ``FLUSH_S``.
 
-Each case's wall time is hil's whole run (the compaction included).
+Each case's wall time is hil's whole run (the compaction included), and the
+recorder process's CPU (user + system, read from ``/proc`` every
+``POLL_S`` while it lives: the last poll's tail is missed) over the rows it
+recorded (ticks times strategies): its start-up (importing rerun, ~1.5 s)
+included, which a short compare's rows hardly add to (``demo_time.py``'s
+rows part measures the sends alone).
 
     .venv/bin/python benchmarks/rrd_chunks.py
     .venv/bin/python benchmarks/rrd_chunks.py --before HEAD~3 --cases lockstep live
@@ -24,6 +29,7 @@ Each case's wall time is hil's whole run (the compaction included).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import signal
@@ -31,6 +37,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,6 +55,8 @@ CASES = {
     "live": ["compare", "espina_table2_no_load"],
 }
 RUN_TIMEOUT_S = 600.0
+POLL_S = 0.02
+CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 
 
 @dataclass(frozen=True)
@@ -56,9 +65,38 @@ class Stats:
     entity_paths: int
     most_chunks_a_path: int
     wall_s: float
+    recorder_cpu_s: float
+    rows: int
 
 
-def rrd_stats(path: Path, wall_s: float) -> Stats:
+def _stat(pid: int) -> tuple[int, float] | None:
+    """(parent pid, CPU seconds) of a process, or None once it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2:].split()
+    return int(fields[1]), (int(fields[11]) + int(fields[12])) / CLOCK_TICKS_PER_S
+
+
+def _is_recorder(pid: int) -> bool:
+    try:
+        return "rerun_bindings" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+def follow_recorder(hil: subprocess.Popen, cpu: dict[int, float], stop: threading.Event) -> None:
+    """Poll /proc until ``stop`` for hil's children that load rerun (its recorder): their CPU seconds by pid."""
+    while not stop.is_set():
+        for name in os.listdir("/proc"):
+            if name.isdigit() and (stat := _stat(int(name))) is not None and stat[0] == hil.pid:
+                if int(name) in cpu or _is_recorder(int(name)):
+                    cpu[int(name)] = stat[1]
+        stop.wait(POLL_S)
+
+
+def rrd_stats(path: Path, wall_s: float, recorder_cpu_s: float, rows: int) -> Stats:
     """``rerun rrd stats`` of ``path``: its overview and its chunks per entity path."""
     text = subprocess.run([str(RERUN), "rrd", "stats", str(path)], capture_output=True, text=True, check=True).stdout
     def number(name: str) -> int:  # rerun groups the digits with a thin space: 1 343
@@ -66,7 +104,7 @@ def rrd_stats(path: Path, wall_s: float) -> Stats:
 
     chunks, paths = number("num_chunks"), number("num_entity_paths")
     per_path = [int(n) for n in re.findall(r"^/\S*: (\d+)$", text, re.M)]
-    return Stats(chunks, paths, max(per_path), wall_s)
+    return Stats(chunks, paths, max(per_path), wall_s, recorder_cpu_s, rows)
 
 
 class GrpcServer:
@@ -104,13 +142,26 @@ def run_case(tree: Path, case: str, out: Path, server: GrpcServer | None) -> Sta
     if server is not None:
         command += ["--connect", server.url]
     started = time.perf_counter()
-    done = subprocess.run(command, env=env, cwd=tempfile.gettempdir(), capture_output=True, text=True,
-                          timeout=RUN_TIMEOUT_S)
+    hil = subprocess.Popen(command, env=env, cwd=tempfile.gettempdir(), stdout=subprocess.DEVNULL,
+                           stderr=subprocess.PIPE, text=True)
+    cpu: dict[int, float] = {}
+    stop = threading.Event()
+    follower = threading.Thread(target=follow_recorder, args=(hil, cpu, stop))
+    follower.start()
+    try:
+        _, errors = hil.communicate(timeout=RUN_TIMEOUT_S)
+    finally:
+        stop.set()
+        follower.join()
+        if hil.poll() is None:
+            hil.kill()
     wall_s = time.perf_counter() - started
-    if done.returncode not in (0, 3, 4, 5):  # ok, incomplete, plant fault, a realtime budget not held
-        sys.stderr.write(done.stderr)
-        raise SystemExit(f"rrd_chunks: {' '.join(command)} exited with {done.returncode}")
-    return rrd_stats(out / "trace.rrd", wall_s)
+    if hil.returncode not in (0, 3, 4, 5):  # ok, incomplete, plant fault, a realtime budget not held
+        sys.stderr.write(errors)
+        raise SystemExit(f"rrd_chunks: {' '.join(command)} exited with {hil.returncode}")
+    report = json.loads((out / "report.json").read_text())
+    rows = sum(result["timing"]["periods"] + 1 for result in report["results"].values())
+    return rrd_stats(out / "trace.rrd", wall_s, sum(cpu.values()), rows)
 
 
 def main() -> None:
@@ -125,14 +176,16 @@ def main() -> None:
         export_commit(args.before, before)
         trees = (("before", before), ("after", ROOT))
         print(f"chunks of each .rrd (before = {args.before}, after = this checkout), rerun rrd stats")
-        print(f"{'case':10s} {'':6s} {'chunks':>7s} {'paths':>6s} {'max/path':>9s} {'hil wall s':>11s}", flush=True)
+        print(f"{'case':10s} {'':6s} {'chunks':>7s} {'paths':>6s} {'max/path':>9s} {'hil wall s':>11s} "
+              f"{'rows':>7s} {'recorder CPU s':>15s} {'us a row':>9s}", flush=True)
         for case in args.cases:
             server = GrpcServer(GRPC_PORT) if case == "live" else None
             try:
                 for label, tree in trees:
                     s = run_case(tree, case, Path(tmp) / f"{case}-{label}", server)
                     print(f"{case if label == 'before' else '':10s} {label:6s} {s.chunks:7d} {s.entity_paths:6d} "
-                          f"{s.most_chunks_a_path:9d} {s.wall_s:11.1f}", flush=True)
+                          f"{s.most_chunks_a_path:9d} {s.wall_s:11.1f} {s.rows:7d} {s.recorder_cpu_s:15.2f} "
+                          f"{s.recorder_cpu_s / s.rows * 1e6:9.1f}", flush=True)
             finally:
                 if server is not None:
                     server.stop()
