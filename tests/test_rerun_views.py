@@ -10,6 +10,7 @@ import socket
 import subprocess
 import time
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -19,6 +20,8 @@ from harness.bench import run_scenario
 from harness.kinds import load_scenario
 from harness.kinds.speed_loop import views as speed_views
 from harness.record.trace import Trace
+from harness.report import StrategyRun
+from harness.view.live import run_events
 from harness.view.options import ViewerOptions, rerun_binary
 from harness.view.recording import EVENTS, SCENARIO_TIMELINE
 from harness.wire.bus import BusOptions
@@ -225,3 +228,15 @@ def test_a_run_watched_live_leaves_a_file_of_few_chunks(tmp_path):
         server.wait(timeout=30)
     assert max(chunks_per_path(rrd).values()) <= 2
     assert [text for _, _, text in events(rrd)] == ["clamp: START", "conditioned: START"]
+
+
+def test_a_run_s_end_events_say_a_criterion_failed_an_interruption_and_a_run_incomplete():
+    failed = StrategyRun("clamp", complete=True, error=None, fault=None, fault_t_s=None, metrics={}, files={},
+                         criteria=[{"passed": True, "why": "held"}, {"passed": False, "why": "overshoot_pct 9 > 5"}])
+    assert run_events(failed, 0.3) == [(0.3, "ERROR", "clamp: CRITERION FAILED: overshoot_pct 9 > 5")]
+    stopped = StrategyRun("none", complete=False, error="interrupted by the user", fault=None, fault_t_s=None,
+                          metrics={}, files={})
+    assert run_events(stopped, 0.1, "interrupted by the user") == [
+        (0.1, "ERROR", "none: INTERRUPTED: interrupted by the user")]
+    assert run_events(stopped, 0.1) == [(0.1, "ERROR", "none: INCOMPLETE: interrupted by the user")]
+    assert run_events(replace(failed, criteria=[]), 0.3) == []

@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-from multiprocessing.connection import wait
 from collections.abc import Mapping
+from multiprocessing.connection import wait
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -27,7 +27,7 @@ from harness.affinity import plan_cpus
 from harness.lifeline import stop_signals_held
 from harness.record.trace import Trace
 from harness.view.options import ViewerOptions, warn
-from harness.view.series import RecordingPlan, views_of
+from harness.view.series import RecordingPlan, Zoom, views_of
 
 if TYPE_CHECKING:
     from harness.report import StrategyRun
@@ -133,7 +133,7 @@ class RerunLog:
         """The compare is over: the blueprint again, zoomed as the kind says from every strategy's metrics."""
         self._tell(("blueprint", self._zoom(results)))
 
-    def _zoom(self, results: Mapping[str, Mapping[str, Any]] | None):
+    def _zoom(self, results: Mapping[str, Mapping[str, Any]] | None) -> Zoom | None:
         """The kind's zoom (:meth:`harness.loop.kind.LoopKind.zoom`); one that fails is a warning and no zoom."""
         try:
             return self._kind.zoom(self._scenario, results)

@@ -196,7 +196,9 @@ def blueprint(strategies: list[str], views: Mapping[str, Sequence[Series]], mark
                  for i, (name, series) in enumerate(views.items())]
     else:
         panes = _compare_panes(strategies, views, marks, zoom, link)
-    panes.append((rrb.TextLogView(name="events", origin=EVENTS), EVENTS_SHARE))
+    columns = rrb.TextLogColumns(text_log_columns=[  # not the entity path: every event is at /events
+        rrb.encodings.TextLogColumn("EntityPath", visible=False), "LogLevel", "Body"])
+    panes.append((rrb.TextLogView(name="events", origin=EVENTS, columns=columns), EVENTS_SHARE))
     return rrb.Blueprint(rrb.Vertical(*(pane for pane, _ in panes), row_shares=[share for _, share in panes]),
                          collapse_panels=True)
 
