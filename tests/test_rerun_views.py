@@ -203,8 +203,8 @@ def test_a_phase_current_compare_draws_the_limits_and_the_reference_on_phase_a(t
 
 
 def test_a_run_watched_live_leaves_a_file_of_few_chunks(tmp_path):
-    """A viewer's gRPC server (rerun's own, on 127.0.0.1) gets the rows every FLUSH_S, the file too, in many
-    sends: the file is compacted as the recorder closes it; the server saw the recording."""
+    """A viewer's gRPC server (rerun's own, on 127.0.0.1) gets the rows every FLUSH_S; the file, a stream of
+    its own, each run whole at its end: one chunk a series, besides its style."""
     with socket.socket() as probe:  # a free port on loopback
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
