@@ -90,8 +90,9 @@ def test_every_series_holds_the_trace_values_at_the_trace_instants(tmp_path):
         assert peak_t[0] == round(result["peak_time_s"] * 1e9) and peak_v[0] == result["peak_value"]
         upper = series[f"/{strategy}/scores/settling_band/upper"][1]
         assert upper[0] == pytest.approx(100.0 * 1.005)
-        assert len(series[f"/{strategy}/bus/latency"][0]) == len(ticks)  # every tick's round trip
-        assert f"/{strategy}/bus/tick_lateness" not in series  # lockstep has no deadlines
+        assert len(series[f"/{strategy}/plant/speed"][0]) == len(ticks)  # every tick
+        # lockstep's round trip is the host's speed, and it has no deadlines: no wall-clock series
+        assert f"/{strategy}/bus/latency" not in series and f"/{strategy}/bus/tick_lateness" not in series
 
 
 def test_a_phase_current_run_logs_every_phase_signal(tmp_path):
@@ -116,6 +117,7 @@ def test_realtime_adds_a_wall_time_timeline(tmp_path):
     series, timelines, _ = read_series(tmp_path / "trace.rrd")
     assert timelines == {SCENARIO_TIMELINE, WALL_TIMELINE}
     assert len(series["/clamp/plant/speed"][0]) == 31
+    assert "/clamp/bus/latency" in series  # the round trips on the wall clock
 
 
 def test_a_viewer_that_cannot_start_is_a_warning_and_the_run_goes_on(tmp_path, monkeypatch):
@@ -139,9 +141,9 @@ def test_no_rrd_writes_no_recording(tmp_path):
     assert not (out / "trace.rrd").exists() and (out / "report.json").exists()
 
 
-def test_a_run_longer_than_a_batch_goes_to_the_file_in_batches_and_whole(tmp_path):
-    """10,001 ticks to a file alone: every row, sent a batch at a time (each chunk but the last of a series
-    holds at least BATCH_ROWS rows), not every 50 ms."""
+def test_a_run_longer_than_a_batch_goes_to_the_file_whole_in_one_chunk_a_series(tmp_path):
+    """10,001 ticks to a file alone: every row, sent at the run's end (not every 50 ms, nor a batch at a
+    time): each series in one chunk."""
     scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 1.0})
     assert scenario.periods + 1 > BATCH_ROWS
     rrd = tmp_path / "trace.rrd"
@@ -152,9 +154,8 @@ def test_a_run_longer_than_a_batch_goes_to_the_file_in_batches_and_whole(tmp_pat
     assert len(ticks) == scenario.periods + 1
     speed_chunks = chunk_rows["/conditioned/plant/speed"]
     assert sum(speed_chunks) == len(ticks)
-    for entity, rows in chunk_rows.items():
-        if not entity.startswith("/conditioned/scores/") and entity != "/conditioned/plant/torque_limit":
-            assert all(n >= BATCH_ROWS for n in rows[:-1]), (entity, rows)
+    assert speed_chunks == [len(ticks)]
+    assert all(len(rows) == 1 for rows in chunk_rows.values()), chunk_rows
 
 
 def test_a_run_cut_short_keeps_every_row_it_had(tmp_path):
@@ -181,9 +182,9 @@ def test_a_run_cut_short_keeps_every_row_it_had(tmp_path):
     assert "/clamp/scores/peak" not in series  # no end, no marks
 
 
-def test_a_file_alone_waits_for_a_batch_and_a_viewer_gets_the_rows_every_flush(tmp_path):
+def test_a_file_alone_waits_for_the_run_s_end_and_a_viewer_gets_the_rows_every_flush(tmp_path):
     to_file = FlushPolicy.of(ViewerOptions(rrd_path=tmp_path / "trace.rrd"))
-    assert not to_file.due(BATCH_ROWS - 1, waited_s=3600.0) and to_file.due(BATCH_ROWS, waited_s=0.0)
+    assert not to_file.due(10 * BATCH_ROWS, waited_s=3600.0)
     live = FlushPolicy.of(ViewerOptions(rrd_path=tmp_path / "trace.rrd", connect_url="rerun+http://127.0.0.1:1/proxy"))
     assert not live.due(10, waited_s=FLUSH_S / 2) and live.due(10, waited_s=FLUSH_S) and live.due(BATCH_ROWS, 0.0)
     assert not live.due(0, waited_s=3600.0)  # nothing final yet
@@ -194,7 +195,10 @@ def test_a_file_alone_waits_for_a_batch_and_a_viewer_gets_the_rows_every_flush(t
 def test_a_ring_that_is_reused_gets_batches_of_a_quarter_of_it_at_most(tmp_path):
     columns = ("speed_rad_s",)
     fits = Trace(3 * BATCH_ROWS, columns, spill_dir=tmp_path / "a")  # the default ring holds it whole
-    assert FlushPolicy.of(ViewerOptions()).for_trace(fits).batch_rows == BATCH_ROWS
+    assert FlushPolicy.of(ViewerOptions()).for_trace(fits).batch_rows is None  # the whole run at its end
+    viewer = ViewerOptions(spawn=True)
+    assert FlushPolicy.of(viewer).for_trace(fits).batch_rows == BATCH_ROWS
     capacity = 4 * Trace.SPILL_ROWS
     ring = Trace(10 * capacity, columns, spill_dir=tmp_path / "b", capacity=capacity)
-    assert FlushPolicy.of(ViewerOptions()).for_trace(ring).batch_rows == min(BATCH_ROWS, capacity // 4)
+    assert FlushPolicy.of(ViewerOptions()).for_trace(ring).batch_rows == capacity // 4
+    assert FlushPolicy.of(viewer).for_trace(ring).batch_rows == min(BATCH_ROWS, capacity // 4)
