@@ -36,11 +36,10 @@ import subprocess
 import sys
 import time
 import uuid
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection, wait
-
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
