@@ -78,6 +78,8 @@ class Bench:
     rrd              save the rerun recording (``trace.rrd``) with each run
     viewer           rerun viewer options instead (spawn, connect, serve)
     force            delete an earlier run's files in a given folder
+    page             write report.html beside report.md, with its figures
+                     (True; False saves about a second a compare)
     ===============  =========================================================
     """
 
@@ -89,6 +91,7 @@ class Bench:
     rrd: bool = True
     viewer: ViewerOptions | None = None
     force: bool = False
+    page: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "out", Path(self.out))
@@ -154,7 +157,7 @@ class Bench:
         log.debug("%s: into %s", scenario.name, folder)
         with stops_raised():
             report = run_scenario(scenario, strategies, folder, options, self.controller, mode, viewer=viewer,
-                                  on_report=on_report, ecu=ecu, laws=laws, watch=watch)
+                                  on_report=on_report, ecu=ecu, laws=laws, watch=watch, page=self.page)
         return Report.from_report(scenario, report, folder)
 
     def _mapping(self, scenario: ScenarioHead, options: BusOptions):

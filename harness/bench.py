@@ -39,7 +39,8 @@ from harness.loop.side import LoopSide
 from harness.record.frame_log import FrameLogWriter
 from harness.record.timing import not_held
 from harness.record.trace import SpilledColumn, Trace
-from harness.report import StrategyRun, build_report, write_reports
+from harness.report import PAGE_NAME, StrategyRun, build_report, write_reports
+from harness.report_page import write_page
 from harness.view.live import RerunLog
 from harness.view.options import ViewerOptions
 from harness.wire.bus import BusOptions, FrameId, echoes_own, open_bus
@@ -238,8 +239,10 @@ def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray
 def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOptions,
                  controller_mode: str, mode: str = "lockstep", progress=log.info,
                  viewer: ViewerOptions = ViewerOptions(), on_report=None, ecu: EcuMapping | None = None,
-                 laws: Mapping[str, Any] = MappingProxyType({}), watch=None) -> dict:
-    """Run every strategy in turn and write report.json and report.md into ``out_dir``.
+                 laws: Mapping[str, Any] = MappingProxyType({}), watch=None, page: bool = True) -> dict:
+    """Run every strategy in turn and write report.json and report.md into ``out_dir``, and report.html
+    beside them unless ``page`` is False (:mod:`harness.report_page`; its figures cost about a second a
+    compare, docs/api.md).
 
     ``ecu``: the controller speaks its own protocol through this mapping (realtime only: free-running).
     ``laws``: your own controllers by label (:mod:`harness.controllers.interface`); a strategy that names
@@ -277,7 +280,10 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
     describe = {"mode": mode, "bus": options.describe(), "controller": controller_mode,
                 "ecu": ecu.describe() if ecu is not None else None}
     try:  # until the runs are written up, the report says that they are not: what a SIGKILL leaves
-        write_reports(kind, build_report(kind, scenario, runs, **describe, stopped=UNFINISHED), out_dir)
+        started = build_report(kind, scenario, runs, **describe, stopped=UNFINISHED)
+        write_reports(kind, started, out_dir, PAGE_NAME if page else None)
+        if page:
+            write_page(kind, scenario, started, out_dir, figures=False)
     except OSError as err:
         raise HilError(f"cannot write into the output folder {out_dir}: {err.strerror}") from err
     stopped: str | None = None  # why the runs ended early, if a stop (Ctrl-C, SIGTERM, SIGHUP) ended them
@@ -311,7 +317,9 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
                 if frame_writer is not None:
                     frame_writer.close()
                 report = build_report(kind, scenario, runs, **describe, stopped=stopped)
-                write_reports(kind, report, out_dir)
+                write_reports(kind, report, out_dir, PAGE_NAME if page else None)
+                if page:
+                    _write_page(kind, scenario, report, out_dir)
             finally:
                 if rerun_log is not None:
                     rerun_log.close(interrupted=stopped is not None)
@@ -322,6 +330,20 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
     if rerun_log is not None:
         rerun_log.wait_for_viewers()
     return report
+
+
+def _write_page(kind, scenario, report: dict, out_dir: Path) -> None:
+    """report.html, after report.json and report.md: a page that cannot be drawn is a warning, never a lost
+    run (its reason in the page, which keeps its tables)."""
+    try:
+        write_page(kind, scenario, report, out_dir)
+    except OSError as err:
+        log.warning("%s not written: %s", out_dir / PAGE_NAME, err)
+    except Exception as err:  # a plotting library's error: the tables still say everything
+        log.warning("%s: its figures could not be drawn (%s: %s); written without them", out_dir / PAGE_NAME,
+                    type(err).__name__, err)
+        (out_dir / "error_page.txt").write_text(traceback.format_exc())
+        write_page(kind, scenario, report, out_dir, figures=False)
 
 
 def _interruption(stop: KeyboardInterrupt) -> str:

@@ -90,6 +90,8 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ecu", type=Path, metavar="MAPPING",
                    help="the controller speaks its own protocol: a mapping file onto its DBC (docs/ecu-mapping.md); "
                         "free-running in realtime by default, lockstep if its command echoes the feedback's counter")
+    p.add_argument("--no-page", action="store_true",
+                   help="write no report.html (the page of plots beside report.md)")
     group = p.add_argument_group("rerun viewer")
     group.add_argument("--view", action="store_true", help="spawn the rerun viewer and stream to it")
     group.add_argument("--connect", metavar="URL", type=_viewer_url,
@@ -219,7 +221,7 @@ def _run(args: argparse.Namespace) -> int:
     viewer = ViewerOptions(rrd_path=None if args.no_rrd else (args.rrd or args.out / "trace.rrd"),
                            spawn=args.view, connect_url=args.connect, serve_web_bind=args.serve_web)
     bench = Bench(args.out, BusOptions.from_args(args), args.mode, args.controller, args.ecu, viewer=viewer,
-                  force=args.force)
+                  force=args.force, page=not args.no_page)
     kind = kind_of(scenario)
 
     def show(report: dict) -> None:  # before the bench waits for a viewer to be closed

@@ -17,7 +17,7 @@ from harness.errors import InputError
 from harness.limits import DISK_RESERVE_BYTES
 
 #: What a run writes into its folder, as glob patterns (``*`` is a strategy's name).
-RUN_FILES = ("report.json", "report.md", "trace.rrd", "trace_*.csv", "frames_*.blf", "timing_*.csv", "faults_*.csv",
+RUN_FILES = ("report.json", "report.md", "report.html", "trace.rrd", "trace_*.csv", "frames_*.blf", "timing_*.csv", "faults_*.csv",
              "controller_*.log", "controller_*.account.json", "controller_*.account.json.partial", "error_*.txt")
 #: A trace's spill folder (harness/bench.py): deleted at the end of its run, left only by a run killed outright.
 SPILL_FOLDERS = ".trace_*"

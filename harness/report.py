@@ -105,6 +105,111 @@ def build_report(kind: LoopKind, scenario, runs: list[StrategyRun], *, mode: str
     })
 
 
+#: The page beside report.md (harness.report_page), named in report.md's header.
+PAGE_NAME = "report.html"
+
+
+@dataclass(frozen=True)
+class ScoreCell:
+    """One strategy's value of one score, in the row's display unit, against the paper's and its criteria.
+
+    ``deviation`` is ours - paper (display unit), ``deviation_pct`` that over abs(paper) in %; each None
+    where either value is missing. ``verdict``: None if no criterion of the run is on this score, else
+    whether all of them held; ``why``: each such criterion's line.
+    """
+
+    strategy: str
+    ours: float | None
+    paper: float | None
+    deviation: float | None
+    deviation_pct: float | None
+    verdict: bool | None
+    why: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class ScoreRow:
+    """A score of report.json's ``units`` as a table shows it: ``label`` (the unit in it once), ``unit``
+    (the display unit: a time in ms, every other score in its own), a cell per strategy."""
+
+    key: str
+    label: str
+    unit: str
+    scale: float
+    cells: tuple[ScoreCell, ...]
+
+    @property
+    def has_paper(self) -> bool:
+        return any(c.paper is not None for c in self.cells)
+
+    @property
+    def has_criteria(self) -> bool:
+        return any(c.verdict is not None for c in self.cells)
+
+
+def display_unit(key: str, unit: str) -> tuple[str, str, float]:
+    """A score's label, display unit and scale from its unit: times (``*_s``, in s) in ms, the rest as
+    they are; the label is the key without a unit suffix its display unit contradicts."""
+    if unit == "s":
+        return (key[:-2] if key.endswith("_s") else key), "ms", 1e3
+    return key, unit, 1.0
+
+
+def _finite(value: Any) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and math.isfinite(value) else None
+
+
+def score_rows(report: Mapping[str, Any]) -> list[ScoreRow]:
+    """Every score of report.json's ``units``, a cell per strategy: ours, the paper's (each result's
+    ``paper``, Espina et al. Tables II/III where the scenario gives them), the deviation, the criteria.
+
+    The one source of report.md's and report.html's score tables."""
+    rows = []
+    for key, unit in report["units"].items():
+        label, shown_unit, scale = display_unit(key, unit)
+        cells = []
+        for strategy, result in report["results"].items():
+            ours, paper = _finite(result.get(key)), _finite((result.get("paper") or {}).get(key))
+            ours = None if ours is None else ours * scale
+            paper = None if paper is None else paper * scale
+            deviation = ours - paper if ours is not None and paper is not None else None
+            deviation_pct = 100.0 * deviation / abs(paper) if deviation is not None and paper else None
+            outcomes = [o for o in result.get("criteria") or [] if o["score"] == key]
+            cells.append(ScoreCell(strategy, ours, paper, deviation, deviation_pct,
+                                   all(o["passed"] for o in outcomes) if outcomes else None,
+                                   tuple(o["why"] for o in outcomes)))
+        rows.append(ScoreRow(key, label if shown_unit in ("", "-") else f"{label} ({shown_unit})", shown_unit,
+                             scale, tuple(cells)))
+    return rows
+
+
+def number(value: float | None, spec: str = ".4g", signed: bool = False) -> str:
+    """A table's number (``-`` if none): ``spec`` digits, with its sign if ``signed``."""
+    if value is None:
+        return "-"
+    return format(value, ("+" if signed else "") + spec)
+
+
+def run_marks(result: Mapping[str, Any]) -> str:
+    """What a strategy's column header says of its run beside its name: `` (FAULT)``, `` (INCOMPLETE)``."""
+    return " (FAULT)" if result.get("fault") else "" if result.get("complete") else " (INCOMPLETE)"
+
+
+def run_notes(report: Mapping[str, Any]) -> list[str]:
+    """A line for each strategy whose run faulted or did not complete: why (under its table)."""
+    notes = []
+    for strategy, result in report["results"].items():
+        if result.get("fault"):
+            t = result.get("fault_t_s")
+            at = f" at t = {t * 1e3:.1f} ms" if t is not None else ""
+            notes.append(f"{strategy} (FAULT): the plant faulted{at}: {result['fault']}; its scores are of the "
+                         "run up to the fault")
+        elif not result.get("complete"):
+            notes.append(f"{strategy} (INCOMPLETE): {result.get('error') or 'the run did not finish'}; its "
+                         "scores are of the run so far")
+    return notes
+
+
 def cell(value: Any, scale: float, paper: float | None = None, spec: str = ".1f") -> str:
     """A table cell: ``value * scale`` (``-`` if it has none), the paper's value in brackets if given."""
     ours = "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value * scale, spec)
@@ -114,7 +219,7 @@ def cell(value: Any, scale: float, paper: float | None = None, spec: str = ".1f"
 def comparison_table(kind: LoopKind, report: Mapping[str, Any], markdown: bool = False) -> str:
     """A row per score, a column per strategy (the kind's rows)."""
     results = report["results"]
-    header = ["", *results]
+    header = ["", *((name + run_marks(result)) if markdown else name for name, result in results.items())]
     rows = kind.table_rows(results, report["paper"])
     if any(result.get("criteria") for result in results.values()):
         rows.append(["criteria", *(_verdict(result) for result in results.values())])
@@ -149,8 +254,9 @@ def _timing_lines(timing: Mapping[str, Any]) -> list[str]:
     wall_clock = timing["mode"] in ("realtime", "free_running")
     if wall_clock:
         lines.append(f"- tick lateness: {ms(timing['tick_lateness_s'])}; overruns {timing['overruns']}")
-    lines.append(f"- loop latency ({timing.get('latency_definition', 'feedback -> command')}): "
-                 f"{ms(timing['loop_latency_s'])}")
+    if timing["mode"] != "lockstep":  # on the wall clock only: a lockstep run's latency measures this machine
+        lines.append(f"- loop latency ({timing.get('latency_definition', 'feedback -> command')}): "
+                     f"{ms(timing['loop_latency_s'])}")
     if timing["mode"] == "realtime":
         lines.append(f"- commands late {timing['late_commands']}, missing {timing['missing_commands']}, "
                      f"duplicate {timing['duplicate_commands']}, out of order {timing['out_of_order_commands']}")
@@ -169,9 +275,39 @@ def _timing_lines(timing: Mapping[str, Any]) -> list[str]:
     return lines
 
 
-def write_reports(kind: LoopKind, report: Mapping[str, Any], out_dir: Path) -> None:
+def score_table_lines(report: Mapping[str, Any]) -> list[str]:
+    """report.md's "All scores": a row per score (its unit in its label, times in ms), a column per strategy,
+    and a last row with each run's criteria; then, where the paper gives a value or a criterion applies,
+    a row per score and strategy with the paper's value, the deviation and the verdict (:func:`score_rows`)."""
+    results = report["results"]
+    rows = score_rows(report)
+    lines = ["| score | " + " | ".join(name + run_marks(result) for name, result in results.items()) + " |",
+             "|---|" + "---|" * len(results)]
+    lines += [f"| {row.label} | " + " | ".join(number(c.ours) for c in row.cells) + " |" for row in rows]
+    if any(result.get("criteria") for result in results.values()):
+        lines.append("| criteria | " + " | ".join(_verdict(result) for result in results.values()) + " |")
+    against = [(row, c) for row in rows for c in row.cells if c.paper is not None or c.verdict is not None]
+    if against:
+        lines += ["", "Against the paper (ours - paper: the deviation, in the score's unit and in % of the "
+                  "paper's value) and the scenario's criteria:", "",
+                  "| score | strategy | ours | paper | ours - paper | ours - paper (%) | criteria |",
+                  "|---|---|---|---|---|---|---|"]
+        lines += [f"| {row.label} | {c.strategy} | {number(c.ours)} | {number(c.paper)} | "
+                  f"{number(c.deviation, '.3g', signed=True)} | {number(c.deviation_pct, '.1f', signed=True)} | "
+                  f"{_cell_verdict(c)} |" for row, c in against]
+    return lines
+
+
+def _cell_verdict(c: ScoreCell) -> str:
+    return "-" if c.verdict is None else "pass" if c.verdict else "**FAIL**"
+
+
+def write_reports(kind: LoopKind, report: Mapping[str, Any], out_dir: Path, page_name: str | None = PAGE_NAME) -> None:
+    """report.json and report.md into ``out_dir``; report.md names the page ``page_name`` beside it (None:
+    none is written, :mod:`harness.report_page`)."""
     (out_dir / "report.json").write_text(json.dumps(report, indent=2, sort_keys=False) + "\n")
     scenario = report["scenario"]
+    notes = run_notes(report)
     lines = [
         f"# {scenario['name']}: {scenario['description']}",
         "",
@@ -188,9 +324,13 @@ def write_reports(kind: LoopKind, report: Mapping[str, Any], out_dir: Path) -> N
         + (f"; stopped: {report['stopped']}" if report["stopped"] else ""),
         *([f"- criteria: {'all held' if report['passed'] else '**some failed**'}"] if report.get("passed") is not None
           else []),
+        *([f"- plots: [`{page_name}`]({page_name}), a page beside this one"] if page_name else []),
         "",
         *kind.summary_lines(report, comparison_table(kind, report, markdown=True)),
+        *([*(f"- {note}" for note in notes), ""] if notes else []),
         "## All scores",
+        "",
+        *(score_table_lines(report) if report["results"] else ["No run has finished yet."]),
         "",
     ]
     for strategy, result in report["results"].items():
@@ -199,11 +339,6 @@ def write_reports(kind: LoopKind, report: Mapping[str, Any], out_dir: Path) -> N
             lines.append(f"- error: {result['error']}")
         if result["fault"]:
             lines.append(f"- **plant fault**: {result['fault']}")
-        units = report["units"]
-        for key, value in result.items():
-            if key in units:
-                shown = "-" if value is None else f"{value:.6g} {units[key]}"
-                lines.append(f"- {key}: {shown}")
         lines += kind.result_lines(result)
         for outcome in result.get("criteria") or []:
             lines.append(f"- criterion {'held' if outcome['passed'] else '**FAILED**'}: {outcome['why']}")

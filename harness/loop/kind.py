@@ -10,7 +10,7 @@ under ``harness/kinds/``) declares, as a :class:`LoopKind`:
   (:class:`~harness.loop.roles.FrameRoles`, ``docs/protocol.md``),
 * its plant side (a :class:`~harness.loop.side.LoopSide`) and its controller
   node (a :class:`~harness.loop.node.NodeBase`) with its reference strategies,
-* its trace columns, its scores, its report rows and its rerun views.
+* its trace columns, its scores, its report rows, its figures on report.html and its rerun views.
 
 The bench, the CLI, the report and the recorder ask the kind; none of them
 branches on a kind's name.
@@ -34,6 +34,7 @@ if TYPE_CHECKING:  # annotations only: the mechanism's modules import this one
 
     from harness.loop.node import NodeBase
     from harness.loop.side import LoopSide
+    from harness.plotting import PageFigure, PageTraces
     from harness.record.frame_log import FrameLog
     from harness.record.trace import Trace
     from harness.schema import ScenarioHead
@@ -129,6 +130,13 @@ class LoopKind(ABC):
     @abstractmethod
     def headline(self, scenario: ScenarioHead, mode: str) -> str:
         """The line ``hil run``/``hil compare`` prints above the table."""
+
+    def page_figures(self, scenario: ScenarioHead, report: Mapping[str, Any],
+                     traces: PageTraces) -> list[PageFigure]:
+        """report.html's figures of the runs in ``report`` (report.json's content) from their ``traces``
+        (:mod:`harness.plotting`: read back from the run's folder, decimated); none by default. Called only
+        once some run has a trace; matplotlib is imported then, by :mod:`harness.plotting`."""
+        return []
 
     # -- rerun ----------------------------------------------------------------
 

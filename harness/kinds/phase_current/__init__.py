@@ -78,6 +78,11 @@ class PhaseCurrent(LoopKind):
     def mark_values(self, scenario, metrics, t_end_s):
         return views.mark_values(scenario, metrics, t_end_s)
 
+    def page_figures(self, scenario, report, traces):
+        from harness.kinds.phase_current import page  # loaded only when a page is drawn
+
+        return page.page_figures(scenario, report, traces)
+
 
 class OpenLoop(PhaseCurrent):
     """``open_loop``: no plant; a stimulus drives the controller (the paper's Figs. 2-12)."""

@@ -79,5 +79,10 @@ class SpeedLoop(LoopKind):
     def mark_values(self, scenario, metrics, t_end_s):
         return views.mark_values(scenario, metrics, t_end_s)
 
+    def page_figures(self, scenario, report, traces):
+        from harness.kinds.speed_loop import page  # loaded only when a page is drawn
+
+        return page.page_figures(scenario, report, traces)
+
 
 SPEED_LOOP = SpeedLoop()
