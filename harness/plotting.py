@@ -159,11 +159,15 @@ def colours(strategies: Sequence[str]) -> dict[str, str]:
 
 
 def new_figure(rows: int = 1, height_in: float = 3.6, sharex: bool = True):
-    """A matplotlib figure of ``rows`` axes stacked, on the Agg backend (no display; pyplot is never used,
-    so no figure is kept anywhere once it is drawn)."""
+    """A matplotlib figure of ``rows`` axes stacked, ``height_in`` each, drawn by Agg (pyplot is never used,
+    so no figure is kept anywhere once it is drawn). Fixed margins: matplotlib's constrained layout would
+    cost a third of the page's time."""
     from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(FIGURE_WIDTH_IN, height_in * rows), dpi=FIGURE_DPI, layout="constrained")
+    height = height_in * rows
+    figure = Figure(figsize=(FIGURE_WIDTH_IN, height), dpi=FIGURE_DPI)
+    figure.subplots_adjust(left=0.85 / FIGURE_WIDTH_IN, right=1 - 0.2 / FIGURE_WIDTH_IN, top=1 - 0.35 / height,
+                           bottom=0.5 / height, hspace=0.85 / height_in)
     axes = figure.subplots(rows, 1, sharex=sharex, squeeze=False)[:, 0]
     for ax in axes:
         ax.grid(True, alpha=0.3)

@@ -202,8 +202,8 @@ def run_notes(report: Mapping[str, Any]) -> list[str]:
         if result.get("fault"):
             t = result.get("fault_t_s")
             at = f" at t = {t * 1e3:.1f} ms" if t is not None else ""
-            notes.append(f"{strategy} (FAULT): the plant faulted{at}: {result['fault']}; its scores are of the "
-                         "run up to the fault")
+            notes.append(f"{strategy} (FAULT): the plant faulted{at}: {result['fault']}; its scores are of "
+                         "this faulted run, not of the strategy")
         elif not result.get("complete"):
             notes.append(f"{strategy} (INCOMPLETE): {result.get('error') or 'the run did not finish'}; its "
                          "scores are of the run so far")
