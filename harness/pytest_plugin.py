@@ -18,7 +18,7 @@ Installed with hil-bench (entry point ``pytest11``: ``hil_bench``), so nothing n
 Options (group ``hil-bench``): ``--hil-interface``, ``--hil-channel``, ``--hil-bitrate``, ``--hil-fd``,
 ``--hil-config-context`` (the bus; what is not given comes from python-can's configuration, and with
 nothing configured, python-can's ``virtual`` bus), ``--hil-mode`` (lockstep, realtime),
-``--hil-controller`` (auto, inline, thread, process, external), ``--hil-no-rrd``.
+``--hil-controller`` (auto, inline, thread, process, external), ``--hil-no-rrd``, ``--hil-no-page``.
 
 Every run the fixture makes records, with ``record_property`` (JUnit XML's ``<properties>``), each score as
 ``hil.<strategy>.<score>``, and ``hil.<strategy>.complete``, ``.passed``, ``.report`` (report.md's path) and
@@ -64,13 +64,15 @@ class HilOptions:
     mode: str | None = None
     controller: str = "auto"
     rrd: bool = True
+    page: bool = True
 
     @classmethod
     def from_config(cls, config: pytest.Config) -> HilOptions:
         return cls(interface=config.getoption("hil_interface"), channel=config.getoption("hil_channel"),
                    bitrate_bit_s=config.getoption("hil_bitrate"), fd=config.getoption("hil_fd"),
                    config_context=config.getoption("hil_config_context"), mode=config.getoption("hil_mode"),
-                   controller=config.getoption("hil_controller"), rrd=not config.getoption("hil_no_rrd"))
+                   controller=config.getoption("hil_controller"), rrd=not config.getoption("hil_no_rrd"),
+                   page=not config.getoption("hil_no_page"))
 
     def bus(self):
         """The bus options given (unresolved: each run resolves them, a virtual bus on a fresh channel)."""
@@ -95,6 +97,8 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                     help="who answers on the bus (default auto)")
     group.addoption("--hil-no-rrd", action="store_true", default=False,
                     help="do not save the rerun recording (trace.rrd) with each run")
+    group.addoption("--hil-no-page", action="store_true", default=False,
+                    help="do not write report.html (its plots) with each run")
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -176,6 +180,8 @@ class HilBench:
         self.record(f"{prefix}.passed", "none" if result.passed is None else result.passed)
         folder = Path(result.files["folder"])
         self.record(f"{prefix}.report", str(folder / "report.md"))
+        if (folder / "report.html").exists():
+            self.record(f"{prefix}.page", str(folder / "report.html"))
         if (folder / "trace.rrd").exists():
             self.record(f"{prefix}.rrd", str(folder / "trace.rrd"))
         for line in result.failed_criteria:
@@ -195,5 +201,6 @@ def hil_bench(hil_bench_options: HilOptions, tmp_path: Path, record_property) ->
     from harness.api import Bench
 
     bench = _one_line(Bench, tmp_path / "hil", bus=hil_bench_options.bus(), mode=hil_bench_options.mode,
-                      controller=hil_bench_options.controller, rrd=hil_bench_options.rrd)
+                      controller=hil_bench_options.controller, rrd=hil_bench_options.rrd,
+                      page=hil_bench_options.page)
     return HilBench(bench, record_property)

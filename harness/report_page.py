@@ -187,7 +187,7 @@ def timing_figure(report: Mapping[str, Any], out_dir: Path) -> PageFigure | None
         edges_ms = np.linspace(0.0, max(high_s * 1e3, 1e-3) * 1.0001, TIMING_BINS + 1)
         for name, result in results.items():
             counts = _histogram(out_dir / result["files"]["timing"], column, edges_ms)
-            ax.stairs(counts, edges_ms, color=colour[name], label=name, lw=1.2)
+            ax.stairs(counts, edges_ms, color=colour[name], label=name + run_marks(result), lw=1.2)
         ax.set_yscale("symlog", linthresh=1)
         ax.set_xlabel(label)
         ax.set_ylabel("periods")

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from harness.plotting import PageFigure, PageTraces, colours, new_figure
+from harness.report import run_marks
 
 #: Rollovers marked per strategy at most (a wound-up 16-bit PR wraps every few periods: the first ones say it).
 MAX_ROLLOVER_MARKS = 200
@@ -59,12 +60,12 @@ def page_figures(scenario, report: Mapping[str, Any], traces: PageTraces) -> lis
         axes[0].plot(t * 1e3, y, color="black", ls="--", lw=1.0, label="reference")
         for name in results:
             t, y = traces.series(name, "ia_a", 0.0, t_end_s)
-            axes[0].plot(t * 1e3, y, color=colour[name], lw=1.0, label=name)
+            axes[0].plot(t * 1e3, y, color=colour[name], lw=1.0, label=name + run_marks(results[name]))
         axes[0].set_ylabel("current, phase a (A)")
     marked = []
     for name, result in results.items():
         t, y = traces.series(name, "ya_v", 0.0, t_end_s)
-        axes[1].plot(t * 1e3, y, color=colour[name], lw=1.0, label=name)
+        axes[1].plot(t * 1e3, y, color=colour[name], lw=1.0, label=name + run_marks(results[name]))
         if result.get("rollovers"):
             times, values = rollover_instants(traces, name, span_v)
             axes[1].plot(times * 1e3, values, "x", color=colour[name], ms=7, mew=1.5)
@@ -76,7 +77,7 @@ def page_figures(scenario, report: Mapping[str, Any], traces: PageTraces) -> lis
     axes[1].set_ylabel("controller output y, phase a (V)")
     for name in results:
         t, y = traces.series(name, "va_command_v", 0.0, t_end_s)
-        axes[2].plot(t * 1e3, y, color=colour[name], lw=1.0, label=name)
+        axes[2].plot(t * 1e3, y, color=colour[name], lw=1.0, label=name + run_marks(results[name]))
     axes[2].set_ylabel("phase voltage command a (V)")
     axes[2].set_xlabel("time (ms)")
     axes[2].set_xlim(0.0, t_end_s * 1e3)

@@ -12,6 +12,7 @@ import numpy as np
 
 from harness.kinds.speed_loop.views import mark_values
 from harness.plotting import PageFigure, PageTraces, colours, new_figure, padded
+from harness.report import run_marks
 
 #: The zoom's time axis: from this share of the slowest settling time before the step to this share after
 #: it (Fig. 13 shows the step and a little past the last strategy's settling).
@@ -140,7 +141,7 @@ def page_figures(scenario, report: Mapping[str, Any], traces: PageTraces) -> lis
     axes[0].set_title("the whole run")
     for name in results:
         t, y = traces.series(name, "torque_command_nm", t_from_s, t_end_s)
-        axes[1].plot(t * 1e3, y, color=colour[name], lw=1.0, label=name)
+        axes[1].plot(t * 1e3, y, color=colour[name], lw=1.0, label=name + run_marks(results[name]))
     limit = scenario.controller.torque_limit_nm
     for sign in (1, -1):
         axes[1].axhline(sign * limit, color="black", ls=":", lw=1.0, label="torque limit" if sign > 0 else None)
@@ -172,7 +173,7 @@ def _speed(ax, traces: PageTraces, results, colour, marks, t_from_s: float, t_to
     ax.plot(t * 1e3, y, color="black", ls="--", lw=1.0, label="reference")
     for name in results:
         t, y = traces.series(name, "speed_rad_s", t_from_s, t_to_s)
-        ax.plot(t * 1e3, y, color=colour[name], lw=1.3, label=name)
+        ax.plot(t * 1e3, y, color=colour[name], lw=1.3, label=name + run_marks(results[name]))
     bands = set()
     for name, values in marks.items():
         upper, lower = values.get("scores/settling_band/upper"), values.get("scores/settling_band/lower")
@@ -194,7 +195,7 @@ def _integrator(ax, traces: PageTraces, results, colour, scaled_by: Sequence[str
     extremes = {}
     for name in results:
         t, y = traces.series(name, "integrator_nm", t_from_s, t_to_s)
-        ax.plot(t * 1e3, y, color=colour[name], lw=1.0, label=name)
+        ax.plot(t * 1e3, y, color=colour[name], lw=1.0, label=name + run_marks(results[name]))
         finite = y[np.isfinite(y)]
         extremes[name] = (float(finite.min()), float(finite.max())) if len(finite) else None
     scale = [extremes[name] for name in scaled_by if extremes.get(name)]
