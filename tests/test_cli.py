@@ -119,8 +119,8 @@ def test_a_reused_out_folder_is_refused_unless_force_which_clears_only_the_bench
     report = json.loads((out / "report.json").read_text())
     listed = set(report["results"]["conditioned"]["files"].values())
     assert listed == {"trace_conditioned.csv", "frames_conditioned.blf"}
-    assert sorted(p.name for p in out.iterdir()) == sorted([*listed, "report.json", "report.md", "notes.txt",
-                                                            "controller.log"])
+    assert sorted(p.name for p in out.iterdir()) == sorted([*listed, "report.json", "report.md", "report.html",
+                                                            "notes.txt", "controller.log"])
     assert (out / "notes.txt").read_text() == "mine\n"
     columns = (out / "trace_conditioned.csv").read_text().splitlines()[0].count(",") + 1
     assert (out / "trace_conditioned.csv").stat().st_size <= trace_disk_bytes(51, columns, 1)  # the estimate bounds it
@@ -164,7 +164,7 @@ def test_run_writes_the_outputs_and_prints_the_table(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "t_r (ms)" in result.stdout and "(50.9)" in result.stdout
     assert sorted(p.name for p in out.iterdir()) == [
-        "frames_conditioned.blf", "report.json", "report.md", "trace.rrd", "trace_conditioned.csv"]
+        "frames_conditioned.blf", "report.html", "report.json", "report.md", "trace.rrd", "trace_conditioned.csv"]
     assert json.loads((out / "report.json").read_text())["results"]["conditioned"]["complete"] is True
 
 

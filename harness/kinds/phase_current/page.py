@@ -45,7 +45,8 @@ def page_figures(scenario, report: Mapping[str, Any], traces: PageTraces) -> lis
         return []
     colour = colours(list(report["results"]))
     ends = [traces.end_s(name) for name in results]
-    t_end_s = max((t for t in ends if math.isfinite(t)), default=scenario.duration_s)
+    t_end_s = max((t for t in ends if math.isfinite(t)), default=0.0)
+    t_end_s = t_end_s if t_end_s > 0 else scenario.duration_s  # no trace has a second tick
     limit_v = scenario.controller.gains.output_limit_v
     fmt = scenario.controller.fixed_point
     span_v = (1 << fmt.word_bits) * fmt.lsb_v
@@ -57,7 +58,7 @@ def page_figures(scenario, report: Mapping[str, Any], traces: PageTraces) -> lis
         axes[0].set_ylabel("error e, phase a (V)")
     else:
         t, y = traces.series(first, "ia_ref_a", 0.0, t_end_s)
-        axes[0].plot(t * 1e3, y, color="black", ls="--", lw=1.0, label="reference")
+        axes[0].plot(t * 1e3, y, color="black", ls="--", lw=1.0, label="reference", zorder=5)
         for name in results:
             t, y = traces.series(name, "ia_a", 0.0, t_end_s)
             axes[0].plot(t * 1e3, y, color=colour[name], lw=1.0, label=name + run_marks(results[name]))

@@ -104,7 +104,8 @@ def page_figures(scenario, report: Mapping[str, Any], traces: PageTraces) -> lis
         return []
     colour = colours(list(report["results"]))
     ends = {name: traces.end_s(name) for name in results}
-    t_end_s = max((t for t in ends.values() if math.isfinite(t)), default=scenario.duration_s)
+    t_end_s = max((t for t in ends.values() if math.isfinite(t)), default=0.0)
+    t_end_s = t_end_s if t_end_s > 0 else scenario.duration_s  # no trace has a second tick
     marks = {name: mark_values(scenario, _nan_for_none(result), ends[name] if math.isfinite(ends[name])
                                      else t_end_s) for name, result in results.items()}
     window = zoom(scenario, results, t_end_s)
@@ -170,7 +171,7 @@ def _speed(ax, traces: PageTraces, results, colour, marks, t_from_s: float, t_to
            markers: bool = True) -> None:
     first = next(iter(results))
     t, y = traces.series(first, "speed_ref_rad_s", t_from_s, t_to_s)
-    ax.plot(t * 1e3, y, color="black", ls="--", lw=1.0, label="reference")
+    ax.plot(t * 1e3, y, color="black", ls="--", lw=1.0, label="reference", zorder=5)
     for name in results:
         t, y = traces.series(name, "speed_rad_s", t_from_s, t_to_s)
         ax.plot(t * 1e3, y, color=colour[name], lw=1.3, label=name + run_marks(results[name]))
