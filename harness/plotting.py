@@ -94,13 +94,13 @@ class PageTraces:
         self.files: dict[str, Path] = {}
         for name, result in results.items():
             trace = (result.get("files") or {}).get("trace")
-            if trace and (folder / trace).is_file():
+            if trace and (folder / trace).is_file() and _has_rows(folder / trace):
                 self.files[name] = folder / trace
         self._cache: dict[str, dict[str, np.ndarray]] = {}
 
     @property
     def strategies(self) -> list[str]:
-        """The strategies whose trace file is there (an interrupted compare's first ones)."""
+        """The strategies whose trace file is there with a row at least (an interrupted compare's first ones)."""
         return list(self.files)
 
     def chunks(self, strategy: str, columns: Sequence[str]) -> Iterator[dict[str, np.ndarray]]:
@@ -149,6 +149,13 @@ class PageTraces:
             if len(chunk["t_s"]):
                 last = float(chunk["t_s"][-1])
         return last
+
+
+def _has_rows(path: Path) -> bool:
+    """A trace file with a row under its header (a run that failed before its first tick has none)."""
+    with path.open() as file:
+        file.readline()
+        return bool(file.readline().strip())
 
 
 def colours(strategies: Sequence[str]) -> dict[str, str]:
