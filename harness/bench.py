@@ -242,7 +242,7 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
                  laws: Mapping[str, Any] = MappingProxyType({}), watch=None, page: bool = True) -> dict:
     """Run every strategy in turn and write report.json and report.md into ``out_dir``, and report.html
     beside them unless ``page`` is False (:mod:`harness.report_page`; its figures cost about a second a
-    compare, docs/api.md).
+    compare, README's "report.html").
 
     ``ecu``: the controller speaks its own protocol through this mapping (realtime only: free-running).
     ``laws``: your own controllers by label (:mod:`harness.controllers.interface`); a strategy that names
