@@ -126,6 +126,11 @@ class ScoreCell:
     verdict: bool | None
     why: tuple[str, ...] = ()
 
+    @property
+    def verdict_text(self) -> str:
+        """``pass``, ``FAIL``, or ``-`` where no criterion is on this score."""
+        return "-" if self.verdict is None else "pass" if self.verdict else "FAIL"
+
 
 @dataclass(frozen=True)
 class ScoreRow:
@@ -137,14 +142,6 @@ class ScoreRow:
     unit: str
     scale: float
     cells: tuple[ScoreCell, ...]
-
-    @property
-    def has_paper(self) -> bool:
-        return any(c.paper is not None for c in self.cells)
-
-    @property
-    def has_criteria(self) -> bool:
-        return any(c.verdict is not None for c in self.cells)
 
 
 def display_unit(key: str, unit: str) -> tuple[str, str, float]:
@@ -181,6 +178,12 @@ def score_rows(report: Mapping[str, Any]) -> list[ScoreRow]:
         rows.append(ScoreRow(key, label if shown_unit in ("", "-") else f"{label} ({shown_unit})", shown_unit,
                              scale, tuple(cells)))
     return rows
+
+
+def against_paper(rows: list[ScoreRow]) -> list[tuple[ScoreRow, ScoreCell]]:
+    """The cells of ``rows`` (:func:`score_rows`) that have the paper's value or a criterion, score by score:
+    the rows of both reports' "against the paper" tables."""
+    return [(row, c) for row in rows for c in row.cells if c.paper is not None or c.verdict is not None]
 
 
 def number(value: float | None, spec: str = ".4g", signed: bool = False) -> str:
@@ -222,7 +225,7 @@ def comparison_table(kind: LoopKind, report: Mapping[str, Any], markdown: bool =
     header = ["", *((name + run_marks(result)) if markdown else name for name, result in results.items())]
     rows = kind.table_rows(results, report["paper"])
     if any(result.get("criteria") for result in results.values()):
-        rows.append(["criteria", *(_verdict(result) for result in results.values())])
+        rows.append(["criteria", *(criteria_verdict(result) for result in results.values())])
     if markdown:
         lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         lines += ["| " + " | ".join(row) + " |" for row in rows]
@@ -231,7 +234,7 @@ def comparison_table(kind: LoopKind, report: Mapping[str, Any], markdown: bool =
     return "\n".join("  ".join(str(c).rjust(w) for c, w in zip(r, widths)) for r in [header, *rows])
 
 
-def _verdict(result: Mapping[str, Any]) -> str:
+def criteria_verdict(result: Mapping[str, Any]) -> str:
     """A result's criteria in a table cell: ``pass 3/3``, ``FAIL 1/3``, or ``-`` if none applies."""
     outcomes = result.get("criteria") or []
     if not outcomes:
@@ -285,8 +288,8 @@ def score_table_lines(report: Mapping[str, Any]) -> list[str]:
              "|---|" + "---|" * len(results)]
     lines += [f"| {row.label} | " + " | ".join(number(c.ours) for c in row.cells) + " |" for row in rows]
     if any(result.get("criteria") for result in results.values()):
-        lines.append("| criteria | " + " | ".join(_verdict(result) for result in results.values()) + " |")
-    against = [(row, c) for row in rows for c in row.cells if c.paper is not None or c.verdict is not None]
+        lines.append("| criteria | " + " | ".join(criteria_verdict(result) for result in results.values()) + " |")
+    against = against_paper(rows)
     if against:
         lines += ["", "Against the paper (ours - paper: the deviation, in the score's unit and in % of the "
                   "paper's value) and the scenario's criteria:", "",
@@ -294,12 +297,8 @@ def score_table_lines(report: Mapping[str, Any]) -> list[str]:
                   "|---|---|---|---|---|---|---|"]
         lines += [f"| {row.label} | {c.strategy} | {number(c.ours)} | {number(c.paper)} | "
                   f"{number(c.deviation, '.3g', signed=True)} | {number(c.deviation_pct, '.1f', signed=True)} | "
-                  f"{_cell_verdict(c)} |" for row, c in against]
+                  f"{'**FAIL**' if c.verdict is False else c.verdict_text} |" for row, c in against]
     return lines
-
-
-def _cell_verdict(c: ScoreCell) -> str:
-    return "-" if c.verdict is None else "pass" if c.verdict else "**FAIL**"
 
 
 def write_reports(kind: LoopKind, report: Mapping[str, Any], out_dir: Path, page_name: str | None = PAGE_NAME) -> None:

@@ -23,7 +23,7 @@ import numpy as np
 
 from harness.loop.kind import LoopKind
 from harness.plotting import PageFigure, PageTraces, colours, new_figure, png_bytes
-from harness.report import PAGE_NAME, number, run_marks, run_notes, score_rows
+from harness.report import PAGE_NAME, against_paper, criteria_verdict, number, run_marks, run_notes, score_rows
 
 #: Histogram bins of a realtime run's tick lateness and loop latency.
 TIMING_BINS = 60
@@ -91,7 +91,7 @@ def page_html(kind: LoopKind, report: Mapping[str, Any], out_dir: Path, figures:
         parts.append(f"<figure class=\"plot\"><h2>{_e(figure.title)}</h2><img alt=\"{_e(figure.title)}\" "
                      f"src=\"data:image/png;base64,{encoded}\"><figcaption>{_e(figure.caption)}</figcaption></figure>")
     if report["results"]:
-        parts += ["<h2>All scores</h2>", _scores_table(report), _against_table(report)]
+        parts += ["<h2>All scores</h2>", _scores_table(report), _against_table(report), _criteria_list(report)]
     parts.append("</body></html>\n")
     return "\n".join(part for part in parts if part)
 
@@ -136,8 +136,10 @@ def _kind_table(kind: LoopKind, report: Mapping[str, Any]) -> str:
     results = report["results"]
     head = "".join(f"<th{' class=fail' if run_marks(r) else ''}>{_e(name + run_marks(r))}</th>"
                    for name, r in results.items())
-    rows = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in row) + "</tr>"
-                   for row in kind.table_rows(results, report["paper"]))
+    body = kind.table_rows(results, report["paper"])
+    if any(result.get("criteria") for result in results.values()):
+        body.append(["criteria", *(criteria_verdict(result) for result in results.values())])
+    rows = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in row) + "</tr>" for row in body)
     return f"<table class=\"kind\"><tr><th></th>{head}</tr>{rows}</table>"
 
 
@@ -153,23 +155,26 @@ def _against_table(report: Mapping[str, Any]) -> str:
     """A row per score and strategy that has the paper's value or a criterion: ours, the paper's, ours -
     paper (in the score's unit and in % of the paper's), the verdict."""
     rows = []
-    for row in score_rows(report):
-        for c in row.cells:
-            if c.paper is None and c.verdict is None:
-                continue
-            verdict = "-" if c.verdict is None else "pass" if c.verdict else "FAIL"
-            css = "" if c.verdict is None else " class=\"pass\"" if c.verdict else " class=\"fail\""
-            rows.append(f"<tr data-score=\"{_e(row.key)}\" data-strategy=\"{_e(c.strategy)}\"><td>{_e(row.label)}</td>"
-                        f"<td>{_e(c.strategy)}</td><td>{number(c.ours)}</td><td>{number(c.paper)}</td>"
-                        f"<td>{number(c.deviation, '.3g', signed=True)}</td>"
-                        f"<td>{number(c.deviation_pct, '.1f', signed=True)}</td>"
-                        f"<td{css} title=\"{_e('; '.join(c.why))}\">{verdict}</td></tr>")
+    for row, c in against_paper(score_rows(report)):
+        css = "" if c.verdict is None else " class=\"pass\"" if c.verdict else " class=\"fail\""
+        rows.append(f"<tr data-score=\"{_e(row.key)}\" data-strategy=\"{_e(c.strategy)}\"><td>{_e(row.label)}</td>"
+                    f"<td>{_e(c.strategy)}</td><td>{number(c.ours)}</td><td>{number(c.paper)}</td>"
+                    f"<td>{number(c.deviation, '.3g', signed=True)}</td>"
+                    f"<td>{number(c.deviation_pct, '.1f', signed=True)}</td>"
+                    f"<td{css} title=\"{_e('; '.join(c.why))}\">{c.verdict_text}</td></tr>")
     if not rows:
         return ""
     return ("<h2>Against the paper</h2><p>ours - paper: the deviation, in the score's unit and in % of the "
             "paper's value; criteria: the scenario's [criteria] on that score.</p><table id=\"against\"><tr>"
             "<th>score</th><th>strategy</th><th>ours</th><th>paper</th><th>ours - paper</th>"
             "<th>ours - paper (%)</th><th>criteria</th></tr>" + "".join(rows) + "</table>")
+
+
+def _criteria_list(report: Mapping[str, Any]) -> str:
+    """Each criterion checked, strategy by strategy, with its line (what was measured against what)."""
+    items = [f"<li{'' if o['passed'] else ' class=fail'}>{_e(name)}: {'held' if o['passed'] else 'FAILED'}: "
+             f"{_e(o['why'])}</li>" for name, result in report["results"].items() for o in result.get("criteria") or []]
+    return "<h2>Criteria</h2><ul id=\"criteria\">" + "".join(items) + "</ul>" if items else ""
 
 
 def timing_figure(report: Mapping[str, Any], out_dir: Path) -> PageFigure | None:

@@ -383,3 +383,24 @@ def test_no_page_when_asked(tmp_path):
                                                                 overrides={"scenario.duration_s": 0.02})
     assert not (bench.files["folder"] / "report.html").exists()
     assert json.loads((bench.files["folder"] / "report.json").read_text())["complete"]
+
+
+def test_criteria_show_their_verdict_beside_the_paper(tmp_path):
+    """A band the run misses (overshoot <= 0.5 %; Table II's conditioned overshoots 0.8 rad/s, ours ~0.9) and
+    one it meets (t_r within 10 % of the paper's 50.9 ms): FAIL and pass, in the page and in report.md."""
+    overrides = {**SHORT, "criteria": {"conditioned": {"overshoot_pct": {"max": 0.5},
+                                                       "rise_time_s": {"paper": True, "tolerance_pct": 10}}}}
+    result = Bench(tmp_path, rrd=False).run("espina_table2_no_load", "conditioned", overrides=overrides)
+    assert result.passed is False
+    ours = json.loads((result.files["folder"] / "report.json").read_text())["results"]["conditioned"]
+    assert ours["overshoot_pct"] > 0.5 and abs(ours["rise_time_s"] * 1e3 - 50.9) < 5.09  # the independent verdicts
+    page = read_page(result.files["folder"])
+    against = {(row[0], row[1]): row[-1] for row in page.tables["against"][1:]}
+    assert against[("overshoot_pct (%)", "conditioned")] == "FAIL"
+    assert against[("rise_time (ms)", "conditioned")] == "pass"
+    assert against[("settling_time (ms)", "conditioned")] == "-"  # the paper's value, no criterion
+    assert page.tables["kind"][-1] == ["criteria", "FAIL 1/2"]
+    markdown = (result.files["folder"] / "report.md").read_text()
+    rows = {(row[0], row[1]): row[-1] for row in md_table(markdown, "score | strategy")[1:]}
+    assert rows[("overshoot_pct (%)", "conditioned")] == "**FAIL**" and rows[("rise_time (ms)", "conditioned")] == "pass"
+    assert md_table(markdown, "score")[-1] == ["criteria", "FAIL 1/2"]
