@@ -39,7 +39,7 @@ from harness.loop.side import LoopSide
 from harness.record.frame_log import FrameLogWriter
 from harness.record.timing import not_held
 from harness.record.trace import SpilledColumn, Trace
-from harness.report import PAGE_NAME, StrategyRun, build_report, write_reports
+from harness.report import PAGE_NAME, UNFINISHED, StrategyRun, build_report, write_reports
 from harness.report_page import write_page
 from harness.view.live import RerunLog
 from harness.view.options import ViewerOptions
@@ -48,7 +48,6 @@ from harness.wire.codec import Codec
 
 MODES = ("lockstep", "realtime")
 EXTERNAL = "external"  # the result label of a controller the bench did not start
-UNFINISHED = "unfinished: the bench is still running, or it was killed"  # the report's "stopped" until the end
 log = logging.getLogger(__name__)
 
 

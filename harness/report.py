@@ -105,6 +105,8 @@ def build_report(kind: LoopKind, scenario, runs: list[StrategyRun], *, mode: str
     })
 
 
+#: The report's "stopped" from the bench's start until its runs are written up: what a SIGKILL leaves.
+UNFINISHED = "unfinished: the bench is still running, or it was killed"
 #: The page beside report.md (harness.report_page), named in report.md's header.
 PAGE_NAME = "report.html"
 

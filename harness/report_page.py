@@ -23,7 +23,7 @@ import numpy as np
 
 from harness.loop.kind import LoopKind
 from harness.plotting import PageFigure, PageTraces, colours, new_figure, png_bytes
-from harness.report import PAGE_NAME, against_paper, criteria_verdict, number, run_marks, run_notes, score_rows
+from harness.report import PAGE_NAME, UNFINISHED, against_paper, criteria_verdict, number, run_marks, run_notes, score_rows
 
 #: Histogram bins of a realtime run's tick lateness and loop latency.
 TIMING_BINS = 60
@@ -46,9 +46,9 @@ figure { margin: 1em 0; } figure img { max-width: 100%; } figcaption { font-size
 def write_page(kind: LoopKind, scenario, report: Mapping[str, Any], out_dir: Path, figures: bool = True) -> Path:
     """report.html of ``report`` (report.json's content) into ``out_dir``; ``figures`` False: the page's
     tables only (no trace is read, matplotlib is not imported)."""
-    traces = PageTraces(out_dir, report["results"], scenario.control_period_s)
     drawn: list[PageFigure] = []
-    if figures and traces.strategies:
+    traces = PageTraces(out_dir, report["results"], scenario.control_period_s) if figures else None
+    if traces is not None and traces.strategies:
         drawn = list(kind.page_figures(scenario, report, traces))
         if report["mode"] != "lockstep":
             timing = timing_figure(report, out_dir)
@@ -76,8 +76,9 @@ def page_html(kind: LoopKind, report: Mapping[str, Any], out_dir: Path, figures:
     parts = [f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{_e(title)}</title>"
              f"<style>{STYLE}</style></head><body>", f"<h1>{_e(title)}</h1>", _header(report, out_dir)]
     if verdict == "runs not finished":
-        parts.append(f"<p class=\"banner pending\" id=\"status\">The runs have not finished: {_e(report['stopped'])}. "
-                     "This page is written again when they have.</p>")
+        again = "; the bench writes this page again once they have" if report["stopped"] == UNFINISHED else ""
+        parts.append(f"<p class=\"banner pending\" id=\"status\">The runs have not finished ({_e(report['stopped'])})"
+                     f"{again}.</p>")
     elif verdict != "complete":
         why = [*run_notes(report), *([f"stopped: {report['stopped']}"] if report.get("stopped") else [])]
         parts.append(f"<div class=\"banner\" id=\"status\"><strong>{verdict}</strong><ul>"
