@@ -158,9 +158,11 @@ def _finite(value: Any) -> float | None:
     return float(value) if isinstance(value, (int, float)) and math.isfinite(value) else None
 
 
-def score_rows(report: Mapping[str, Any]) -> list[ScoreRow]:
+def score_rows(report: Mapping[str, Any], defined_only: bool = False) -> list[ScoreRow]:
     """Every score of report.json's ``units``, a cell per strategy: ours, the paper's (each result's
-    ``paper``, Espina et al. Tables II/III where the scenario gives them), the deviation, the criteria.
+    ``paper``, Espina et al. Tables II/III where the scenario gives them), the deviation, the criteria;
+    ``defined_only``: the scores some strategy has a value of (a phase-current run's AC scores are
+    undefined for a DC stimulus).
 
     The one source of report.md's and report.html's score tables."""
     rows = []
@@ -177,6 +179,8 @@ def score_rows(report: Mapping[str, Any]) -> list[ScoreRow]:
             cells.append(ScoreCell(strategy, ours, paper, deviation, deviation_pct,
                                    all(o["passed"] for o in outcomes) if outcomes else None,
                                    tuple(o["why"] for o in outcomes)))
+        if defined_only and all(c.ours is None and c.paper is None and c.verdict is None for c in cells):
+            continue
         rows.append(ScoreRow(key, label if shown_unit in ("", "-") else f"{label} ({shown_unit})", shown_unit,
                              scale, tuple(cells)))
     return rows
@@ -281,11 +285,11 @@ def _timing_lines(timing: Mapping[str, Any]) -> list[str]:
 
 
 def score_table_lines(report: Mapping[str, Any]) -> list[str]:
-    """report.md's "All scores": a row per score (its unit in its label, times in ms), a column per strategy,
-    and a last row with each run's criteria; then, where the paper gives a value or a criterion applies,
+    """report.md's "All scores": a row per score some run has (its unit in its label, times in ms), a column
+    per strategy, and a last row with each run's criteria; then, where the paper gives a value or a criterion applies,
     a row per score and strategy with the paper's value, the deviation and the verdict (:func:`score_rows`)."""
     results = report["results"]
-    rows = score_rows(report)
+    rows = score_rows(report, defined_only=True)
     lines = ["| score | " + " | ".join(name + run_marks(result) for name, result in results.items()) + " |",
              "|---|" + "---|" * len(results)]
     lines += [f"| {row.label} | " + " | ".join(number(c.ours) for c in row.cells) + " |" for row in rows]

@@ -23,7 +23,8 @@ import numpy as np
 
 from harness.loop.kind import LoopKind
 from harness.plotting import PageFigure, PageTraces, colours, new_figure, png_bytes
-from harness.report import PAGE_NAME, UNFINISHED, against_paper, criteria_verdict, number, run_marks, run_notes, score_rows
+from harness.report import (PAGE_NAME, UNFINISHED, against_paper, criteria_verdict, number, run_marks, run_notes,
+                            score_rows)
 
 #: Histogram bins of a realtime run's tick lateness and loop latency.
 TIMING_BINS = 60
@@ -111,8 +112,8 @@ def _header(report: Mapping[str, Any], out_dir: Path) -> str:
     files = [name for result in report["results"].values() for name in result.get("files", {}).values()]
     rows = [
         ("scenario", f"{scenario['name']} (<code>{_e(scenario['path'])}</code>, sha256 {scenario['sha256'][:12]})"
-         + ("; overridden: " + ", ".join(f"<code>{_e(k)} = {_e(repr(v))}</code>"
-                                         for k, v in scenario["overrides"].items()) if scenario.get("overrides") else "")),
+         + ("; overridden: " + ", ".join(f"<code>{_e(k)} = {_e(repr(v))}</code>" for k, v in scenario["overrides"].items())
+            if scenario.get("overrides") else "")),
         ("source", _e(scenario["source"])),
         ("mode", f"{_e(report['mode'])}, control period {scenario['control_period_s'] * 1e6:g} us, command delay "
                  f"{scenario['command_delay_periods']} period(s)"),
@@ -148,7 +149,7 @@ def _scores_table(report: Mapping[str, Any]) -> str:
     results = report["results"]
     head = "".join(f"<th>{_e(name + run_marks(r))}</th>" for name, r in results.items())
     body = "".join(f"<tr><td>{_e(row.label)}</td>" + "".join(f"<td>{number(c.ours)}</td>" for c in row.cells)
-                   + "</tr>" for row in score_rows(report))
+                   + "</tr>" for row in score_rows(report, defined_only=True))
     return f"<table id=\"scores\"><tr><th>score</th>{head}</tr>{body}</table>"
 
 

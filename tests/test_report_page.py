@@ -199,8 +199,9 @@ def test_the_pages_and_the_mds_score_tables_are_report_json(table2):
     md_rows = md_table((out / "report.md").read_text(), "score")
     for rows in (page_rows, md_rows):
         assert rows[0] == ["score", *STRATEGIES]
-        assert len(rows) - 1 == len(units)
-        for row, (key, unit) in zip(rows[1:], units.items()):
+        scored = {key: unit for key, unit in units.items() if any(r[key] is not None for r in results.values())}
+        assert len(rows) - 1 == len(scored) >= 14  # a row for each score some strategy has
+        for row, (key, unit) in zip(rows[1:], scored.items()):
             scale = 1e3 if unit == "s" else 1.0
             label = f"{key[:-2]} (ms)" if unit == "s" else f"{key} ({unit})"
             assert row[0] == label
@@ -402,5 +403,6 @@ def test_criteria_show_their_verdict_beside_the_paper(tmp_path):
     assert page.tables["kind"][-1] == ["criteria", "FAIL 1/2"]
     markdown = (result.files["folder"] / "report.md").read_text()
     rows = {(row[0], row[1]): row[-1] for row in md_table(markdown, "score | strategy")[1:]}
-    assert rows[("overshoot_pct (%)", "conditioned")] == "**FAIL**" and rows[("rise_time (ms)", "conditioned")] == "pass"
+    assert rows[("overshoot_pct (%)", "conditioned")] == "**FAIL**"
+    assert rows[("rise_time (ms)", "conditioned")] == "pass"
     assert md_table(markdown, "score")[-1] == ["criteria", "FAIL 1/2"]

@@ -125,8 +125,8 @@ def page_figures(scenario, report: Mapping[str, Any], traces: PageTraces) -> lis
     for i, name in enumerate(window.off_scale):
         result = results[name]
         axes[0].annotate(f"{name}: peak {result['peak_value']:.1f} rad/s at {result['peak_time_s'] * 1e3:.1f} ms "
-                         "(off scale, above)", xy=(0.01, 0.85 - 0.07 * i), xycoords="axes fraction", ha="left", va="top",
-                         color=colour[name], fontsize=9)
+                         "(off scale, above)", xy=(0.01, 0.85 - 0.07 * i), xycoords="axes fraction", ha="left",
+                         va="top", color=colour[name], fontsize=9)
     _legend(axes[0], with_markers=True)
     zoomed = PageFigure(
         "Step response, zoomed (Fig. 13)",
