@@ -82,5 +82,10 @@ class SpeedLoop(LoopKind):
     def zoom(self, scenario, results):
         return views.zoom(scenario, results)
 
+    def page_figures(self, scenario, report, traces):
+        from harness.kinds.speed_loop import page  # loaded only when a page is drawn
+
+        return page.page_figures(scenario, report, traces)
+
 
 SPEED_LOOP = SpeedLoop()
