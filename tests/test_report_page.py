@@ -26,7 +26,7 @@ from harness.api import Bench
 from harness.bench import UNFINISHED, run_scenario
 from harness.controllers.speed import STRATEGIES
 from harness.kinds import kind_of, load_scenario
-from harness.kinds.speed_loop.page import zoom
+from harness.kinds.speed_loop.views import zoom
 from harness.plotting import envelope
 from harness.report import build_report
 from harness.report_page import write_page
@@ -219,24 +219,30 @@ def test_the_pages_and_the_mds_score_tables_are_report_json(table2):
 
 
 def test_the_zoom_is_set_by_the_strategies_that_settle(table2):
-    """Fig. 13's window: the speed axis holds every settling strategy's peak and its settling band, and not
-    none's windup (~190 rad/s at 0.3 s, ~190 here too: it peaks at ~95 ms); the time axis runs from before
-    the step to past the slowest settling."""
-    scenario, report, _ = table2
-    results = report["results"]
+    """Fig. 13's window (the rerun compare's too, harness.kinds.speed_loop.views.zoom) of a real Table II
+    run: the speed axis holds every settling strategy's peak and its settling band, and not none's windup
+    (it peaks at ~190 rad/s at ~95 ms); the time axis runs from before the earliest rise to past the
+    slowest settling; the page's caption names what set the scale and what is off it."""
+    scenario, report, out = table2
+    results = {name: {k: math.nan if v is None else v for k, v in result.items()}
+               for name, result in report["results"].items()}
     with open(scenario.path, "rb") as file:
         band = tomllib.load(file)["scoring"]["settling_band"] * 100.0  # of the 100 rad/s step
-    window = zoom(scenario, results, 0.12)
-    settling = [name for name in STRATEGIES if results[name]["settling_time_s"] is not None]
+    window = zoom(scenario, results)
+    (t_from_s, t_to_s), (low, high) = window.time_s, window.value
+    settling = [name for name in STRATEGIES if math.isfinite(results[name]["settling_time_s"])]
     assert settling == [name for name in STRATEGIES if name != "none"]
-    assert set(window.scaled_by) == set(settling) and window.off_scale == ("none",)
     for name in settling:
-        assert window.speed_low_rad_s <= results[name]["peak_value"] <= window.speed_high_rad_s
-        assert window.speed_low_rad_s <= 100.0 - band and 100.0 + band <= window.speed_high_rad_s
-    assert results["none"]["peak_value"] > 180.0 > window.speed_high_rad_s
+        assert low <= results[name]["peak_value"] <= high
+        assert low <= 100.0 - band and 100.0 + band <= high
+    assert results["none"]["peak_value"] > 180.0 > high
     highest = max(results[name]["peak_value"] for name in settling)
-    assert window.speed_high_rad_s < highest + 0.05 * highest  # a margin of a few % of the step, no more
-    assert window.t_from_s < 0.0 <= window.t_to_s - max(results[name]["settling_time_s"] for name in settling)
+    assert high < highest + 0.1 * highest  # a margin of a few % of the step, no more
+    assert 0.0 < t_from_s < min(results[name]["rise_time_s"] for name in settling)  # Table II's rise from the step
+    assert t_to_s > max(results[name]["settling_time_s"] for name in settling)
+    caption = read_page(out).captions[0]
+    assert f"{t_from_s * 1e3:.1f} to {t_to_s * 1e3:.1f} ms" in caption
+    assert f"({', '.join(settling)}); off scale: none." in caption
 
 
 def test_the_envelope_keeps_every_bins_extremes():

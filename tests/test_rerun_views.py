@@ -78,7 +78,7 @@ def scalar_paths(path) -> set[str]:
 def test_the_compare_zooms_on_the_transient_of_the_strategies_that_settle(tmp_path):
     """Table II's step: the zoom holds every settling strategy's peak and settling band (report.json's scores,
     the band worked out here from the scenario file's 0.5 % of the 100 rad/s target), not the peak of
-    ``none``, which never settles; its time runs from before the step to after the slowest settling."""
+    ``none``, which never settles; its time runs from before the earliest rise to after the slowest settling."""
     scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.08})
     strategies = ["none", "clamp", "conditioned", "tracking_gain"]
     rrd = tmp_path / "trace.rrd"
@@ -95,7 +95,8 @@ def test_the_compare_zooms_on_the_transient_of_the_strategies_that_settle(tmp_pa
         assert low <= 100.0 - band and results[strategy]["peak_value"] <= high and 100.0 + band <= high
     assert high < results["none"]["peak_value"]
     window = final[TRANSIENT]["TimeAxis:view_range"][0]
-    assert window["start"] < 0 and window["end"] > max(results[s]["settling_time_s"] for s in settled) * 1e9
+    assert 0 < window["start"] < min(results[s]["rise_time_s"] for s in settled) * 1e9  # the rise, not the ramp
+    assert window["end"] > max(results[s]["settling_time_s"] for s in settled) * 1e9
     assert window["end"] <= 0.08e9
     assert guess[TRANSIENT]["ScalarAxis:range"][0] != [low, high]
     # the reference once; each strategy's speed and marks; the whole run beside, with every strategy

@@ -5,34 +5,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from harness.kinds.speed_loop.views import mark_values
+from harness.kinds.speed_loop.views import mark_values, zoom
 from harness.plotting import PageFigure, PageTraces, colours, new_figure, padded
 from harness.report import run_marks
 
-#: The zoom's time axis: from this share of the slowest settling time before the step to this share after
-#: it (Fig. 13 shows the step and a little past the last strategy's settling).
-ZOOM_BEFORE = 0.05
-ZOOM_AFTER = 1.25
 #: Score markers drawn at each strategy's instants (views.MARKS), and their symbols.
 MARKERS = {"scores/rise": ("rise", "o"), "scores/peak": ("peak", "^"), "scores/settling": ("settling", "s")}
-
-
-@dataclass(frozen=True)
-class Zoom:
-    """Fig. 13's window: times in s, speeds in rad/s; ``scaled_by`` the strategies that settle (their
-    peaks and bands set the speed axis), ``off_scale`` those whose peak is above it (``none``'s windup)."""
-
-    t_from_s: float
-    t_to_s: float
-    speed_low_rad_s: float
-    speed_high_rad_s: float
-    scaled_by: tuple[str, ...]
-    off_scale: tuple[str, ...]
 
 
 def settles(result: Mapping[str, Any]) -> bool:
@@ -40,65 +22,9 @@ def settles(result: Mapping[str, Any]) -> bool:
     return settling is not None and math.isfinite(settling)
 
 
-def band_rad_s(scenario, result: Mapping[str, Any]) -> float | None:
-    """The settling band's half width around a result's final value (the scenario's scoring), or None."""
-    final = result.get("final_value")
-    if final is None or not math.isfinite(final):
-        return None
-    scoring = scenario.scoring
-    basis = abs(final if scoring.settling_band_basis == "final_value" else final - scenario.step_start_rad_s)
-    return scoring.settling_band * basis
-
-
-def zoom(scenario, results: Mapping[str, Mapping[str, Any]], t_end_s: float) -> Zoom:
-    """The transient's window (Fig. 13): from a little before the step to after the slowest settling, the
-    speed axis from the step's start to the highest peak and band of the strategies that settle. With none
-    settling, the whole run and every peak."""
-    step_s = scenario.step_time_s
-    settled = [name for name, result in results.items() if settles(result)]
-    scaling = settled or list(results)
-    slowest_s = max((results[name]["settling_time_s"] for name in settled), default=t_end_s - step_s)
-    t_from_s = step_s - ZOOM_BEFORE * slowest_s
-    t_to_s = min(step_s + ZOOM_AFTER * slowest_s, t_end_s) if settled else t_end_s
-    lows, highs = [scenario.step_start_rad_s], [scenario.step_start_rad_s]
-    for name in scaling:
-        result = results[name]
-        for key in ("peak_value", "final_value", "start_value"):
-            value = result.get(key)
-            if value is not None and math.isfinite(value):
-                lows.append(value)
-                highs.append(value)
-        band = band_rad_s(scenario, result)
-        if band is not None:
-            lows.append(result["final_value"] - band)
-            highs.append(result["final_value"] + band)
-    low, high = padded(min(lows), max(highs), 0.04)
-    off = tuple(name for name, result in results.items()
-                if result.get("peak_value") is not None and not low <= result["peak_value"] <= high)
-    return Zoom(t_from_s, t_to_s, low, high, tuple(scaling), off)
-
-
-def overshoot_zoom(scenario, results: Mapping[str, Mapping[str, Any]], window: Zoom) -> Zoom | None:
-    """A closer look at the overshoots of the strategies that settle: from the first rise instant to the
-    window's end, the speed axis from the band's lower edge to the highest of their peaks."""
-    settled = [name for name in window.scaled_by if settles(results[name])]
-    if not settled:
-        return None
-    step_s = scenario.step_time_s
-    rise = [results[name]["rise_time_s"] for name in settled if results[name].get("rise_time_s") is not None]
-    t_from_s = step_s + 0.9 * min(rise) if rise else window.t_from_s
-    finals = [results[name]["final_value"] for name in settled]
-    bands = [band_rad_s(scenario, results[name]) or 0.0 for name in settled]
-    peaks = [results[name].get("peak_value") or final for name, final in zip(settled, finals)]
-    low = min(final - max(band, 0.5 * (peak - final)) for final, band, peak in zip(finals, bands, peaks))
-    high = max(max(peaks), max(final + band for final, band in zip(finals, bands)))
-    low, high = padded(low, high, 0.1)
-    return Zoom(t_from_s, window.t_to_s, low, high, tuple(settled), ())
-
-
 def page_figures(scenario, report: Mapping[str, Any], traces: PageTraces) -> list[PageFigure]:
-    """Fig. 13's zoom (and a closer one on the overshoots), then the whole run: speed, torque command
-    against the torque limit, the speed PI's integrator."""
+    """Fig. 13's zoom (:func:`harness.kinds.speed_loop.views.zoom`, the rerun compare's too), then the whole
+    run: speed, torque command against the torque limit, the speed PI's integrator."""
     results = {name: report["results"][name] for name in traces.strategies}
     if not results:
         return []
@@ -108,31 +34,31 @@ def page_figures(scenario, report: Mapping[str, Any], traces: PageTraces) -> lis
     t_end_s = t_end_s if t_end_s > 0 else scenario.duration_s  # no trace has a second tick
     marks = {name: mark_values(scenario, _nan_for_none(result), ends[name] if math.isfinite(ends[name])
                                      else t_end_s) for name, result in results.items()}
-    window = zoom(scenario, results, t_end_s)
-    closer = overshoot_zoom(scenario, results, window)
+    window = zoom(scenario, {name: _nan_for_none(result) for name, result in results.items()})
+    (t_from_s, t_to_s), (low, high) = window.time_s, window.value
+    scaled_by = [name for name, result in results.items() if settles(result)]
+    off_scale = [name for name, result in results.items()
+                 if result.get("peak_value") is not None and not low <= result["peak_value"] <= high]
 
-    figure, axes = new_figure(2 if closer else 1, 4.2, sharex=False)
-    panels = [(axes[0], window, "transient")] + ([(axes[1], closer, "overshoots")] if closer else [])
-    for ax, view, _ in panels:
-        _speed(ax, traces, results, colour, marks, view.t_from_s, view.t_to_s)
-        ax.set_xlim(view.t_from_s * 1e3, view.t_to_s * 1e3)
-        ax.set_ylim(view.speed_low_rad_s, view.speed_high_rad_s)
-        ax.set_ylabel("speed (rad/s)")
-    axes[-1].set_xlabel("time (ms)")
-    axes[0].set_title("the transient: every strategy's step response, the reference and the settling band")
-    if closer:
-        axes[1].set_title("the overshoots of the strategies that settle")
-    for i, name in enumerate(window.off_scale):
+    figure, axes = new_figure(1, 4.6, sharex=False)
+    ax = axes[0]
+    _speed(ax, traces, results, colour, marks, t_from_s, t_to_s)
+    ax.set_xlim(t_from_s * 1e3, t_to_s * 1e3)
+    ax.set_ylim(low, high)
+    ax.set_ylabel("speed (rad/s)")
+    ax.set_xlabel("time (ms)")
+    ax.set_title("the transient: every strategy's step response, the reference and the settling band")
+    for i, name in enumerate(off_scale):
         result = results[name]
-        axes[0].annotate(f"{name}: peak {result['peak_value']:.1f} rad/s at {result['peak_time_s'] * 1e3:.1f} ms "
-                         "(off scale, above)", xy=(0.01, 0.85 - 0.07 * i), xycoords="axes fraction", ha="left",
-                         va="top", color=colour[name], fontsize=9)
-    _legend(axes[0], with_markers=True)
+        ax.annotate(f"{name}: peak {result['peak_value']:.1f} rad/s at {result['peak_time_s'] * 1e3:.1f} ms "
+                    "(off scale, above)", xy=(0.01, 0.97 - 0.07 * i), xycoords="axes fraction", ha="left",
+                    va="top", color=colour[name], fontsize=9)
+    _legend(ax, with_markers=True)
     zoomed = PageFigure(
         "Step response, zoomed (Fig. 13)",
-        f"{window.t_from_s * 1e3:.1f} to {window.t_to_s * 1e3:.1f} ms; the speed axis is set by the strategies "
-        f"that settle ({', '.join(window.scaled_by)})"
-        + (f"; off scale: {', '.join(window.off_scale)}" if window.off_scale else "")
+        f"{t_from_s * 1e3:.1f} to {t_to_s * 1e3:.1f} ms, as the rerun recording's compare view zooms; the speed "
+        f"axis is set by the strategies that settle ({', '.join(scaled_by) or 'none of them: the paper'})"
+        + (f"; off scale: {', '.join(off_scale)}" if off_scale else "")
         + ". Markers: rise (o), peak (^) and settling (s) instants of each strategy's scores.", figure)
 
     figure, axes = new_figure(3, 2.8)
@@ -147,7 +73,7 @@ def page_figures(scenario, report: Mapping[str, Any], traces: PageTraces) -> lis
     for sign in (1, -1):
         axes[1].axhline(sign * limit, color="black", ls=":", lw=1.0, label="torque limit" if sign > 0 else None)
     axes[1].set_ylabel("torque command (N.m)")
-    integrator_off = _integrator(axes[2], traces, results, colour, window.scaled_by, t_from_s, t_end_s)
+    integrator_off = _integrator(axes[2], traces, results, colour, scaled_by, t_from_s, t_end_s)
     axes[2].set_ylabel("integrator (N.m)")
     axes[2].set_xlabel("time (ms)")
     axes[2].set_xlim(t_from_s * 1e3, t_end_s * 1e3)
@@ -157,7 +83,7 @@ def page_figures(scenario, report: Mapping[str, Any], traces: PageTraces) -> lis
         "The whole run: speed, torque command, integrator",
         f"0 to {t_end_s * 1e3:.0f} ms, unzoomed; the torque command against the torque limit "
         f"(+-{limit:g} N.m); the speed PI's integrator"
-        + (f", its axis set by {', '.join(window.scaled_by)} (off scale: {', '.join(integrator_off)})"
+        + (f", its axis set by {', '.join(scaled_by)} (off scale: {', '.join(integrator_off)})"
            if integrator_off else "") + ".", figure)
     return [zoomed, whole]
 

@@ -54,7 +54,7 @@ MARKS = (
     Mark("scores/settling_band/lower", "settling band", "thin", "speed (rad/s)", drawn_on="plant/speed"),
 )
 ZOOMED = "plant/speed"
-ZOOM_MARGIN = 0.1     # of the slowest settling time, before the step and after that settling
+ZOOM_MARGIN = 0.1     # of the slowest settling time, before the earliest rise and after that settling
 ZOOM_HEADROOM = 1.25  # times the largest excursion from the final value (a peak, or the settling band)
 GUESSED_SETTLING = 0.25  # of the run after the step, when the paper gives no settling time
 GUESSED_EXCURSION = 0.05  # of the step, when the paper gives no overshoot
@@ -68,15 +68,18 @@ def _band(scenario, final: float) -> float:
 
 
 def zoom(scenario, results: Mapping[str, Mapping[str, Any]] | None) -> Zoom:
-    """Fig. 13's zoom of the step response: from a little before the step to a little after the slowest
+    """Fig. 13's zoom of the step response: from a little before the earliest rise (the step itself where the
+    rise is counted from a lower crossing, whose instant the scores do not give) to a little after the slowest
     settling, the speed from the lowest to the highest final value, widened by the largest excursion of the
     strategies that settle (their peak, or their settling band). One that never settles (no anti-windup)
     is still drawn but does not set the scale. Before the scores (``results`` None), or when no strategy
-    settles: the paper's settling times and overshoots (its Table II or III), else a share of the run."""
+    settles: the paper's rise and settling times and overshoots (its Table II or III), else a share of the
+    run. Both the rerun compare view and report.html zoom so."""
     settled = [m for m in (results or {}).values()
                if math.isfinite(m.get("settling_time_s", math.nan)) and math.isfinite(m.get("final_value", math.nan))]
     if settled:
         slowest_s = max(m["settling_time_s"] for m in settled)
+        rises_s = [m.get("rise_time_s", math.nan) for m in settled]
         finals = [m["final_value"] for m in settled]
         excursions = [max(abs(m.get("peak_value", math.nan) - m["final_value"]) if math.isfinite(
             m.get("peak_value", math.nan)) else 0.0, _band(scenario, m["final_value"])) for m in settled]
@@ -86,11 +89,14 @@ def zoom(scenario, results: Mapping[str, Mapping[str, Any]] | None) -> Zoom:
         overshoot = [r["overshoot_rad_s"] for r in paper if "overshoot_rad_s" in r]
         step = scenario.step_target_rad_s - scenario.step_start_rad_s
         slowest_s = max(settling_s) if settling_s else GUESSED_SETTLING * (scenario.duration_s - scenario.step_time_s)
+        rises_s = [r["rise_time_ms"] * 1e-3 for r in paper if "rise_time_ms" in r]
         finals = [scenario.step_target_rad_s]
         excursions = [max(overshoot) if overshoot else GUESSED_EXCURSION * abs(step),
                       _band(scenario, scenario.step_target_rad_s)]
     excursion = ZOOM_HEADROOM * max(excursions)
-    start_s = scenario.step_time_s - ZOOM_MARGIN * slowest_s
+    finite_rises_s = [t for t in rises_s if math.isfinite(t)]
+    earliest_s = min(finite_rises_s) if finite_rises_s and scenario.scoring.rise_time_limits[0] == 0 else 0.0
+    start_s = scenario.step_time_s + earliest_s - ZOOM_MARGIN * slowest_s
     end_s = min(scenario.step_time_s + (1 + ZOOM_MARGIN) * slowest_s, scenario.duration_s)
     return Zoom(ZOOMED, (start_s, end_s), (min(finals) - excursion, max(finals) + excursion))
 
