@@ -13,6 +13,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 NETNS_RUN = ROOT / "scripts" / "netns-run"
 HIL = ROOT / ".venv" / "bin" / "hil"
+CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 
 
 #: hil's exit codes after which report.json holds a run worth reporting: ok, incomplete, plant fault.
@@ -65,3 +66,13 @@ def spread(values: list[float]) -> tuple[float, float, float]:
 
 def verdict(met: bool) -> str:
     return "met" if met else "NOT met"
+
+
+def proc_stat(pid: int) -> tuple[int, float] | None:
+    """(parent pid, CPU seconds) of a process (/proc), or None once it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2:].split()
+    return int(fields[1]), (int(fields[11]) + int(fields[12])) / CLOCK_TICKS_PER_S

@@ -37,14 +37,13 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from _common import ROOT
+from _common import CLOCK_TICKS_PER_S, ROOT, proc_stat
 
 # The bench's modules are imported where they are used: the processes the start-up part spawns import this
 # script again as their __main__, as they import harness.cli under hil.
 PYTHON = ROOT / ".venv" / "bin" / "python"
 TICKS = 48_001
 POLL_S = 0.1
-CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 
 
 def cpu_s(who: int = resource.RUSAGE_SELF) -> float:
@@ -151,16 +150,6 @@ def machine_cpu_s() -> dict[str, float]:
             "steal": fields[7] / CLOCK_TICKS_PER_S}
 
 
-def _stat(pid: int) -> tuple[int, float] | None:
-    """(parent pid, CPU seconds) of a process, or None once it is gone."""
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    fields = text[text.rindex(")") + 2:].split()
-    return int(fields[1]), (int(fields[11]) + int(fields[12])) / CLOCK_TICKS_PER_S
-
-
 def _kind(pid: int) -> str | None:
     """bench, recorder, writer or tracker; None if it is not the demo's."""
     try:
@@ -185,7 +174,7 @@ def _follow(demo: subprocess.Popen, seen: dict[int, Seen], stop: threading.Event
     """Poll /proc for the demo's processes until ``stop``: the benches (children of the demo's shell), then
     their children; a recorder counts as a writer until it has loaded rerun."""
     while not stop.is_set():
-        table = {int(name): _stat(int(name)) for name in os.listdir("/proc") if name.isdigit()}
+        table = {int(name): proc_stat(int(name)) for name in os.listdir("/proc") if name.isdigit()}
         table = {pid: stat for pid, stat in table.items() if stat is not None}
         benches = {pid for pid, (parent, _) in table.items() if parent == demo.pid}
         children = {pid for pid, (parent, _) in table.items() if parent in benches}

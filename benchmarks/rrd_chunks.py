@@ -42,7 +42,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from _common import ROOT, export_commit
+from _common import ROOT, export_commit, proc_stat
 
 PYTHON = ROOT / ".venv" / "bin" / "python"
 RERUN = ROOT / ".venv" / "bin" / "rerun"
@@ -56,7 +56,6 @@ CASES = {
 }
 RUN_TIMEOUT_S = 600.0
 POLL_S = 0.02
-CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 
 
 @dataclass(frozen=True)
@@ -67,16 +66,6 @@ class Stats:
     wall_s: float
     recorder_cpu_s: float
     rows: int
-
-
-def _stat(pid: int) -> tuple[int, float] | None:
-    """(parent pid, CPU seconds) of a process, or None once it is gone."""
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    fields = text[text.rindex(")") + 2:].split()
-    return int(fields[1]), (int(fields[11]) + int(fields[12])) / CLOCK_TICKS_PER_S
 
 
 def _is_recorder(pid: int) -> bool:
@@ -90,7 +79,7 @@ def follow_recorder(hil: subprocess.Popen, cpu: dict[int, float], stop: threadin
     """Poll /proc until ``stop`` for hil's children that load rerun (its recorder): their CPU seconds by pid."""
     while not stop.is_set():
         for name in os.listdir("/proc"):
-            if name.isdigit() and (stat := _stat(int(name))) is not None and stat[0] == hil.pid:
+            if name.isdigit() and (stat := proc_stat(int(name))) is not None and stat[0] == hil.pid:
                 if int(name) in cpu or _is_recorder(int(name)):
                     cpu[int(name)] = stat[1]
         stop.wait(POLL_S)

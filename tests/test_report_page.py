@@ -23,12 +23,11 @@ import pytest
 from conftest import ROOT, run_hil
 from harness import resources
 from harness.api import Bench
-from harness.bench import UNFINISHED, run_scenario
+from harness.bench import run_scenario
 from harness.controllers.speed import STRATEGIES
 from harness.kinds import kind_of, load_scenario
 from harness.kinds.speed_loop.views import zoom
 from harness.plotting import envelope
-from harness.report import build_report
 from harness.report_page import write_page
 from harness.wire.bus import BusOptions
 
