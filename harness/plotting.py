@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from harness.record.trace import read_trace_csv
+from harness.view.series import STRATEGY_COLOURS
 
 #: Points across a plot's width: a window of more samples than twice this is drawn as the min and max of each
 #: of this many bins of time (every extreme kept, the cost bounded whatever the run's length).
@@ -104,31 +105,29 @@ class PageTraces:
         return list(self.files)
 
     def chunks(self, strategy: str, columns: Sequence[str]) -> Iterator[dict[str, np.ndarray]]:
-        """Every row of ``columns`` (and ``t_s``), :data:`READ_ROWS` at a time; a trace file of at most
-        :data:`CACHED_BYTES` is read whole once (:func:`~harness.record.trace.read_trace_csv`) and kept."""
+        """Every row of ``columns`` (and ``t_s``): the whole file at once if it is kept (:meth:`_whole`), else
+        :data:`READ_ROWS` rows at a time."""
         names = ["t_s", *(c for c in columns if c != "t_s")]
-        path = self.files[strategy]
-        if strategy not in self._cache and path.stat().st_size <= CACHED_BYTES:
-            self._cache[strategy] = read_trace_csv(path)
-        if strategy in self._cache:
-            yield {name: self._cache[strategy][name] for name in names}
+        whole = self._whole(strategy)
+        if whole is not None:
+            yield {name: whole[name] for name in names}
             return
-        with path.open() as file:
-            header = file.readline().strip().split(",")
-            use = [header.index(name) for name in names]
-            while True:
-                data = np.loadtxt(file, delimiter=",", ndmin=2, dtype=np.float64, max_rows=READ_ROWS, usecols=use)
-                if data.size == 0:
-                    return
-                yield {name: np.ascontiguousarray(data[:, i]) for i, name in enumerate(names)}
-                if len(data) < READ_ROWS:
-                    return
+        yield from read_csv_chunks(self.files[strategy], names)
+
+    def _whole(self, strategy: str) -> dict[str, np.ndarray] | None:
+        """The trace, read once and kept, if its file is at most :data:`CACHED_BYTES`; else None."""
+        if strategy not in self._cache and self.files[strategy].stat().st_size <= CACHED_BYTES:
+            self._cache[strategy] = read_trace_csv(self.files[strategy])
+        return self._cache.get(strategy)
 
     def series(self, strategy: str, column: str, t_from_s: float, t_to_s: float,
                bins: int = ENVELOPE_BINS) -> tuple[np.ndarray, np.ndarray]:
         """``column`` over [t_from_s, t_to_s]: its samples, or their min/max envelope (:func:`envelope`)."""
         if not t_to_s > t_from_s:
             return np.empty(0), np.empty(0)
+        whole = self._whole(strategy)
+        if whole is not None:
+            return envelope(whole["t_s"], whole[column], t_from_s, t_to_s, bins)
         rows = (t_to_s - t_from_s) / self.period_s + 1
         if rows <= 2 * bins:
             t_parts, y_parts = [], []
@@ -151,6 +150,21 @@ class PageTraces:
         return last
 
 
+def read_csv_chunks(path: Path, names: Sequence[str], rows: int = READ_ROWS) -> Iterator[dict[str, np.ndarray]]:
+    """The columns ``names`` of a CSV file with a header (a trace, a timing file), ``rows`` rows at a time:
+    bounded memory whatever the file's length."""
+    with path.open() as file:
+        header = file.readline().strip().split(",")
+        use = [header.index(name) for name in names]
+        while True:
+            data = np.loadtxt(file, delimiter=",", ndmin=2, dtype=np.float64, max_rows=rows, usecols=use)
+            if data.size == 0:
+                return
+            yield {name: np.ascontiguousarray(data[:, i]) for i, name in enumerate(names)}
+            if len(data) < rows:
+                return
+
+
 def _has_rows(path: Path) -> bool:
     """A trace file with a row under its header (a run that failed before its first tick has none)."""
     with path.open() as file:
@@ -159,10 +173,10 @@ def _has_rows(path: Path) -> bool:
 
 
 def colours(strategies: Sequence[str]) -> dict[str, str]:
-    """A colour per strategy, the same in every figure of a page (matplotlib's tab10 cycle)."""
-    cycle = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
-             "#bcbd22", "#17becf"]
-    return {name: cycle[i % len(cycle)] for i, name in enumerate(strategies)}
+    """A colour per strategy, the same in every figure of a page and in the rerun recording
+    (:data:`~harness.view.series.STRATEGY_COLOURS`)."""
+    return {name: "#{:02x}{:02x}{:02x}".format(*STRATEGY_COLOURS[i % len(STRATEGY_COLOURS)])
+            for i, name in enumerate(strategies)}
 
 
 def new_figure(rows: int = 1, height_in: float = 3.6, sharex: bool = True):

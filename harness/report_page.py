@@ -22,14 +22,12 @@ from typing import Any
 import numpy as np
 
 from harness.loop.kind import LoopKind
-from harness.plotting import PageFigure, PageTraces, colours, new_figure, png_bytes
+from harness.plotting import PageFigure, PageTraces, colours, new_figure, png_bytes, read_csv_chunks
 from harness.report import (PAGE_NAME, UNFINISHED, against_paper, criteria_verdict, number, run_marks, run_notes,
                             score_rows)
 
 #: Histogram bins of a realtime run's tick lateness and loop latency.
 TIMING_BINS = 60
-#: Rows of a timing file read at a time.
-TIMING_ROWS = 1 << 16
 
 STYLE = """
 body { font-family: sans-serif; max-width: 1060px; margin: 1em auto; padding: 0 1em; color: #222; }
@@ -188,12 +186,12 @@ def timing_figure(report: Mapping[str, Any], out_dir: Path) -> PageFigure | None
         return None
     colour = colours(list(report["results"]))
     figure, (lateness, latency, load) = new_figure(3, 2.6, sharex=False)
-    for ax, column, key, label in ((lateness, 2, "tick_lateness_s", "tick lateness (ms)"),
-                                   (latency, 3, "loop_latency_s", "loop latency (ms)")):
+    for ax, key, label in ((lateness, "tick_lateness_s", "tick lateness (ms)"),
+                           (latency, "loop_latency_s", "loop latency (ms)")):
         high_s = max((r["timing"].get(key, {}).get("max") or 0.0 for r in results.values()), default=0.0)
         edges_ms = np.linspace(0.0, max(high_s * 1e3, 1e-3) * 1.0001, TIMING_BINS + 1)
         for name, result in results.items():
-            counts = _histogram(out_dir / result["files"]["timing"], column, edges_ms)
+            counts = _histogram(out_dir / result["files"]["timing"], key, edges_ms)
             ax.stairs(counts, edges_ms, color=colour[name], label=name + run_marks(result), lw=1.2)
         ax.set_yscale("symlog", linthresh=1)
         ax.set_xlabel(label)
@@ -212,18 +210,11 @@ def timing_figure(report: Mapping[str, Any], out_dir: Path) -> PageFigure | None
                       figure)
 
 
-def _histogram(path: Path, column: int, edges_ms: np.ndarray) -> np.ndarray:
+def _histogram(path: Path, column: str, edges_ms: np.ndarray) -> np.ndarray:
     counts = np.zeros(len(edges_ms) - 1)
-    with path.open() as file:
-        file.readline()
-        while True:
-            data = np.loadtxt(file, delimiter=",", ndmin=2, usecols=[column], max_rows=TIMING_ROWS)
-            if data.size == 0:
-                break
-            values = data[:, 0] * 1e3
-            counts += np.histogram(values[np.isfinite(values)], edges_ms)[0]
-            if len(data) < TIMING_ROWS:
-                break
+    for chunk in read_csv_chunks(path, [column]):
+        values = chunk[column] * 1e3
+        counts += np.histogram(values[np.isfinite(values)], edges_ms)[0]
     return counts
 
 

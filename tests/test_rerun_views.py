@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 import socket
 import subprocess
-import time
+import threading
 from collections import Counter
 from dataclasses import replace
 
@@ -210,16 +210,18 @@ def test_a_run_watched_live_leaves_a_file_of_few_chunks(tmp_path):
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     server = subprocess.Popen([rerun_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)],
-                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    listening = threading.Event()
+
+    def read_log() -> None:  # the server's log, to its end (a pipe left unread could fill and stall it)
+        for line in server.stderr:
+            if f"Listening for gRPC connections on 127.0.0.1:{port}" in line:
+                listening.set()
+
+    reader = threading.Thread(target=read_log, daemon=True)
+    reader.start()
     try:
-        deadline = time.monotonic() + 60.0
-        while True:  # until it listens
-            assert server.poll() is None and time.monotonic() < deadline, "rerun --serve-grpc did not start"
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
-                break
-            except OSError:
-                time.sleep(0.1)  # polling for the port (the result is read from the file, after the run)
+        assert listening.wait(timeout=60.0), f"rerun --serve-grpc did not listen (exit code {server.poll()})"
         scenario = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.08})
         rrd = tmp_path / "trace.rrd"
         run_scenario(scenario, ["clamp", "conditioned"], tmp_path, BusOptions(), "auto", progress=lambda _: None,
@@ -227,6 +229,7 @@ def test_a_run_watched_live_leaves_a_file_of_few_chunks(tmp_path):
     finally:
         server.terminate()
         server.wait(timeout=30)
+        reader.join(timeout=30)
     assert max(chunks_per_path(rrd).values()) <= 2
     assert [text for _, _, text in events(rrd)] == ["clamp: START", "conditioned: START"]
 

@@ -50,13 +50,11 @@ from harness.lifeline import forget_shared_memory, leave_process_group
 from harness.record.trace import Trace
 from harness.view.options import (FLUSH_S, GRPC_PORT, SERVE_WEB_GRPC_PORT, WEB_VIEWER_PORT, ViewerOptions,
                                   rerun_binary, warn)
-from harness.view.series import Mark, RecordingPlan, Series, Zoom
+from harness.view.series import STRATEGY_COLOURS, Mark, RecordingPlan, Series, Zoom
 
 SCENARIO_TIMELINE = "scenario_time"
 WALL_TIMELINE = "wall_time"
 FLUSH_TIMEOUT_S = 5.0   # a viewer that never answers must not hold the run's end
-PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
-           (227, 119, 194), (127, 127, 127))  # one colour per strategy, the same in every view
 GREY = (110, 110, 110)  # what is the scenario's, the same in every strategy's run (a reference, a limit)
 BATCH_ROWS = 2 * Trace.SPILL_ROWS  # rows a send at most, to a viewer
 EVENTS = "/events"
@@ -248,7 +246,7 @@ class _Recording:
             outlet.stream.set_sinks(*outlet.sinks,
                                     default_blueprint=blueprint(strategies, plan.views, self.marks, plan.zoom))
             for i, strategy in enumerate(strategies):
-                self._log_styles(outlet.stream, strategy, PALETTE[i % len(PALETTE)])
+                self._log_styles(outlet.stream, strategy, STRATEGY_COLOURS[i % len(STRATEGY_COLOURS)])
 
     def follow(self, trace: Trace, lag_rows: int) -> _Stream:
         return _Stream(trace, lag_rows, self.outlets)

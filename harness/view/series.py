@@ -6,6 +6,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 
+#: One colour per strategy, in the order a compare runs them, the same in rerun and on report.html
+#: (matplotlib's tab10 cycle, as RGB).
+STRATEGY_COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+                    (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
+
+
 @dataclass(frozen=True)
 class Series:
     """One logged signal: its entity path under the strategy, the trace column, its label and unit.
