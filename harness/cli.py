@@ -47,6 +47,10 @@ COMMANDS = {
              "a sampled loop with command delay (--period)"),
     "scenarios": ("list the bundled scenarios: name, kind and description",
                   "list the bundled scenarios (scenarios/NAME.toml): name, kind and description"),
+    "reproduce": ("run every table and figure of both papers and write one page of them",
+                  "run every table and figure of both papers (Espina et al., Ghoshal and John) and write "
+                  "reproduce.html, reproduce.md and reproduce.json: the bench's result beside the paper's, the "
+                  "difference and its measured cause"),
 }
 EXIT_STATUSES = ("exit status: 0 all went well; 1 a failure (the bus, the controller, the frame log); 2 bad input; "
                  "3 a run left incomplete; 4 a plant fault; 5 a realtime run whose timing budget was not held; "
@@ -185,8 +189,19 @@ def _controller_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
 
 
+def _reproduce_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=_folder, default=Path("out/reproduce"), metavar="DIR",
+                   help="where the page and every run go (default: out/reproduce)")
+    p.add_argument("--quick", action="store_true",
+                   help="the shortened version (CI's): fewer points in each study, the same page")
+    p.add_argument("--study", action="append", default=[], metavar="NAME",
+                   help="only this study (repeatable); hil reproduce --help lists them")
+
+
 ARGUMENTS = {"run": _run_arguments, "compare": _compare_arguments, "plant": _scenario_arguments,
-             "controller": _controller_arguments, "tune": _tune_arguments, "scenarios": lambda p: None}
+             "controller": _controller_arguments, "tune": _tune_arguments, "scenarios": lambda p: None,
+             "reproduce": _reproduce_arguments}
+
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -375,6 +390,16 @@ def _folder(text: str) -> Path:
     return Path(text)
 
 
+def _reproduce(args: argparse.Namespace) -> int:
+    """hil reproduce: :func:`harness.reproduce.runner.reproduce`; exit 1 if a study failed."""
+    from harness.reproduce.page import PAGE_HTML
+    from harness.reproduce.runner import reproduce
+
+    outcomes = reproduce(args.out, quick=args.quick, studies=args.study)
+    print(f"hil: {args.out / PAGE_HTML}")
+    return EXIT_FAILED if any(outcome.error for outcome in outcomes) else 0
+
+
 def _scenarios(args: argparse.Namespace) -> int:
     import tomllib
 
@@ -424,7 +449,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # a stop while the modules load (a controller process stopped as it starts)
         print("hil: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    commands = {"controller": _controller, "tune": _tune, "scenarios": _scenarios}
+    commands = {"controller": _controller, "tune": _tune, "scenarios": _scenarios, "reproduce": _reproduce}
     try:
         with _logging_to_stderr(logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO):
             return commands.get(args.command, _run)(args)

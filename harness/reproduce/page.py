@@ -1,0 +1,158 @@
+"""``reproduce.html`` and ``reproduce.md``: every study's tables and figures, the paper's number beside the
+bench's, the difference and its cause; ``reproduce.json`` holds the same numbers."""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from harness.report_page import STYLE
+from harness.reproduce.items import Comparison, Reproduction
+
+if TYPE_CHECKING:
+    from harness.reproduce.runner import StudyOutcome
+
+PAGE_HTML, PAGE_MD, PAGE_JSON = "reproduce.html", "reproduce.md", "reproduce.json"
+
+
+def write_pages(out: Path, outcomes: Sequence[StudyOutcome], *, quick: bool, pending: Sequence[str], wall_s: float,
+                stopped: bool = False) -> None:
+    """The three files into ``out`` (written whole each time: a reader never sees half a page)."""
+    head = _status(outcomes, quick, pending, wall_s, stopped)
+    _write(out / PAGE_JSON, json.dumps(_json(outcomes, quick, pending, wall_s, stopped), indent=2, allow_nan=False,
+                                       default=_no_nan))
+    _write(out / PAGE_MD, _markdown(out, outcomes, head))
+    _write(out / PAGE_HTML, _html(out, outcomes, head))
+
+
+def _write(path: Path, text: str) -> None:
+    partial = path.with_suffix(path.suffix + ".partial")
+    partial.write_text(text)
+    os.replace(partial, path)
+
+
+def _no_nan(value):
+    raise TypeError(f"not JSON: {value!r}")
+
+
+def _finite(value: float | None) -> float | None:
+    return None if value is None or not math.isfinite(value) else value
+
+
+def _status(outcomes, quick: bool, pending: Sequence[str], wall_s: float, stopped: bool) -> list[str]:
+    lines = [f"{'Shortened run (--quick, CI)' if quick else 'Full run'}: {wall_s:.0f} s of wall time; "
+             + ", ".join(f"{o.name} {o.wall_s:.0f} s" for o in outcomes) + "."]
+    failed = [o for o in outcomes if o.error]
+    if stopped:
+        lines.append("INCOMPLETE: stopped before " + (", ".join(pending) or "the end") + ".")
+    elif pending:
+        lines.append("Still to run: " + ", ".join(pending) + ".")
+    lines += [f"FAILED: study {o.name}: {o.error}" for o in failed]
+    return lines
+
+
+def _json(outcomes, quick: bool, pending, wall_s: float, stopped: bool) -> dict:
+    def comparison(c: Comparison) -> dict:
+        return {"quantity": c.quantity, "unit": c.unit, "bench": _finite(c.bench), "paper": _finite(c.paper),
+                "difference": _finite(c.difference), "tolerance": c.tolerance, "within": c.within, "cause": c.cause}
+
+    return {
+        "quick": quick, "complete": not stopped and not pending, "wall_s": wall_s, "pending": list(pending),
+        "studies": [{"name": o.name, "wall_s": o.wall_s, "error": o.error or None,
+                     "reproductions": [{"paper": r.paper, "item": r.item, "title": r.title, "notes": r.notes,
+                                        "runs": [str(p) for p in r.runs],
+                                        "figures": [str(f.path) for f in r.figures],
+                                        "comparisons": [comparison(c) for c in r.comparisons]}
+                                       for r in o.reproductions]}
+                    for o in outcomes],
+    }
+
+
+def _number(value: float | None) -> str:
+    if value is None or not math.isfinite(value):
+        return "-" if value is None else "undefined"
+    return f"{value:.4g}"
+
+
+def _percent(c: Comparison) -> str:
+    if c.paper is None or c.paper == 0 or not math.isfinite(c.bench):
+        return ""
+    return f"{100 * c.difference / abs(c.paper):+.1f} %"
+
+
+def _verdict(c: Comparison) -> str:
+    return {None: "", True: "within", False: "OUTSIDE"}[c.within] + (
+        f" (±{c.tolerance:g})" if c.tolerance is not None and c.paper is not None else "")
+
+
+def _reproductions(outcomes) -> list[Reproduction]:
+    return [r for o in outcomes for r in o.reproductions]
+
+
+def _relative(out: Path, path: Path) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(out.resolve()))
+    except ValueError:
+        return str(path)
+
+
+HEADER = ("quantity", "bench", "paper", "bench - paper", "%", "", "cause of the difference")
+
+
+def _rows(r: Reproduction) -> list[tuple[str, ...]]:
+    return [(f"{c.quantity} ({c.unit})" if c.unit else c.quantity, _number(c.bench), _number(c.paper),
+             _number(c.difference) if c.paper is not None else "", _percent(c), _verdict(c), c.cause)
+            for c in r.comparisons]
+
+
+def _markdown(out: Path, outcomes, head: list[str]) -> str:
+    lines = ["# Both papers on the bench (hil reproduce)", "", *head, ""]
+    for r in _reproductions(outcomes):
+        lines += [f"## {r.paper}, {r.item}: {r.title}", ""]
+        if r.notes:
+            lines += [r.notes, ""]
+        if r.comparisons:
+            lines += ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
+            lines += ["| " + " | ".join(cell.replace("|", "/") for cell in row) + " |" for row in _rows(r)]
+            lines.append("")
+        lines += [f"![{f.caption}]({_relative(out, f.path)})" for f in r.figures]
+        if r.runs:
+            lines += ["", "Runs: " + ", ".join(f"[{_relative(out, p)}]({_relative(out, p)}/report.md)" for p in r.runs)]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _e(text: str) -> str:
+    return html.escape(str(text))
+
+
+def _html(out: Path, outcomes, head: list[str]) -> str:
+    body = [f"<h1>Both papers on the bench</h1>", *(f'<p class="{"banner" if "INCOMPLETE" in h or "FAILED" in h else ""}">'
+                                                 f"{_e(h)}</p>" for h in head)]
+    items = _reproductions(outcomes)
+    body.append("<ul>" + "".join(f'<li><a href="#r{i}">{_e(r.paper)}, {_e(r.item)}: {_e(r.title)}</a></li>'
+                                 for i, r in enumerate(items)) + "</ul>")
+    for i, r in enumerate(items):
+        body.append(f'<h2 id="r{i}">{_e(r.paper)}, {_e(r.item)}: {_e(r.title)}</h2>')
+        if r.notes:
+            body.append(f"<p>{_e(r.notes)}</p>")
+        if r.comparisons:
+            cells = "".join(f"<th>{_e(h)}</th>" for h in HEADER)
+            rows = "".join("<tr>" + "".join(f'<td{" class=fail" if cell.startswith("OUTSIDE") else ""}>{_e(cell)}</td>'
+                                            for cell in row) + "</tr>" for row in _rows(r))
+            body.append(f"<table><tr>{cells}</tr>{rows}</table>")
+        for f in r.figures:
+            data = base64.b64encode(Path(f.path).read_bytes()).decode("ascii")
+            body.append(f'<figure><img src="data:image/png;base64,{data}" alt="{_e(f.caption)}">'
+                        f"<figcaption>{_e(f.caption)}</figcaption></figure>")
+        if r.runs:
+            body.append("<p>Runs: " + ", ".join(f'<a href="{_e(_relative(out, p))}/report.html">{_e(_relative(out, p))}</a>'
+                                                for p in r.runs) + "</p>")
+    return (f"<!DOCTYPE html><html><head><meta charset=utf-8><title>hil reproduce</title><style>{STYLE}</style>"
+            f"</head><body>{''.join(body)}</body></html>")
