@@ -111,7 +111,8 @@ def test_only_the_registry_imports_a_kind():
 
 def test_no_branch_on_a_kind_name_outside_its_folder():
     """No string literal naming a kind anywhere but in that kind's own folder."""
-    folders = {"speed_loop": "speed_loop", "phase_current": "phase_current", "open_loop": "phase_current"}
+    folders = {"speed_loop": "speed_loop", "phase_current": "phase_current", "open_loop": "phase_current",
+               "foc": "foc"}
     assert set(folders) == set(KINDS)
     for name, path in modules().items():
         literals = {node.value for node in ast.walk(ast.parse(path.read_text()))

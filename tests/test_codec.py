@@ -346,8 +346,8 @@ def test_a_huge_finite_value_saturates(codecs):
 
 
 def test_unknown_messages_and_signals_are_named(codec, codecs):
-    with pytest.raises(DbcError, match=r"hil_bench.dbc has no message 'Feedbak'; did you mean Feedback\? "
-                                       r"its 10 messages: Feedback, .*"):
+    with pytest.raises(DbcError, match=r"hil_bench.dbc has no message 'Feedbak'; did you mean Feedback or FocFeedback\? "
+                                       r"its 14 messages: Feedback, .*"):
         codec.frame("Feedbak")
     with pytest.raises(DbcError, match=r"Feedback has no signal 'Sped'; did you mean Speed\? its 5 signals: Speed, "):
         codec.bounds("Feedback", "Sped")

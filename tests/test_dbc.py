@@ -96,6 +96,39 @@ EXPECTED = {
         "FixedPoint": (54, 1, False, 1, ""),
         "CounterEcho": (56, 8, False, 1, ""),
     }),
+    # The full-FOC mode (Espina et al. Fig. 1): the controller runs the speed PI and both current PIs.
+    "FocReference": (0x0F2, "Bench", 10, "CyclicAndEvent", {
+        "SpeedRef": (0, 24, True, 0.001, "rad/s"),
+        "IqRef": (24, 11, True, 0.01, "A"),
+        "IdRef": (35, 11, True, 0.01, "A"),
+        "LoopMode": (46, 2, False, 1, ""),
+        "Crc": (48, 8, False, 1, ""),
+        "Sequence": (56, 8, False, 1, ""),
+    }),
+    "FocFeedback": (0x102, "Plant", 1, "Cyclic", {
+        "Speed": (0, 24, True, 0.001, "rad/s"),
+        "Iq": (24, 12, True, 0.01, "A"),
+        "Id": (36, 12, True, 0.01, "A"),
+        "Crc": (48, 8, False, 1, ""),
+        "Counter": (56, 8, False, 1, ""),
+    }),
+    "VoltageCommand": (0x103, "Controller", 1, "Event", {
+        "Vd": (0, 16, True, 0.01, "V"),
+        "Vq": (16, 16, True, 0.01, "V"),
+        "ControllerState": (32, 4, False, 1, ""),
+        "Crc": (48, 8, False, 1, ""),
+        "CounterEcho": (56, 8, False, 1, ""),
+    }),
+    "FocTelemetry": (0x182, "Controller", 1, "Event", {
+        "SpeedIntegrator": (0, 16, True, 0.001, "N.m"),
+        "IqRef": (16, 12, True, 0.01, "A"),
+        "IdIntegrator": (28, 10, True, 0.2, "V"),
+        "IqIntegrator": (38, 10, True, 0.2, "V"),
+        "TorqueSaturated": (48, 1, False, 1, ""),
+        "VoltageSaturated": (49, 1, False, 1, ""),
+        "Strategy": (52, 4, False, 1, ""),
+        "CounterEcho": (56, 8, False, 1, ""),
+    }),
 }
 
 ENUMS = {
@@ -111,10 +144,15 @@ ENUMS = {
     ("PhaseVoltageCommand", "ControllerState"): {0: "IDLE", 1: "RUNNING", 2: "FAULT"},
     ("PhaseControllerTelemetry", "Law"): {0: "pi", 1: "pi_conditional", 2: "pi_tracking", 3: "pr",
                                           4: "pr_method1", 5: "pr_method2", 7: "external"},
+    ("FocReference", "LoopMode"): {0: "SPEED", 1: "CURRENT"},
+    ("VoltageCommand", "ControllerState"): {0: "IDLE", 1: "RUNNING", 2: "FAULT"},
+    ("FocTelemetry", "Strategy"): {0: "none", 1: "clamp", 2: "dead_zone", 3: "conditioned", 4: "tracking",
+                                   5: "tracking_gain", 15: "external"},
 }
 
 COUNTERS = {"Sequence", "Counter", "CounterEcho", "Crc"}
-FLAGS = {"TorqueLimited", "VoltageLimited", "Saturated", "SaturatedA", "SaturatedB", "SaturatedC", "FixedPoint"}
+FLAGS = {"TorqueLimited", "VoltageLimited", "Saturated", "SaturatedA", "SaturatedB", "SaturatedC", "FixedPoint",
+         "TorqueSaturated", "VoltageSaturated"}
 
 MESSAGES = list(EXPECTED)
 

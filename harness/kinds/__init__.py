@@ -13,13 +13,14 @@ from types import MappingProxyType
 from typing import Any
 
 from harness.errors import ScenarioError
+from harness.kinds.foc import FOC
 from harness.kinds.phase_current import OPEN_LOOP, PHASE_CURRENT
 from harness.kinds.speed_loop import SPEED_LOOP
 from harness.loop.kind import LoopKind
 from harness.schema import ScenarioHead, apply_overrides, overridden_sha256, plain_value, read_scenario_file
 
 KINDS: MappingProxyType[str, LoopKind] = MappingProxyType(
-    {kind.name: kind for kind in (SPEED_LOOP, PHASE_CURRENT, OPEN_LOOP)})
+    {kind.name: kind for kind in (SPEED_LOOP, PHASE_CURRENT, OPEN_LOOP, FOC)})
 DEFAULT_KIND = SPEED_LOOP.name  # a file that names no kind (the first scenarios did not)
 
 

@@ -65,13 +65,20 @@ class AntiWindupPI(ABC):
     def reset(self, integrator: float = 0.0) -> None:
         self.integrator = float(integrator)
 
-    def update(self, error: float) -> PiOutput:
-        """One sample: output for ``error`` now, then advance the integrator."""
+    def update(self, error: float, achieved_output: float | None = None) -> PiOutput:
+        """One sample: output for ``error`` now, then advance the integrator.
+
+        ``achieved_output``: what the plant actually follows when a limit further down holds it below the
+        saturated output (the full-FOC mode's converter voltage limit: the torque the q current makes);
+        the strategies that look at the saturation (conditioned, tracking) then see it in place of the
+        saturated output. None: the output's own saturation only (Espina et al. Figs. 10-12).
+        """
         integrator = self.integrator
         unsaturated = self.gains.kp_nm_s_per_rad * error + integrator
         output = min(max(unsaturated, -self.output_limit), self.output_limit)
         saturated = output != unsaturated
-        self.integrator = self._next_integrator(error, unsaturated, output)
+        self.integrator = self._next_integrator(
+            error, unsaturated, output if achieved_output is None else achieved_output)
         return PiOutput(output, unsaturated, integrator, saturated)
 
     @abstractmethod

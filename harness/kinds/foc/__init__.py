@@ -1,0 +1,122 @@
+"""The full-FOC loop of Espina et al. Fig. 1: the controller under test runs the speed PI (every anti-windup
+strategy) in cascade with the d and q current PIs of eq (5), and sends the dq voltage reference.
+
+``FocReference`` and ``FocFeedback`` go to the controller, ``VoltageCommand`` and ``FocTelemetry`` come back;
+the plant is the matrix converter's voltage limit and the motor only (``plant/pmsm_motor.py``, eqs (1)-(3) and
+(6)). So the speed anti-windup meets the converter's voltage saturation (Fig. 6), and the current loop can be
+stepped on its own (Fig. 3). The scenario's parser and the speed scores are the speed-loop kind's, by import.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from harness.controllers.foc import FocController
+from harness.controllers.interface import SpeedLaw
+from harness.controllers.speed import STRATEGIES
+from harness.ecu.quantities import Motor
+from harness.errors import LawError
+from harness.kinds.foc import scores
+from harness.kinds.foc.layout import COLUMNS, FRAMES
+from harness.kinds.foc.node import FocControllerNode
+from harness.kinds.foc.scenario import KIND, FocParser, FocScenario
+from harness.kinds.foc.side import FocPlantSide
+from harness.kinds.speed_loop import views as speed_views
+from harness.loop.kind import LoopKind
+from harness.view.series import Series
+
+#: The speed loop's views, with the cascade's voltage references and integrators beside them.
+VIEWS = {
+    **{name: series for name, series in speed_views.VIEWS.items()
+       if name not in ("voltages (V)", "speed PI (N.m)")},
+    "voltages (V)": (
+        Series("controller/vd_command", "vd_command_v", "vd*", "V", compare_shown=False),
+        Series("controller/vq_command", "vq_command_v", "vq*", "V", compare_shown=False),
+        Series("plant/vd", "vd_v", "vd", "V", compare_shown=False),
+        Series("plant/vq", "vq_v", "vq", "V", compare_shown=False),
+        Series("plant/voltage_limit", "voltage_limit_v", "limit", "V", compare_shown=False),
+    ),
+    "speed PI (N.m)": (Series("controller/integrator", "integrator_nm", "integrator", "N.m", compare_share=3),),
+    "current PIs (V)": (
+        Series("controller/id_integrator", "id_integrator_v", "d integrator", "V", compare_shown=False),
+        Series("controller/iq_integrator", "iq_integrator_v", "q integrator", "V", compare_shown=False),
+    ),
+    "voltage saturated": (
+        Series("controller/voltage_saturated", "voltage_saturated", "voltage saturated", "", compare_shown=False),),
+}
+
+
+class Foc(LoopKind):
+    name = KIND
+    frames = FRAMES
+    columns = COLUMNS
+    law_interface = SpeedLaw  # not runnable yet: make_law_node says so
+    strategies = tuple(STRATEGIES)
+    metric_units = scores.METRIC_UNITS
+    series_views = VIEWS
+    end_marks = speed_views.MARKS
+
+    def parse(self, path, raw, sha256) -> FocScenario:
+        return FocParser(path, raw, sha256).scenario()
+
+    def ecu_motor(self, scenario) -> Motor:
+        motor = scenario.plant.motor
+        return Motor(motor.pole_pairs, motor.torque_constant_nm_per_a)
+
+    def make_side(self, scenario, bus, codec, frame_log, trace, **hooks: Any) -> FocPlantSide:
+        return FocPlantSide(scenario, bus, codec, frame_log, trace, **hooks)
+
+    def make_node(self, bus, codec, scenario, strategy, **options: Any) -> FocControllerNode:
+        controller = FocController.from_settings(strategy, scenario.foc)
+        return FocControllerNode(bus, codec, controller, STRATEGIES[strategy].telemetry_id,
+                                 scenario.control_period_s, **options)
+
+    def make_law_node(self, bus, codec, scenario, law, **options: Any):
+        raise LawError("the foc kind runs its reference controllers only: a law of your own for the whole "
+                       "cascade has no interface yet (run it as a controller process on the DBC's frames)")
+
+    def score(self, scenario, strategy, columns, codec) -> dict[str, float]:
+        return scores.score_trace(scenario, columns)
+
+    def paper(self, scenario) -> dict[str, Any]:
+        return {"table": scenario.paper_table, "results": scenario.paper_results,
+                "bus_load": scores.bus_load(scenario.control_period_s)}
+
+    def paper_scores(self, scenario, strategy) -> dict[str, float]:
+        from harness.kinds.speed_loop import scores as speed_scores
+
+        return speed_scores.paper_scores(scenario.paper_results, strategy)
+
+    def table_rows(self, results, paper):
+        return scores.table_rows(results, paper)
+
+    def summary_lines(self, report, table: str) -> list[str]:
+        load = report["paper"]["bus_load"]
+        return [
+            f"## Full FOC, ours ({report['paper']['table'] or 'paper'} in brackets)",
+            "",
+            table,
+            "",
+            "The controller runs the speed PI and both current PIs (Espina et al. Fig. 1) and sends the dq "
+            "voltage; the plant is the converter's voltage limit and the motor. M_p is the absolute overshoot "
+            "(rad/s for the speed, % of the step for iq).",
+            "",
+            f"Bus load at this loop's rate on a real bus: {load['frames_per_period']} frames a period x "
+            f"{load['bits_per_frame']} bits a frame (worst-case stuffing) x {load['rate_hz']:g} Hz = "
+            f"{load['bits_per_s'] / 1e3:.0f} kbit/s: {load['load_pct_at_1000_kbit_s']:.0f} % of 1 Mbit/s, "
+            f"{load['load_pct_at_500_kbit_s']:.0f} % of 500 kbit/s classic CAN.",
+            "",
+        ]
+
+    def headline(self, scenario, mode: str) -> str:
+        return (f"{scenario.paper_table or scenario.name}: {scenario.description} ({mode}, full FOC; ours, paper in "
+                "brackets)")
+
+    def mark_values(self, scenario, metrics, t_end_s):
+        return speed_views.mark_values(scenario, metrics, t_end_s) if scenario.mode == "speed" else {}
+
+    def zoom(self, scenario, results):
+        return speed_views.zoom(scenario, results) if scenario.mode == "speed" else None
+
+
+FOC = Foc()
