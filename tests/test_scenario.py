@@ -135,7 +135,7 @@ def test_profile_steps_apply_from_the_first_tick_at_or_after_their_time():
     ("bundled", "overrides", "message"),
     [
         ("ghoshal_fig2_pi_rollover", {"scenario.kind": "closed_loop"},
-         r"\[scenario\] kind: expected one of speed_loop, phase_current, open_loop, got 'closed_loop'"),
+         r"\[scenario\] kind: expected one of speed_loop, phase_current, open_loop, foc, got 'closed_loop'"),
         ("ghoshal_fig2_pi_rollover", {"scenario.strategies": ["pi_fixed", "clamp"]},
          r"\[scenario\] strategies: expected a non-empty list of distinct strategies from pi_float"),
         ("ghoshal_fig2_pi_rollover", {"stimulus.waveform": "sine"},

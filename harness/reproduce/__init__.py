@@ -9,4 +9,5 @@ runs them in :data:`STUDIES`' order and :mod:`.page` writes ``reproduce.html`` a
 STUDIES = (
     "espina_tables",
     "ghoshal_figures",
+    "espina_foc",
 )
