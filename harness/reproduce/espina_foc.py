@@ -163,7 +163,9 @@ def fig6(context: StudyContext) -> list[Reproduction]:
         saturated_ms = float(result.scores["voltage_saturated_time_s"]) * 1e3
         comparisons.append(Comparison(
             f"{name} M_p at {low_v:g} V (paper column: the same step at {NORMAL_INPUT_V:g} V)", "rad/s", ours, theirs,
-            None, _cause(name, ours, theirs, saturated_ms, limit_v, low.scenario)))
+            None, _cause(name, ours, theirs, saturated_ms, limit_v, low.scenario,
+                         (float(result.scores["saturated_time_s"]) * 1e3,
+                          float(normal.results[name].scores["saturated_time_s"]) * 1e3))))
     for name, result in aware.results.items():
         ours, theirs = float(result.scores["overshoot"]), float(low.results[name].scores["overshoot"])
         comparisons.append(Comparison(
@@ -213,7 +215,8 @@ def fig6(context: StudyContext) -> list[Reproduction]:
     ), bus]
 
 
-def _cause(name: str, ours: float, theirs: float, saturated_ms: float, limit_v: float, scenario) -> str:
+def _cause(name: str, ours: float, theirs: float, saturated_ms: float, limit_v: float, scenario,
+           torque_saturated_ms: tuple[float, float]) -> str:
     base_speed = limit_v / (scenario.plant.motor.magnet_flux_wb * scenario.plant.motor.pole_pairs)
     if name == "none":
         return (f"the integrator runs away at both inputs; at the lower one the speed cannot pass the base speed, "
@@ -224,8 +227,10 @@ def _cause(name: str, ours: float, theirs: float, saturated_ms: float, limit_v: 
     if ours > theirs:
         return (f"the speed PI, saturated by the torque limit only, integrates while the q current is held by the "
                 f"voltage limit ({saturated_ms:.0f} ms): windup the torque-limit reading cannot see")
-    return (f"its integrator is driven by the tracking of u - u_sat, which the voltage limit ({saturated_ms:.0f} ms) "
-            "lengthens: the longer tracking leaves less to overshoot")
+    low_ms, normal_ms = torque_saturated_ms
+    return (f"less, though the voltage is at its limit for {saturated_ms:.0f} ms: its output is at the torque limit "
+            f"{low_ms:.1f} ms against {normal_ms:.1f} ms, and its tracking term (G = 0.5) bleeds the integrator "
+            "over that longer time; this reading is not checked further")
 
 
 def _draw_fig6(path: Path, low, normal, aware, low_v: float, limit_v: float) -> Path:

@@ -118,5 +118,14 @@ class Foc(LoopKind):
     def zoom(self, scenario, results):
         return speed_views.zoom(scenario, results) if scenario.mode == "speed" else None
 
+    def page_figures(self, scenario, report, traces):
+        """The speed loop's figures (the step, the torque command, the integrator) in speed mode; none in
+        current mode (Fig. 3's is the study's, ``hil reproduce``)."""
+        if scenario.mode != "speed":
+            return []
+        from harness.kinds.speed_loop import page  # loaded only when a page is drawn
+
+        return page.page_figures(scenario, report, traces)
+
 
 FOC = Foc()
