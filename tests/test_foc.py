@@ -251,3 +251,62 @@ def test_the_report_states_the_bus_load_of_the_rate(fig6):
     extra = result.timing["bits_per_s"] - load["bits_per_s"] - 2 * 135 / 0.01
     assert 0 <= extra <= 20 * 135 / load_scenario(FIG6).duration_s
     assert "810 % of 1 Mbit/s" in (fig6["120"].folder / "report.md").read_text()
+
+
+# -- the controller's parts ----------------------------------------------------------------------------
+
+def test_current_pis_hold_both_integrators_at_the_voltage_limit():
+    """Conditioned integration (eq (12) on both axes) on the vector limit: the vector is scaled onto the
+    limit, its angle kept, and neither integrator moves; inside the limit both integrate Ki T e."""
+    from harness.controllers.foc import DqCurrentPI
+
+    pi = DqCurrentPI(16.06, 20200.0, 28.3, PERIOD_S)
+    vd, vq, limited = pi.update(0.0, 5.8, 0.0, 0.0)           # Kp x 5.8 A = 93 V > 28.3 V
+    assert limited and math.hypot(vd, vq) == pytest.approx(28.3) and vd == 0.0
+    assert (pi.xd_v, pi.xq_v) == (0.0, 0.0)
+    vd, vq, limited = pi.update(0.1, 1.0, 0.0, 0.0)
+    assert not limited and (vd, vq) == pytest.approx((1.606, 16.06))
+    assert (pi.xd_v, pi.xq_v) == pytest.approx((20200 * PERIOD_S * 0.1, 20200 * PERIOD_S * 1.0))
+
+
+def test_the_speed_pi_told_of_the_achieved_torque():
+    """``achieved_output``: conditioned holds its integrator when the output is not what the plant follows,
+    tracking feeds back u - achieved (eq (13) with the achieved output for u_sat); none ignores it."""
+    from harness.controllers.speed import PiGains, STRATEGIES as S
+
+    gains = PiGains(0.393, 123.0)
+    conditioned = S["conditioned"](gains, 1.6, 1e-4)
+    conditioned.update(1.0, achieved_output=0.2)                # u = 0.393 < 1.6, but the plant makes 0.2
+    assert conditioned.integrator == 0.0
+    conditioned.update(1.0)
+    assert conditioned.integrator == pytest.approx(123.0 * 1e-4)
+    tracking = S["tracking"](gains, 1.6, 1e-4, tracking_time_constant_s=2e-3)
+    tracking.update(1.0, achieved_output=0.2)
+    assert tracking.integrator == pytest.approx(1e-4 * (123.0 - (0.393 - 0.2) / 2e-3))
+    none = S["none"](gains, 1.6, 1e-4)
+    none.update(1.0, achieved_output=0.2)
+    assert none.integrator == pytest.approx(123.0 * 1e-4)
+
+
+def test_the_speed_pi_runs_every_second_tick(fig6):
+    """speed_every_ticks = 2: the speed PI samples at the even ticks, and FocTelemetry's integrator is the one
+    that produced the sample's output (I[k], the PiOutput's): it changes only from an odd tick to the even one
+    after it, never the other way (Fig. 1's outer loop at 10 kHz over the 20 kHz current loop)."""
+    integrator = fig6["120"].results["tracking"].trace["integrator_nm"][:-1]
+    steps = np.flatnonzero(np.diff(integrator))  # index j: tick j to tick j + 1
+    assert steps.size > 100 and (steps % 2 == 1).all()
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    ({"reference.steps": [{"time_s": 0.001, "iq_a": 20.0}]},
+     r"\[reference\] steps\[0\] iq_a: 20 A is beyond what FocReference's IqRef carries"),
+    ({"reference.initial_rad_s": 1.0}, r"\[reference\] initial_rad_s: a current-mode reference starts from initial_a"),
+    ({"controller.speed_every_ticks": 0}, r"\[controller\] speed_every_ticks: expected an integer"),
+    ({"plant.locked_rotor": 1}, r"\[plant\] locked_rotor: expected"),
+])
+def test_bad_full_foc_scenarios_fail_with_one_line(overrides, message):
+    from harness.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match=message) as info:
+        load_scenario(FIG3, overrides)
+    assert "\n" not in str(info.value)
