@@ -27,7 +27,8 @@ from typing import Any
 
 from harness import resources
 from harness.analysis.step import StepScoreSettings
-from harness.controllers.interface import (PhaseCurrentLaw, PhaseOutput, SpeedLaw, check_law, check_picklable,
+from harness.controllers.foc import FocOutput
+from harness.controllers.interface import (FocLaw, PhaseCurrentLaw, PhaseOutput, SpeedLaw, check_law, check_picklable,
                                           law_label, load_law)
 from harness.controllers.speed import PiOutput, PreFilter
 from harness.criteria import Band, Criterion, Outcome, check_band
@@ -260,7 +261,8 @@ def _check_rrd(path: Path, scenario_path: Path) -> None:
 
 
 __all__ = [
-    "Band", "Bench", "BusOptions", "Criterion", "Fault", "HilError", "InputError", "LawError", "Outcome",
+    "Band", "Bench", "BusOptions", "Criterion", "Fault", "FocLaw", "FocOutput", "HilError", "InputError", "LawError",
+    "Outcome",
     "PhaseCurrentLaw", "PhaseOutput", "PiOutput", "PreFilter", "Report", "RunInterrupted", "RunResult", "ScenarioError",
     "Score", "Scores", "SpeedLaw", "StepScoreSettings", "TraceColumns", "ViewerOptions", "check_band",
     "compare", "load_law", "load_scenario", "run",

@@ -248,6 +248,8 @@ def test_the_report_states_the_bus_load_of_the_rate(fig6):
     assert load["load_pct_at_1000_kbit_s"] == pytest.approx(810.0)
     assert load["load_pct_at_500_kbit_s"] == pytest.approx(1620.0)
     result = fig6["120"].results["conditioned"]
+    assert result.scores["bus_load_at_1000_kbit_s_pct"] == pytest.approx(810.0)   # report.json's results
+    assert result.scores["bus_load_at_500_kbit_s_pct"] == pytest.approx(1620.0)
     extra = result.timing["bits_per_s"] - load["bits_per_s"] - 2 * 135 / 0.01
     assert 0 <= extra <= 20 * 135 / load_scenario(FIG6).duration_s
     assert "810 % of 1 Mbit/s" in (fig6["120"].folder / "report.md").read_text()
@@ -310,3 +312,43 @@ def test_bad_full_foc_scenarios_fail_with_one_line(overrides, message):
     with pytest.raises(ScenarioError, match=message) as info:
         load_scenario(FIG3, overrides)
     assert "\n" not in str(info.value)
+
+
+# -- your own cascade --------------------------------------------------------------------------------------
+
+class OwnCascade:
+    """A FocLaw of one's own: the reference cascade behind the interface, answering two floats (no telemetry)."""
+
+    name = "own_cascade"
+
+    def __init__(self, scenario) -> None:
+        from harness.controllers.foc import FocController
+
+        self.controller = FocController.from_settings("conditioned", scenario.foc)
+
+    def reset(self, speed_ref_rad_s: float) -> None:
+        self.controller.reset(speed_ref_rad_s)
+
+    def update(self, speed_ref_rad_s, speed_rad_s, id_a, iq_a):
+        out = self.controller.update(speed_ref_rad_s, speed_rad_s, id_a, iq_a)
+        return out.vd_v, out.vq_v
+
+
+def test_your_own_cascade_runs_as_the_reference_does(tmp_path, fig6):
+    """The same arithmetic behind the FocLaw interface gives the reference strategy's trace to the last bit (both
+    lockstep, both sampled by the same frames); without telemetry its integrator column stays empty."""
+    scenario = load_scenario(FIG6, INPUT_120_V)
+    own = Bench(tmp_path, rrd=False, page=False).run(scenario, OwnCascade(scenario))
+    reference = fig6["120"].results["conditioned"].trace
+    assert own.complete and np.array_equal(own.trace["speed_rad_s"], reference["speed_rad_s"])
+    assert np.array_equal(own.trace["vq_command_v"][:-1], reference["vq_command_v"][:-1])
+    assert np.isnan(own.trace["integrator_nm"]).all()
+
+
+def test_a_speed_law_is_refused_before_the_run(tmp_path):
+    from examples.laws.back_calculation import from_scenario
+    from harness.errors import LawError
+
+    scenario = load_scenario(FIG6)
+    with pytest.raises(LawError, match="does not take what a FocLaw's does"):
+        Bench(tmp_path, rrd=False, page=False).run(scenario, from_scenario(scenario))

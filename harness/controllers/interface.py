@@ -26,6 +26,7 @@ import re
 import sys
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
+from harness.controllers.foc import FocOutput
 from harness.controllers.speed.base import PiOutput
 from harness.errors import LawError
 
@@ -49,6 +50,26 @@ class SpeedLaw(Protocol):
 
     def update(self, speed_ref_rad_s: float, speed_rad_s: float) -> float | PiOutput:
         """One sample: the torque command in N.m (or it with its telemetry)."""
+
+
+@runtime_checkable
+class FocLaw(Protocol):
+    """The whole cascade of Espina et al. Fig. 1, the speed PI over the d and q current PIs (``kind = "foc"``).
+
+    ``update`` is one sample of the current loop, every control period: the speed reference in rad/s
+    (``FocReference.SpeedRef``), the measured speed in rad/s and the d and q currents in A (``FocFeedback``), and
+    it returns the dq voltage reference in V (``VoltageCommand.Vd``, ``Vq``: the converter scales a vector beyond
+    its limit onto it) as two floats, or as a :class:`~harness.controllers.foc.FocOutput` to send its telemetry
+    too (``FocTelemetry``: the three integrators, iq*, the saturation flags). Speed mode only: in current mode
+    (Fig. 3) the bench runs its reference controllers.
+    """
+
+    def reset(self, speed_ref_rad_s: float) -> None:
+        """Clear the controller's state (START, RESET); the newest speed reference is given."""
+
+    def update(self, speed_ref_rad_s: float, speed_rad_s: float, id_a: float,
+               iq_a: float) -> tuple[float, float] | FocOutput:
+        """One sample: the dq voltage reference in V (or it with its telemetry)."""
 
 
 class PhaseOutput(NamedTuple):
@@ -96,6 +117,26 @@ def speed_telemetry(out: PiOutput) -> tuple[float, float, float, bool]:
     return float(out.output), float(out.unsaturated_output), float(out.integrator), bool(out.saturated)
 
 
+def dq_commands_v(value: Any) -> tuple[float, float]:
+    """A FOC law's answer (two finite floats: vd, vq in V); LawError (one line) for anything else."""
+    try:
+        vd, vq = value
+        if _finite(vd) and _finite(vq):
+            return float(vd), float(vq)
+    except (TypeError, ValueError):
+        pass
+    raise LawError(f"the controller's update returned {value!r}: expected the dq voltage reference, two finite "
+                   "numbers in V, or a FocOutput")
+
+
+def foc_telemetry(out: FocOutput) -> FocOutput:
+    """A FOC law's FocOutput checked: every number finite; LawError (one line)."""
+    if not all(_finite(value) for value in out[:6]):
+        raise LawError(f"the controller's update returned {out!r}: a FocOutput's voltages, iq_ref and integrators "
+                       "must be finite numbers")
+    return out
+
+
 def phase_commands_v(value: Any, what: str = "three finite phase voltages in V or a PhaseOutput") -> tuple[float, float, float]:
     """Three finite floats (a phase law's voltages, V); LawError (one line) naming ``what`` was expected."""
     try:
@@ -121,7 +162,9 @@ def phase_telemetry(out: PhaseOutput) -> tuple[tuple[float, float, float], tuple
 
 
 #: what ``reset`` is called with, by interface (a phase law handed to a speed loop fails here, not at START)
-RESET_ARGUMENTS = {"SpeedLaw": (0.0,), "PhaseCurrentLaw": ()}
+RESET_ARGUMENTS = {"SpeedLaw": (0.0,), "PhaseCurrentLaw": (), "FocLaw": (0.0,)}
+#: what ``update`` is called with, by interface (two arguments unless named here)
+UPDATE_ARGUMENTS = {"FocLaw": (0.0, 0.0, 0.0, 0.0)}
 
 
 def check_law(law: Any, interface: type) -> None:
@@ -131,7 +174,8 @@ def check_law(law: Any, interface: type) -> None:
     if missing:
         raise LawError(f"{type(law).__name__} is not a {interface.__name__}: it has no "
                        f"{' or '.join(missing)} method (harness.controllers.interface)")
-    for name, arguments in (("reset", RESET_ARGUMENTS[interface.__name__]), ("update", (0.0, 0.0))):
+    for name, arguments in (("reset", RESET_ARGUMENTS[interface.__name__]),
+                            ("update", UPDATE_ARGUMENTS.get(interface.__name__, (0.0, 0.0)))):
         try:
             inspect.signature(getattr(law, name)).bind(*arguments)
         except TypeError as err:

@@ -25,6 +25,10 @@ INPUT_V = "plant.converter.input_line_voltage_rms_v"
 NORMAL_INPUT_V = 120.0  # plant.params.ConverterParameters' default: Tables II and III
 AWARE = ("conditioned", "tracking", "tracking_gain")  # the strategies that use the saturation
 QUICK_DURATION_S = 0.1  # past every anti-windup strategy's settling at 40 V (67 ms), not past `none`'s
+#: The full-FOC loop's frames a period (FocFeedback, FocTelemetry, VoltageCommand: docs/protocol.md) and their
+#: worst-case length, 8 data bytes and an 11-bit id (harness.record.timing.classic_frame_bits)
+FRAMES_PER_PERIOD = 3
+BITS_PER_FRAME = 135
 
 
 def study(context: StudyContext) -> list[Reproduction]:
@@ -173,8 +177,11 @@ def fig6(context: StudyContext) -> list[Reproduction]:
             theirs, None, "fed k_t iq, the torque the q current makes, as its saturated output while the current "
             "PIs are at the voltage limit, it stops integrating an error it cannot act on"))
     figure = _draw_fig6(context.folder("fig6") / "fig6_voltage_windup.png", low, normal, aware, low_v, limit_v)
-    load = low.data["paper"]["bus_load"]
-    measured = low.results["conditioned"].timing
+    measured = low.results["conditioned"]
+    load = {"frames_per_period": FRAMES_PER_PERIOD, "bits_per_frame": BITS_PER_FRAME,
+            "rate_hz": 1 / low.scenario.control_period_s, "bits_per_s": float(measured.scores["bus_bits_per_s"]),
+            "load_pct_at_1000_kbit_s": float(measured.scores["bus_load_at_1000_kbit_s_pct"]),
+            "load_pct_at_500_kbit_s": float(measured.scores["bus_load_at_500_kbit_s_pct"])}
     highest_hz = 1e6 / (load["frames_per_period"] * load["bits_per_frame"])
     ticks = round(0.02 * highest_hz)
     at_highest = step_scores(np.arange(ticks) / highest_hz, sampled(low.scenario.plant, 1 / highest_hz, ticks), 1.0)
@@ -185,7 +192,7 @@ def fig6(context: StudyContext) -> list[Reproduction]:
                        f"{load['bits_per_frame']} bits (8 bytes, worst-case stuffing) x {load['rate_hz']:g} Hz"),
             Comparison("bus load at 500 kbit/s", "%", load["load_pct_at_500_kbit_s"]),
             Comparison("bits/s counted by the bench (a whole run, the 10 ms frames too)", "kbit/s",
-                       measured["bits_per_s"] / 1e3, load["bits_per_s"] / 1e3, None,
+                       measured.timing["bits_per_s"] / 1e3, load["bits_per_s"] / 1e3, None,
                        "the reference and PlantStatus every 10 ms add 27 kbit/s; PlantStatus on each change of the "
                        "converter's VoltageLimited flag (it toggles at the limit) and the run's ends the rest"),
             Comparison("highest current-loop rate 1 Mbit/s carries (3 frames a period)", "kHz", highest_hz / 1e3),

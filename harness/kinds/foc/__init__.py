@@ -12,13 +12,13 @@ from __future__ import annotations
 from typing import Any
 
 from harness.controllers.foc import FocController
-from harness.controllers.interface import SpeedLaw
+from harness.controllers.interface import FocLaw
 from harness.controllers.speed import STRATEGIES
 from harness.ecu.quantities import Motor
 from harness.errors import LawError
 from harness.kinds.foc import scores
 from harness.kinds.foc.layout import COLUMNS, FRAMES
-from harness.kinds.foc.node import FocControllerNode
+from harness.kinds.foc.node import FocControllerNode, FocLawNode
 from harness.kinds.foc.scenario import KIND, FocParser, FocScenario
 from harness.kinds.foc.side import FocPlantSide
 from harness.kinds.speed_loop import views as speed_views
@@ -50,7 +50,7 @@ class Foc(LoopKind):
     name = KIND
     frames = FRAMES
     columns = COLUMNS
-    law_interface = SpeedLaw  # not runnable yet: make_law_node says so
+    law_interface = FocLaw
     strategies = tuple(STRATEGIES)
     metric_units = scores.METRIC_UNITS
     series_views = VIEWS
@@ -71,16 +71,17 @@ class Foc(LoopKind):
         return FocControllerNode(bus, codec, controller, STRATEGIES[strategy].telemetry_id,
                                  scenario.control_period_s, **options)
 
-    def make_law_node(self, bus, codec, scenario, law, **options: Any):
-        raise LawError("the foc kind runs its reference controllers only: a law of your own for the whole "
-                       "cascade has no interface yet (run it as a controller process on the DBC's frames)")
+    def make_law_node(self, bus, codec, scenario, law, **options: Any) -> FocLawNode:
+        if scenario.mode != "speed":
+            raise LawError("a controller of your own runs the whole cascade from the speed reference (FocLaw): "
+                           "a current-mode scenario (reference mode \"current\") runs the reference controllers only")
+        return FocLawNode(bus, codec, law, scenario.control_period_s, **options)
 
     def score(self, scenario, strategy, columns, codec) -> dict[str, float]:
         return scores.score_trace(scenario, columns)
 
     def paper(self, scenario) -> dict[str, Any]:
-        return {"table": scenario.paper_table, "results": scenario.paper_results,
-                "bus_load": scores.bus_load(scenario.control_period_s)}
+        return {"table": scenario.paper_table, "results": scenario.paper_results}
 
     def paper_scores(self, scenario, strategy) -> dict[str, float]:
         from harness.kinds.speed_loop import scores as speed_scores
@@ -91,7 +92,7 @@ class Foc(LoopKind):
         return scores.table_rows(results, paper)
 
     def summary_lines(self, report, table: str) -> list[str]:
-        load = report["paper"]["bus_load"]
+        load = scores.bus_load(report["scenario"]["control_period_s"])
         return [
             f"## Full FOC, ours ({report['paper']['table'] or 'paper'} in brackets)",
             "",

@@ -16,7 +16,8 @@ from types import MappingProxyType
 
 import can
 
-from harness.controllers.foc import FocController
+from harness.controllers.foc import FocController, FocOutput
+from harness.controllers.interface import FocLaw, check_law, dq_commands_v, foc_telemetry
 from harness.kinds.foc.layout import FRAMES
 from harness.loop.node import NodeBase
 from harness.wire.codec import Codec
@@ -50,6 +51,9 @@ class FocControllerNode(NodeBase):
     def _answer(self, controller: FocController, feedback: dict[str, float], counter: float) -> list[can.Message]:
         out = controller.update(self.speed_ref_rad_s, feedback["Speed"], feedback["Id"], feedback["Iq"],
                                 self.current_refs_a)
+        return self._frames(out, counter)
+
+    def _frames(self, out: FocOutput, counter: float) -> list[can.Message]:
         return [
             self._telemetry.encode({
                 "SpeedIntegrator": out.speed_integrator_nm, "IqRef": out.iq_ref_a,
@@ -63,3 +67,24 @@ class FocControllerNode(NodeBase):
     def _warm_up(self) -> None:
         probe = self._feedback.encode({"Speed": 0.0, "Iq": 0.0, "Id": 0.0, "Counter": 0})
         self._answer(copy.deepcopy(self.controller), self._feedback.decode(probe), 0)
+
+
+class FocLawNode(FocControllerNode):
+    """Your own cascade (:class:`~harness.controllers.interface.FocLaw`) behind the same node: its answer two
+    floats (the dq voltage alone) or a FocOutput (with the telemetry), reported as strategy ``external``. No
+    warm-up: a law of yours need not be copyable."""
+
+    def __init__(self, bus: can.BusABC, codec: Codec, law: FocLaw, period_s: float, **options) -> None:
+        check_law(law, FocLaw)
+        super().__init__(bus, codec, law, codec.frame("FocTelemetry").choice("Strategy", "external"), period_s,
+                         **options)
+
+    def _answer(self, controller, feedback: dict[str, float], counter: float) -> list[can.Message]:
+        out = controller.update(self.speed_ref_rad_s, feedback["Speed"], feedback["Id"], feedback["Iq"])
+        if isinstance(out, FocOutput):
+            return self._frames(foc_telemetry(out), counter)
+        vd_v, vq_v = dq_commands_v(out)
+        return [self._command({"Vd": vd_v, "Vq": vq_v}, counter)]
+
+    def _warm_up(self) -> None:
+        pass

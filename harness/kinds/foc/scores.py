@@ -19,8 +19,10 @@ CURRENT_KEYS = {
     "current_rise_time_s": "s", "current_peak_time_s": "s", "current_overshoot_a": "A", "current_overshoot_pct": "%",
     "current_settling_time_s": "s", "current_final_value_a": "A",
 }
+#: What the loop's rate needs of a real classic CAN bus (:func:`bus_load`), in every result.
+BUS_KEYS = {"bus_bits_per_s": "bit/s", "bus_load_at_1000_kbit_s_pct": "%", "bus_load_at_500_kbit_s_pct": "%"}
 #: Every result has all of these keys (NaN where a score does not apply to the scenario's mode).
-METRIC_UNITS = {**speed_scores.METRIC_UNITS, **CURRENT_KEYS, "voltage_saturated_time_s": "s"}
+METRIC_UNITS = {**speed_scores.METRIC_UNITS, **CURRENT_KEYS, "voltage_saturated_time_s": "s", **BUS_KEYS}
 
 #: Fig. 3's rows (current mode): (label, key, scale to the table's unit).
 CURRENT_ROWS = (
@@ -39,6 +41,9 @@ BITRATES_BIT_S = (1_000_000, 500_000)
 def score_trace(scenario, columns: Mapping[str, np.ndarray]) -> dict[str, float]:
     """The run's scores; NaN where undefined (the speed step's in current mode and the other way round)."""
     scores = dict.fromkeys(METRIC_UNITS, math.nan)
+    load = bus_load(scenario.control_period_s)
+    scores.update(bus_bits_per_s=load["bits_per_s"], bus_load_at_1000_kbit_s_pct=load["load_pct_at_1000_kbit_s"],
+                  bus_load_at_500_kbit_s_pct=load["load_pct_at_500_kbit_s"])
     t_s = columns["t_s"]
     in_window = t_s >= scenario.step_time_s
     if in_window.sum() < 2:
