@@ -352,3 +352,19 @@ def test_a_speed_law_is_refused_before_the_run(tmp_path):
     scenario = load_scenario(FIG6)
     with pytest.raises(LawError, match="does not take what a FocLaw's does"):
         Bench(tmp_path, rrd=False, page=False).run(scenario, from_scenario(scenario))
+
+
+@pytest.mark.parametrize("name", [FIG3, FIG6])
+def test_every_view_is_of_a_column_the_trace_has(name):
+    """The rerun recorder logs each view's column from the trace (a column it lacks fails the recorder)."""
+    from harness.kinds import kind_of
+
+    scenario = load_scenario(name)
+    kind = kind_of(scenario)
+    columns = [series.column for views in kind.views(scenario).values() for series in views]
+    assert columns and set(columns) <= set(kind.columns)
+
+
+def test_a_run_is_recorded_for_rerun(tmp_path):
+    result = Bench(tmp_path, rrd=True, page=False).run(FIG3, "conditioned")
+    assert result.complete and (result.files["folder"] / "trace.rrd").stat().st_size > 10_000

@@ -25,9 +25,10 @@ from harness.kinds.speed_loop import views as speed_views
 from harness.loop.kind import LoopKind
 from harness.view.series import Series
 
-#: The speed loop's views, with the cascade's voltage references and integrators beside them.
+#: The speed loop's views (the series whose columns this trace has), with the cascade's voltage references and
+#: integrators beside them.
 VIEWS = {
-    **{name: series for name, series in speed_views.VIEWS.items()
+    **{name: tuple(s for s in series if s.column in COLUMNS) for name, series in speed_views.VIEWS.items()
        if name not in ("voltages (V)", "speed PI (N.m)")},
     "voltages (V)": (
         Series("controller/vd_command", "vd_command_v", "vd*", "V", compare_shown=False),
@@ -43,6 +44,18 @@ VIEWS = {
     ),
     "voltage saturated": (
         Series("controller/voltage_saturated", "voltage_saturated", "voltage saturated", "", compare_shown=False),),
+}
+
+#: Current mode (Fig. 3): the q current in the compare, over the reference in force; the speed (0) hidden.
+CURRENT_MODE_VIEWS = {
+    **{name: series for name, series in VIEWS.items() if name not in ("speed (rad/s)", "currents (A)")},
+    "currents (A)": (
+        Series("controller/iq_ref", "iq_ref_a", "iq reference", "A", in_compare=False, common=True,
+               drawn_on="plant/iq"),
+        Series("plant/iq", "iq_a", "iq", "A", compare_share=5),
+        Series("plant/id", "id_a", "id", "A", compare_shown=False),
+    ),
+    "speed (rad/s)": (Series("plant/speed", "speed_rad_s", "speed", "rad/s", compare_shown=False),),
 }
 
 
@@ -112,6 +125,12 @@ class Foc(LoopKind):
     def headline(self, scenario, mode: str) -> str:
         return (f"{scenario.paper_table or scenario.name}: {scenario.description} ({mode}, full FOC; ours, paper in "
                 "brackets)")
+
+    def views(self, scenario):
+        return VIEWS if scenario.mode == "speed" else CURRENT_MODE_VIEWS
+
+    def marks(self, scenario):
+        return speed_views.MARKS if scenario.mode == "speed" else ()
 
     def mark_values(self, scenario, metrics, t_end_s):
         return speed_views.mark_values(scenario, metrics, t_end_s) if scenario.mode == "speed" else {}
