@@ -1,34 +1,67 @@
 """Espina et al. Tables II and III (the 100 rad/s step at no load and at full load, Fig. 13's strategies):
-every strategy's t_r, t_p, M_p and t_s(0.5 %) beside the paper's."""
+every strategy's t_r, t_p, M_p and t_s(0.5 %) beside the paper's, and how much of each difference the
+bench's sampling causes.
+
+The paper's loops are continuous; the bench's speed loop is sampled at 100 us with one period of command
+delay. Each table is run a second time at 20 us without delay (the near-continuous loop): the difference
+between the two runs is what the sampling causes, the rest of the difference to the paper is the model and
+the readings the paper does not print (the espina_fits study fits them).
+"""
 
 from __future__ import annotations
 
-from harness.kinds.speed_loop.scores import TABLE_ROWS
+import math
+
 from harness.reproduce.items import ESPINA, Comparison, Reproduction, StudyContext
 
-#: (scenario, the paper's item, title, the measured cause of the differences)
+#: (scenario, the paper's item, title)
 TABLES = (
-    ("espina_table2_no_load", "Table II", "the 100 rad/s step at no load", ""),
-    ("espina_table3_full_load", "Table III", "the 100 rad/s step at full load (0.64 N.m)", ""),
+    ("espina_table2_no_load", "Table II", "the 100 rad/s step at no load"),
+    ("espina_table3_full_load", "Table III", "the 100 rad/s step at full load (0.64 N.m)"),
 )
-#: Tolerances of the comparison, in the paper's units: half a unit of the paper's last printed digit for the
-#: times would be 0.05 ms; the paper's loops are continuous and the bench's sampled at 100 us with one period
-#: of command delay, so a time is accepted within 2 periods (0.2 ms) and M_p within 0.5 rad/s.
-TOLERANCE = {"rise_time_ms": 0.2, "peak_time_ms": 0.2, "overshoot_rad_s": 0.5, "settling_time_ms": 0.2}
+#: The tables' rows: (the paper's symbol, the score, its scale to the paper's unit, the paper's unit).
+ROWS = (("t_r", "rise_time_s", 1e3, "ms"), ("t_p", "peak_time_s", 1e3, "ms"), ("M_p", "overshoot", 1.0, "rad/s"),
+        ("t_s", "settling_time_s", 1e3, "ms"))
+#: The near-continuous loop: a fifth of the scenarios' 100 us period, no command delay.
+CONTINUOUS = {"scenario.control_period_s": 2e-5, "scenario.command_delay_periods": 0}
+#: What the paper leaves unprinted for each strategy, which the rest of a difference comes from.
+READINGS = {
+    "dead_zone": "the dead zone's limit and gain, not printed (espina_fits)",
+    "tracking": "the tracking time constant T_t, not printed (espina_fits)",
+    "tracking_gain": "T_t and eq (14)'s gain G, not printed (espina_fits)",
+    "conditioned": "no reading of its own: the torque limit (not printed, espina_fits) and the model",
+}
 
 
 def study(context: StudyContext) -> list[Reproduction]:
     found = []
-    for name, item, title, cause in TABLES:
-        report = context.bench("tables").compare(name)
-        paper = report.data["paper"].get("results", {})
+    for name, item, title in TABLES:
+        bench = context.bench("tables")
+        report = bench.compare(name)
+        strategies = [s for s, result in report.results.items() if result.paper.rise_time_s.defined]
+        continuous = bench.compare(name, strategies, overrides=CONTINUOUS, folder=report.folder.with_name(
+            report.folder.name + "-20us"))
         comparisons = []
         for strategy, result in report.results.items():
-            for label, key, scale, paper_key in TABLE_ROWS:
-                paper_value = paper.get(strategy, {}).get(paper_key)
-                comparisons.append(Comparison(
-                    f"{strategy} {label.split(' ')[0]}", label.split(" ")[-1].strip("()"),
-                    float(result.scores[key]) * scale, paper_value,
-                    TOLERANCE[paper_key] if paper_value is not None else None, cause))
-        found.append(Reproduction(ESPINA, item, title, tuple(comparisons), runs=(report.folder,)))
+            for symbol, key, scale, unit in ROWS:
+                ours = float(result.scores[key]) * scale
+                paper_value = float(result.paper[key]) * scale if result.paper[key].defined else None
+                cause = ""
+                if paper_value is not None:
+                    near = float(continuous.results[strategy].scores[key]) * scale
+                    cause = _cause(ours, near, paper_value, READINGS[strategy])
+                comparisons.append(Comparison(f"{strategy} {symbol}", unit, ours, paper_value, cause=cause))
+        found.append(Reproduction(
+            ESPINA, item, title, tuple(comparisons), runs=(report.folder, continuous.folder),
+            notes="Scored as the paper's table: t_r from 0 to 100 % of the step, t_s into the 0.5 % band of the "
+                  "commanded 100 rad/s. 'none' and 'clamp' are not in the paper's table. Each cause splits the "
+                  "difference into the part the bench's 100 us sampling with one period of delay makes (the "
+                  "same step at 20 us without delay) and the rest."))
     return found
+
+
+def _cause(ours: float, near_continuous: float, paper: float, reading: str) -> str:
+    if not (math.isfinite(ours) and math.isfinite(near_continuous)):
+        return ""
+    return (f"{ours - near_continuous:+.2f} from the sampling (at 20 us, no delay: {near_continuous:.2f}); "
+            f"{near_continuous - paper:+.2f} from {reading}")

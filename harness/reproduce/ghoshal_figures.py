@@ -3,7 +3,7 @@ beside the numbers the paper prints or its closed forms give."""
 
 from __future__ import annotations
 
-from harness.reproduce.items import GHOSHAL, Reproduction, StudyContext
+from harness.reproduce.items import Reproduction, StudyContext
 
 
 def study(context: StudyContext) -> list[Reproduction]:

@@ -93,3 +93,13 @@ class StudyContext:
     def bench(self, name: str, **options: Any):
         """A bench writing into ``out/name`` (``options`` are ``Bench``'s fields)."""
         return self.make_bench(self.folder(name), **options)
+
+
+@dataclass(frozen=True)
+class StudyOutcome:
+    """One study's reproductions, its wall time, and its error if it failed."""
+
+    name: str
+    reproductions: tuple[Reproduction, ...]
+    wall_s: float
+    error: str = ""

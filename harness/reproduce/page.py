@@ -10,13 +10,8 @@ import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
-
 from harness.report_page import STYLE
-from harness.reproduce.items import Comparison, Reproduction
-
-if TYPE_CHECKING:
-    from harness.reproduce.runner import StudyOutcome
+from harness.reproduce.items import Comparison, Reproduction, StudyOutcome
 
 PAGE_HTML, PAGE_MD, PAGE_JSON = "reproduce.html", "reproduce.md", "reproduce.json"
 
@@ -25,7 +20,7 @@ def write_pages(out: Path, outcomes: Sequence[StudyOutcome], *, quick: bool, pen
                 stopped: bool = False) -> None:
     """The three files into ``out`` (written whole each time: a reader never sees half a page)."""
     head = _status(outcomes, quick, pending, wall_s, stopped)
-    _write(out / PAGE_JSON, json.dumps(_json(outcomes, quick, pending, wall_s, stopped), indent=2, allow_nan=False,
+    _write(out / PAGE_JSON, json.dumps(_json(out, outcomes, quick, pending, wall_s, stopped), indent=2, allow_nan=False,
                                        default=_no_nan))
     _write(out / PAGE_MD, _markdown(out, outcomes, head))
     _write(out / PAGE_HTML, _html(out, outcomes, head))
@@ -57,7 +52,7 @@ def _status(outcomes, quick: bool, pending: Sequence[str], wall_s: float, stoppe
     return lines
 
 
-def _json(outcomes, quick: bool, pending, wall_s: float, stopped: bool) -> dict:
+def _json(out: Path, outcomes, quick: bool, pending, wall_s: float, stopped: bool) -> dict:
     def comparison(c: Comparison) -> dict:
         return {"quantity": c.quantity, "unit": c.unit, "bench": _finite(c.bench), "paper": _finite(c.paper),
                 "difference": _finite(c.difference), "tolerance": c.tolerance, "within": c.within, "cause": c.cause}
@@ -66,8 +61,8 @@ def _json(outcomes, quick: bool, pending, wall_s: float, stopped: bool) -> dict:
         "quick": quick, "complete": not stopped and not pending, "wall_s": wall_s, "pending": list(pending),
         "studies": [{"name": o.name, "wall_s": o.wall_s, "error": o.error or None,
                      "reproductions": [{"paper": r.paper, "item": r.item, "title": r.title, "notes": r.notes,
-                                        "runs": [str(p) for p in r.runs],
-                                        "figures": [str(f.path) for f in r.figures],
+                                        "runs": [_relative(out, p) for p in r.runs],
+                                        "figures": [_relative(out, f.path) for f in r.figures],
                                         "comparisons": [comparison(c) for c in r.comparisons]}
                                        for r in o.reproductions]}
                     for o in outcomes],
@@ -123,9 +118,16 @@ def _markdown(out: Path, outcomes, head: list[str]) -> str:
             lines.append("")
         lines += [f"![{f.caption}]({_relative(out, f.path)})" for f in r.figures]
         if r.runs:
-            lines += ["", "Runs: " + ", ".join(f"[{_relative(out, p)}]({_relative(out, p)}/report.md)" for p in r.runs)]
+            lines += ["", "Runs: " + ", ".join(f"[{_relative(out, p)}]({_relative(out, Path(p) / 'report.md')})"
+                                             for p in r.runs)]
         lines.append("")
     return "\n".join(lines)
+
+
+def _report(folder: Path) -> Path:
+    """A run folder's report.html, or its report.md where the page was not drawn."""
+    page = Path(folder) / "report.html"
+    return page if page.exists() else Path(folder) / "report.md"
 
 
 def _e(text: str) -> str:
@@ -133,8 +135,9 @@ def _e(text: str) -> str:
 
 
 def _html(out: Path, outcomes, head: list[str]) -> str:
-    body = [f"<h1>Both papers on the bench</h1>", *(f'<p class="{"banner" if "INCOMPLETE" in h or "FAILED" in h else ""}">'
-                                                 f"{_e(h)}</p>" for h in head)]
+    body = ["<h1>Both papers on the bench</h1>"]
+    body += [f'<p class="banner">{_e(h)}</p>' if h.startswith(("INCOMPLETE", "FAILED")) else f"<p>{_e(h)}</p>"
+             for h in head]
     items = _reproductions(outcomes)
     body.append("<ul>" + "".join(f'<li><a href="#r{i}">{_e(r.paper)}, {_e(r.item)}: {_e(r.title)}</a></li>'
                                  for i, r in enumerate(items)) + "</ul>")
@@ -152,7 +155,7 @@ def _html(out: Path, outcomes, head: list[str]) -> str:
             body.append(f'<figure><img src="data:image/png;base64,{data}" alt="{_e(f.caption)}">'
                         f"<figcaption>{_e(f.caption)}</figcaption></figure>")
         if r.runs:
-            body.append("<p>Runs: " + ", ".join(f'<a href="{_e(_relative(out, p))}/report.html">{_e(_relative(out, p))}</a>'
-                                                for p in r.runs) + "</p>")
+            links = (f'<a href="{_e(_relative(out, _report(p)))}">{_e(_relative(out, p))}</a>' for p in r.runs)
+            body.append("<p>Runs: " + ", ".join(links) + "</p>")
     return (f"<!DOCTYPE html><html><head><meta charset=utf-8><title>hil reproduce</title><style>{STYLE}</style>"
             f"</head><body>{''.join(body)}</body></html>")

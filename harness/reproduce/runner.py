@@ -7,25 +7,14 @@ import importlib
 import logging
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
-from harness.errors import HilError, InputError
+from harness.errors import HilError, InputError, RunInterrupted
 from harness.reproduce import STUDIES
-from harness.reproduce.items import Reproduction, StudyContext
+from harness.reproduce.items import StudyContext, StudyOutcome
 from harness.reproduce.page import write_pages
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class StudyOutcome:
-    """One study's reproductions, its wall time, and its error if it failed."""
-
-    name: str
-    reproductions: tuple[Reproduction, ...]
-    wall_s: float
-    error: str = ""
 
 
 def check_studies(names: Sequence[str]) -> list[str]:
@@ -59,6 +48,8 @@ def reproduce(out: Path, *, quick: bool = False, studies: Sequence[str] = ()) ->
             try:
                 found = tuple(module.study(context))
                 outcomes.append(StudyOutcome(name, found, time.monotonic() - begun))
+            except RunInterrupted:
+                raise
             except HilError as err:
                 log.warning("reproduce: %s failed: %s", name, err)
                 outcomes.append(StudyOutcome(name, (), time.monotonic() - begun, error=str(err)))

@@ -1,0 +1,110 @@
+"""hil reproduce (harness.reproduce): every study's numbers on one page, each the bench's run's own and the
+paper's from the scenario file; bad input is one line; a stop keeps the page, marked incomplete."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import tomllib
+from html.parser import HTMLParser
+
+import pytest
+from conftest import ROOT, run_hil, signal_mid_run
+
+from harness.cli import EXIT_INTERRUPTED, EXIT_USAGE
+from harness.reproduce import STUDIES
+from harness.reproduce.page import PAGE_HTML, PAGE_JSON, PAGE_MD
+from harness.reproduce.runner import reproduce
+
+#: Table II/III's rows: the paper's key in the scenario file, report.json's key and its scale to the paper's unit.
+ROWS = {"t_r": ("rise_time_ms", "rise_time_s", 1e3), "t_p": ("peak_time_ms", "peak_time_s", 1e3),
+        "M_p": ("overshoot_rad_s", "overshoot", 1.0), "t_s": ("settling_time_ms", "settling_time_s", 1e3)}
+
+
+class Headings(HTMLParser):
+    def __init__(self) -> None:
+        super().__init__()
+        self.h2: list[str] = []
+        self.images = 0
+        self._in_h2 = False
+
+    def handle_starttag(self, tag, attrs):
+        self._in_h2 = tag == "h2"
+        self.images += tag == "img" and dict(attrs).get("src", "").startswith("data:image/png;base64,")
+
+    def handle_data(self, data):
+        if self._in_h2:
+            self.h2.append(data)
+            self._in_h2 = False
+
+
+def test_the_tables_study_gives_each_runs_scores_beside_the_scenario_files_paper_values(tmp_path):
+    outcomes = reproduce(tmp_path, quick=True, studies=["espina_tables"])
+    assert [o.name for o in outcomes] == ["espina_tables"] and not outcomes[0].error
+    page = json.loads((tmp_path / PAGE_JSON).read_text())
+    assert page["complete"] and page["quick"]
+    items = page["studies"][0]["reproductions"]
+    assert [r["item"] for r in items] == ["Table II", "Table III"]
+    for item, name in zip(items, ("espina_table2_no_load", "espina_table3_full_load")):
+        paper = tomllib.loads((ROOT / "scenarios" / f"{name}.toml").read_text())["paper"]["results"]
+        run, near_continuous = item["runs"]
+        results = json.loads((tmp_path / run / "report.json").read_text())["results"]
+        continuous = json.loads((tmp_path / near_continuous / "report.json").read_text())
+        near_scenario = continuous["scenario"]
+        assert (near_scenario["control_period_s"], near_scenario["command_delay_periods"]) == (2e-5, 0)
+        assert len(item["comparisons"]) == 4 * len(results)
+        for c in item["comparisons"]:
+            strategy, label = c["quantity"].split(" ")
+            paper_key, key, scale = ROWS[label]
+            ours = results[strategy][key]  # null: undefined (none's settling)
+            assert c["bench"] == (None if ours is None else pytest.approx(ours * scale, rel=1e-12))
+            printed = paper.get(strategy, {}).get(paper_key)
+            assert c["paper"] == (None if printed is None else pytest.approx(printed, rel=1e-12))
+            if c["paper"] is not None and c["bench"] is not None:
+                assert c["difference"] == pytest.approx(c["bench"] - c["paper"], abs=1e-12)
+                near = continuous["results"][strategy][key] * scale
+                assert c["cause"].startswith(f"{c['bench'] - near:+.2f} from the sampling (at 20 us, no delay: "
+                                             f"{near:.2f}); {near - c['paper']:+.2f} from ")
+    markdown = (tmp_path / PAGE_MD).read_text()
+    assert "## Espina et al., Table II" in markdown and "| conditioned M_p (rad/s) |" in markdown
+    headings = Headings()
+    headings.feed((tmp_path / PAGE_HTML).read_text())
+    assert headings.h2 == ["Espina et al., Table II: the 100 rad/s step at no load",
+                           "Espina et al., Table III: the 100 rad/s step at full load (0.64 N.m)"]
+
+
+def test_an_unknown_study_is_one_line_and_exit_2(tmp_path):
+    result = run_hil("reproduce", "--out", str(tmp_path), "--study", "table9")
+    assert result.returncode == EXIT_USAGE
+    assert result.stderr.strip().splitlines() == [
+        f"hil: error: unknown study 'table9'; the studies are: {', '.join(STUDIES)}"]
+
+
+def test_a_stopped_reproduce_keeps_its_page_marked_incomplete(tmp_path):
+    """SIGTERM while the first study runs (its start is logged before it begins): the page is written,
+    INCOMPLETE, with the studies that had not finished named, and hil exits 130."""
+    command = [sys.executable, "-m", "harness.cli", "reproduce", "--out", str(tmp_path), "--quick",
+               "--study", "espina_tables", "--study", "ghoshal_figures"]
+    status, stderr = signal_mid_run(command, signal.SIGTERM, "reproduce: espina_tables")
+    assert status == EXIT_INTERRUPTED, stderr
+    page = json.loads((tmp_path / PAGE_JSON).read_text())
+    assert not page["complete"] and page["pending"] == ["espina_tables", "ghoshal_figures"]
+    assert "INCOMPLETE: stopped before espina_tables, ghoshal_figures." in (tmp_path / PAGE_MD).read_text()
+    assert "INCOMPLETE" in (tmp_path / PAGE_HTML).read_text()
+
+
+def test_the_quick_reproduction_runs_every_study_onto_one_page(tmp_path):
+    """CI's run of hil reproduce (--quick): every study gives its reproductions, none fails, and the page has
+    a section and a picture for each figure it drew."""
+    result = run_hil("-q", "reproduce", "--out", str(tmp_path), "--quick", timeout_s=1800)
+    assert result.returncode == 0, result.stderr
+    page = json.loads((tmp_path / PAGE_JSON).read_text())
+    assert page["complete"] and [s["name"] for s in page["studies"]] == list(STUDIES)
+    for study in page["studies"]:
+        assert study["error"] is None and study["reproductions"], study["name"]
+    items = [r for s in page["studies"] for r in s["reproductions"]]
+    headings = Headings()
+    headings.feed((tmp_path / PAGE_HTML).read_text())
+    assert headings.h2 == [f"{r['paper']}, {r['item']}: {r['title']}" for r in items]
+    assert headings.images == sum(len(r["figures"]) for r in items)
