@@ -9,12 +9,15 @@ import sys
 import tomllib
 from html.parser import HTMLParser
 
+import numpy as np
 import pytest
 from conftest import ROOT, run_hil, signal_mid_run
 
 from harness.cli import EXIT_INTERRUPTED, EXIT_USAGE
 from harness.reproduce import STUDIES
-from harness.reproduce.page import PAGE_HTML, PAGE_JSON, PAGE_MD
+from harness.reproduce.items import ESPINA, Reproduction
+from harness.reproduce.page import PAGE_HTML, PAGE_JSON, PAGE_MD, covers
+from harness.reproduce.papers import ITEMS, results
 from harness.reproduce.runner import reproduce
 
 #: Table II/III's rows: the paper's key in the scenario file, report.json's key and its scale to the paper's unit.
@@ -74,6 +77,31 @@ def test_the_tables_study_gives_each_runs_scores_beside_the_scenario_files_paper
                            "Espina et al., Table III: the 100 rad/s step at full load (0.64 N.m)"]
 
 
+def test_the_tuning_study_against_the_roots_of_the_characteristic_polynomials(tmp_path):
+    """eq (9)'s denominator J s^2 + (B + Kp) s + Ki (and the current loop's L s^2 + (R + Kp) s + Ki): the
+    damping and natural frequency of its roots, by numpy, against the study's closed form."""
+    (outcome,) = reproduce(tmp_path, studies=["espina_tuning"])
+    (fig2,) = outcome.reproductions
+    values = {c.quantity: c.bench for c in fig2.comparisons}
+    for prefix, (storage, loss, kp, ki) in {"current loop": (8.6e-3, 2.5, 16.06, 20200.0),
+                                             "speed loop": (0.8e-3, 0.05, 0.393, 123.0)}.items():
+        root = np.roots([storage, loss + kp, ki])[0]
+        zeta = next(v for q, v in values.items() if q.startswith(f"{prefix} damping"))
+        assert zeta == pytest.approx(-root.real / abs(root), rel=1e-9)
+        assert values[next(q for q in values if q.startswith(f"{prefix} wn"))] == pytest.approx(abs(root), rel=1e-9)
+    assert values["eq (5)'s Kp from its printed 20200 (1 + 0.0081 s)/s"] == pytest.approx(163.62)
+
+
+def test_the_index_matches_a_reproduction_to_its_item_and_its_variants_only():
+    fig1 = next(item for item in ITEMS if item.paper == ESPINA and item.item == "Fig. 1")
+    fig13 = next(item for item in ITEMS if item.paper == ESPINA and item.item == "Fig. 13")
+    assert covers(fig13, Reproduction(ESPINA, "Fig. 13", "x"))
+    assert covers(fig13, Reproduction(ESPINA, "Fig. 13, saturating", "x"))
+    assert not covers(fig1, Reproduction(ESPINA, "Fig. 13", "x"))
+    assert not covers(fig13, Reproduction("Ghoshal and John", "Fig. 13", "x"))
+    assert {item.item for item in results() if item.paper == ESPINA} >= {"Table II", "Table III", "Fig. 17"}
+
+
 def test_an_unknown_study_is_one_line_and_exit_2(tmp_path):
     result = run_hil("reproduce", "--out", str(tmp_path), "--study", "table9")
     assert result.returncode == EXIT_USAGE
@@ -108,3 +136,5 @@ def test_the_quick_reproduction_runs_every_study_onto_one_page(tmp_path):
     headings.feed((tmp_path / PAGE_HTML).read_text())
     assert headings.h2 == [f"{r['paper']}, {r['item']}: {r['title']}" for r in items]
     assert headings.images == sum(len(r["figures"]) for r in items)
+    for item in results():  # every result of both papers is on the page
+        assert any(covers(item, Reproduction(r["paper"], r["item"], r["title"])) for r in items), item

@@ -7,6 +7,7 @@ runs them in :data:`STUDIES`' order and :mod:`.page` writes ``reproduce.html`` a
 
 #: The studies, in the page's order (a module name of this package each).
 STUDIES = (
+    "espina_tuning",
     "espina_tables",
     "ghoshal_figures",
 )

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from harness.report_page import STYLE
 from harness.reproduce.items import Comparison, Reproduction, StudyOutcome
+from harness.reproduce.papers import ITEMS, PaperItem
 
 PAGE_HTML, PAGE_MD, PAGE_JSON = "reproduce.html", "reproduce.md", "reproduce.json"
 
@@ -106,8 +107,37 @@ def _rows(r: Reproduction) -> list[tuple[str, ...]]:
             for c in r.comparisons]
 
 
+def covers(item: PaperItem, r: Reproduction) -> bool:
+    """``r`` reproduces ``item`` (its item, or a variant of it: "Fig. 13, saturating")."""
+    return r.paper == item.paper and (r.item == item.item or r.item.startswith((item.item + " ", item.item + ",")))
+
+
+def index(reproductions: Sequence[Reproduction]) -> list[tuple[PaperItem, list[int]]]:
+    """Every item of both papers with the positions of the reproductions of it."""
+    return [(item, [i for i, r in enumerate(reproductions) if covers(item, r)]) for item in ITEMS]
+
+
+def _beyond(reproductions: Sequence[Reproduction]) -> list[int]:
+    """The reproductions of no item of the papers (the bench's own studies of them)."""
+    return [i for i, r in enumerate(reproductions) if not any(covers(item, r) for item in ITEMS)]
+
+
+def _where(item: PaperItem, found: list[int], reproductions, link) -> str:
+    if found:
+        return ", ".join(link(i, reproductions[i]) for i in found)
+    return f"implemented by {item.implemented_by}" if item.implemented_by else "NOT REPRODUCED"
+
+
 def _markdown(out: Path, outcomes, head: list[str]) -> str:
     lines = ["# Both papers on the bench (hil reproduce)", "", *head, ""]
+    items = _reproductions(outcomes)
+    lines += ["| paper | item | what | on this page |", "|---|---|---|---|"]
+    for item, found in index(items):
+        where = _where(item, found, items, lambda i, r: f"{r.item}: {r.title}")
+        lines.append(f"| {item.paper} | {item.item} | {item.what} | {where} |")
+    lines += [f"| {items[i].paper} | | | {items[i].item}: {items[i].title} (beyond the paper's items) |"
+              for i in _beyond(items)]
+    lines.append("")
     for r in _reproductions(outcomes):
         lines += [f"## {r.paper}, {r.item}: {r.title}", ""]
         if r.notes:
@@ -139,8 +169,18 @@ def _html(out: Path, outcomes, head: list[str]) -> str:
     body += [f'<p class="banner">{_e(h)}</p>' if h.startswith(("INCOMPLETE", "FAILED")) else f"<p>{_e(h)}</p>"
              for h in head]
     items = _reproductions(outcomes)
-    body.append("<ul>" + "".join(f'<li><a href="#r{i}">{_e(r.paper)}, {_e(r.item)}: {_e(r.title)}</a></li>'
-                                 for i, r in enumerate(items)) + "</ul>")
+
+    def link(i: int, r: Reproduction) -> str:
+        return f'<a href="#r{i}">{_e(r.item)}: {_e(r.title)}</a>'
+
+    rows = [f"<tr><td>{_e(item.paper)}</td><td>{_e(item.item)}</td><td>{_e(item.what)}</td>"
+            f'<td{" class=fail" if not found and not item.implemented_by else ""}>'
+            f"{_where(item, found, items, link) if found else _e(_where(item, found, items, link))}</td></tr>"
+            for item, found in index(items)]
+    rows += [f"<tr><td>{_e(items[i].paper)}</td><td></td><td></td><td>{link(i, items[i])} (beyond the paper's "
+             f"items)</td></tr>" for i in _beyond(items)]
+    body.append("<table><tr><th>paper</th><th>item</th><th>what</th><th>on this page</th></tr>"
+                + "".join(rows) + "</table>")
     for i, r in enumerate(items):
         body.append(f'<h2 id="r{i}">{_e(r.paper)}, {_e(r.item)}: {_e(r.title)}</h2>')
         if r.notes:
