@@ -42,41 +42,6 @@ class Headings(HTMLParser):
             self._in_h2 = False
 
 
-def test_the_tables_study_gives_each_runs_scores_beside_the_scenario_files_paper_values(tmp_path):
-    outcomes = reproduce(tmp_path, quick=True, studies=["espina_tables"])
-    assert [o.name for o in outcomes] == ["espina_tables"] and not outcomes[0].error
-    page = json.loads((tmp_path / PAGE_JSON).read_text())
-    assert page["complete"] and page["quick"]
-    items = page["studies"][0]["reproductions"]
-    assert [r["item"] for r in items] == ["Table II", "Table III"]
-    for item, name in zip(items, ("espina_table2_no_load", "espina_table3_full_load")):
-        paper = tomllib.loads((ROOT / "scenarios" / f"{name}.toml").read_text())["paper"]["results"]
-        run, near_continuous = item["runs"]
-        results = json.loads((tmp_path / run / "report.json").read_text())["results"]
-        continuous = json.loads((tmp_path / near_continuous / "report.json").read_text())
-        near_scenario = continuous["scenario"]
-        assert (near_scenario["control_period_s"], near_scenario["command_delay_periods"]) == (2e-5, 0)
-        assert len(item["comparisons"]) == 4 * len(results)
-        for c in item["comparisons"]:
-            strategy, label = c["quantity"].split(" ")
-            paper_key, key, scale = ROWS[label]
-            ours = results[strategy][key]  # null: undefined (none's settling)
-            assert c["bench"] == (None if ours is None else pytest.approx(ours * scale, rel=1e-12))
-            printed = paper.get(strategy, {}).get(paper_key)
-            assert c["paper"] == (None if printed is None else pytest.approx(printed, rel=1e-12))
-            if c["paper"] is not None and c["bench"] is not None:
-                assert c["difference"] == pytest.approx(c["bench"] - c["paper"], abs=1e-12)
-                near = continuous["results"][strategy][key] * scale
-                assert c["cause"].startswith(f"{c['bench'] - near:+.2f} from the sampling (at 20 us, no delay: "
-                                             f"{near:.2f}); {near - c['paper']:+.2f} from ")
-    markdown = (tmp_path / PAGE_MD).read_text()
-    assert "## Espina et al., Table II" in markdown and "| conditioned M_p (rad/s) |" in markdown
-    headings = Headings()
-    headings.feed((tmp_path / PAGE_HTML).read_text())
-    assert headings.h2 == ["Espina et al., Table II: the 100 rad/s step at no load",
-                           "Espina et al., Table III: the 100 rad/s step at full load (0.64 N.m)"]
-
-
 def test_the_tuning_study_against_the_roots_of_the_characteristic_polynomials(tmp_path):
     """eq (9)'s denominator J s^2 + (B + Kp) s + Ki (and the current loop's L s^2 + (R + Kp) s + Ki): the
     damping and natural frequency of its roots, by numpy, against the study's closed form."""
@@ -122,13 +87,20 @@ def test_a_stopped_reproduce_keeps_its_page_marked_incomplete(tmp_path):
     assert "INCOMPLETE" in (tmp_path / PAGE_HTML).read_text()
 
 
-def test_the_quick_reproduction_runs_every_study_onto_one_page(tmp_path):
-    """CI's run of hil reproduce (--quick): every study gives its reproductions, none fails, and the page has
-    a section and a picture for each figure it drew."""
-    result = run_hil("-q", "reproduce", "--out", str(tmp_path), "--quick", timeout_s=1800)
+@pytest.fixture(scope="module")
+def quick_page(tmp_path_factory):
+    """CI's run of hil reproduce (--quick), once for the tests of its page: (its folder, reproduce.json)."""
+    out = tmp_path_factory.mktemp("reproduce")
+    result = run_hil("-q", "reproduce", "--out", str(out), "--quick", timeout_s=1800)
     assert result.returncode == 0, result.stderr
-    page = json.loads((tmp_path / PAGE_JSON).read_text())
-    assert page["complete"] and [s["name"] for s in page["studies"]] == list(STUDIES)
+    return out, json.loads((out / PAGE_JSON).read_text())
+
+
+def test_the_quick_reproduction_runs_every_study_onto_one_page(quick_page):
+    """Every study gives its reproductions, none fails, every result of both papers is on the page, and the
+    page has a section and a picture for each figure drawn."""
+    tmp_path, page = quick_page
+    assert page["complete"] and page["quick"] and [s["name"] for s in page["studies"]] == list(STUDIES)
     for study in page["studies"]:
         assert study["error"] is None and study["reproductions"], study["name"]
     items = [r for s in page["studies"] for r in s["reproductions"]]
@@ -138,3 +110,32 @@ def test_the_quick_reproduction_runs_every_study_onto_one_page(tmp_path):
     assert headings.images == sum(len(r["figures"]) for r in items)
     for item in results():  # every result of both papers is on the page
         assert any(covers(item, Reproduction(r["paper"], r["item"], r["title"])) for r in items), item
+
+
+def test_the_tables_study_gives_each_runs_scores_beside_the_scenario_files_paper_values(quick_page):
+    out, page = quick_page
+    items = next(s for s in page["studies"] if s["name"] == "espina_tables")["reproductions"]
+    assert [r["item"] for r in items] == ["Table II", "Table III"]
+    for item, name in zip(items, ("espina_table2_no_load", "espina_table3_full_load")):
+        paper = tomllib.loads((ROOT / "scenarios" / f"{name}.toml").read_text())["paper"]["results"]
+        run, near_continuous = item["runs"]
+        results = json.loads((out / run / "report.json").read_text())["results"]
+        continuous = json.loads((out / near_continuous / "report.json").read_text())
+        near_scenario = continuous["scenario"]
+        assert (near_scenario["control_period_s"], near_scenario["command_delay_periods"]) == (2e-5, 0)
+        assert len(item["comparisons"]) == 4 * len(results)
+        for c in item["comparisons"]:
+            strategy, label = c["quantity"].split(" ")
+            paper_key, key, scale = ROWS[label]
+            ours = results[strategy][key]  # null: undefined (none's settling)
+            assert c["bench"] == (None if ours is None else pytest.approx(ours * scale, rel=1e-12))
+            printed = paper.get(strategy, {}).get(paper_key)
+            assert c["paper"] == (None if printed is None else pytest.approx(printed, rel=1e-12))
+            if c["paper"] is not None and c["bench"] is not None:
+                assert c["difference"] == pytest.approx(c["bench"] - c["paper"], abs=1e-12)
+                near = continuous["results"][strategy][key] * scale
+                assert c["cause"].startswith(f"{c['bench'] - near:+.2f} from the sampling (at 20 us, no delay: "
+                                             f"{near:.2f}); {near - c['paper']:+.2f} from ")
+    markdown = (out / PAGE_MD).read_text()
+    assert "## Espina et al., Table II: the 100 rad/s step at no load" in markdown
+    assert "| conditioned M_p (rad/s) |" in markdown
