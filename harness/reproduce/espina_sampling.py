@@ -12,7 +12,7 @@ what a drive does that applies the newest command at its next tick (Table II's s
 =========================  ===============  ======================================================
 constant                   value            source
 =========================  ===============  ======================================================
-PERIODS_S                  0.1 ... 2 ms     the brief of issue 15 item 5: 10 kHz (Table II's
+PERIODS_S                  0.1 ... 2 ms     issue 15 item 5: from 10 kHz (Table II's
                                             scenario, the second paper's rate) down to 500 Hz
 DELAYS                     0, 1, 2          periods of command delay (``command_delay_periods``)
 QUICK_GRID                 3 + 3 + 1        ``hil reproduce --quick`` (CI): the ends and 1 kHz at
@@ -444,8 +444,10 @@ def _draw_lines(path: Path, lines: dict[str, list[tuple[float, float, str]]], yl
         (line,) = ax.plot(x, y, marker="o", label=label)
         for period_s, _, status in values:
             if status:
-                ax.plot(period_s * 1e3, 0.96, marker="x", markersize=10, color=line.get_color(),
+                ax.plot(period_s * 1e3, 0.95, marker="x", markersize=10, color=line.get_color(),
                         transform=ax.get_xaxis_transform(), clip_on=False)
+    low, high = ax.get_ylim()
+    ax.set_ylim(low, high + 0.25 * (high - low))  # room above the lines for the marks of the unstable runs
     ax.set_title("x at the top: unstable in z (the oscillation grows until the limits bound it)", fontsize=9)
     if level is not None:
         ax.axhline(level, color="grey", linestyle="--", label=level_label)
