@@ -219,13 +219,21 @@ def _section_vii(s_domain: float, linear: list[Point], sweep: list[Point], table
     factors = [at[s, slow, delay].overshoot_rad_s / at[s, fastest, delay].overshoot_rad_s for s in both]
     closest = max((abs(at[s, fastest, delay].overshoot_rad_s - table[s]["overshoot_rad_s"]) for s in both),
                   default=math.nan)
+    lower = [p for p in sweep if p.strategy in PAPER_STRATEGIES and p.period_s > fastest
+             and (p.strategy, fastest, p.delay_periods) in at
+             and p.overshoot_rad_s < at[p.strategy, fastest, p.delay_periods].overshoot_rad_s]
+    exceptions = ("Not everywhere: " + ", ".join(
+        f"{p.strategy} at {_label(p.period_s)} with d = {p.delay_periods} ({p.overshoot_rad_s:.2f} rad/s)"
+        for p in lower) + f" overshoots less than at {_label(fastest)}. ") if lower else ""
+    delay_weighs = (slow, delay) in lin and (slow, 0) in lin and \
+        lin[slow, delay].overshoot_pct > lin[slow, 0].overshoot_pct
     return (
-        "Section VII's claim, on the bench: sampling and a command delay do raise the overshoot, and the "
-        "delay more than the sampling itself. " + linear_text
+        "Section VII's claim, on the bench: sampling and a command delay raise the overshoot"
+        + (", the delay more than the sampling itself. " if delay_weighs else ". ") + linear_text
         + f"On Table II's step (d = {delay}) the strategies' M_p (rad/s) go from {_label(fastest)} to "
         f"{_label(slow)}: {rises}"
         + (f", {min(factors):.1f} to {max(factors):.1f} times as much" if factors else "")
-        + f". At {_label(fastest)} the bench's M_p is within {closest:.2f} rad/s of the paper's continuous "
+        + ". " + exceptions + f"At {_label(fastest)} the bench's M_p is within {closest:.2f} rad/s of the paper's continuous "
         "simulation, which is why Table II's scenario runs there. The paper prints neither its experiment's "
         "period and delay nor Fig. 18's numbers, so which period and delay would give Fig. 18 the bench "
         "cannot say: only how much each adds.")
