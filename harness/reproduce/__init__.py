@@ -9,5 +9,6 @@ runs them in :data:`STUDIES`' order and :mod:`.page` writes ``reproduce.html`` a
 STUDIES = (
     "espina_tuning",
     "espina_tables",
+    "espina_sampling",
     "ghoshal_figures",
 )
