@@ -125,7 +125,7 @@ def _beyond(reproductions: Sequence[Reproduction]) -> list[int]:
 def _where(item: PaperItem, found: list[int], reproductions, link) -> str:
     if found:
         return ", ".join(link(i, reproductions[i]) for i in found)
-    return f"implemented by {item.implemented_by}" if item.implemented_by else "NOT REPRODUCED"
+    return item.not_run or "NOT REPRODUCED"
 
 
 def _markdown(out: Path, outcomes, head: list[str]) -> str:
@@ -174,7 +174,7 @@ def _html(out: Path, outcomes, head: list[str]) -> str:
         return f'<a href="#r{i}">{_e(r.item)}: {_e(r.title)}</a>'
 
     rows = [f"<tr><td>{_e(item.paper)}</td><td>{_e(item.item)}</td><td>{_e(item.what)}</td>"
-            f'<td{" class=fail" if not found and not item.implemented_by else ""}>'
+            f'<td{" class=fail" if not found and not item.not_run else ""}>'
             f"{_where(item, found, items, link) if found else _e(_where(item, found, items, link))}</td></tr>"
             for item, found in index(items)]
     rows += [f"<tr><td>{_e(items[i].paper)}</td><td></td><td></td><td>{link(i, items[i])} (beyond the paper's "
