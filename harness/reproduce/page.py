@@ -10,13 +10,9 @@ import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
-
 from harness.report_page import STYLE
-from harness.reproduce.items import Comparison, Reproduction
-
-if TYPE_CHECKING:
-    from harness.reproduce.runner import StudyOutcome
+from harness.reproduce.items import Comparison, Reproduction, StudyOutcome
+from harness.reproduce.papers import ITEMS, PaperItem
 
 PAGE_HTML, PAGE_MD, PAGE_JSON = "reproduce.html", "reproduce.md", "reproduce.json"
 
@@ -25,7 +21,7 @@ def write_pages(out: Path, outcomes: Sequence[StudyOutcome], *, quick: bool, pen
                 stopped: bool = False) -> None:
     """The three files into ``out`` (written whole each time: a reader never sees half a page)."""
     head = _status(outcomes, quick, pending, wall_s, stopped)
-    _write(out / PAGE_JSON, json.dumps(_json(outcomes, quick, pending, wall_s, stopped), indent=2, allow_nan=False,
+    _write(out / PAGE_JSON, json.dumps(_json(out, outcomes, quick, pending, wall_s, stopped), indent=2, allow_nan=False,
                                        default=_no_nan))
     _write(out / PAGE_MD, _markdown(out, outcomes, head))
     _write(out / PAGE_HTML, _html(out, outcomes, head))
@@ -57,7 +53,7 @@ def _status(outcomes, quick: bool, pending: Sequence[str], wall_s: float, stoppe
     return lines
 
 
-def _json(outcomes, quick: bool, pending, wall_s: float, stopped: bool) -> dict:
+def _json(out: Path, outcomes, quick: bool, pending, wall_s: float, stopped: bool) -> dict:
     def comparison(c: Comparison) -> dict:
         return {"quantity": c.quantity, "unit": c.unit, "bench": _finite(c.bench), "paper": _finite(c.paper),
                 "difference": _finite(c.difference), "tolerance": c.tolerance, "within": c.within, "cause": c.cause}
@@ -66,8 +62,8 @@ def _json(outcomes, quick: bool, pending, wall_s: float, stopped: bool) -> dict:
         "quick": quick, "complete": not stopped and not pending, "wall_s": wall_s, "pending": list(pending),
         "studies": [{"name": o.name, "wall_s": o.wall_s, "error": o.error or None,
                      "reproductions": [{"paper": r.paper, "item": r.item, "title": r.title, "notes": r.notes,
-                                        "runs": [str(p) for p in r.runs],
-                                        "figures": [str(f.path) for f in r.figures],
+                                        "runs": [_relative(out, p) for p in r.runs],
+                                        "figures": [_relative(out, f.path) for f in r.figures],
                                         "comparisons": [comparison(c) for c in r.comparisons]}
                                        for r in o.reproductions]}
                     for o in outcomes],
@@ -111,8 +107,37 @@ def _rows(r: Reproduction) -> list[tuple[str, ...]]:
             for c in r.comparisons]
 
 
+def covers(item: PaperItem, r: Reproduction) -> bool:
+    """``r`` reproduces ``item`` (its item, or a variant of it: "Fig. 13, saturating")."""
+    return r.paper == item.paper and (r.item == item.item or r.item.startswith((item.item + " ", item.item + ",")))
+
+
+def index(reproductions: Sequence[Reproduction]) -> list[tuple[PaperItem, list[int]]]:
+    """Every item of both papers with the positions of the reproductions of it."""
+    return [(item, [i for i, r in enumerate(reproductions) if covers(item, r)]) for item in ITEMS]
+
+
+def _beyond(reproductions: Sequence[Reproduction]) -> list[int]:
+    """The reproductions of no item of the papers (the bench's own studies of them)."""
+    return [i for i, r in enumerate(reproductions) if not any(covers(item, r) for item in ITEMS)]
+
+
+def _where(item: PaperItem, found: list[int], reproductions, link) -> str:
+    if found:
+        return ", ".join(link(i, reproductions[i]) for i in found)
+    return item.not_run or "NOT REPRODUCED"
+
+
 def _markdown(out: Path, outcomes, head: list[str]) -> str:
     lines = ["# Both papers on the bench (hil reproduce)", "", *head, ""]
+    items = _reproductions(outcomes)
+    lines += ["| paper | item | what | on this page |", "|---|---|---|---|"]
+    for item, found in index(items):
+        where = _where(item, found, items, lambda i, r: f"{r.item}: {r.title}")
+        lines.append(f"| {item.paper} | {item.item} | {item.what} | {where} |")
+    lines += [f"| {items[i].paper} | | | {items[i].item}: {items[i].title} (beyond the paper's items) |"
+              for i in _beyond(items)]
+    lines.append("")
     for r in _reproductions(outcomes):
         lines += [f"## {r.paper}, {r.item}: {r.title}", ""]
         if r.notes:
@@ -123,9 +148,16 @@ def _markdown(out: Path, outcomes, head: list[str]) -> str:
             lines.append("")
         lines += [f"![{f.caption}]({_relative(out, f.path)})" for f in r.figures]
         if r.runs:
-            lines += ["", "Runs: " + ", ".join(f"[{_relative(out, p)}]({_relative(out, p)}/report.md)" for p in r.runs)]
+            lines += ["", "Runs: " + ", ".join(f"[{_relative(out, p)}]({_relative(out, Path(p) / 'report.md')})"
+                                             for p in r.runs)]
         lines.append("")
     return "\n".join(lines)
+
+
+def _report(folder: Path) -> Path:
+    """A run folder's report.html, or its report.md where the page was not drawn."""
+    page = Path(folder) / "report.html"
+    return page if page.exists() else Path(folder) / "report.md"
 
 
 def _e(text: str) -> str:
@@ -133,11 +165,22 @@ def _e(text: str) -> str:
 
 
 def _html(out: Path, outcomes, head: list[str]) -> str:
-    body = [f"<h1>Both papers on the bench</h1>", *(f'<p class="{"banner" if "INCOMPLETE" in h or "FAILED" in h else ""}">'
-                                                 f"{_e(h)}</p>" for h in head)]
+    body = ["<h1>Both papers on the bench</h1>"]
+    body += [f'<p class="banner">{_e(h)}</p>' if h.startswith(("INCOMPLETE", "FAILED")) else f"<p>{_e(h)}</p>"
+             for h in head]
     items = _reproductions(outcomes)
-    body.append("<ul>" + "".join(f'<li><a href="#r{i}">{_e(r.paper)}, {_e(r.item)}: {_e(r.title)}</a></li>'
-                                 for i, r in enumerate(items)) + "</ul>")
+
+    def link(i: int, r: Reproduction) -> str:
+        return f'<a href="#r{i}">{_e(r.item)}: {_e(r.title)}</a>'
+
+    rows = [f"<tr><td>{_e(item.paper)}</td><td>{_e(item.item)}</td><td>{_e(item.what)}</td>"
+            f'<td{" class=fail" if not found and not item.not_run else ""}>'
+            f"{_where(item, found, items, link) if found else _e(_where(item, found, items, link))}</td></tr>"
+            for item, found in index(items)]
+    rows += [f"<tr><td>{_e(items[i].paper)}</td><td></td><td></td><td>{link(i, items[i])} (beyond the paper's "
+             f"items)</td></tr>" for i in _beyond(items)]
+    body.append("<table><tr><th>paper</th><th>item</th><th>what</th><th>on this page</th></tr>"
+                + "".join(rows) + "</table>")
     for i, r in enumerate(items):
         body.append(f'<h2 id="r{i}">{_e(r.paper)}, {_e(r.item)}: {_e(r.title)}</h2>')
         if r.notes:
@@ -152,7 +195,7 @@ def _html(out: Path, outcomes, head: list[str]) -> str:
             body.append(f'<figure><img src="data:image/png;base64,{data}" alt="{_e(f.caption)}">'
                         f"<figcaption>{_e(f.caption)}</figcaption></figure>")
         if r.runs:
-            body.append("<p>Runs: " + ", ".join(f'<a href="{_e(_relative(out, p))}/report.html">{_e(_relative(out, p))}</a>'
-                                                for p in r.runs) + "</p>")
+            links = (f'<a href="{_e(_relative(out, _report(p)))}">{_e(_relative(out, p))}</a>' for p in r.runs)
+            body.append("<p>Runs: " + ", ".join(links) + "</p>")
     return (f"<!DOCTYPE html><html><head><meta charset=utf-8><title>hil reproduce</title><style>{STYLE}</style>"
             f"</head><body>{''.join(body)}</body></html>")
