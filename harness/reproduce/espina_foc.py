@@ -186,7 +186,7 @@ def fig6(context: StudyContext) -> list[Reproduction]:
     ticks = round(0.02 * highest_hz)
     at_highest = step_scores(np.arange(ticks) / highest_hz, sampled(low.scenario.plant, 1 / highest_hz, ticks), 1.0)
     bus = Reproduction(
-        ESPINA, "Fig. 1 on a bus", "the full-FOC cascade's frames at the current loop's rate", (
+        ESPINA, "Fig. 1's cascade on a bus", "the full-FOC loop's frames at the current loop's rate", (
             Comparison("bus load at 1 Mbit/s", "%", load["load_pct_at_1000_kbit_s"], None, None,
                        f"{load['frames_per_period']} frames a period (FocFeedback, FocTelemetry, VoltageCommand) x "
                        f"{load['bits_per_frame']} bits (8 bytes, worst-case stuffing) x {load['rate_hz']:g} Hz"),
