@@ -53,7 +53,7 @@ def run(name, out, strategies=None, overrides=None):
 
 def test_every_figure_has_a_scenario():
     assert GHOSHAL == ["ghoshal_fig10_pr_method1", "ghoshal_fig12_pr_method2", "ghoshal_fig13_current_tracking",
-                       "ghoshal_fig13_realtime_1khz", "ghoshal_fig2_pi_rollover", "ghoshal_fig4_pi_conditional", "ghoshal_fig6_pi_tracking",
+                       "ghoshal_fig13_realtime_1khz", "ghoshal_fig13_saturating", "ghoshal_fig2_pi_rollover", "ghoshal_fig4_pi_conditional", "ghoshal_fig6_pi_tracking",
                        "ghoshal_fig7_pr_frequency_response", "ghoshal_pi_error_reversal", "ghoshal_pr_windup"]
     for name in GHOSHAL:
         scenario = load_scenario(name)
