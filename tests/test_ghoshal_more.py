@@ -156,3 +156,33 @@ def test_method2_distortion_depends_on_input_over_limit_alone(thd_grid):
     The frames quantise e to 0.5 mV (1 mA of PhaseCurrentReference, 10 A a 5 V), at most 1e-3 of the 0.5 V
     input, which moves a THD (a ratio of norms) by at most about 2e-3 of the fundamental: 0.2 points."""
     assert thd_grid[(0.5, 1.0)] == pytest.approx(thd_grid[(1.25, 2.5)], abs=0.2)
+
+
+def test_fig13_tracking_error_is_the_closed_loop_s(tmp_path):
+    """Fig. 13 unsaturated: I / I_ref = L / (1 + L) with L the realisation (11)-(13)'s z-domain response
+    times the held RL load with one period of delay; (11)-(13) resonates at w_d = 314.013 rad/s, so the
+    error at 314 rad/s is small but not zero (-0.0024 %). Tolerance: the current frames' 0.5 mA a sample
+    on the 5.66 A fundamental."""
+    report = bench(tmp_path).compare("ghoshal_fig13_current_tracking", ["pr_method2_float"])
+    scores = report["pr_method2_float"].scores
+    ratio = closed.pr_loop_current_ratio(report.scenario, 314.0)
+    within = CURRENT_A / 2 / scores.reference_amplitude_a
+    assert 100 * (abs(ratio) - 1) == pytest.approx(-0.0024, abs=1e-4)
+    assert scores.amplitude_error_pct == pytest.approx(100 * (abs(ratio) - 1), abs=100 * within)
+    assert scores.phase_error_deg == pytest.approx(math.degrees(cmath.phase(ratio)), abs=math.degrees(within))
+    assert scores.saturated_time_s == 0
+
+
+def test_method1_withdraws_where_eq14_reaches_the_limit(tmp_path):
+    """Fig. 10: y = (Kp + Ki t / 2) A sin(w t) (eq (14) with zero initial states) first reaches Y_max = 2.5 V
+    after its envelope does, at 2 (Y_max / A - Kp) / Ki = 67.2 ms, and by the next peak of |sin| (75 ms);
+    Method 1 withdraws at that sample, after which y = Kp e."""
+    result = bench(tmp_path).run("ghoshal_fig10_pr_method1", "pr_method1_float", overrides={"scenario.duration_s": 0.1})
+    gains = load_scenario("ghoshal_fig10_pr_method1").controller.gains
+    crossing_s, tolerance_s = closed.pr_envelope_crossing_s(gains, 0.5, 2.5, 1e-4, 0.1)
+    assert 2 * (2.5 / 0.5 - 0.8) / 125 < crossing_s < 7.5 * math.pi / 314
+    trace = result.trace
+    differs = (abs(trace["ya_v"] - 0.8 * trace["ea_v"]) > 5 * TELEMETRY_V).nonzero()[0]
+    withdrawn_s = trace["t_s"][differs[-1] + 1]
+    assert withdrawn_s == pytest.approx(crossing_s, abs=tolerance_s)
+    assert tolerance_s < 1e-3

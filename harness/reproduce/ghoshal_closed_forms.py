@@ -108,3 +108,19 @@ def p_loop_current_ratio(scenario, kp: float, omega_rad_s: float) -> complex:
     z = cmath.exp(1j * omega_rad_s * period_s)
     g = k_ohm * (1 - a) / load.resistance_ohm / (z * (z - a))
     return g / (1 + g)
+
+
+def pr_loop_current_ratio(scenario, omega_rad_s: float, w_t: float | None = None) -> complex:
+    """I / I_ref of the unsaturated PR loop (Fig. 13): the same loop as :func:`p_loop_current_ratio` with the
+    realisation (11)-(13) for Kp (:func:`harness.analysis.ac.pr_response`, ``w_t`` the coefficient w T as the
+    controller holds it). It resonates at w_d, not at w: a finite loop gain at w, so a small error remains."""
+    from harness.analysis.ac import pr_response
+
+    load, settings, period_s = scenario.load, scenario.controller, scenario.control_period_s
+    gains = settings.gains
+    controller = complex(pr_response(omega_rad_s, gains.kp, gains.ki_per_s, gains.resonant_rad_s, period_s, w_t))
+    k_ohm = settings.scaling.voltage_base_v / settings.scaling.current_base_a
+    a = math.exp(-period_s / load.time_constant_s)
+    z = cmath.exp(1j * omega_rad_s * period_s)
+    loop = controller * k_ohm * (1 - a) / load.resistance_ohm / (z * (z - a))
+    return loop / (1 + loop)

@@ -20,6 +20,7 @@ import numpy as np
 
 from harness.analysis.ac import analysis_window, harmonic_phasors
 from harness.api import load_scenario
+from harness.controllers.current.arithmetic import FixedPoint
 from harness.reproduce import ghoshal_closed_forms as closed
 from harness.reproduce import ghoshal_plots as plots
 from harness.reproduce.items import GHOSHAL, Comparison, Figure, Reproduction, StudyContext
@@ -354,13 +355,26 @@ def _fig13(context: StudyContext, plan: Plan) -> Reproduction:
                                             overrides={"scenario.duration_s": plan.fig13_s})
     scenario = report.scenario
     limit = scenario.controller.gains.output_limit_v
+    omega, fmt = scenario.waveform.omega_rad_s, scenario.controller.fixed_point
     comparisons = []
     for strategy, result in report.results.items():
         scores = result.scores
+        w_t = None
+        if strategy.endswith("_fixed"):
+            a = FixedPoint(fmt)
+            w_t = a.coefficient(scenario.controller.gains.resonant_rad_s * scenario.control_period_s) / (
+                1 << fmt.coefficient_fraction_bits)
+        ratio = closed.pr_loop_current_ratio(scenario, omega, w_t)
+        # the current frames' resolution, half a step a sample, against the fundamental
+        within = CURRENT_A / 2 / float(scores.reference_amplitude_a)
+        cause = ("the realisation resonates at w_d = 314.013 rad/s, not at 314: the loop's gain at w is finite"
+                 + ("; 16 bits: w T held as a Q16.16 coefficient, and every product floored"
+                    if w_t is not None else ""))
         comparisons += [
-            Comparison(f"{strategy} amplitude error", "%", float(scores.amplitude_error_pct), 0.0, None,
-                       "the realisation resonates at w_d, not at 314 rad/s: a finite gain there"),
-            Comparison(f"{strategy} phase error", "deg", float(scores.phase_error_deg), 0.0),
+            Comparison(f"{strategy} amplitude error (the loop in closed form)", "%",
+                       float(scores.amplitude_error_pct), 100 * (abs(ratio) - 1), 100 * within, cause),
+            Comparison(f"{strategy} phase error (the loop in closed form)", "deg", float(scores.phase_error_deg),
+                       math.degrees(np.angle(ratio)), math.degrees(within)),
             Comparison(f"{strategy} current THD", "%", float(scores.current_thd_pct), None),
             Comparison(f"{strategy} peak y (limit {limit:g} V)", "V", float(scores.peak_output_v), None,
                        None, "never saturated: Method 2 acts like the plain PR here (the saturating variant below)"),
@@ -369,7 +383,9 @@ def _fig13(context: StudyContext, plan: Plan) -> Reproduction:
                         tuple(comparisons), (_figure(
                             context, "fig13", plots.tracking(report, list(report.results), "Fig. 13"),
                             "The phase-a current on its 4 A rms reference over the last cycles, and y."),),
-                        (report.folder,), "The paper shows the tracking and prints no error.")
+                        (report.folder,), "The paper shows the tracking and prints no error; the bench's error is the closed "
+                        "loop's, with the controller's z-domain response (11)-(13) on the held RL load with one "
+                        "period of command delay.")
 
 
 def _fig13_saturating(context: StudyContext, plan: Plan) -> Reproduction:
