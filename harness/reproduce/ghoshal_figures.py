@@ -61,6 +61,9 @@ class Plan:
                                                                 (full); 0.2 at 0.07 s (quick)
     grid_cycles      10 (Fig. 12's)        5                    the THD's window: the last cycles
     k_lims           0.5 to 50 (7)         1, 10, 50            eq (9) at Fig. 6's and Fig. 12's K_lim
+    every_strategy   True                  False                left out: Fig. 10's float Method 1, Fig.
+                                                                12's plain PR, Fig. 13's plain 16-bit PR
+                                                                (Method 2's run to the bit: no saturation)
     ===============  ====================  ===================  ===========================================
     """
 
@@ -78,12 +81,14 @@ class Plan:
     grid_s: float = 0.6
     grid_cycles: int = 10
     k_lims: tuple[float, ...] = (0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
+    every_strategy: bool = True
 
 
 FULL = Plan()
 QUICK = Plan(fig2_s=0.36, fig4_s=0.2, tracking_s=0.3, fig7_omegas=(300.0, 330.0), fig7_dwell_s=0.4,
              fig10_s=0.35, fig12_s=0.3, fig12_cycles=5, fig13_s=0.25, grid_inputs_v=(0.5, 2.0),
-             grid_limits_v=(1.0, 2.5), grid_s=0.25, grid_cycles=5, k_lims=(1.0, 10.0, 50.0))
+             grid_limits_v=(1.0, 2.5), grid_s=0.25, grid_cycles=5, k_lims=(1.0, 10.0, 50.0),
+             every_strategy=False)
 
 
 def study(context: StudyContext) -> list[Reproduction]:
@@ -277,8 +282,7 @@ def _withdrawal_s(result, kp: float) -> float:
 
 
 def _fig10(context: StudyContext, plan: Plan) -> Reproduction:
-    strategies = ["pr_method1_fixed", "pr_fixed"] if plan is QUICK else ["pr_method1_fixed", "pr_method1_float",
-                                                                          "pr_fixed"]
+    strategies = ["pr_method1_fixed"] + (["pr_method1_float"] if plan.every_strategy else []) + ["pr_fixed"]
     report = context.bench("fig10").compare("ghoshal_fig10_pr_method1", strategies,
                                             overrides={"scenario.duration_s": plan.fig10_s})
     scenario = report.scenario
@@ -326,7 +330,7 @@ def _excess_fundamental_v(result, scenario) -> float:
 
 
 def _fig12(context: StudyContext, plan: Plan) -> Reproduction:
-    strategies = ["pr_method2_fixed", "pr_method2_float"] + ([] if plan is QUICK else ["pr_fixed"])
+    strategies = ["pr_method2_fixed", "pr_method2_float"] + (["pr_fixed"] if plan.every_strategy else [])
     report = context.bench("fig12").compare("ghoshal_fig12_pr_method2", strategies, overrides={
         "scenario.duration_s": plan.fig12_s, "scoring.window_cycles": plan.fig12_cycles})
     scenario = report.scenario
@@ -349,8 +353,7 @@ def _fig12(context: StudyContext, plan: Plan) -> Reproduction:
 
 
 def _fig13(context: StudyContext, plan: Plan) -> Reproduction:
-    # quick: the plain 16-bit PR left out; it never saturates here, so it is Method 2's run to the bit
-    strategies = ["pr_method2_fixed", "pr_method2_float"] + ([] if plan is QUICK else ["pr_fixed"])
+    strategies = ["pr_method2_fixed", "pr_method2_float"] + (["pr_fixed"] if plan.every_strategy else [])
     report = context.bench("fig13").compare("ghoshal_fig13_current_tracking", strategies,
                                             overrides={"scenario.duration_s": plan.fig13_s})
     scenario = report.scenario
@@ -383,9 +386,9 @@ def _fig13(context: StudyContext, plan: Plan) -> Reproduction:
                         tuple(comparisons), (_figure(
                             context, "fig13", plots.tracking(report, list(report.results), "Fig. 13"),
                             "The phase-a current on its 4 A rms reference over the last cycles, and y."),),
-                        (report.folder,), "The paper shows the tracking and prints no error; the bench's error is the closed "
-                        "loop's, with the controller's z-domain response (11)-(13) on the held RL load with one "
-                        "period of command delay.")
+                        (report.folder,), "The paper shows the tracking and prints no error; the bench's "
+                        "error is the closed loop's, with the controller's z-domain response (11)-(13) on the held "
+                        "RL load with one period of command delay.")
 
 
 def _fig13_saturating(context: StudyContext, plan: Plan) -> Reproduction:
