@@ -479,7 +479,9 @@ def _k_lim_sweep(context: StudyContext, tracking: dict) -> Reproduction:
             points, lambda k: closed.tracking_steady_state_v(_with_k_lim(gains, k), ERROR_V),
             lambda k: closed.tracking_dead_band_v(_with_k_lim(gains, k), period_s, fmt)),
             "Y_ss against K_lim: eq (9) (line), the 16-bit dead band below it (shaded), the bench's float and "
-            "16-bit y at the end (points)."),), tuple(report.folder for report in tracking.values()))
+            "16-bit y at the end (points); below, the shortfall times K_lim: the 16-bit y stops at the band's "
+            "bottom, (D + 1) codes = 0.147 V, at every K_lim (to the telemetry's 1 mV times K_lim); the float "
+            "y is short only by what is left of eq (8)'s transient."),), tuple(report.folder for report in tracking.values()))
 
 
 def _with_k_lim(gains, k_lim: float):
