@@ -75,3 +75,24 @@ def pi_for_delayed_loop(zeta: float, storage: float, loss: float, delay_s: float
     if kp <= 0:
         raise ValueError(f"the plant's own damping exceeds the requested one (Kp = {kp:.4g})")
     return kp, scale * third_pole_ratio * wn**3, wn
+
+
+def step_overshoot(loop: SecondOrder, zero_rad_s: float | None = None) -> tuple[float, float]:
+    """(overshoot as a fraction of the step, peak time in s) of the linear step response of eq (8),
+    ``wn^2 / (s^2 + 2 zeta wn s + wn^2)``, or, given ``zero_rad_s`` = z, of the same loop with the zero of
+    eq (9), ``wn^2 (s/z + 1) / (s^2 + 2 zeta wn s + wn^2)`` (z = Ki/Kp; eq (10)'s pre-filter removes it).
+
+    With sigma = zeta wn and wd = wn sqrt(1 - zeta^2) the response is ``y = s(t) + s'(t)/z`` (s the
+    zero-less step response), whose first peak is at ``wd t_p = atan2(wd, sigma - z)`` (pi without the
+    zero: the textbook exp(-pi zeta / sqrt(1 - zeta^2))). An underdamped loop only (zeta < 1).
+    """
+    zeta, wn = loop.zeta, loop.wn_rad_s
+    if not (0 < zeta < 1 and wn > 0) or (zero_rad_s is not None and not zero_rad_s > 0):
+        raise ValueError(f"need 0 < zeta < 1, wn > 0 and a zero > 0, got {zeta}, {wn}, {zero_rad_s}")
+    sigma, wd = zeta * wn, wn * math.sqrt(1.0 - zeta * zeta)
+    theta = math.pi if zero_rad_s is None else math.atan2(wd, sigma - zero_rad_s)
+    t_p = theta / wd
+    decay = math.exp(-sigma * t_p)
+    step = 1.0 - decay * (math.cos(theta) + sigma / wd * math.sin(theta))
+    impulse = 0.0 if zero_rad_s is None else wn * wn / wd * decay * math.sin(theta) / zero_rad_s
+    return step + impulse - 1.0, t_p
