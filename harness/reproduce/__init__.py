@@ -8,5 +8,6 @@ runs them in :data:`STUDIES`' order and :mod:`.page` writes ``reproduce.html`` a
 #: The studies, in the page's order (a module name of this package each).
 STUDIES = (
     "espina_tables",
+    "espina_fits",
     "ghoshal_figures",
 )
