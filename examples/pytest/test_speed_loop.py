@@ -39,9 +39,9 @@ TABLE_II = load_scenario("espina_table2_no_load", {"scenario.duration_s": 0.1, "
 def test_back_calculation_meets_our_criteria_and_table_ii(hil_bench):
     """With K_b = 1/T_t (its default) our law is the paper's tracking strategy (eq (13)), so it is held to
     Table II's tracking row. Tolerances: t_r, t_p and t_s within 2 % (the bench reproduces them within 1.5 %:
-    50.6/50.3, 52.9/52.5, 57.4/56.6 ms; one control period, 0.1 ms, is 0.2 %); M_p within 0.5 rad/s of the
-    paper's 1.2 rad/s (0.5 % of the step: the bench measures 1.65, as the scenario's reading of T_t as
-    Kt/Ki, 2.24 ms, gives; a relative tolerance on so small a number would mean nothing)."""
+    50.7/50.3, 53.2/52.5, 57.2/56.6 ms; one control period, 0.1 ms, is 0.2 %); M_p within 0.5 rad/s of the
+    paper's 1.2 rad/s (0.5 % of the step: the bench measures 1.26 with the scenario's T_t, 1.789 ms, fitted
+    to Tables II and III; a relative tolerance on so small a number would mean nothing)."""
     result = hil_bench.run(TABLE_II, from_scenario(TABLE_II))
     assert result.complete, result.error
     assert result.passed, "\n".join(result.failed_criteria)
