@@ -51,7 +51,9 @@ class DeadZone(AntiWindupPI):
     ``|I| > I_dead`` (else 0), is fed back to reduce the integrator's input:
     ``dI/dt = Ki (e - G_dz dz(I))``, with ``G_dz = Ki`` numerically by default,
     the ``K_i e_int`` term of (11) read literally (unit rad/(s N.m)).
-    Like the paper's, it works independently of the output saturation.
+    Like the paper's, it works independently of the output saturation. Its
+    default limit, the output limit, makes it the clamp; the Table II/III
+    scenarios set the limit fitted to those tables (``espina_fits``).
 
     ``Ki G_dz`` is about 1.5e4 1/s with the paper's gains: explicit Euler would
     overshoot the dead-zone limit at 10 kHz, so the leak is integrated
@@ -125,7 +127,8 @@ class TrackingWithGain(Tracking):
     with its feedback scaled by G, i.e. a time constant ``T_t / G``. G plays the
     part of the second paper's K_lim (Ghoshal and John, eqs (4)-(9)). The
     default G = 0.5 is our choice: the paper does not print the G behind
-    Tables II and III.
+    Tables II and III. The Table II/III scenarios set G and T_t as fitted
+    to those tables (``harness/reproduce/espina_fits.py``, docs/decisions.md).
     """
 
     name = "tracking_gain"
