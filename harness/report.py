@@ -22,8 +22,9 @@ from harness.loop.kind import LoopKind
 #: 2: "kind", and the phase-current results and "paper"; 3: "stopped"; 4: each result's "faults", the seeds;
 #: 5: "ecu" (the mapping of an ECU on its own protocol), timing's "latency_definition" and "ecu", the scenario's
 #: "overrides" (its "file" the tables in force); 6: "criteria" and "passed" (the report's and each result's),
-#: each result's "paper" (the paper's values of its scores)
-REPORT_SCHEMA_VERSION = 6
+#: each result's "paper" (the paper's values of its scores); 7: each speed-loop result's "events" (the scores of
+#: every reference and load step, harness.kinds.speed_loop.scores.score_events)
+REPORT_SCHEMA_VERSION = 7
 
 
 @dataclass
@@ -226,7 +227,8 @@ def cell(value: Any, scale: float, paper: float | None = None, spec: str = ".1f"
 
 
 def comparison_table(kind: LoopKind, report: Mapping[str, Any], markdown: bool = False) -> str:
-    """A row per score, a column per strategy (the kind's rows)."""
+    """A row per score, a column per strategy (the kind's rows); on the terminal (not ``markdown``) the
+    events' rows under it, each event's title on a row of its own (``LoopKind.event_tables``)."""
     results = report["results"]
     header = ["", *((name + run_marks(result)) if markdown else name for name, result in results.items())]
     rows = kind.table_rows(results, report["paper"])
@@ -236,8 +238,36 @@ def comparison_table(kind: LoopKind, report: Mapping[str, Any], markdown: bool =
         lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         lines += ["| " + " | ".join(row) + " |" for row in rows]
         return "\n".join(lines)
-    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
-    return "\n".join("  ".join(str(c).rjust(w) for c, w in zip(r, widths)) for r in [header, *rows])
+    # report.md and report.html give each event a table of its own (event_table_lines); here its rows follow
+    # the table's, under its title on a line of its own
+    events = kind.event_tables(report)
+    every = [header, *rows, *(row for _, event_rows in events for row in event_rows)]
+    widths = [max(len(str(r[i])) for r in every) for i in range(len(header))]
+
+    def line(row: list[str]) -> str:
+        return "  ".join(str(c).rjust(w) for c, w in zip(row, widths))
+
+    lines = [line(row) for row in [header, *rows]]
+    for title, event_rows in events:
+        lines += [title, *(line(row) for row in event_rows)]
+    return "\n".join(lines)
+
+
+def event_table_lines(kind: LoopKind, report: Mapping[str, Any]) -> list[str]:
+    """report.md's "Events": a markdown table per scored event of a scenario that has several
+    (``LoopKind.event_tables``); none otherwise."""
+    tables = kind.event_tables(report)
+    if not tables:
+        return []
+    header = ["", *(name + run_marks(result) for name, result in report["results"].items())]
+    lines = ["## Events", "", "Every reference and load step of the scenario, each scored over its window (up to "
+             "the next event): a reference step as the table above, a load step by its speed dip (the largest "
+             "deviation from the reference), its recovery time into the recovery band and its IAE.", ""]
+    for title, rows in tables:
+        lines += [f"### {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        lines += ["| " + " | ".join(row) + " |" for row in rows]
+        lines.append("")
+    return lines
 
 
 def criteria_verdict(result: Mapping[str, Any]) -> str:
@@ -333,6 +363,7 @@ def write_reports(kind: LoopKind, report: Mapping[str, Any], out_dir: Path, page
         "",
         *kind.summary_lines(report, comparison_table(kind, report, markdown=True)),
         *([*(f"- {note}" for note in notes), ""] if notes else []),
+        *(event_table_lines(kind, report) if report["results"] else []),
         "## All scores",
         "",
         *(score_table_lines(report) if report["results"] else ["No run has finished yet."]),

@@ -86,6 +86,7 @@ def page_html(kind: LoopKind, report: Mapping[str, Any], out_dir: Path, figures:
         parts += [f"<h2>{_e(_table_title(report))}</h2>", _kind_table(kind, report)]
         if report["paper"].get("shows"):
             parts.append(f"<p>The paper shows: {_e(report['paper']['shows'])}</p>")
+        parts.append(_event_tables(kind, report))
     for figure in figures:
         encoded = base64.b64encode(png_bytes(figure.figure)).decode("ascii")
         parts.append(f"<figure class=\"plot\"><h2>{_e(figure.title)}</h2><img alt=\"{_e(figure.title)}\" "
@@ -141,6 +142,23 @@ def _kind_table(kind: LoopKind, report: Mapping[str, Any]) -> str:
         body.append(["criteria", *(criteria_verdict(result) for result in results.values())])
     rows = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in row) + "</tr>" for row in body)
     return f"<table class=\"kind\"><tr><th></th>{head}</tr>{rows}</table>"
+
+
+def _event_tables(kind: LoopKind, report: Mapping[str, Any]) -> str:
+    """A table per scored event of a scenario that has several (``LoopKind.event_tables``, report.md's)."""
+    tables = kind.event_tables(report)
+    if not tables:
+        return ""
+    results = report["results"]
+    head = "".join(f"<th>{_e(name + run_marks(r))}</th>" for name, r in results.items())
+    parts = ["<h2>Events</h2><p>Every reference and load step, each scored over its window (up to the next "
+             "event): a reference step as the table above, a load step by its speed dip, its recovery time into "
+             "the recovery band and its IAE.</p>"]
+    for i, (title, rows) in enumerate(tables):
+        body = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in row) + "</tr>" for row in rows)
+        parts.append(f"<h3>{_e(title)}</h3><table class=\"event\" id=\"event-{i + 1}\"><tr><th></th>{head}</tr>"
+                     f"{body}</table>")
+    return "\n".join(parts)
 
 
 def _scores_table(report: Mapping[str, Any]) -> str:

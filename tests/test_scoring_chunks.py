@@ -74,7 +74,8 @@ def speed_run() -> tuple[SimpleNamespace, dict[str, np.ndarray]]:
         "integrator_nm": np.cos(3 * t_s) * np.exp(-t_s),
     }
     scenario = SimpleNamespace(step_time_s=STEP_TIME_S, step_start_rad_s=0.0, step_target_rad_s=target,
-                               scoring=StepScoreSettings(rise_time_limits=(0.0, 1.0)), final_value_is_target=True)
+                               scoring=StepScoreSettings(rise_time_limits=(0.0, 1.0)), final_value_is_target=True,
+                               step_end_tick=None)
     return scenario, columns
 
 

@@ -22,7 +22,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["CHUNK_ROWS", "Column", "blocks", "chunked_sum_bound", "finite_peak", "median_period_s",
+__all__ = ["CHUNK_ROWS", "Column", "ColumnWindow", "blocks", "chunked_sum_bound", "finite_peak", "median_period_s",
            "order_statistics", "pairwise_depth", "percentiles", "where_span"]
 
 #: Rows read at a time from a long column: the trace's ring (``Trace.CAPACITY``), 512 KB of float64.
@@ -46,6 +46,26 @@ class Column(Protocol):
     def __len__(self) -> int: ...
 
     def __getitem__(self, index: slice) -> NDArray[np.float64]: ...
+
+
+class ColumnWindow:
+    """Rows [start, stop) of a :class:`Column`, itself a Column (row 0 is the column's ``start``): an
+    event's window of a long run's column, read a slice at a time as the column is (nothing is copied
+    until a slice is read)."""
+
+    def __init__(self, column: Column, start: int, stop: int) -> None:
+        self.column = column
+        self.start = max(0, min(start, len(column)))
+        self.stop = max(self.start, min(stop, len(column)))
+
+    def __len__(self) -> int:
+        return self.stop - self.start
+
+    def __getitem__(self, index: slice) -> NDArray[np.float64]:
+        begin, end, step = index.indices(len(self))
+        if step != 1:
+            raise ValueError(f"a column's window reads contiguous slices, got a step of {step}")
+        return np.asarray(self.column[self.start + begin:self.start + max(end, begin)], dtype=float)
 
 
 def blocks(*columns: Column, start: int = 0, stop: int | None = None,

@@ -29,6 +29,11 @@ interpolation (the first sample at or beyond a level, the first sample after
 the last one outside the band), so the two agree within one sample period;
 peak time and overshoot use the extreme sample in both.
 
+The response to a step disturbance (a load step under a constant reference)
+is scored by :func:`score_disturbance`: its largest deviation from the
+reference (a load step's speed dip), when it comes, and its recovery time back
+into a band around the reference (:class:`DisturbanceScores`).
+
 Long columns (a run longer than the trace's ring, read back from disk) are
 scored a chunk at a time (``*_chunked``, with :mod:`harness.analysis.chunks`):
 extrema, crossings and counts are exactly the whole-array ones; sums differ
@@ -54,10 +59,13 @@ from numpy.typing import ArrayLike, NDArray
 from harness.analysis.chunks import CHUNK_ROWS, Column, blocks, median_period_s, where_span
 
 __all__ = [
+    "DisturbanceScores",
     "SettlingBandBasis",
     "StepScoreSettings",
     "StepScores",
     "peak_abs",
+    "score_disturbance",
+    "score_disturbance_chunked",
     "score_step",
     "score_step_chunked",
     "time_where",
@@ -276,6 +284,146 @@ def score_step(
         final_value=y_final,
         start_value=start_value,
     )
+
+
+@dataclass(frozen=True)
+class DisturbanceScores:
+    """Scores of the response to a step disturbance (a load step) under a held reference; nan where
+    undefined.
+
+    ==================  ===============  =========================================
+    field               unit             meaning
+    ==================  ===============  =========================================
+    dip                 signal unit      the largest deviation abs(reference - y)
+                                         from the event on (a load step's speed
+                                         dip; above the reference for a load
+                                         removed)
+    dip_time_s          s                its instant, from the event (the first
+                                         sample of the largest deviation)
+    dip_value           signal unit      y at that instant
+    recovery_time_s     s                the event to the last entry, for good,
+                                         into the band abs(reference - y) <=
+                                         ``band`` (interpolated between samples
+                                         as the settling time is); 0 if no
+                                         sample leaves the band; nan if the last
+                                         sample is outside it, or the band is 0
+    band                signal unit      that band's half-width
+    iae                 signal unit * s  integral of abs(reference - y) dt from
+                                         the first scored sample (trapezoidal)
+    ==================  ===============  =========================================
+    """
+
+    dip: float
+    dip_time_s: float
+    dip_value: float
+    recovery_time_s: float
+    band: float
+    iae: float
+
+    def as_dict(self) -> dict[str, float]:
+        """The scores keyed by field name."""
+        return {field.name: getattr(self, field.name) for field in fields(self)}
+
+
+def score_disturbance(t_s: ArrayLike, y: ArrayLike, reference: ArrayLike, *, event_time_s: float,
+                      band: float) -> DisturbanceScores:
+    """Score the response ``y(t_s)`` to a disturbance applied at ``event_time_s`` under ``reference``.
+
+    Only samples with ``t_s >= event_time_s`` are scored (as :func:`score_step`'s). ``band``: the
+    recovery band's half-width, in the signal's unit (>= 0; 0 leaves the recovery time undefined).
+
+    Raises:
+        ValueError: as :func:`score_step` (lengths, instants, non-finite samples, fewer than 2 samples at
+            or after the event), or a band that is negative or not finite.
+    """
+    t_all = _time_vector(t_s, "t_s")
+    y_all = _samples_like(t_all, y, "y")
+    ref_all = _samples_like(t_all, reference, "reference")
+    event_time_s = _finite_scalar(event_time_s, "event_time_s")
+    band = _band(band)
+    scored = t_all >= event_time_s
+    n_scored = int(np.count_nonzero(scored))
+    if n_scored < 2:
+        raise ValueError(f"score_disturbance needs at least 2 samples at or after event_time_s={event_time_s!r}, "
+                         f"got {n_scored}")
+    t, y_event, error = t_all[scored], y_all[scored], ref_all[scored] - y_all[scored]
+    deviation = np.abs(error)
+    k = int(np.argmax(deviation))
+    if band <= 0.0:
+        recovered_s = math.nan
+    else:
+        outside = np.flatnonzero(deviation > band)
+        recovered_s = (event_time_s if outside.size == 0 else math.nan if outside[-1] == t.size - 1
+                       else _band_entry(t[outside[-1]:outside[-1] + 2], error[outside[-1]:outside[-1] + 2], band))
+    return DisturbanceScores(dip=float(deviation[k]), dip_time_s=float(t[k]) - event_time_s,
+                             dip_value=float(y_event[k]), recovery_time_s=recovered_s - event_time_s, band=band,
+                             iae=_trapezoid(deviation, t))
+
+
+def score_disturbance_chunked(t_s: Column, y: Column, reference: Column, *, event_time_s: float, band: float,
+                              rows: int = CHUNK_ROWS) -> DisturbanceScores:
+    """:func:`score_disturbance` of long columns, ``rows`` at a time (as :func:`score_step_chunked`):
+    every score but ``iae`` to the last bit; ``iae`` the same trapezoidal sum added a chunk at a time
+    (within :func:`chunked_sum_bound`, equal up to ``rows`` scored rows).
+
+    Raises:
+        ValueError: as :func:`score_disturbance`.
+    """
+    length = len(t_s)
+    for name, column in (("y", y), ("reference", reference)):
+        if len(column) != length:
+            raise ValueError(f"{name} must have the length of t_s ({length}), got shape ({len(column)},)")
+    _check_instants(t_s, 0, "t_s", rows)
+    for name, column in (("y", y), ("reference", reference)):
+        if not all(np.all(np.isfinite(block)) for _, (block,) in blocks(column, rows=rows)):
+            raise ValueError(f"{name} must be finite (no NaN or inf)")
+    event_time_s = _finite_scalar(event_time_s, "event_time_s")
+    band = _band(band)
+    scored = where_span(lambda t: t >= event_time_s, t_s, rows=rows)
+    first, n_scored = (scored[0], scored[2]) if scored else (length, 0)
+    if n_scored < 2:
+        raise ValueError(f"score_disturbance needs at least 2 samples at or after event_time_s={event_time_s!r}, "
+                         f"got {n_scored}")
+    partials = []
+    dip_row, dip = -1, -math.inf
+    last_outside = -1
+    previous: tuple[NDArray[np.float64], ...] = (np.empty(0),) * 2
+    for begin, (t, y_block, ref) in blocks(t_s, y, reference, start=first, rows=rows):
+        deviation = np.abs(ref - y_block)
+        f, t_joined = np.concatenate([previous[1], deviation]), np.concatenate([previous[0], t])
+        partials.append(np.sum((f[1:] + f[:-1]) * np.diff(t_joined)))
+        k = int(np.argmax(deviation))
+        if deviation[k] > dip:
+            dip_row, dip = begin + k, float(deviation[k])
+        outside = np.flatnonzero(deviation > band)
+        last_outside = begin + int(outside[-1]) if outside.size else last_outside
+        previous = (t[-1:], deviation[-1:])
+    iae = float(0.5 * (math.fsum(partials) if len(partials) > 1 else partials[0]))
+    if band <= 0.0 or last_outside == length - 1:
+        recovered_s = math.nan
+    elif last_outside < 0:
+        recovered_s = event_time_s
+    else:
+        pair = slice(last_outside, last_outside + 2)
+        recovered_s = _band_entry(t_s[pair], reference[pair] - y[pair], band)
+    return DisturbanceScores(dip=dip, dip_time_s=float(t_s[dip_row:dip_row + 1][0]) - event_time_s,
+                             dip_value=float(y[dip_row:dip_row + 1][0]), recovery_time_s=recovered_s - event_time_s,
+                             band=band, iae=iae)
+
+
+def _band(band: float) -> float:
+    value = float(band)
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ValueError(f"band must be a finite half-width >= 0, got {band!r}")
+    return value
+
+
+def _band_entry(t: NDArray[np.float64], error: NDArray[np.float64], band: float) -> float:
+    """The instant, between the two samples of ``t``, at which ``error`` comes back to +-``band`` (its first
+    sample outside the band, its second inside), interpolated linearly."""
+    edge = math.copysign(band, error[0])
+    fraction = (edge - error[0]) / (error[1] - error[0])
+    return float(t[0] + fraction * (t[1] - t[0]))
 
 
 def time_where(t_s: ArrayLike, mask: ArrayLike) -> float:

@@ -127,6 +127,12 @@ class LoopKind(ABC):
         """Extra report.md lines of one strategy's result (after its scores)."""
         return []
 
+    def event_tables(self, report: Mapping[str, Any]) -> list[tuple[str, list[list[str]]]]:
+        """The scored events of a scenario that has several (report.json's content in ``report``): a table
+        each, its title and its rows (a label first, a column per strategy), shown by report.md, report.html
+        and under hil's table; none by default."""
+        return []
+
     @abstractmethod
     def headline(self, scenario: ScenarioHead, mode: str) -> str:
         """The line ``hil run``/``hil compare`` prints above the table."""
@@ -152,6 +158,12 @@ class LoopKind(ABC):
                     t_end_s: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Each mark's (times in s, values), by path; a mark without values is left out."""
         return {}
+
+    def event_log(self, scenario: ScenarioHead, strategy: str,
+                  metrics: Mapping[str, Any]) -> list[tuple[float, str, str]]:
+        """Lines of the recording's ``/events`` log from a run's scores (time in s, ``INFO``/``WARN``/``ERROR``,
+        text): each scored event's; none by default."""
+        return []
 
     def zoom(self, scenario: ScenarioHead, results: Mapping[str, Mapping[str, Any]] | None) -> Zoom | None:
         """The compare view's panel zoomed on what the comparison is about, from the scores of each strategy

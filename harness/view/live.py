@@ -117,17 +117,20 @@ class RerunLog:
 
     def log_run_end(self, strategy: str, run: StrategyRun, stopped: str | None = None) -> None:
         """The run of ``strategy`` is over: the recorder sends its last rows, then the kind's marks of its
-        metrics (its limits, its scores' instants), then its events (:func:`run_events`; ``stopped``: why a
-        stop ended it); a kind whose marks fail is a warning, the recording goes on."""
+        metrics (its limits, its scores' instants), then its events (the kind's lines of its scored events,
+        ``LoopKind.event_log``, and :func:`run_events`; ``stopped``: why a stop ended it); a kind whose marks
+        fail is a warning, the recording goes on."""
         trace = self._followed.pop(strategy, None)
         t_end_s = max((trace.length - 1) if trace is not None else 0, 0) * self._scenario.control_period_s
         marks: dict = {}
+        scored: list = []
         if trace is not None and trace.length:
             try:
                 marks = self._kind.mark_values(self._scenario, run.metrics, t_end_s)
+                scored = self._kind.event_log(self._scenario, strategy, run.metrics)
             except Exception as err:  # a kind's bug must not cost the run its report
                 self.warn(f"hil: warning: the rerun marks of {strategy} are left out ({type(err).__name__}: {err})")
-        self._tell(("end", strategy, marks, run_events(run, t_end_s, stopped)))
+        self._tell(("end", strategy, marks, scored + run_events(run, t_end_s, stopped)))
 
     def log_compare_end(self, results: Mapping[str, Mapping[str, Any]]) -> None:
         """The compare is over: the blueprint again, zoomed as the kind says from every strategy's metrics."""

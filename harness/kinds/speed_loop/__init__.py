@@ -35,6 +35,9 @@ class SpeedLoop(LoopKind):
     def parse(self, path, raw, sha256) -> Scenario:
         return SpeedLoopParser(path, raw, sha256).scenario()
 
+    def default_strategies(self, scenario) -> list[str]:
+        return list(scenario.strategies or self.strategies)
+
     def ecu_motor(self, scenario) -> Motor:
         motor = scenario.plant.motor
         return Motor(motor.pole_pairs, motor.torque_constant_nm_per_a)
@@ -50,8 +53,8 @@ class SpeedLoop(LoopKind):
     def make_law_node(self, bus, codec, scenario, law, **options: Any) -> SpeedLawNode:
         return SpeedLawNode(bus, codec, law, scenario.control_period_s, **options)
 
-    def score(self, scenario, strategy, columns, codec) -> dict[str, float]:
-        return scores.score_trace(scenario, columns)
+    def score(self, scenario, strategy, columns, codec) -> dict[str, Any]:
+        return {**scores.score_trace(scenario, columns), "events": scores.score_events(scenario, columns)}
 
     def paper(self, scenario) -> dict[str, Any]:
         return {"table": scenario.paper_table, "results": scenario.paper_results}
@@ -73,8 +76,17 @@ class SpeedLoop(LoopKind):
             "",
         ]
 
+    def event_tables(self, report):
+        return scores.event_tables(report["results"])
+
+    def event_log(self, scenario, strategy, metrics):
+        return views.event_log(scenario, strategy, metrics)
+
     def headline(self, scenario, mode: str) -> str:
         return f"{scenario.paper_table or scenario.name}: {scenario.description} ({mode}; ours, paper in brackets)"
+
+    def marks(self, scenario):
+        return views.marks(scenario)
 
     def mark_values(self, scenario, metrics, t_end_s):
         return views.mark_values(scenario, metrics, t_end_s)

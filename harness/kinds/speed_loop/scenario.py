@@ -1,7 +1,7 @@
 """Speed-loop scenario files (Espina et al.): ``kind = "speed_loop"`` (the default kind).
 
 A speed reference (piecewise constant, its steps scored), a load torque
-profile, the plant preset with overrides, the speed PI's gains and its
+profile (its steps scored too: each step of either is an event, :class:`SpeedEvent`), the plant preset with overrides, the speed PI's gains and its
 anti-windup parameters, the scoring settings, and the paper's values of the
 table the scenario reproduces. ``scenarios/README.md`` lists the keys.
 """
@@ -26,10 +26,19 @@ from plant.presets import load_preset
 
 KIND = "speed_loop"
 ANY = Key(lambda v: None)  # checked where it is read
+
+
+def _strategy_list(value: Any) -> str | None:
+    if isinstance(value, list) and value and all(v in STRATEGIES for v in value) and len(set(value)) == len(value):
+        return None
+    return "a non-empty list of distinct strategies from " + ", ".join(STRATEGIES)
+
+
 SCHEMA: dict[str, dict[str, Key]] = {
     "scenario": {
         **COMMON_SCENARIO_KEYS,
         "initial_speed_rad_s": Key(number()),
+        "strategies": Key(_strategy_list),
     },
     "plant": {"preset": Key(text)},
     "reference": {"initial_rad_s": Key(number()), "steps": ANY},
@@ -51,11 +60,91 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "settling_band": Key(number(0, 1, low_open=True)),
         "settling_band_basis": Key(choice("final_value", "step")),
         "final_value": Key(choice("target", "last_sample")),
+        "recovery_band_rad_s": Key(POSITIVE),
     },
     "paper": {"table": Key(text), "results": ANY},
 }
 PLANT_SECTIONS = ("motor", "current_loop", "converter", "limits", "integration")
 PAPER_METRICS = ("rise_time_ms", "peak_time_ms", "overshoot_rad_s", "settling_time_ms")
+
+
+@dataclass(frozen=True)
+class SpeedEvent:
+    """One scored event of a speed-loop scenario: a step of ``[reference] steps`` or of ``[load] steps``.
+
+    Its window runs from its first tick to the next event's (the run's end for the last): a reference
+    step is scored as the scored step is (rise, peak, overshoot, settling, IAE; from the level before
+    it), a load step by its speed dip, its recovery and its IAE (``scores.score_events``). A load step
+    at the tick of a reference step is part of that reference step's event.
+
+    ==================  =====  ===========================================================
+    field               unit   meaning
+    ==================  =====  ===========================================================
+    index               -      1, 2, ... in time order
+    kind                -      ``reference`` or ``load``
+    time_s              s      the step's ``time_s`` in the file
+    tick                -      the first tick it applies at (``Profile.step_ticks``)
+    end_tick            -      the next event's first tick, or the run's ticks
+    end_s               s      the next event's ``time_s``, or the run's duration
+    reference_from      rad/s  the reference before the event, and after it (equal for a
+    reference_to                 load step)
+    load_from_nm        N.m    the load torque before the event, and after it (equal for a
+    load_to_nm                   reference step without a load step)
+    ==================  =====  ===========================================================
+    """
+
+    index: int
+    kind: str
+    time_s: float
+    tick: int
+    end_tick: int
+    end_s: float
+    reference_from: float
+    reference_to: float
+    load_from_nm: float
+    load_to_nm: float
+
+    @property
+    def label(self) -> str:
+        """``#2 load 0.64 -> 0 N.m at 300 ms``, ``#1 reference 0 -> 100 rad/s at 0 ms``."""
+        load = f"load {self.load_from_nm:g} -> {self.load_to_nm:g} N.m"
+        if self.kind == "load":
+            what = load
+        else:
+            what = f"reference {self.reference_from:g} -> {self.reference_to:g} rad/s"
+            what += f" with {load}" if self.load_from_nm != self.load_to_nm else ""
+        return f"#{self.index} {what} at {self.time_s * 1e3:g} ms"
+
+
+def events_of(reference: Profile, load: Profile, period_s: float, periods: int, duration_s: float
+              ) -> tuple[SpeedEvent, ...]:
+    """Every step of ``reference`` and of ``load`` as an event, in time order (a load step at a reference
+    step's tick joins it), each window up to the next event."""
+    at: dict[int, dict[str, Any]] = {}
+    levels = {"reference": reference.initial, "load": load.initial}
+    changes = sorted([(tick, 0, "reference", value, time_s) for (tick, value), (time_s, _) in
+                      zip(reference.step_ticks(period_s), reference.steps)]
+                     + [(tick, 1, "load", value, time_s) for (tick, value), (time_s, _) in
+                        zip(load.step_ticks(period_s), load.steps)])
+    for tick, _, which, value, time_s in changes:
+        event = at.setdefault(tick, {"kind": which, "time_s": time_s, "reference": None, "load": None})
+        event[which] = (levels[which], value)
+        levels[which] = value
+    ticks = sorted(at)
+    found = []
+    levels = {"reference": reference.initial, "load": load.initial}
+    for i, tick in enumerate(ticks):
+        event = at[tick]
+        reference_from, reference_to = event["reference"] or (levels["reference"],) * 2
+        load_from, load_to = event["load"] or (levels["load"],) * 2
+        levels.update(reference=reference_to, load=load_to)
+        last = i + 1 == len(ticks)
+        found.append(SpeedEvent(
+            index=i + 1, kind=event["kind"], time_s=float(event["time_s"]), tick=tick,
+            end_tick=periods + 1 if last else ticks[i + 1], end_s=duration_s if last else at[ticks[i + 1]]["time_s"],
+            reference_from=float(reference_from), reference_to=float(reference_to), load_from_nm=float(load_from),
+            load_to_nm=float(load_to)))
+    return tuple(found)
 
 
 @dataclass(frozen=True)
@@ -74,6 +163,23 @@ class Scenario(ScenarioHead):
     final_value_is_target: bool
     paper_table: str
     paper_results: Mapping[str, Mapping[str, float]]
+    #: every reference and load step, scored each (:class:`SpeedEvent`); the scored step is one of them
+    events: tuple[SpeedEvent, ...] = ()
+    #: the tick the scored step's window ends at (the next event's), None if it is the last event: its
+    #: scores then run to the end of the run, as a single step's always have
+    step_end_tick: int | None = None
+    #: [scoring] recovery_band_rad_s: a load event's band, None for the settling band of its reference
+    recovery_band_rad_s: float | None = None
+    #: [scenario] strategies: what ``hil compare`` runs (every strategy when empty)
+    strategies: tuple[str, ...] = ()
+
+    def recovery_band(self, event: SpeedEvent) -> float:
+        """A load event's recovery band (rad/s, half-width around the reference): ``[scoring]
+        recovery_band_rad_s``, else the settling band of the held reference, ``settling_band`` x
+        abs(reference) (0 for a reference of 0: the recovery is then undefined)."""
+        if self.recovery_band_rad_s is not None:
+            return self.recovery_band_rad_s
+        return self.scoring.settling_band * abs(event.reference_to)
 
 
 class SpeedLoopParser(TableParser):
@@ -113,13 +219,18 @@ class SpeedLoopParser(TableParser):
         except ValueError as err:
             raise self.fail("[scoring]", str(err)) from err
         paper_table, paper_results = self.paper()
+        events = events_of(reference, load, period_s, periods, duration_s)
+        scored = next(i for i, event in enumerate(events) if event.kind == "reference" and event.time_s == step_time_s)
         return Scenario(
             **self.head_fields(KIND, head, duration_s, period_s, preset),
             initial_speed_rad_s=float(head.get("initial_speed_rad_s", 0.0)),
             plant=plant, reference=reference, load=load, controller=controller, step_time_s=step_time_s,
             step_start_rad_s=start, step_target_rad_s=target, scoring=scoring,
             final_value_is_target=scoring_table.get("final_value", "target") == "target",
-            paper_table=paper_table, paper_results=paper_results,
+            paper_table=paper_table, paper_results=paper_results, events=events,
+            step_end_tick=events[scored].end_tick if scored + 1 < len(events) else None,
+            recovery_band_rad_s=_optional(scoring_table.get("recovery_band_rad_s")),
+            strategies=tuple(head.get("strategies", ())),
         )
 
     def check_against_the_frame(self, reference: Profile) -> None:
@@ -183,3 +294,7 @@ class SpeedLoopParser(TableParser):
                     raise self.fail(f"{where} {key}", f"expected {expected}, got {value!r}")
             parsed[strategy] = {k: float(v) for k, v in metrics.items()}
         return table.get("table", ""), parsed
+
+
+def _optional(value: Any) -> float | None:
+    return None if value is None else float(value)

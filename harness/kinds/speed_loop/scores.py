@@ -1,4 +1,20 @@
-"""The speed loop's scores (Espina et al. Tables II/III, plus what a bench reports) and its table."""
+"""The speed loop's scores (Espina et al. Tables II/III, plus what a bench reports), its table, and the
+scores of each event of a multi-event scenario (its reference and load steps) and their tables.
+
+The scored step (``[scoring] step_time_s``) is scored from its instant up to the next event (the end of
+the run when it is the last, as a single step's always is). Each event (``scenario.SpeedEvent``) is scored
+over its own window, from its first tick up to the next event's:
+
+* a reference step as the scored step is (:data:`REFERENCE_EVENT_UNITS`: t_r, t_p, M_p, t_s, IAE), from
+  the level before it to its own, its final value the step's target (or its window's last sample, as
+  ``[scoring] final_value`` says);
+* a load step by its speed dip, the largest deviation abs(reference - speed) in its window (rad/s; a load
+  removed makes the speed rise above the reference: a "dip" upwards), the instant of it, its recovery time
+  (from the load step to the last entry, for good, into the recovery band: abs(reference - speed) <=
+  ``[scoring] recovery_band_rad_s``, by default the settling band of the held reference, ``settling_band``
+  x abs(reference), 0.5 rad/s at 100 rad/s; undefined if the speed is outside it at the window's end),
+  and its IAE over the window (:data:`LOAD_EVENT_UNITS`).
+"""
 
 from __future__ import annotations
 
@@ -8,8 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from harness.analysis.chunks import CHUNK_ROWS, Column, blocks, finite_peak, median_period_s, where_span
-from harness.analysis.step import score_step, score_step_chunked, time_where, time_where_chunked
+from harness.analysis.chunks import (CHUNK_ROWS, Column, ColumnWindow, blocks, finite_peak, median_period_s,
+                                     where_span)
+from harness.analysis.step import (score_disturbance, score_disturbance_chunked, score_step, score_step_chunked,
+                                   time_where, time_where_chunked)
 from harness.report import cell
 
 #: Every strategy's result has all of these keys (null when a score cannot be had), and their units.
@@ -29,22 +47,55 @@ TABLE_ROWS = (
 )
 
 
+#: A reference step event's scores (``score_events``), and their units: the scored step's.
+REFERENCE_EVENT_UNITS = {key: METRIC_UNITS[key] for key in (
+    "rise_time_s", "peak_time_s", "peak_value", "overshoot", "overshoot_pct", "settling_time_s",
+    "steady_state_error", "iae", "final_value", "start_value")}
+#: A load step event's scores, and their units.
+LOAD_EVENT_UNITS = {"dip_rad_s": "rad/s", "dip_time_s": "s", "dip_speed_rad_s": "rad/s", "recovery_time_s": "s",
+                    "recovery_band_rad_s": "rad/s", "iae": "rad"}
+#: The rows of an event's table: (label, key, scale to the label's unit, format), by the event's kind.
+EVENT_ROWS = {
+    "reference": (("t_r (ms)", "rise_time_s", 1e3, ".1f"), ("t_p (ms)", "peak_time_s", 1e3, ".1f"),
+                  ("M_p (rad/s)", "overshoot", 1.0, ".2f"), ("t_s (ms)", "settling_time_s", 1e3, ".1f"),
+                  ("IAE (rad)", "iae", 1.0, ".4f")),
+    "load": (("dip (rad/s)", "dip_rad_s", 1.0, ".3f"), ("dip at (ms)", "dip_time_s", 1e3, ".1f"),
+             ("recovery (ms)", "recovery_time_s", 1e3, ".1f"), ("IAE (rad)", "iae", 1.0, ".4f")),
+}
+
+
+def _window(columns: Mapping[str, Column], stop: int | None, names: tuple[str, ...]) -> dict[str, Column]:
+    """``names`` of ``columns`` up to row ``stop`` (all of them if None): an ndarray's view, a long column's
+    :class:`ColumnWindow`."""
+    if stop is None:
+        return {name: columns[name] for name in names}
+    return {name: columns[name][:stop] if isinstance(columns[name], np.ndarray)
+            else ColumnWindow(columns[name], 0, stop) for name in names}
+
+
+STEP_COLUMNS = ("t_s", "speed_rad_s", "speed_ref_rad_s")
+
+
 def score_trace(scenario, columns: Mapping[str, Column], chunk_rows: int = CHUNK_ROWS) -> dict[str, float]:
     """The run's scores from its trace (Tables II/III plus what a bench reports); NaN where undefined.
 
+    The step scores are the scored step's, up to the next event (``scenario.step_end_tick``; the end of the
+    run when it is the last); the torque, voltage and saturation scores the run's from the step on.
     Columns held in memory (ndarrays: a run that fits in the trace's ring) are scored whole; others (a
     long run's, read from its spill) a chunk of ``chunk_rows`` at a time (:func:`score_long_trace`).
+    The events' own scores are :func:`score_events`'.
     """
     if not all(isinstance(column, np.ndarray) for column in columns.values()):
         return score_long_trace(scenario, columns, chunk_rows)
     scores = dict.fromkeys(METRIC_UNITS, math.nan)
     t_s = columns["t_s"]
     in_window = t_s >= scenario.step_time_s
-    if in_window.sum() < 2:
+    step = _window(columns, scenario.step_end_tick, STEP_COLUMNS)
+    if np.count_nonzero(step["t_s"] >= scenario.step_time_s) < 2:
         return scores
     scores.update(score_step(
-        t_s, columns["speed_rad_s"], step_time_s=scenario.step_time_s, start_value=scenario.step_start_rad_s,
-        target_value=scenario.step_target_rad_s, reference=columns["speed_ref_rad_s"], settings=scenario.scoring,
+        step["t_s"], step["speed_rad_s"], step_time_s=scenario.step_time_s, start_value=scenario.step_start_rad_s,
+        target_value=scenario.step_target_rad_s, reference=step["speed_ref_rad_s"], settings=scenario.scoring,
         final_value=scenario.step_target_rad_s if scenario.final_value_is_target else None,
     ).as_dict())
 
@@ -78,9 +129,14 @@ def score_long_trace(scenario, columns: Mapping[str, Column], chunk_rows: int = 
     if in_window is None or in_window[2] < 2:
         return scores
     first = in_window[0]
+    step = _window(columns, scenario.step_end_tick, STEP_COLUMNS)
+    in_step = (in_window if scenario.step_end_tick is None
+               else where_span(lambda t: t >= scenario.step_time_s, step["t_s"], rows=rows))
+    if in_step is None or in_step[2] < 2:
+        return scores
     scores.update(score_step_chunked(
-        t_s, columns["speed_rad_s"], step_time_s=scenario.step_time_s, start_value=scenario.step_start_rad_s,
-        target_value=scenario.step_target_rad_s, reference=columns["speed_ref_rad_s"], settings=scenario.scoring,
+        step["t_s"], step["speed_rad_s"], step_time_s=scenario.step_time_s, start_value=scenario.step_start_rad_s,
+        target_value=scenario.step_target_rad_s, reference=step["speed_ref_rad_s"], settings=scenario.scoring,
         final_value=scenario.step_target_rad_s if scenario.final_value_is_target else None, rows=rows,
     ).as_dict())
     hold_last_s = median_period_s(t_s, first, rows)
@@ -99,6 +155,65 @@ def score_long_trace(scenario, columns: Mapping[str, Column], chunk_rows: int = 
         peak_integrator_nm=finite_peak(columns["integrator_nm"], magnitude=True, rows=rows),
     )
     return scores
+
+
+def score_events(scenario, columns: Mapping[str, Column], chunk_rows: int = CHUNK_ROWS) -> list[dict[str, Any]]:
+    """Every event's scores (the module's docstring), in the scenario's order: each a dict of its
+    ``index``, ``kind``, ``label``, ``time_s``, ``end_s``, its levels, and its scores (NaN where undefined;
+    all NaN for an event the run did not reach two ticks into). Whole columns are scored whole, others a
+    chunk of ``chunk_rows`` at a time, as :func:`score_trace` does (the same scores, but the IAE's sum,
+    which may differ by rounding: ``harness.analysis.chunks.chunked_sum_bound``)."""
+    whole = all(isinstance(column, np.ndarray) for column in columns.values())
+    length = len(columns["t_s"])
+    found = []
+    for event in scenario.events:
+        units = REFERENCE_EVENT_UNITS if event.kind == "reference" else LOAD_EVENT_UNITS
+        scores: dict[str, float] = dict.fromkeys(units, math.nan)
+        start, stop = min(event.tick, length), min(event.end_tick, length)
+        window = {name: columns[name][start:stop] if whole else ColumnWindow(columns[name], start, stop)
+                  for name in STEP_COLUMNS}
+        t_s = window["t_s"]
+        reached = (np.count_nonzero(t_s >= event.time_s) if whole
+                   else (where_span(lambda t: t >= event.time_s, t_s, rows=chunk_rows) or (0, 0, 0))[2])
+        if reached >= 2 and event.kind == "reference":
+            step = score_step if whole else score_step_chunked
+            scores.update(step(
+                t_s, window["speed_rad_s"], step_time_s=event.time_s, start_value=event.reference_from,
+                target_value=event.reference_to, reference=window["speed_ref_rad_s"], settings=scenario.scoring,
+                final_value=event.reference_to if scenario.final_value_is_target else None,
+                **({} if whole else {"rows": chunk_rows})).as_dict())
+        elif reached >= 2:
+            disturbance = score_disturbance if whole else score_disturbance_chunked
+            result = disturbance(t_s, window["speed_rad_s"], window["speed_ref_rad_s"], event_time_s=event.time_s,
+                                 band=scenario.recovery_band(event), **({} if whole else {"rows": chunk_rows}))
+            scores.update(dip_rad_s=result.dip, dip_time_s=result.dip_time_s, dip_speed_rad_s=result.dip_value,
+                          recovery_time_s=result.recovery_time_s, recovery_band_rad_s=result.band, iae=result.iae)
+        elif event.kind == "load":
+            scores["recovery_band_rad_s"] = scenario.recovery_band(event)
+        found.append({"index": event.index, "kind": event.kind, "label": event.label, "time_s": event.time_s,
+                      "end_s": event.end_s, "reference_from_rad_s": event.reference_from,
+                      "reference_to_rad_s": event.reference_to, "load_from_nm": event.load_from_nm,
+                      "load_to_nm": event.load_to_nm, **scores})
+    return found
+
+
+def event_tables(results: Mapping[str, Mapping[str, Any]]) -> list[tuple[str, list[list[str]]]]:
+    """A table per event of a multi-event scenario (none for a single step, whose table is Tables II/III's):
+    its title (the event and its window), then a row per score (:data:`EVENT_ROWS`), a column per strategy."""
+    events = {name: result.get("events") or [] for name, result in results.items()}
+    count = max((len(found) for found in events.values()), default=0)
+    if count < 2:
+        return []
+    tables = []
+    for i in range(count):
+        first = next(found[i] for found in events.values() if len(found) > i)
+        title = f"{first['label']} (window {first['time_s'] * 1e3:g} to {first['end_s'] * 1e3:g} ms)"
+        if first["kind"] == "load" and first.get("recovery_band_rad_s") is not None:
+            title += f", recovery band +-{first['recovery_band_rad_s']:g} rad/s"
+        rows = [[label, *(cell(found[i].get(key) if len(found) > i else None, scale, spec=spec)
+                          for found in events.values())] for label, key, scale, spec in EVENT_ROWS[first["kind"]]]
+        tables.append((title, rows))
+    return tables
 
 
 def paper_scores(paper_results: Mapping[str, Mapping[str, float]], strategy: str) -> dict[str, float]:

@@ -1,5 +1,6 @@
-"""The speed loop in rerun: what is logged from its trace, what is marked once a run ends, and the compare's
-zoom on the step response (Espina et al., Fig. 13)."""
+"""The speed loop in rerun: what is logged from its trace, what is marked once a run ends (the scored step's
+instants, and in a scenario of several events each event's), the ``/events`` lines of its events, and the
+compare's zoom on the step response (Espina et al., Fig. 13)."""
 
 from __future__ import annotations
 
@@ -53,6 +54,15 @@ MARKS = (
     Mark("scores/settling_band/upper", "settling band", "thin", "speed (rad/s)", drawn_on="plant/speed"),
     Mark("scores/settling_band/lower", "settling band", "thin", "speed (rad/s)", drawn_on="plant/speed"),
 )
+#: A multi-event scenario's marks besides: each reference step's rise, peak and settling instants, each load
+#: step's dip and recovery instants (``scores.score_events``).
+EVENT_MARKS = (
+    Mark("events/rise", "event rise", "points", "speed (rad/s)", drawn_on="plant/speed"),
+    Mark("events/peak", "event peak", "points", "speed (rad/s)", drawn_on="plant/speed"),
+    Mark("events/settling", "event settling", "points", "speed (rad/s)", drawn_on="plant/speed"),
+    Mark("events/dip", "load dip", "points", "speed (rad/s)", drawn_on="plant/speed"),
+    Mark("events/recovery", "load recovery", "points", "speed (rad/s)", drawn_on="plant/speed"),
+)
 ZOOMED = "plant/speed"
 ZOOM_MARGIN = 0.1     # of the slowest settling time, before the earliest rise and after that settling
 ZOOM_HEADROOM = 1.25  # times the largest excursion from the final value (a peak, or the settling band)
@@ -101,6 +111,70 @@ def zoom(scenario, results: Mapping[str, Mapping[str, Any]] | None) -> Zoom:
     return Zoom(ZOOMED, (start_s, end_s), (min(finals) - excursion, max(finals) + excursion))
 
 
+def marks(scenario) -> tuple[Mark, ...]:
+    """:data:`MARKS`, and :data:`EVENT_MARKS` in a scenario of several events."""
+    return MARKS + (EVENT_MARKS if len(scenario.events) > 1 else ())
+
+
+def _finite(*values: Any) -> bool:
+    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
+
+
+def event_marks(scenario, events: list[Mapping[str, Any]]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """:data:`EVENT_MARKS`' (instants in s, speeds) from the events' scores (``metrics["events"]``)."""
+    points: dict[str, list[tuple[float, float]]] = {mark.path: [] for mark in EVENT_MARKS}
+    lo, hi = scenario.scoring.rise_time_limits
+    for event in events:
+        t0 = event["time_s"]
+        if event["kind"] == "reference":
+            start, final = event["start_value"], event["final_value"]
+            candidates = {"events/peak": (event["peak_time_s"], event["peak_value"]),
+                          "events/settling": (event["settling_time_s"], final)}
+            if lo == 0 and _finite(start, final):  # else t_r starts at a crossing whose instant is not kept
+                candidates["events/rise"] = (event["rise_time_s"], start + hi * (final - start))
+        else:
+            reference, dip_speed = event["reference_to_rad_s"], event["dip_speed_rad_s"]
+            side = math.copysign(event["recovery_band_rad_s"], dip_speed - reference) if _finite(
+                event["recovery_band_rad_s"], dip_speed) else math.nan
+            candidates = {"events/dip": (event["dip_time_s"], dip_speed),
+                          "events/recovery": (event["recovery_time_s"], reference + side)}
+        for path, (after_s, value) in candidates.items():
+            if _finite(after_s, value):
+                points[path].append((t0 + after_s, value))
+    return {path: (np.array([p[0] for p in found]), np.array([p[1] for p in found]))
+            for path, found in points.items() if found}
+
+
+def event_log(scenario, strategy: str, metrics: Mapping[str, Any]) -> list[tuple[float, str, str]]:
+    """A line a scored event of a multi-event scenario, at the event's instant: its scores; WARN for a step
+    that never settled or a load that never recovered within its window."""
+    events = metrics.get("events") or []
+    if len(events) < 2:
+        return []
+    lines = []
+    for event in events:
+        def ms(key: str) -> str:
+            value = event.get(key)
+            return f"{value * 1e3:.1f} ms" if _finite(value) else "-"
+
+        def rad(key: str) -> str:
+            value = event.get(key)
+            return f"{value:.2f}" if _finite(value) else "-"
+
+        if event["kind"] == "reference":
+            settled = _finite(event.get("settling_time_s"))
+            text = (f"t_r {ms('rise_time_s')}, t_p {ms('peak_time_s')}, M_p {rad('overshoot')} rad/s, "
+                    + (f"t_s {ms('settling_time_s')}" if settled else "never settled in its window"))
+        else:
+            settled = _finite(event.get("recovery_time_s"))
+            text = (f"dip {rad('dip_rad_s')} rad/s at {ms('dip_time_s')}, "
+                    + (f"back within +-{event['recovery_band_rad_s']:g} rad/s in {ms('recovery_time_s')}" if settled
+                       else "never back within its recovery band in its window"))
+        lines.append((event["time_s"], "INFO" if settled else "WARN",
+                      f"{strategy}: {event['label']}: {text}, IAE {rad('iae')} rad"))
+    return lines
+
+
 def mark_values(scenario, metrics: Mapping[str, Any], t_end_s: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     values = {"plant/torque_limit": (np.array([0.0, t_end_s]), np.full(2, scenario.controller.torque_limit_nm))}
     scoring = scenario.scoring
@@ -117,7 +191,16 @@ def mark_values(scenario, metrics: Mapping[str, Any], t_end_s: float) -> dict[st
             values[path] = (np.array([scenario.step_time_s + instant]), np.array([value]))
     if math.isfinite(final):
         band = _band(scenario, final)
-        window = np.array([scenario.step_time_s, t_end_s])
+        step_end_s = t_end_s if scenario.step_end_tick is None else min(
+            t_end_s, scenario.step_end_tick * scenario.control_period_s)
+        window = np.array([scenario.step_time_s, step_end_s])
         values["scores/settling_band/upper"] = (window, np.full(2, final + band))
         values["scores/settling_band/lower"] = (window, np.full(2, final - band))
+    if len(scenario.events) > 1:
+        values.update(event_marks(scenario, [_nan_for_none(event) for event in metrics.get("events") or []]))
     return values
+
+
+def _nan_for_none(event: Mapping[str, Any]) -> dict[str, Any]:
+    """An event's scores as scored (NaN) or as report.json has them (null)."""
+    return {key: math.nan if value is None else value for key, value in event.items()}
