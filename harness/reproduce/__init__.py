@@ -9,6 +9,7 @@ runs them in :data:`STUDIES`' order and :mod:`.page` writes ``reproduce.html`` a
 STUDIES = (
     "espina_tuning",
     "espina_tables",
+    "espina_figures",
     "espina_sampling",
     "ghoshal_figures",
 )
