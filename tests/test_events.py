@@ -162,13 +162,13 @@ def drive_model(load_nm: float, speed_rad_s: float, periods: int, substeps: int 
 @pytest.fixture(scope="module")
 def load_runs(tmp_path_factory):
     """Table II's step, then the rated load applied at 150 ms and removed at 250 ms, then a reversal to
-    -50 rad/s at 350 ms: conditioned and clamp."""
+    -50 rad/s at 350 ms: conditioned and clamp, with their rerun recording."""
     scenario = load_scenario("espina_table2_no_load", {
         "scenario.duration_s": 0.5,
         "reference.steps": [{"time_s": 0.0, "speed_rad_s": 100.0}, {"time_s": 0.35, "speed_rad_s": -50.0}],
         "load.steps": [{"time_s": LOAD_AT_S, "torque_nm": LOAD_NM}, {"time_s": 0.25, "torque_nm": 0.0}],
         "scenario.strategies": ["conditioned", "clamp"]})
-    return scenario, Bench(tmp_path_factory.mktemp("events"), rrd=False).compare(scenario)
+    return scenario, Bench(tmp_path_factory.mktemp("events")).compare(scenario)
 
 
 def test_a_load_step_on_the_bench_scores_as_the_independent_model(load_runs):
@@ -272,3 +272,22 @@ def test_rerun_marks_and_logs_every_event(load_runs):
     assert [t for t, _, _ in lines] == [0.0, LOAD_AT_S, 0.25, 0.35]
     assert lines[1][2].startswith("conditioned: #2 load 0 -> 0.64 N.m at 150 ms: dip ")
     assert kind.event_log(load_scenario("espina_table2_no_load"), "x", {"events": metrics["events"][:1]}) == []
+
+
+def test_the_recording_holds_every_events_marks_and_lines(load_runs):
+    """trace.rrd read back (rr.chunk.RrdReader, docs/design.md "rerun"): each strategy's event marks on the
+    speed, and a line of each event on /events."""
+    import rerun as rr
+
+    _, report = load_runs
+    paths, lines = set(), []
+    for chunk in rr.chunk.RrdReader(report.folder / "trace.rrd").stream():
+        path = str(chunk.entity_path)
+        paths.add(path)
+        if path == "/events":
+            batch = chunk.to_record_batch()
+            lines += [str(row) for name in batch.schema.names if "Text" in name
+                      for row in batch.column(name).to_pylist()]
+    for strategy in ("clamp", "conditioned"):
+        assert {f"/{strategy}/events/{mark}" for mark in ("rise", "peak", "settling", "dip", "recovery")} <= paths
+        assert sum(f"{strategy}: #" in line for line in lines) == 4

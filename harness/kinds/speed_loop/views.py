@@ -171,7 +171,8 @@ def event_log(scenario, strategy: str, metrics: Mapping[str, Any]) -> list[tuple
                     + (f"back within +-{event['recovery_band_rad_s']:g} rad/s in {ms('recovery_time_s')}" if settled
                        else "never back within its recovery band in its window"))
         lines.append((event["time_s"], "INFO" if settled else "WARN",
-                      f"{strategy}: {event['label']}: {text}, IAE {rad('iae')} rad"))
+                      f"{strategy}: {event['label']}: {text}, IAE "
+                      + (f"{event['iae']:.4g} rad" if _finite(event.get("iae")) else "-")))
     return lines
 
 
