@@ -32,7 +32,7 @@ def _one_line_error(result) -> str:
     ("args", "expected"),
     [
         (["run", "no_such_scenario", "--strategy", "clamp", "--out", "{tmp}"],
-         "no_such_scenario: no such bundled scenario (bundled scenarios: espina_table2_1khz, espina_table2_no_load"),
+         "no_such_scenario: no such bundled scenario (bundled scenarios: espina_fig14_speed_reversal, espina_fig17_load_impact"),
         (["run", "../../x", "--strategy", "clamp", "--out", "{tmp}"], "hil: error: ../../x: no such scenario file"),
         (["run", "espina_table2_no_load", "--strategy", "clamp", "--out", "{tmp}", "-i", "nonsense"],
          "unknown CAN interface 'nonsense'"),

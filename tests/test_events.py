@@ -266,7 +266,8 @@ def test_rerun_marks_and_logs_every_event(load_runs):
     marks = kind.mark_values(scenario, metrics, 0.5)
     dips_t, dips = marks["events/dip"]
     load = metrics["events"][1:3]
-    assert list(dips_t) == [e["time_s"] + e["dip_time_s"] for e in load] and list(dips) == [e["dip_speed_rad_s"] for e in load]
+    assert list(dips_t) == [e["time_s"] + e["dip_time_s"] for e in load]
+    assert list(dips) == [e["dip_speed_rad_s"] for e in load]
     assert len(marks["events/peak"][0]) == 2  # the two reference steps'
     lines = kind.event_log(scenario, "conditioned", metrics)
     assert [t for t, _, _ in lines] == [0.0, LOAD_AT_S, 0.25, 0.35]

@@ -38,18 +38,21 @@ def study(context: StudyContext) -> list[Reproduction]:
     quick = context.quick
     strategies = list(QUICK_STRATEGIES if quick else AW_STRATEGIES)
     bench = context.bench("figures")
-    limited = bench.compare("espina_fig5_current_limit", overrides={"scenario.duration_s": 0.3} if quick else None)
+    limited = bench.compare("espina_fig5_current_limit", overrides={"scenario.duration_s": 0.2} if quick else None)
     ideal = bench.compare("espina_fig8_ideal", overrides={"scenario.duration_s": 0.1} if quick else None)
-    table2 = bench.compare("espina_table2_no_load", overrides={"scenario.duration_s": 0.12} if quick else None)
-    reversal = bench.compare("espina_fig14_speed_reversal", strategies)
+    table2 = bench.compare("espina_table2_no_load", overrides={"scenario.duration_s": 0.08} if quick else None)
+    # quick: the reversal at 0.32 s (the load removal is back within 0.5 rad/s in 5.6 ms), 0.55 s in all
+    reversal = bench.compare("espina_fig14_speed_reversal", strategies, overrides={
+        "reference.steps": [{"time_s": 0.0, "speed_rad_s": 314.16}, {"time_s": 0.32, "speed_rad_s": -104.72}],
+        "scenario.duration_s": 0.55} if quick else None)
     # `none` is not among Fig. 14's strategies: its overspeed trip, measured (the run ends at the trip's tick)
     runaway = bench.compare("espina_fig14_speed_reversal", ["none"], overrides={
         "scenario.duration_s": 0.36, "reference.steps": [{"time_s": 0.0, "speed_rad_s": 314.16}]})
     impact = bench.compare("espina_fig17_load_impact", strategies,
-                           overrides={"scenario.duration_s": 0.3} if quick else None)
+                           overrides={"scenario.duration_s": 0.25} if quick else None)
     at_preset = bench.compare("espina_fig17_load_impact", strategies[1:2] if quick else strategies, overrides={
         "plant.limits.torque_limit_nm": PRESET_LIMIT_NM, "controller.torque_limit_nm": PRESET_LIMIT_NM,
-        **({"scenario.duration_s": 0.3} if quick else {})})
+        **({"scenario.duration_s": 0.25} if quick else {})})
     folder = context.folder("espina_figures")
     return [
         fig5(folder, limited, ideal),
@@ -73,22 +76,28 @@ def _value(value: Any) -> float:
     return math.nan if value is None else float(value)
 
 
-def _draw(path: Path, panels: Sequence[tuple[str, Sequence[tuple[str, Any, str]], tuple[float, float] | None,
+#: The ideal loop's line (its run is strategy `none`'s, whose colour is the limited PI's).
+IDEAL_COLOUR = "tab:cyan"
+
+
+def _draw(path: Path, panels: Sequence[tuple[str, Sequence[tuple], tuple[float, float] | None,
                                             tuple[float, float] | None]]) -> Path:
-    """A PNG of stacked panels of speed against time: each (title, lines (label, report run, style), time window
-    (s), speed window), a line each run's speed in its strategy's colour (the page's), the reference dashed."""
+    """A PNG of stacked panels of speed against time: each (title, lines (label, report run, style[, colour]),
+    time window (s), speed window), a line each run's speed in its strategy's colour (the page's) unless the
+    line gives its own, the reference dashed."""
     from harness.plotting import colours, new_figure, png_bytes
 
     figure, axes = new_figure(len(panels), 3.2, sharex=False)
     palette = colours(list(AW_STRATEGIES) + ["none"])
     for ax, (title, lines, window_s, window) in zip(axes, panels):
-        for i, (label, run, style) in enumerate(lines):
+        for i, (label, run, style, *colour) in enumerate(lines):
             t, speed = run.trace.t_s, run.trace.speed_rad_s
             keep = slice(None) if window_s is None else (t >= window_s[0]) & (t <= window_s[1])
             if i == 0:
                 ax.plot(t[keep] * 1e3, run.trace.speed_ref_rad_s[keep], color="black", ls="--", lw=1.0,
                         label="reference")
-            ax.plot(t[keep] * 1e3, speed[keep], style, color=palette.get(run.strategy, "grey"), lw=1.3, label=label)
+            ax.plot(t[keep] * 1e3, speed[keep], style, color=colour[0] if colour else palette.get(run.strategy, "grey"),
+                    lw=1.3, label=label)
         if window is not None:
             ax.set_ylim(*window)
         ax.set_title(title)
@@ -121,7 +130,8 @@ def _same_order(a: Mapping[str, float], b: Mapping[str, float]) -> tuple[int, in
 def fig5(folder: Path, limited, ideal) -> Reproduction:
     none, linear = limited["none"], ideal["none"]
     png = _draw(folder / "fig5.png", [("Fig. 5: the PI limited to 1.6 N.m (none) against the ideal loop",
-                                       [("limited PI (none)", none, "-"), ("ideal", linear, ":")], None, None)])
+                                       [("limited PI (none)", none, "-"), ("ideal", linear, "-", IDEAL_COLOUR)], None,
+                                       None)])
     return Reproduction(
         ESPINA, "Fig. 5", "the effect of the current limitation (the PI's output limited, no anti-windup)",
         (Comparison("none M_p", "rad/s", float(none.scores.overshoot)),
@@ -142,7 +152,8 @@ def fig5(folder: Path, limited, ideal) -> Reproduction:
 def fig8(folder: Path, limited, ideal) -> Reproduction:
     clamp, linear = limited["clamp"], ideal["none"]
     png = _draw(folder / "fig8.png", [("Fig. 8: the ideal loop and the AW PI-limited (clamp)",
-                                       [("ideal", linear, ":"), ("AW PI-limited (clamp)", clamp, "-")], (0, 0.1),
+                                       [("ideal", linear, "-", IDEAL_COLOUR), ("AW PI-limited (clamp)", clamp, "-")],
+                                       (0, 0.1),
                                        None)])
     slower = float(clamp.scores.rise_time_s - linear.scores.rise_time_s) * 1e3
     less = float(linear.scores.overshoot - clamp.scores.overshoot)
@@ -202,8 +213,10 @@ def _scenario(report):
 
 def fig14(folder: Path, reversal, runaway) -> Reproduction:
     runs = dict(reversal.results)
-    png = _draw(folder / "fig14.png", [("Fig. 14: the speed reversal (load removed at 0.3 s, reversal at 0.4 s)",
-                                        [(name, run, "-") for name, run in runs.items()], None, None)])
+    removed_s, reversed_s = (event["time_s"] for event in _events(reversal, next(iter(runs)))[1:3])
+    png = _draw(folder / "fig14.png", [(f"Fig. 14: the speed reversal (load removed at {removed_s:g} s, reversal "
+                                        f"at {reversed_s:g} s)", [(name, run, "-") for name, run in runs.items()],
+                                        None, None)])
     none = runaway["none"]
     comparisons = []
     for name, run in runs.items():
@@ -226,8 +239,8 @@ def fig14(folder: Path, reversal, runaway) -> Reproduction:
         tuple(comparisons),
         (Figure(png, "every anti-windup strategy over the whole run (espina_fig14_speed_reversal)"),),
         (reversal.folder, runaway.folder),
-        "The paper prints no number, nor the reversal's instant: the bench reverses at 0.4 s, once the load "
-        "removal's response is back within 0.5 rad/s. `none` is not drawn: it trips the drive's overspeed "
+        f"The paper prints no number, nor the reversal's instant: the bench reverses at {reversed_s:g} s, once the "
+        "load removal's response is back within 0.5 rad/s. `none` is not drawn: it trips the drive's overspeed "
         f"protection ({none.fault.message if none.fault else 'no trip'}).")
 
 
@@ -242,7 +255,8 @@ def fig15(folder: Path, reversal) -> Reproduction:
     saturated_ms = {}
     for name, run in runs.items():
         t = run.trace.t_s
-        window = (t >= 0.3) & (t < 0.4)
+        event = removal[name]
+        window = (t >= event["time_s"]) & (t < event["end_s"])
         saturated_ms[name] = float(np.sum(run.trace.saturated[window] == 1)) * (t[1] - t[0]) * 1e3
     comparisons = [Comparison(f"{name} load-removal excursion", "rad/s", dips[name]) for name in runs]
     comparisons += [

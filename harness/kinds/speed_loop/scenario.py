@@ -1,7 +1,8 @@
 """Speed-loop scenario files (Espina et al.): ``kind = "speed_loop"`` (the default kind).
 
 A speed reference (piecewise constant, its steps scored), a load torque
-profile (its steps scored too: each step of either is an event, :class:`SpeedEvent`), the plant preset with overrides, the speed PI's gains and its
+profile (its steps scored too: each step of either is an event,
+:class:`SpeedEvent`), the plant preset with overrides, the speed PI's gains and its
 anti-windup parameters, the scoring settings, and the paper's values of the
 table the scenario reproduces. ``scenarios/README.md`` lists the keys.
 """
