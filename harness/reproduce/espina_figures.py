@@ -8,9 +8,9 @@ say what the figure shows. Every run is a bundled scenario (``scenarios/espina_f
 13), each event scored over its own window (``harness.kinds.speed_loop.scores.score_events``, through the
 runs' reports). ``context.quick`` shortens the runs and keeps three strategies of the five.
 
-Measured here (``hil reproduce --study espina_figures``, 2 cores shared with other work): the full study 48 s
-of wall time, the quick one (``--quick``) 20 s; the figures' numbers are in docs/design.md, "Espina et al.'s
-figures".
+Measured here (``hil reproduce --study espina_figures``, 2 cores shared with other work, load 4-6): the full
+study 28 s of wall time (48 s on a busier machine), the quick one (``--quick``) 19 s (58 s with four test files
+running beside it); the figures' numbers are in docs/design.md, "Espina et al.'s figures".
 """
 
 from __future__ import annotations
