@@ -10,6 +10,7 @@ STUDIES = (
     "espina_tuning",
     "espina_tables",
     "espina_fits",
+    "espina_figures",
     "espina_sampling",
     "ghoshal_figures",
 )
