@@ -21,6 +21,7 @@ from harness.kinds.foc.layout import COLUMNS, FRAMES
 from harness.kinds.foc.node import FocControllerNode, FocLawNode
 from harness.kinds.foc.scenario import KIND, FocParser, FocScenario
 from harness.kinds.foc.side import FocPlantSide
+from harness.kinds.speed_loop import scores as speed_scores
 from harness.kinds.speed_loop import views as speed_views
 from harness.loop.kind import LoopKind
 from harness.view.series import Series
@@ -72,6 +73,9 @@ class Foc(LoopKind):
     def parse(self, path, raw, sha256) -> FocScenario:
         return FocParser(path, raw, sha256).scenario()
 
+    def default_strategies(self, scenario) -> list[str]:
+        return list(scenario.strategies or self.strategies)
+
     def ecu_motor(self, scenario) -> Motor:
         motor = scenario.plant.motor
         return Motor(motor.pole_pairs, motor.torque_constant_nm_per_a)
@@ -90,15 +94,13 @@ class Foc(LoopKind):
                            "a current-mode scenario (reference mode \"current\") runs the reference controllers only")
         return FocLawNode(bus, codec, law, scenario.control_period_s, **options)
 
-    def score(self, scenario, strategy, columns, codec) -> dict[str, float]:
-        return scores.score_trace(scenario, columns)
+    def score(self, scenario, strategy, columns, codec) -> dict[str, Any]:
+        return {**scores.score_trace(scenario, columns), "events": scores.score_events(scenario, columns)}
 
     def paper(self, scenario) -> dict[str, Any]:
         return {"table": scenario.paper_table, "results": scenario.paper_results}
 
     def paper_scores(self, scenario, strategy) -> dict[str, float]:
-        from harness.kinds.speed_loop import scores as speed_scores
-
         return speed_scores.paper_scores(scenario.paper_results, strategy)
 
     def table_rows(self, results, paper):
@@ -126,11 +128,17 @@ class Foc(LoopKind):
         return (f"{scenario.paper_table or scenario.name}: {scenario.description} ({mode}, full FOC; ours, paper in "
                 "brackets)")
 
+    def event_tables(self, report):
+        return speed_scores.event_tables(report["results"])
+
+    def event_log(self, scenario, strategy, metrics):
+        return speed_views.event_log(scenario, strategy, metrics) if scenario.mode == "speed" else []
+
     def views(self, scenario):
         return VIEWS if scenario.mode == "speed" else CURRENT_MODE_VIEWS
 
     def marks(self, scenario):
-        return speed_views.MARKS if scenario.mode == "speed" else ()
+        return speed_views.marks(scenario) if scenario.mode == "speed" else ()
 
     def mark_values(self, scenario, metrics, t_end_s):
         return speed_views.mark_values(scenario, metrics, t_end_s) if scenario.mode == "speed" else {}

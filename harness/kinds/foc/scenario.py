@@ -22,7 +22,8 @@ from harness.analysis.step import StepScoreSettings
 from harness.controllers.foc import FocSettings
 from harness.kinds.foc.layout import FRAMES
 from harness.kinds.foc.scores import METRIC_UNITS
-from harness.kinds.speed_loop.scenario import PLANT_SECTIONS, SCHEMA as SPEED_SCHEMA, Scenario, SpeedLoopParser
+from harness.kinds.speed_loop.scenario import (PLANT_SECTIONS, SCHEMA as SPEED_SCHEMA, Scenario, SpeedLoopParser,
+                                               events_of)
 from harness.limits import substeps_allowed
 from harness.schema import POSITIVE, Key, boolean, choice, integer, number
 from plant.params import DriveParameters
@@ -51,9 +52,9 @@ IQ_REF_LIMIT_A = 10.23
 class FocScenario(Scenario):
     """A full-FOC scenario: the speed-loop scenario's fields and the cascade's."""
 
-    mode: str
-    locked_rotor: bool
-    foc: FocSettings
+    mode: str = "speed"
+    locked_rotor: bool = False
+    foc: FocSettings | None = None  # always set by FocParser
 
 
 class FocParser(SpeedLoopParser):
@@ -102,6 +103,12 @@ class FocParser(SpeedLoopParser):
         except ValueError as err:
             raise self.fail("[scoring]", str(err)) from err
         paper_table, paper_results = self.paper()
+        # the speed loop's events (each reference and load step) in speed mode; a current step is scored alone
+        periods = round(duration_s / period_s)
+        events = events_of(reference, load, period_s, periods, duration_s) if mode == "speed" else ()
+        scored = next((i for i, event in enumerate(events)
+                       if event.kind == "reference" and event.time_s == step_time_s), None)
+        recovery = scoring_table.get("recovery_band_rad_s")
         return FocScenario(
             **self.head_fields(KIND, head, duration_s, period_s, preset),
             initial_speed_rad_s=0.0 if plant_table.get("locked_rotor", False) else float(
@@ -109,7 +116,10 @@ class FocParser(SpeedLoopParser):
             plant=plant, reference=reference, load=load, controller=foc.speed, step_time_s=step_time_s,
             step_start_rad_s=start, step_target_rad_s=target, scoring=scoring,
             final_value_is_target=scoring_table.get("final_value", "target") == "target",
-            paper_table=paper_table, paper_results=paper_results,
+            paper_table=paper_table, paper_results=paper_results, events=events,
+            step_end_tick=events[scored].end_tick if scored is not None and scored + 1 < len(events) else None,
+            recovery_band_rad_s=None if recovery is None else float(recovery),
+            strategies=tuple(head.get("strategies", ())),
             mode=mode, locked_rotor=bool(plant_table.get("locked_rotor", False)), foc=foc,
         )
 

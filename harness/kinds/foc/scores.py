@@ -66,6 +66,12 @@ def score_trace(scenario, columns: Mapping[str, np.ndarray]) -> dict[str, float]
     return scores
 
 
+def score_events(scenario, columns: Mapping[str, np.ndarray]) -> list[dict[str, Any]]:
+    """The speed loop's events (each reference and load step, ``speed_loop.scores.score_events``) in speed
+    mode; none in current mode (its one current step is the scores above)."""
+    return speed_scores.score_events(scenario, columns) if scenario.mode == "speed" else []
+
+
 def bus_load(period_s: float, frames_per_period: int = FRAMES_PER_PERIOD, dlc: int = 8) -> dict[str, float]:
     """What this loop's rate needs on a real classic CAN bus: frames a period x bits a frame (worst-case
     stuffing, :func:`harness.record.timing.classic_frame_bits`) / the period, and that in % of each of
