@@ -11,7 +11,7 @@ STUDIES = (
     "espina_tables",
     "espina_fits",
     "espina_figures",
+    "espina_foc",
     "espina_sampling",
     "ghoshal_figures",
-    "espina_foc",
 )
