@@ -37,7 +37,7 @@ PRESET_LIMIT_NM = 1.6
 def study(context: StudyContext) -> list[Reproduction]:
     quick = context.quick
     strategies = list(QUICK_STRATEGIES if quick else AW_STRATEGIES)
-    bench = context.bench("figures")
+    bench = context.bench("runs")
     limited = bench.compare("espina_fig5_current_limit", overrides={"scenario.duration_s": 0.2} if quick else None)
     ideal = bench.compare("espina_fig8_ideal", overrides={"scenario.duration_s": 0.1} if quick else None)
     table2 = bench.compare("espina_table2_no_load", overrides={"scenario.duration_s": 0.08} if quick else None)
@@ -53,7 +53,7 @@ def study(context: StudyContext) -> list[Reproduction]:
     at_preset = bench.compare("espina_fig17_load_impact", strategies[1:2] if quick else strategies, overrides={
         "plant.limits.torque_limit_nm": PRESET_LIMIT_NM, "controller.torque_limit_nm": PRESET_LIMIT_NM,
         **({"scenario.duration_s": 0.25} if quick else {})})
-    folder = context.folder("espina_figures")
+    folder = context.folder("figures")
     return [
         fig5(folder, limited, ideal),
         fig8(folder, limited, ideal),

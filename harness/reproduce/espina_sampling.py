@@ -133,8 +133,8 @@ def study(context: StudyContext) -> list[Reproduction]:
     delays = tuple(grid)
     table2 = load_scenario(TABLE2)
     duration_s = QUICK_DURATION_S if context.quick else table2.duration_s
-    bench = context.bench("espina_sampling", force=True)
-    runs = context.folder("espina_sampling")
+    bench = context.bench("runs", force=True)
+    runs = context.folder("runs")
     sweep, linear = [], []
     for delay in delays:
         for period_s in grid[delay]:
@@ -162,7 +162,7 @@ def _linear_item(context, table2, points: list[Point], sweep: list[Point], delay
     comparisons = tuple(Comparison(
         f"linear M_p, {_label(p.period_s)}, d = {p.delay_periods}", "%", p.overshoot_pct, s_domain,
         cause=_linear_cause(p)) for p in points)
-    figure = _draw_lines(context.folder("espina_sampling") / "linear_overshoot.png",
+    figure = _draw_lines(context.folder("figures") / "linear_overshoot.png",
                          {f"d = {d}": [(p.period_s, p.overshoot_pct, "" if _linear(p) else "unstable") for p in points
                                        if p.delay_periods == d] for d in delays},
                          "M_p (%) of a 5 rad/s step, nothing saturating", s_domain, "s domain, eq (8)")
@@ -180,7 +180,7 @@ def _linear_item(context, table2, points: list[Point], sweep: list[Point], delay
         f"against an exact zero-order-hold model of the loop). "
         + (f"The largest overshoot of a stable loop: {worst.overshoot_pct:.1f} % at {_label(worst.period_s)}, "
            f"d = {worst.delay_periods}. " if worst else "")
-        + (f"Unstable in z: " + ", ".join(f"{_label(p.period_s)} with d = {p.delay_periods}" for p in unstable)
+        + ("Unstable in z: " + ", ".join(f"{_label(p.period_s)} with d = {p.delay_periods}" for p in unstable)
            + " (the oscillation grows until the torque and voltage limits bound it). " if unstable else "")
         + _section_vii(s_domain, points, sweep, table2.paper_results))
     return Reproduction(ESPINA, "Sec. VII", "the linear speed loop sampled: s domain (eq (8)) against z",
@@ -256,7 +256,7 @@ def _sweep_item(context, table2, points: list[Point], delay: int, unstable: set)
                                           given.get("overshoot_rad_s"), cause=cause))
             comparisons.append(Comparison(f"{strategy} t_s, {_label(p.period_s)}", "ms", p.settling_time_s * 1e3,
                                           given.get("settling_time_ms"), cause=cause))
-    folder = context.folder("espina_sampling")
+    folder = context.folder("figures")
     figure = _draw_sweep(folder / f"table2_d{delay}.png", mine, delay)
     ten_khz = {p.strategy: p for p in mine if p.period_s == min(periods)}
     slowest = {p.strategy: p for p in mine if p.period_s == max(periods)}
@@ -378,7 +378,7 @@ def _retuned_item(context, bench, runs: Path, table2, sweep: list[Point], durati
     levels = {"10 kHz, eq (7)'s gains": {s: ten_khz[s].overshoot_rad_s for s in ("dead_zone", "conditioned")
                                          if s in ten_khz},
               "1 kHz, retuned": {s: float(as_is.results[s].scores.overshoot) for s in ("dead_zone", "conditioned")}}
-    figure = _draw_tracking(context.folder("espina_sampling") / "tracking_ratio.png", curves, levels,
+    figure = _draw_tracking(context.folder("figures") / "tracking_ratio.png", curves, levels,
                             {"10 kHz, eq (7)'s gains": ratio_10khz, "1 kHz, retuned": tracking_ratio(retuned)})
     crossings = {name: _crossing(points, levels[name].get("dead_zone", math.nan)) for name, points in curves.items()}
     mp = lambda report: {s: float(r.scores.overshoot) for s, r in report.results.items()}

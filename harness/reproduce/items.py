@@ -76,7 +76,8 @@ class Reproduction:
 
 @dataclass(frozen=True)
 class StudyContext:
-    """What a study is given: the output folder, whether to run the shortened version (CI's) and a
+    """What a study is given: its own output folder (``hil reproduce``'s ``--out``/<study>), whether to run the
+    shortened version (CI's) and a
     bench factory (``bench(folder)``: ``harness.api.Bench`` writing into ``folder``, no rerun file, no
     per-run page unless the study asks)."""
 

@@ -135,7 +135,7 @@ def _markdown(out: Path, outcomes, head: list[str]) -> str:
     for item, found in index(items):
         where = _where(item, found, items, lambda i, r: f"{r.item}: {r.title}")
         lines.append(f"| {item.paper} | {item.item} | {item.what} | {where} |")
-    lines += [f"| {items[i].paper} | | | {items[i].item}: {items[i].title} (beyond the paper's items) |"
+    lines += [f"| {items[i].paper} | | | {items[i].item}: {items[i].title} (the bench's own study) |"
               for i in _beyond(items)]
     lines.append("")
     for r in _reproductions(outcomes):
@@ -177,8 +177,8 @@ def _html(out: Path, outcomes, head: list[str]) -> str:
             f'<td{" class=fail" if not found and not item.not_run else ""}>'
             f"{_where(item, found, items, link) if found else _e(_where(item, found, items, link))}</td></tr>"
             for item, found in index(items)]
-    rows += [f"<tr><td>{_e(items[i].paper)}</td><td></td><td></td><td>{link(i, items[i])} (beyond the paper's "
-             f"items)</td></tr>" for i in _beyond(items)]
+    rows += [f"<tr><td>{_e(items[i].paper)}</td><td></td><td></td><td>{link(i, items[i])} (the bench's own "
+             f"study)</td></tr>" for i in _beyond(items)]
     body.append("<table><tr><th>paper</th><th>item</th><th>what</th><th>on this page</th></tr>"
                 + "".join(rows) + "</table>")
     for i, r in enumerate(items):

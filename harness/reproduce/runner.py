@@ -36,7 +36,6 @@ def reproduce(out: Path, *, quick: bool = False, studies: Sequence[str] = ()) ->
     once more, marked incomplete, if a stop (Ctrl-C, SIGTERM) ends the run."""
     names = check_studies(studies)
     out.mkdir(parents=True, exist_ok=True)
-    context = StudyContext(out=out, quick=quick, make_bench=make_bench)
     outcomes: list[StudyOutcome] = []
     started = time.monotonic()
     finished = False
@@ -46,7 +45,7 @@ def reproduce(out: Path, *, quick: bool = False, studies: Sequence[str] = ()) ->
             begun = time.monotonic()
             module = importlib.import_module(f"harness.reproduce.{name}")
             try:
-                found = tuple(module.study(context))
+                found = tuple(module.study(StudyContext(out=out / name, quick=quick, make_bench=make_bench)))
                 outcomes.append(StudyOutcome(name, found, time.monotonic() - begun))
             except RunInterrupted:
                 raise
