@@ -190,12 +190,14 @@ def _controller_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _reproduce_arguments(p: argparse.ArgumentParser) -> None:
+    from harness.reproduce import STUDIES
+
     p.add_argument("--out", type=_folder, default=Path("out/reproduce"), metavar="DIR",
                    help="where the page and every run go (default: out/reproduce)")
     p.add_argument("--quick", action="store_true",
                    help="the shortened version (CI's): fewer points in each study, the same page")
     p.add_argument("--study", action="append", default=[], metavar="NAME",
-                   help="only this study (repeatable); hil reproduce --help lists them")
+                   help=f"only this study (repeatable): {', '.join(STUDIES)}")
 
 
 ARGUMENTS = {"run": _run_arguments, "compare": _compare_arguments, "plant": _scenario_arguments,
