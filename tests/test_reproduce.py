@@ -118,9 +118,10 @@ def test_the_tables_study_gives_each_runs_scores_beside_the_scenario_files_paper
     assert [r["item"] for r in items] == ["Table II", "Table III"]
     for item, name in zip(items, ("espina_table2_no_load", "espina_table3_full_load")):
         paper = tomllib.loads((ROOT / "scenarios" / f"{name}.toml").read_text())["paper"]["results"]
-        run, near_continuous = item["runs"]
+        run, near_continuous, at_limit = item["runs"]
         results = json.loads((out / run / "report.json").read_text())["results"]
         continuous = json.loads((out / near_continuous / "report.json").read_text())
+        limited = json.loads((out / at_limit / "report.json").read_text())
         near_scenario = continuous["scenario"]
         assert (near_scenario["control_period_s"], near_scenario["command_delay_periods"]) == (2e-5, 0)
         assert len(item["comparisons"]) == 4 * len(results)
@@ -134,8 +135,13 @@ def test_the_tables_study_gives_each_runs_scores_beside_the_scenario_files_paper
             if c["paper"] is not None and c["bench"] is not None:
                 assert c["difference"] == pytest.approx(c["bench"] - c["paper"], abs=1e-12)
                 near = continuous["results"][strategy][key] * scale
-                assert c["cause"].startswith(f"{c['bench'] - near:+.2f} from the sampling (at 20 us, no delay: "
-                                             f"{near:.2f}); {near - c['paper']:+.2f} from ")
+                fitted = limited["results"][strategy][key] * scale
+                limit_nm = limited["scenario"]["overrides"]["controller.torque_limit_nm"]
+                rest = c["bench"] - c["paper"] - (c["bench"] - near) - (c["bench"] - fitted)
+                assert c["cause"].startswith(
+                    f"{c['bench'] - near:+.2f} from the sampling (at 20 us, no delay: {near:.2f}); "
+                    f"{c['bench'] - fitted:+.2f} from the torque limit (at {limit_nm:g} N.m: {fitted:.2f}); "
+                    f"{rest:+.2f} from ")
     markdown = (out / PAGE_MD).read_text()
     assert "## Espina et al., Table II: the 100 rad/s step at no load" in markdown
     assert "| conditioned M_p (rad/s) |" in markdown
