@@ -4,7 +4,8 @@ strategy) in cascade with the d and q current PIs of eq (5), and sends the dq vo
 ``FocReference`` and ``FocFeedback`` go to the controller, ``VoltageCommand`` and ``FocTelemetry`` come back;
 the plant is the matrix converter's voltage limit and the motor only (``plant/pmsm_motor.py``, eqs (1)-(3) and
 (6)). So the speed anti-windup meets the converter's voltage saturation (Fig. 6), and the current loop can be
-stepped on its own (Fig. 3). The scenario's parser and the speed scores are the speed-loop kind's, by import.
+stepped on its own (Fig. 3). The kind, the scenario's parser, the plant side and the speed scores build on
+the speed-loop kind's, by import.
 """
 
 from __future__ import annotations
@@ -14,16 +15,14 @@ from typing import Any
 from harness.controllers.foc import FocController
 from harness.controllers.interface import FocLaw
 from harness.controllers.speed import STRATEGIES
-from harness.ecu.quantities import Motor
 from harness.errors import LawError
 from harness.kinds.foc import scores
 from harness.kinds.foc.layout import COLUMNS, FRAMES
 from harness.kinds.foc.node import FocControllerNode, FocLawNode
 from harness.kinds.foc.scenario import KIND, FocParser, FocScenario
 from harness.kinds.foc.side import FocPlantSide
-from harness.kinds.speed_loop import scores as speed_scores
+from harness.kinds.speed_loop import SpeedLoop
 from harness.kinds.speed_loop import views as speed_views
-from harness.loop.kind import LoopKind
 from harness.view.series import Series
 
 #: The speed loop's views (the series whose columns this trace has), with the cascade's voltage references and
@@ -60,25 +59,20 @@ CURRENT_MODE_VIEWS = {
 }
 
 
-class Foc(LoopKind):
+class Foc(SpeedLoop):
+    """The speed loop's kind (its strategies, its paper values and event tables, its ECU motor) with the cascade's
+    frames, columns, controller, scores and views; no ECU mapping (``ecu_roles`` None)."""
+
     name = KIND
     frames = FRAMES
+    ecu_roles = None
     columns = COLUMNS
     law_interface = FocLaw
-    strategies = tuple(STRATEGIES)
     metric_units = scores.METRIC_UNITS
     series_views = VIEWS
-    end_marks = speed_views.MARKS
 
     def parse(self, path, raw, sha256) -> FocScenario:
         return FocParser(path, raw, sha256).scenario()
-
-    def default_strategies(self, scenario) -> list[str]:
-        return list(scenario.strategies or self.strategies)
-
-    def ecu_motor(self, scenario) -> Motor:
-        motor = scenario.plant.motor
-        return Motor(motor.pole_pairs, motor.torque_constant_nm_per_a)
 
     def make_side(self, scenario, bus, codec, frame_log, trace, **hooks: Any) -> FocPlantSide:
         return FocPlantSide(scenario, bus, codec, frame_log, trace, **hooks)
@@ -96,12 +90,6 @@ class Foc(LoopKind):
 
     def score(self, scenario, strategy, columns, codec) -> dict[str, Any]:
         return {**scores.score_trace(scenario, columns), "events": scores.score_events(scenario, columns)}
-
-    def paper(self, scenario) -> dict[str, Any]:
-        return {"table": scenario.paper_table, "results": scenario.paper_results}
-
-    def paper_scores(self, scenario, strategy) -> dict[str, float]:
-        return speed_scores.paper_scores(scenario.paper_results, strategy)
 
     def table_rows(self, results, paper):
         return scores.table_rows(results, paper)
@@ -127,9 +115,6 @@ class Foc(LoopKind):
     def headline(self, scenario, mode: str) -> str:
         return (f"{scenario.paper_table or scenario.name}: {scenario.description} ({mode}, full FOC; ours, paper in "
                 "brackets)")
-
-    def event_tables(self, report):
-        return speed_scores.event_tables(report["results"])
 
     def event_log(self, scenario, strategy, metrics):
         return speed_views.event_log(scenario, strategy, metrics) if scenario.mode == "speed" else []

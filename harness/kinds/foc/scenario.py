@@ -18,16 +18,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from harness.analysis.step import StepScoreSettings
 from harness.controllers.foc import FocSettings
 from harness.kinds.foc.layout import FRAMES
 from harness.kinds.foc.scores import METRIC_UNITS
-from harness.kinds.speed_loop.scenario import (PLANT_SECTIONS, SCHEMA as SPEED_SCHEMA, Scenario, SpeedLoopParser,
-                                               events_of)
-from harness.limits import substeps_allowed
+from harness.kinds.speed_loop.scenario import SCHEMA as SPEED_SCHEMA, Scenario, SpeedLoopParser, events_of
 from harness.schema import POSITIVE, Key, boolean, choice, integer, number
 from plant.params import DriveParameters
-from plant.presets import load_preset
 
 KIND = "foc"
 MODES = ("speed", "current")
@@ -66,15 +62,7 @@ class FocParser(SpeedLoopParser):
     def scenario(self) -> FocScenario:
         head, duration_s, period_s = self.head()
         plant_table = self.table("plant")
-        preset = plant_table.get("preset", "espina_table1")
-        try:
-            plant = DriveParameters.from_mapping(
-                {k: v for k, v in plant_table.items() if k in PLANT_SECTIONS}, base=load_preset(preset))
-        except ValueError as err:
-            raise self.fail("[plant]", str(err)) from err
-        too_many = substeps_allowed(round(duration_s / period_s), plant.integration.substeps(period_s))
-        if too_many:
-            raise self.fail("[plant.integration] max_substep_s", f"{plant.integration.max_substep_s:g} s is {too_many}")
+        preset, plant = self.drive(duration_s, period_s)
         reference_table = self.table("reference")
         mode = reference_table.get("mode", "speed")
         if mode == "current":
@@ -92,34 +80,15 @@ class FocParser(SpeedLoopParser):
             self.check_against_the_frame(reference)
         load = self.profile("load", "initial_nm", "torque_nm", duration_s)
         foc = self.foc_settings(plant, period_s)
-        scoring_table = self.table("scoring")
-        step_time_s, start, target = self.scored_step(reference, scoring_table)
-        try:
-            scoring = StepScoreSettings(
-                rise_time_limits=tuple(scoring_table.get("rise_time_limits", (0.1, 0.9))),
-                settling_band=scoring_table.get("settling_band", 0.005),
-                settling_band_basis=scoring_table.get("settling_band_basis", "final_value"),
-            )
-        except ValueError as err:
-            raise self.fail("[scoring]", str(err)) from err
-        paper_table, paper_results = self.paper()
         # the speed loop's events (each reference and load step) in speed mode; a current step is scored alone
         periods = round(duration_s / period_s)
         events = events_of(reference, load, period_s, periods, duration_s) if mode == "speed" else ()
-        scored = next((i for i, event in enumerate(events)
-                       if event.kind == "reference" and event.time_s == step_time_s), None)
-        recovery = scoring_table.get("recovery_band_rad_s")
+        scored = self.scored_fields(head, reference, events)
         return FocScenario(
             **self.head_fields(KIND, head, duration_s, period_s, preset),
             initial_speed_rad_s=0.0 if plant_table.get("locked_rotor", False) else float(
                 head.get("initial_speed_rad_s", 0.0)),
-            plant=plant, reference=reference, load=load, controller=foc.speed, step_time_s=step_time_s,
-            step_start_rad_s=start, step_target_rad_s=target, scoring=scoring,
-            final_value_is_target=scoring_table.get("final_value", "target") == "target",
-            paper_table=paper_table, paper_results=paper_results, events=events,
-            step_end_tick=events[scored].end_tick if scored is not None and scored + 1 < len(events) else None,
-            recovery_band_rad_s=None if recovery is None else float(recovery),
-            strategies=tuple(head.get("strategies", ())),
+            plant=plant, reference=reference, load=load, controller=foc.speed, **scored,
             mode=mode, locked_rotor=bool(plant_table.get("locked_rotor", False)), foc=foc,
         )
 

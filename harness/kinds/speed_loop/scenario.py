@@ -192,6 +192,42 @@ class SpeedLoopParser(TableParser):
 
     def scenario(self) -> Scenario:
         head, duration_s, period_s = self.head()
+        preset, plant = self.drive(duration_s, period_s)
+        periods = round(duration_s / period_s)
+        reference = self.profile("reference", "initial_rad_s", "speed_rad_s", duration_s)
+        self.check_against_the_frame(reference)
+        load = self.profile("load", "initial_nm", "torque_nm", duration_s)
+        controller = self.controller(plant, period_s)
+        scored = self.scored_fields(head, reference, events_of(reference, load, period_s, periods, duration_s))
+        return Scenario(
+            **self.head_fields(KIND, head, duration_s, period_s, preset),
+            initial_speed_rad_s=float(head.get("initial_speed_rad_s", 0.0)),
+            plant=plant, reference=reference, load=load, controller=controller, **scored,
+        )
+
+    def scored_fields(self, head: dict[str, Any], reference: Profile, events: tuple[SpeedEvent, ...]
+                      ) -> dict[str, Any]:
+        """The :class:`Scenario` fields of what is scored: the reference step (``[scoring] step_time_s``), the
+        step-response settings, the events and where the scored step's window ends (the next event), the
+        recovery band, the paper's values (``[paper]``) and the strategies (``[scenario] strategies``)."""
+        scoring_table = self.table("scoring")
+        step_time_s, start, target = self.scored_step(reference, scoring_table)
+        scoring = self.step_scoring(scoring_table)
+        paper_table, paper_results = self.paper()
+        scored = next((i for i, event in enumerate(events)
+                       if event.kind == "reference" and event.time_s == step_time_s), None)
+        return dict(
+            step_time_s=step_time_s, step_start_rad_s=start, step_target_rad_s=target, scoring=scoring,
+            final_value_is_target=scoring_table.get("final_value", "target") == "target",
+            paper_table=paper_table, paper_results=paper_results, events=events,
+            step_end_tick=events[scored].end_tick if scored is not None and scored + 1 < len(events) else None,
+            recovery_band_rad_s=_optional(scoring_table.get("recovery_band_rad_s")),
+            strategies=tuple(head.get("strategies", ())),
+        )
+
+    def drive(self, duration_s: float, period_s: float) -> tuple[str, DriveParameters]:
+        """The ``[plant]`` preset's name and the drive's parameters (the preset with the table's overrides),
+        their integration substeps within what a run of ``duration_s`` allows."""
         plant_table = self.table("plant")
         preset = plant_table.get("preset", "espina_table1")
         try:
@@ -200,39 +236,21 @@ class SpeedLoopParser(TableParser):
             )
         except ValueError as err:
             raise self.fail("[plant]", str(err)) from err
-
-        periods = round(duration_s / period_s)
-        too_many = substeps_allowed(periods, plant.integration.substeps(period_s))
+        too_many = substeps_allowed(round(duration_s / period_s), plant.integration.substeps(period_s))
         if too_many:
             raise self.fail("[plant.integration] max_substep_s", f"{plant.integration.max_substep_s:g} s is {too_many}")
-        reference = self.profile("reference", "initial_rad_s", "speed_rad_s", duration_s)
-        self.check_against_the_frame(reference)
-        load = self.profile("load", "initial_nm", "torque_nm", duration_s)
-        controller = self.controller(plant, period_s)
-        scoring_table = self.table("scoring")
-        step_time_s, start, target = self.scored_step(reference, scoring_table)
+        return preset, plant
+
+    def step_scoring(self, table: dict[str, Any]) -> StepScoreSettings:
+        """The ``[scoring]`` table's step-response settings (rise limits, settling band and its basis)."""
         try:
-            scoring = StepScoreSettings(
-                rise_time_limits=tuple(scoring_table.get("rise_time_limits", (0.1, 0.9))),
-                settling_band=scoring_table.get("settling_band", 0.005),
-                settling_band_basis=scoring_table.get("settling_band_basis", "final_value"),
+            return StepScoreSettings(
+                rise_time_limits=tuple(table.get("rise_time_limits", (0.1, 0.9))),
+                settling_band=table.get("settling_band", 0.005),
+                settling_band_basis=table.get("settling_band_basis", "final_value"),
             )
         except ValueError as err:
             raise self.fail("[scoring]", str(err)) from err
-        paper_table, paper_results = self.paper()
-        events = events_of(reference, load, period_s, periods, duration_s)
-        scored = next(i for i, event in enumerate(events) if event.kind == "reference" and event.time_s == step_time_s)
-        return Scenario(
-            **self.head_fields(KIND, head, duration_s, period_s, preset),
-            initial_speed_rad_s=float(head.get("initial_speed_rad_s", 0.0)),
-            plant=plant, reference=reference, load=load, controller=controller, step_time_s=step_time_s,
-            step_start_rad_s=start, step_target_rad_s=target, scoring=scoring,
-            final_value_is_target=scoring_table.get("final_value", "target") == "target",
-            paper_table=paper_table, paper_results=paper_results, events=events,
-            step_end_tick=events[scored].end_tick if scored + 1 < len(events) else None,
-            recovery_band_rad_s=_optional(scoring_table.get("recovery_band_rad_s")),
-            strategies=tuple(head.get("strategies", ())),
-        )
 
     def check_against_the_frame(self, reference: Profile) -> None:
         """Every reference value fits SpeedReference's SpeedRef (the codec would clip it silently, and
