@@ -97,11 +97,13 @@ class ConverterParameters:
     Espina et al. (Introduction) give the 86 % ratio but not the input voltage
     of their set-up. The default 120 V line-to-line rms input is the smallest
     round value at which the converter reaches the motor's 100 V rating
-    (0.866 * 120 V = 104 V). The 100 rad/s scenarios need about 40 V in steady
-    acceleration, so apart from the first ~50 us of a full torque step (the
+    (0.866 * 120 V = 104 V line to line, rms: a dq vector of at most
+    :attr:`voltage_limit_v` = 84.9 V, the phase peak). The 100 rad/s
+    scenarios need about 40 V in steady acceleration, so apart from the first ~50 us of a full torque step (the
     current PI's proportional path asks Kp * 5.8 A = 93 V) the speed loop's
     torque limit is the only active limit there, as in Tables II and III.
-    Lower it to reproduce the voltage windup of Fig. 6.
+    Lowered, it makes the voltage windup of Fig. 6 (``espina_fig6_voltage_windup``, in the full-FOC mode:
+    40 V).
     """
 
     input_line_voltage_rms_v: float = 120.0
