@@ -10,6 +10,7 @@ import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
+
 from harness.report_page import STYLE
 from harness.reproduce.items import Comparison, Reproduction, StudyOutcome
 from harness.reproduce.papers import ITEMS, PaperItem
@@ -21,8 +22,8 @@ def write_pages(out: Path, outcomes: Sequence[StudyOutcome], *, quick: bool, pen
                 stopped: bool = False) -> None:
     """The three files into ``out`` (written whole each time: a reader never sees half a page)."""
     head = _status(outcomes, quick, pending, wall_s, stopped)
-    _write(out / PAGE_JSON, json.dumps(_json(out, outcomes, quick, pending, wall_s, stopped), indent=2, allow_nan=False,
-                                       default=_no_nan))
+    _write(out / PAGE_JSON, json.dumps(_json(out, outcomes, quick, pending, wall_s, stopped), indent=2,
+                                       allow_nan=False))
     _write(out / PAGE_MD, _markdown(out, outcomes, head))
     _write(out / PAGE_HTML, _html(out, outcomes, head))
 
@@ -31,10 +32,6 @@ def _write(path: Path, text: str) -> None:
     partial = path.with_suffix(path.suffix + ".partial")
     partial.write_text(text)
     os.replace(partial, path)
-
-
-def _no_nan(value):
-    raise TypeError(f"not JSON: {value!r}")
 
 
 def _finite(value: float | None) -> float | None:

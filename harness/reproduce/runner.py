@@ -26,6 +26,8 @@ def check_studies(names: Sequence[str]) -> list[str]:
 
 
 def make_bench(folder: Path, **options):
+    """A :class:`harness.api.Bench` writing into ``folder``: no rerun file and no per-run report.html unless
+    ``options`` ask (a study draws its own figures; each run keeps its report.md)."""
     from harness.api import Bench
 
     return Bench(**{"out": folder, "rrd": False, "page": False, **options})
