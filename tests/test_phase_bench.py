@@ -30,6 +30,7 @@ from harness.kinds.phase_current.layout import COLUMNS as PHASE_COLUMNS
 from harness.kinds.phase_current.scores import PHASE_METRIC_UNITS
 from harness.record.trace import read_trace_csv
 from harness.kinds import load_scenario
+from harness.reproduce.ghoshal_closed_forms import p_loop_current_ratio
 
 from conftest import SCENARIOS
 
@@ -133,17 +134,6 @@ def test_fig7_outputs_are_the_realisation_of_what_the_controller_saw(tmp_path):
     assert [r["omega_rad_s"] for r in rows] == list(scenario.waveform.omegas_rad_s)
 
 
-def _p_loop_current_phasor(scenario, kp_volts_per_volt: float, omega: float) -> complex:
-    """I / I_ref of a proportional controller on the held RL load with one period of command delay:
-    z I = a I + (1 - a)/R V z^-1, V = K (I_ref - I), K = Kp * (V per pu) / (A per pu)."""
-    load, settings, period_s = scenario.load, scenario.controller, scenario.control_period_s
-    k_ohm = kp_volts_per_volt * settings.scaling.voltage_base_v / settings.scaling.current_base_a
-    a = math.exp(-period_s / load.time_constant_s)
-    z = cmath.exp(1j * omega * period_s)
-    g = k_ohm * (1 - a) / load.resistance_ohm / (z * (z - a))
-    return g / (1 + g)
-
-
 def test_fig13_tracks_4_a_rms_with_zero_steady_state_error(tmp_path):
     scenario, report = run("ghoshal_fig13_current_tracking", tmp_path, ["pr_method2_fixed", "pr_method2_float"])
     load = scenario.load
@@ -179,7 +169,7 @@ def test_windup_method1_leaves_the_proportional_loop_and_method2_recovers(tmp_pa
     for strategy in ("pr_fixed", "pr_float", "pr_method2_fixed"):      # all track the 3 A rms in the end
         assert abs(results[strategy]["amplitude_error_pct"]) < 0.5
     # Method 1 withdrew its resonant part: a P loop, whose phasor is known in closed form
-    ratio = _p_loop_current_phasor(scenario, scenario.controller.gains.kp, 314.0)
+    ratio = p_loop_current_ratio(scenario, scenario.controller.gains.kp, 314.0)
     method1 = results["pr_method1_fixed"]
     assert method1["current_amplitude_a"] / method1["reference_amplitude_a"] == pytest.approx(abs(ratio), rel=0.005)
     assert method1["phase_error_deg"] == pytest.approx(math.degrees(cmath.phase(ratio)), abs=0.3)

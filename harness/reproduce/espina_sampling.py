@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.analysis.tuning import second_order_from_pi, step_overshoot
 from harness.reproduce.items import ESPINA, Comparison, Figure, Reproduction, StudyContext
 
 TABLE2 = "espina_table2_no_load"
@@ -83,9 +84,8 @@ def linear_overrides(period_s: float, delay_periods: int, duration_s: float | No
 def continuous_overshoot_pct(kp: float, ki: float, inertia_kg_m2: float, friction_nm_s: float) -> float:
     """M_p (%) of the s-domain loop: eq (6)'s plant under the PI behind eq (10)'s pre-filter is eq (8),
     wn^2 = Ki/J, 2 zeta wn = (B + Kp)/J (the denominator of eq (9)); M_p = exp(-pi zeta / sqrt(1 - zeta^2))."""
-    wn = math.sqrt(ki / inertia_kg_m2)
-    zeta = (friction_nm_s + kp) / (2 * inertia_kg_m2 * wn)
-    return 0.0 if zeta >= 1 else 100 * math.exp(-math.pi * zeta / math.sqrt(1 - zeta * zeta))
+    loop = second_order_from_pi(kp, ki, inertia_kg_m2, friction_nm_s)
+    return 0.0 if loop.zeta >= 1 else 100 * step_overshoot(loop)[0]
 
 
 @dataclass(frozen=True)
@@ -169,10 +169,12 @@ def _linear_item(context, table2, points: list[Point], sweep: list[Point], delay
     stable = [p for p in points if _linear(p)]
     worst = max(stable, key=lambda p: p.overshoot_pct, default=None)
     unstable = [p for p in points if not _linear(p)]
+    zeta = second_order_from_pi(gains.kp_nm_s_per_rad, gains.ki_nm_per_rad, motor.inertia_kg_m2,
+                                motor.viscous_friction_nm_s).zeta
     notes = (
         f"Eq (7)'s gains behind eq (10)'s pre-filter make the s-domain loop eq (8): with the bench's "
         f"B = {motor.viscous_friction_nm_s:g} N.m.s, zeta = "
-        f"{(motor.viscous_friction_nm_s + gains.kp_nm_s_per_rad) / (2 * math.sqrt(gains.ki_nm_per_rad * motor.inertia_kg_m2)):.3f} "
+        f"{zeta:.3f} "
         f"and M_p = {s_domain:.2f} % (the paper's zeta = 0.707 with its B = 0.05 gives 4.3 %). The bench runs the "
         f"same loop in z: the `none` strategy on a {LINEAR_STEP_RAD_S:g} rad/s step with the torque limit at "
         f"{LINEAR_TORQUE_LIMIT_NM:g} N.m, so that nothing saturates and every difference from eq (8) is the "
