@@ -36,7 +36,7 @@ from harness.lifeline import start_resource_tracker, stop_signals_held
 from harness.loop.lockstep import LockstepClock
 from harness.loop.realtime import RealtimeClock
 from harness.loop.side import LoopSide
-from harness.record.frame_log import FrameLogWriter
+from harness.record.frame_log import FrameLogWriter, UncountedFrameLog
 from harness.record.timing import not_held
 from harness.record.trace import SpilledColumn, Trace
 from harness.report import PAGE_NAME, UNFINISHED, StrategyRun, build_report, write_reports
@@ -75,7 +75,7 @@ def _clock(mode: str, side: LoopSide, busy_poll: bool) -> LockstepClock | Realti
 
 
 def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, controller_mode: str,
-                 codec: Codec, frame_writer: FrameLogWriter, mode: str = "lockstep", progress=log.info,
+                 codec: Codec, frame_writer: FrameLogWriter | None, mode: str = "lockstep", progress=log.info,
                  rerun_log: RerunLog | None = None, ecu: EcuMapping | None = None,
                  law: Any = None, watch=None) -> tuple[StrategyRun, str | None]:
     """Run one strategy (its frame log through ``frame_writer``); returns its result and, if a stop (Ctrl-C,
@@ -84,8 +84,10 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     ``ecu``: the controller speaks its own protocol through this mapping (:mod:`harness.ecu`), on the
     free-running clock. ``law``: your own controller (:mod:`harness.controllers.interface`), labelled
     ``strategy``, run by the bench's node. ``watch(label, ticks_done, ticks)``: a context manager the clock
-    runs in, that may follow its progress (:func:`harness.view.progress.progress_bar`)."""
-    files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"}
+    runs in, that may follow its progress (:func:`harness.view.progress.progress_bar`). ``frame_writer`` None:
+    the run's frames and trace are not written, only scored (a sweep's point, :mod:`harness.sweep`)."""
+    keep_files = frame_writer is not None
+    files = {"trace": f"trace_{strategy}.csv", "frames": f"frames_{strategy}.blf"} if keep_files else {}
     controller_log = out_dir / f"controller_{strategy}.log"
     kind = kind_of(scenario)
     ticks = scenario.periods + 1
@@ -102,7 +104,7 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     cpus = plan_cpus() if mode == "realtime" else None
     busy_poll = cpus is not None and controller_mode != "thread"
     kept: list[int] = []  # stop signals held back while the run was written up
-    frame_log = frame_writer.open(out_dir / files["frames"])
+    frame_log = frame_writer.open(out_dir / files["frames"]) if keep_files else UncountedFrameLog()
     record: FaultRecord | None = None
     if scenario.faults:
         files["faults"] = f"faults_{strategy}.csv"
@@ -174,7 +176,8 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
         if record is not None:
             record.close()
         trace.finish()
-        trace.write_csv(out_dir / files["trace"])
+        if keep_files:
+            trace.write_csv(out_dir / files["trace"])
         columns = trace.valid()
         if controller_log.exists():
             files["controller_log"] = controller_log.name

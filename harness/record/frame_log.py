@@ -346,3 +346,24 @@ class FrameLog:
 
     def __exit__(self, *exc_info) -> None:
         self.close()
+
+
+class UncountedFrameLog:
+    """A run whose frames are not kept: a sweep's point (:mod:`harness.sweep`), fully determined by its
+    settings, keeps its scores, and ``hil run`` with the same settings gives its frame log bit for bit. It
+    counts the frames, as :class:`FrameLog` does, and writes nothing (no writer process either)."""
+
+    path = None
+    stalls = 0
+
+    def __init__(self) -> None:
+        self.frames = 0
+
+    def sent(self, msg: can.Message) -> None:
+        self.frames += 1
+
+    def received(self, msg: can.Message) -> None:
+        self.frames += 1
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,223 @@
+"""Where many independent runs go: a local process pool (every core), or an existing Dask cluster.
+
+A task is a picklable call ``fn(arg)`` whose result is picklable: one lockstep
+run in process on python-can's ``virtual`` bus (``hil sweep``'s points,
+``hil compare``'s strategies), fully determined by its argument, so any
+worker gives the same result bit for bit. :meth:`Executor.run` yields each
+task's :class:`TaskOutcome` as it completes; a task that raised (or whose
+worker died) is run once more (``retries``), then reported as failed with
+its error, never lost.
+
+- :class:`ProcessPool`: ``concurrent.futures``' pool of spawned processes
+  (one per CPU this process may use). Each worker ignores SIGINT (the bench
+  handles the stop and ends its workers), and the kernel ends it if the
+  bench dies (:func:`harness.lifeline.die_with_parent`): no worker outlives
+  the bench. A worker that dies breaks the pool; a new one is made and the
+  tasks that were running are retried.
+- :class:`DaskCluster`: a ``dask.distributed`` client of the scheduler at an
+  address (the optional extra ``hil-bench[dask]``); the workers need the
+  same hil-bench installed. Dask's own retries are off: the retry is ours,
+  the same as the pool's.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import uuid
+from collections.abc import Callable, Iterator, Mapping
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Any
+
+from harness.errors import HilError, InputError
+from harness.lifeline import die_with_parent, stop_signals_held
+
+EXECUTORS = ("pool", "dask")
+DASK_CONNECT_TIMEOUT_S = 10.0
+
+
+@dataclass(frozen=True)
+class TaskOutcome:
+    """What became of one task: its result, or the error of its last attempt (``result`` None)."""
+
+    key: str
+    result: Any
+    error: str | None
+    attempts: int
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def describe_error(err: BaseException) -> str:
+    """One line for a task's error: a bench error's own words, else its type and message."""
+    text = " ".join(str(err).split())
+    return text if isinstance(err, HilError) and text else f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+class Executor:
+    """Runs tasks; a context manager that stops its workers at the end (:meth:`close`)."""
+
+    name = ""
+    workers = 1
+
+    def run(self, fn: Callable[[Any], Any], tasks: Mapping[str, Any], retries: int = 1) -> Iterator[TaskOutcome]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Stop the workers (a task still running is abandoned)."""
+
+    def describe(self) -> str:
+        return f"{self.name}, {self.workers} worker{'s' if self.workers != 1 else ''}"
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity), which a pool's default fills."""
+    return len(os.sched_getaffinity(0))
+
+
+def _worker_start(parent_pid: int) -> None:
+    """A pool worker's first act: Ctrl-C on the terminal is the bench's to handle, and the worker ends with it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent(parent_pid)
+
+
+class ProcessPool(Executor):
+    """A pool of ``workers`` spawned processes on this machine (default: one per usable CPU)."""
+
+    name = "pool"
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = usable_cpus() if workers is None else workers
+        if self.workers < 1:
+            raise InputError(f"--workers: at least 1, not {self.workers}")
+        self._pool: ProcessPoolExecutor | None = None
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        with stop_signals_held():  # a stop while the workers start waits until they are known, and then ends them
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_worker_start, initargs=(os.getpid(),))
+        return self._pool
+
+    def run(self, fn: Callable[[Any], Any], tasks: Mapping[str, Any], retries: int = 1) -> Iterator[TaskOutcome]:
+        pool = self._pool or self._new_pool()
+        running: dict[Future, tuple[str, int]] = {}
+
+        def submit(key: str, attempt: int) -> None:
+            running[pool.submit(fn, tasks[key])] = (key, attempt)
+
+        for key in tasks:
+            submit(key, 1)
+        while running:
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            again: list[tuple[str, int]] = []
+            broken = False
+            for future in done:
+                key, attempt = running.pop(future)
+                err = future.exception()
+                if err is None:
+                    yield TaskOutcome(key, future.result(), None, attempt)
+                elif attempt <= retries:
+                    again.append((key, attempt + 1))
+                else:
+                    yield TaskOutcome(key, None, describe_error(err), attempt)
+                broken = broken or isinstance(err, BrokenProcessPool)
+            if broken:  # a worker died: the tasks still running die with the pool (an attempt each), a new one
+                for future in list(running):
+                    key, attempt = running.pop(future)
+                    if attempt <= retries:
+                        again.append((key, attempt + 1))
+                    else:
+                        yield TaskOutcome(key, None, "BrokenProcessPool: a worker process died", attempt)
+                self._terminate()
+                pool = self._new_pool()
+            for key, attempt in again:
+                submit(key, attempt)
+
+    def _terminate(self) -> None:
+        """End the pool's processes now, by pid (``concurrent.futures`` would wait for their tasks)."""
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        processes = list(getattr(pool, "_processes", {}).values())  # the pool's own table of its workers
+        for process in processes:
+            if process.is_alive():
+                process.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        for process in processes:
+            process.join()
+
+    def close(self) -> None:
+        self._terminate()
+
+
+class DaskCluster(Executor):
+    """The Dask distributed cluster whose scheduler is at ``address`` (``tcp://127.0.0.1:8786``)."""
+
+    name = "dask"
+
+    def __init__(self, address: str, connect_timeout_s: float = DASK_CONNECT_TIMEOUT_S) -> None:
+        try:
+            import distributed
+        except ImportError:
+            raise InputError("--executor dask needs dask.distributed: pip install 'hil-bench[dask]'") from None
+        self._distributed = distributed
+        self.address = address
+        try:
+            self._client = distributed.Client(address, timeout=connect_timeout_s, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as err:
+            raise HilError(f"cannot reach the Dask scheduler at {address}: {describe_error(err)}") from err
+        self.workers = max(sum(self._client.nthreads().values()), 1)
+        self._token = uuid.uuid4().hex[:8]
+
+    def describe(self) -> str:
+        return f"dask at {self.address}, {self.workers} worker thread{'s' if self.workers != 1 else ''}"
+
+    def run(self, fn: Callable[[Any], Any], tasks: Mapping[str, Any], retries: int = 1) -> Iterator[TaskOutcome]:
+        attempts: dict[Any, tuple[str, int]] = {}
+
+        def submit(key: str, attempt: int):
+            future = self._client.submit(fn, tasks[key], key=f"hil-{self._token}-{key}-{attempt}", pure=False,
+                                         retries=0)
+            attempts[future.key] = (key, attempt)
+            return future
+
+        completed = self._distributed.as_completed([submit(key, 1) for key in tasks])
+        for future in completed:
+            key, attempt = attempts.pop(future.key)
+            if future.status == "finished":
+                yield TaskOutcome(key, future.result(), None, attempt)
+            elif attempt <= retries:
+                completed.add(submit(key, attempt + 1))
+            else:
+                yield TaskOutcome(key, None, describe_error(future.exception()), attempt)
+            future.release()
+
+    def close(self) -> None:
+        self._client.close()
+
+
+def make_executor(name: str = "pool", workers: int | None = None, scheduler: str | None = None) -> Executor:
+    """The executor ``hil sweep --executor NAME`` names (InputError, one line, for a bad combination)."""
+    if name == "pool":
+        if scheduler is not None:
+            raise InputError("--scheduler: only with --executor dask")
+        return ProcessPool(workers)
+    if name == "dask":
+        if scheduler is None:
+            raise InputError("--executor dask needs --scheduler ADDRESS (a running Dask scheduler's, "
+                             "tcp://127.0.0.1:8786)")
+        if workers is not None:
+            raise InputError("--workers: the Dask cluster has its own workers; not with --executor dask")
+        return DaskCluster(scheduler)
+    raise InputError(f"unknown executor {name!r}; allowed: {', '.join(EXECUTORS)}")
