@@ -16,6 +16,7 @@ import time
 import traceback
 from collections.abc import Mapping
 from contextlib import nullcontext
+from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -224,6 +225,41 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     return run, stopped or (_held_stop(kept[0]) if kept else None)
 
 
+@dataclass(frozen=True)
+class RunTask:
+    """One lockstep run in process, on a virtual bus of its own, fully determined by these fields: what an
+    executor's worker runs (:mod:`harness.executors`; ``hil sweep``'s points, ``hil compare``'s strategies).
+
+    ``scenario``: a scenario file's path or a bundled name, with ``overrides`` (dotted keys) over it;
+    ``keep_files``: the run's frame log and trace in ``out_dir`` as ``hil run`` writes them (False: its scores
+    only); ``law``: your own controller labelled ``strategy`` (picklable)."""
+
+    scenario: str
+    overrides: tuple[tuple[str, Any], ...]
+    strategy: str
+    out_dir: Path
+    keep_files: bool = True
+    law: Any = None
+
+
+def run_task(task: RunTask) -> StrategyRun:
+    """Run ``task`` (in this process, the controller inline): the same run, bit for bit, as the strategy's in
+    ``hil compare`` of the same scenario in lockstep on the virtual bus."""
+    from harness.kinds import load_scenario
+
+    scenario = load_scenario(task.scenario, dict(task.overrides))
+    options = BusOptions(interface="virtual").resolved()  # a fresh channel, whatever python-can's configuration
+    task.out_dir.mkdir(parents=True, exist_ok=True)
+    codec = Codec(resources.dbc_path())
+    if not task.keep_files:
+        return run_strategy(scenario, task.strategy, task.out_dir, options, "inline", codec, None,
+                            progress=log.debug, law=task.law)[0]
+    start_resource_tracker()
+    with FrameLogWriter() as frame_writer:
+        return run_strategy(scenario, task.strategy, task.out_dir, options, "inline", codec, frame_writer,
+                            progress=log.debug, law=task.law)[0]
+
+
 def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray | SpilledColumn],
                       rows: int) -> None:
     """timing_<strategy>.csv, ``rows`` ticks at a time (the columns may be a long run's, read from its spill
@@ -362,4 +398,5 @@ def _held_stop(signum: int) -> str:
     return f"interrupted (signal {signal.Signals(signum).name})"
 
 
-__all__ = ["EXTERNAL", "MODES", "check_strategies", "default_strategies", "run_scenario", "run_strategy"]
+__all__ = ["EXTERNAL", "MODES", "RunTask", "check_strategies", "default_strategies", "run_scenario", "run_strategy",
+           "run_task"]
