@@ -47,6 +47,11 @@ COMMANDS = {
              "a sampled loop with command delay (--period)"),
     "scenarios": ("list the bundled scenarios: name, kind and description",
                   "list the bundled scenarios (scenarios/NAME.toml): name, kind and description"),
+    "sweep": ("run a sweep file: strategies over axes of plant and scenario parameters, on all cores or Dask",
+              "run every point of a sweep file (TOML: a base scenario, its strategies, axes of scenario keys, a "
+              "grid or a seeded random sample), each strategy a lockstep run on python-can's virtual bus, on a "
+              "local process pool (every core) or a Dask cluster; write results.csv, sweep.html, sweep.md and "
+              "sweep.json. A stopped sweep resumes from its folder (docs/sweeps.md)"),
     "reproduce": ("run every table and figure of both papers and write one page of them",
                   "run every table and figure of both papers (Espina et al., Ghoshal and John) and write "
                   "reproduce.html, reproduce.md and reproduce.json: the bench's result beside the paper's, the "
@@ -200,9 +205,24 @@ def _reproduce_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"only this study (repeatable): {', '.join(STUDIES)}")
 
 
+def _sweep_arguments(p: argparse.ArgumentParser) -> None:
+    from harness.executors import EXECUTORS
+    from harness.wire.bus import whole_number
+
+    p.add_argument("sweep_file", type=Path, metavar="SWEEP_FILE", help="the sweep file (TOML, docs/sweeps.md)")
+    p.add_argument("--out", type=_folder, required=True, metavar="DIR",
+                   help="output folder; one that holds this sweep's earlier runs resumes them")
+    p.add_argument("--force", action="store_true", help="delete an earlier sweep's files in --out first")
+    p.add_argument("--executor", choices=EXECUTORS, default="pool",
+                   help="pool: processes on this machine (the default); dask: an existing Dask cluster")
+    p.add_argument("--workers", type=whole_number(1, "a number of processes (1 or more)"), metavar="N",
+                   help="the pool's processes (default: one per CPU this process may use)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="the Dask scheduler's address (tcp://127.0.0.1:8786)")
+
+
 ARGUMENTS = {"run": _run_arguments, "compare": _compare_arguments, "plant": _scenario_arguments,
              "controller": _controller_arguments, "tune": _tune_arguments, "scenarios": lambda p: None,
-             "reproduce": _reproduce_arguments}
+             "reproduce": _reproduce_arguments, "sweep": _sweep_arguments}
 
 
 
@@ -402,6 +422,22 @@ def _reproduce(args: argparse.Namespace) -> int:
     return EXIT_FAILED if any(outcome.error for outcome in outcomes) else 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    """hil sweep: :func:`harness.sweep.runner.sweep`; exit 1 if a run failed twice."""
+    from harness.executors import make_executor
+    from harness.sweep.runner import PAGE_HTML, RESULTS_CSV, progress_counter, sweep
+    from harness.sweep.spec import load_sweep
+
+    spec = load_sweep(args.sweep_file)
+    outcome = sweep(spec, args.out, make_executor(args.executor, args.workers, args.scheduler), force=args.force,
+                    progress=None if args.quiet else progress_counter)
+    print(f"hil: {len(outcome.rows)} runs: {args.out / RESULTS_CSV}, {args.out / PAGE_HTML}")
+    if outcome.failed:
+        print(f"hil: error: {outcome.failed} runs failed twice; see {args.out / PAGE_HTML}", file=sys.stderr)
+        return EXIT_FAILED
+    return 0
+
+
 def _scenarios(args: argparse.Namespace) -> int:
     import tomllib
 
@@ -451,7 +487,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # a stop while the modules load (a controller process stopped as it starts)
         print("hil: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    commands = {"controller": _controller, "tune": _tune, "scenarios": _scenarios, "reproduce": _reproduce}
+    commands = {"controller": _controller, "tune": _tune, "scenarios": _scenarios, "reproduce": _reproduce,
+                "sweep": _sweep}
     try:
         with _logging_to_stderr(logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO):
             return commands.get(args.command, _run)(args)

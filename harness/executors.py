@@ -9,10 +9,10 @@ worker died) is run once more (``retries``), then reported as failed with
 its error, never lost.
 
 - :class:`ProcessPool`: ``concurrent.futures``' pool of spawned processes
-  (one per CPU this process may use). Each worker ignores SIGINT (the bench
-  handles the stop and ends its workers), and the kernel ends it if the
-  bench dies (:func:`harness.lifeline.die_with_parent`): no worker outlives
-  the bench. A worker that dies breaks the pool; a new one is made and the
+  (one per CPU this process may use). Each worker is in a process group of
+  its own (a stop signal is the bench's to handle: it ends its workers by
+  pid), and the kernel ends it if the bench dies
+  (:func:`harness.lifeline.die_with_parent`): no worker outlives the bench. A worker that dies breaks the pool; a new one is made and the
   tasks that were running are retried.
 - :class:`DaskCluster`: a ``dask.distributed`` client of the scheduler at an
   address (the optional extra ``hil-bench[dask]``); the workers need the
@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import signal
 import uuid
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -33,7 +32,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from harness.errors import HilError, InputError
-from harness.lifeline import die_with_parent, stop_signals_held
+from harness.lifeline import die_with_parent
 
 EXECUTORS = ("pool", "dask")
 DASK_CONNECT_TIMEOUT_S = 10.0
@@ -87,8 +86,10 @@ def usable_cpus() -> int:
 
 
 def _worker_start(parent_pid: int) -> None:
-    """A pool worker's first act: Ctrl-C on the terminal is the bench's to handle, and the worker ends with it."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    """A pool worker's first act: a process group of its own, so that a stop signal to the bench's group (a
+    terminal's Ctrl-C, ``timeout``) reaches the bench alone, which ends its workers by pid; and it ends when
+    the bench does, however the bench ends (``harness.lifeline``)."""
+    os.setpgid(0, 0)
     die_with_parent(parent_pid)
 
 
@@ -104,9 +105,8 @@ class ProcessPool(Executor):
         self._pool: ProcessPoolExecutor | None = None
 
     def _new_pool(self) -> ProcessPoolExecutor:
-        with stop_signals_held():  # a stop while the workers start waits until they are known, and then ends them
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=_worker_start, initargs=(os.getpid(),))
+        self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=_worker_start, initargs=(os.getpid(),))
         return self._pool
 
     def run(self, fn: Callable[[Any], Any], tasks: Mapping[str, Any], retries: int = 1) -> Iterator[TaskOutcome]:
@@ -192,7 +192,7 @@ class DaskCluster(Executor):
             attempts[future.key] = (key, attempt)
             return future
 
-        completed = self._distributed.as_completed([submit(key, 1) for key in tasks])
+        completed = self._distributed.as_completed([submit(key, 1) for key in tasks], loop=self._client.loop)
         for future in completed:
             key, attempt = attempts.pop(future.key)
             if future.status == "finished":

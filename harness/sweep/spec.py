@@ -10,6 +10,8 @@
     sample = "grid"                       # every combination of the axes' values; or "random"
     # points = 200                        # random: how many points
     # seed = 1                            # random: the generator's seed (recorded in the results)
+    # scores = ["overshoot", "settling_time_s"]  # what the page plots (default: Table II's columns)
+    # keep_files = true                   # each run's frame log and trace (about 1 MB a run; default false)
 
     [settings]                            # scenario keys set at every point (as hil run --set)
     "scenario.duration_s" = 0.2
@@ -43,7 +45,7 @@ from harness.errors import InputError
 from harness.schema import is_path, one_line
 
 SAMPLES = ("grid", "random")
-SWEEP_KEYS = {"name", "description", "scenario", "strategies", "sample", "points", "seed"}
+SWEEP_KEYS = {"name", "description", "scenario", "strategies", "sample", "points", "seed", "scores", "keep_files"}
 AXIS_KEYS = {"path", "relative", "values", "linear", "log", "label"}
 RANGE_KEYS = {"start", "stop", "count"}
 
@@ -104,6 +106,8 @@ class SweepSpec:
     sample_points: int | None
     settings: tuple[tuple[str, Any], ...]
     axes: tuple[Axis, ...]
+    scores: tuple[str, ...] = ()    # what the page plots; empty: Table II's columns (harness.sweep.runner)
+    keep_files: bool = False        # each run's frame log and trace, as hil run writes them
 
     def points(self) -> list[Point]:
         """Every point, in the sweep's order: the grid with the first axis slowest, or the random sample."""
@@ -188,6 +192,12 @@ def load_sweep(path: str | Path) -> SweepSpec:
             raise fail(f"[[axes]] {axis_path}", "swept twice")
         if axis_path in dict(flat_settings):
             raise fail(f"[[axes]] {axis_path}", "also set in [settings]")
+    scores = head.get("scores", [])
+    if not isinstance(scores, list) or not scores and "scores" in head or not all(isinstance(s, str) for s in scores):
+        raise fail("[sweep] scores", "expected a list of score names (overshoot, settling_time_s, ...)")
+    keep_files = head.get("keep_files", False)
+    if not isinstance(keep_files, bool):
+        raise fail("[sweep] keep_files", "expected true or false")
     name = head.get("name", path.stem)
     description = head.get("description", "")
     for key, value in (("name", name), ("description", description)):
@@ -196,7 +206,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
     return SweepSpec(path=path, sha256=hashlib.sha256(data).hexdigest(), name=name, description=description,
                      scenario=scenario, strategies=tuple(strategies), sample=sample,
                      seed=seed if sample == "random" else None, sample_points=points if sample == "random" else None,
-                     settings=flat_settings, axes=axes)
+                     settings=flat_settings, axes=axes, scores=tuple(scores), keep_files=keep_files)
 
 
 def _whole(value: Any, low: int) -> bool:
