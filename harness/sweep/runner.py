@@ -272,6 +272,8 @@ def sweep(spec: SweepSpec, out: Path, executor: Executor, *, force: bool = False
              executor.describe())
     failed = 0
     complete = False
+    # what a SIGKILL leaves: sweep.json (whose sha256 lets the next invocation resume) and a page saying so
+    _write_up(plan, out, records, executor, False, 0.0, write_page)
     try:
         with stops_raised(), (out / JOURNAL).open("a") as journal, (progress or _no_progress)(
                 len(plan.tasks), len(records)) as advance:

@@ -1,0 +1,35 @@
+"""Tasks for the executors' tests (tests/test_sweep.py): module-level functions, so that a spawned pool worker
+can import them by name. ``arg`` is a folder where each call leaves a mark: how often the task was tried."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def _tries(folder: Path) -> int:
+    """Count this call in ``folder`` (one file a try) and return how many tries came before it."""
+    before = len(list(folder.iterdir()))
+    (folder / f"try-{before}-{os.getpid()}").touch()
+    return before
+
+
+def fails_once(folder: Path) -> str:
+    if _tries(folder) == 0:
+        raise RuntimeError("the first try fails")
+    return "second try"
+
+
+def always_fails(folder: Path) -> str:
+    _tries(folder)
+    raise RuntimeError("this task always fails")
+
+
+def kills_its_worker_once(folder: Path) -> str:
+    if _tries(folder) == 0:
+        os._exit(3)  # the worker process dies without a word: the pool breaks
+    return "after the worker died"
+
+
+def square(x: int) -> int:
+    return x * x

@@ -1,0 +1,255 @@
+"""hil sweep (harness.sweep) and its executors (harness.executors): the sweep file, the same table on the
+process pool and on a Dask cluster, each run the bench's own, retries, and a sweep killed and resumed.
+
+The reference for a run's scores is the bench itself run the ordinary way (run_scenario with the point's
+overrides, conftest.virtual_report): a sweep's point must be that run, bit for bit, whichever executor ran it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import run_hil, virtual_report
+from harness.errors import InputError
+from harness.executors import DaskCluster, ProcessPool, make_executor
+from harness.sweep.runner import JOURNAL, RESULTS_CSV, SWEEP_JSON, read_journal, read_table, sweep
+from harness.sweep.spec import SweepError, load_sweep
+from test_stops import Bench as HilProcess
+
+import sweep_tasks
+
+INERTIA = "plant.motor.inertia_kg_m2"
+TABLE1_INERTIA_KG_M2 = 0.8e-3  # plant/presets/espina_table1.toml: Espina et al., Table I
+
+
+def sweep_file(folder: Path, body: str, name: str = "sweep.toml") -> Path:
+    path = folder / name
+    path.write_text(textwrap.dedent(body))
+    return path
+
+
+#: Table II's step, shortened to its transient (t_r 50 ms at the nominal inertia, about 65 ms at 1.3 times): 2 x 2.
+SMALL = """
+    [sweep]
+    scenario = "espina_table2_no_load"
+    strategies = ["clamp", "conditioned"]
+
+    [settings]
+    "scenario.duration_s" = 0.09
+
+    [[axes]]
+    path = "plant.motor.inertia_kg_m2"
+    relative = true
+    values = [0.7, 1.3]
+"""
+
+
+def test_a_grid_is_every_combination_in_order_with_numpy_s_ranges(tmp_path):
+    spec = load_sweep(sweep_file(tmp_path, """
+        [sweep]
+        scenario = "espina_table2_no_load"
+        [[axes]]
+        path = "plant.motor.inertia_kg_m2"
+        linear = { start = 0.4e-3, stop = 1.2e-3, count = 5 }
+        [[axes]]
+        path = "controller.torque_limit_nm"
+        log = { start = 1.0, stop = 4.0, count = 3 }
+        [[axes]]
+        path = "plant.motor.viscous_friction_nm_s"
+        values = [0.0, 1e-4]
+    """))
+    points = spec.points()
+    inertia, limit, friction = np.linspace(0.4e-3, 1.2e-3, 5), np.geomspace(1.0, 4.0, 3), [0.0, 1e-4]
+    assert [p.index for p in points] == list(range(5 * 3 * 2))
+    expected = [(a, b, c) for a in inertia for b in limit for c in friction]  # the first axis slowest
+    assert [tuple(v for _, v in p.values) for p in points] == expected
+    assert spec.sample == "grid" and spec.seed is None
+
+
+def test_a_random_sample_is_drawn_from_its_seed_within_each_range(tmp_path):
+    body = """
+        [sweep]
+        scenario = "espina_table2_no_load"
+        sample = "random"
+        points = 400
+        seed = {seed}
+        [[axes]]
+        path = "plant.motor.inertia_kg_m2"
+        relative = true
+        linear = {{ start = 0.5, stop = 1.5, count = 2 }}
+        [[axes]]
+        path = "controller.torque_limit_nm"
+        log = {{ start = 0.5, stop = 8.0, count = 2 }}
+        [[axes]]
+        path = "controller.kp_nm_s_per_rad"
+        values = [0.3, 0.393, 0.5]
+    """
+    first = load_sweep(sweep_file(tmp_path, body.format(seed=7), "a.toml")).points()
+    again = load_sweep(sweep_file(tmp_path, body.format(seed=7), "b.toml")).points()
+    other = load_sweep(sweep_file(tmp_path, body.format(seed=8), "c.toml")).points()
+    assert first == again and first != other
+    columns = np.array([[v for _, v in p.values] for p in first])
+    assert columns[:, 0].min() >= 0.5 and columns[:, 0].max() <= 1.5
+    assert columns[:, 1].min() >= 0.5 and columns[:, 1].max() <= 8.0
+    assert set(columns[:, 2]) == {0.3, 0.393, 0.5}
+    # log-uniform: half the draws below the geometric mean (2.0), within 4 standard deviations of a binomial
+    below = int((columns[:, 1] < 2.0).sum())
+    assert abs(below - 200) <= 4 * math.sqrt(400 * 0.25)
+
+
+@pytest.mark.parametrize("axis, message", [
+    ('path = "plant.motor.inertia"\nvalues = [1e-3]', "plant.motor.inertia"),
+    ('path = "plant.motor.inertia_kg_m2"\nvalues = [1e-3, -1e-3]', "point 1 (plant.motor.inertia_kg_m2=-0.001)"),
+    ('path = "controler.kp_nm_s_per_rad"\nvalues = [0.3]', "controler"),
+    ('path = "plant.motor.inertia_kg_m2"\nlinear = { start = 1, stop = 2 }', "count"),
+])
+def test_a_bad_axis_is_one_line_and_exit_status_2(tmp_path, axis, message):
+    path = sweep_file(tmp_path, f'[sweep]\nscenario = "espina_table2_no_load"\n[[axes]]\n{axis}\n')
+    result = run_hil("sweep", str(path), "--out", str(tmp_path / "out"), timeout_s=120)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hil: error: ") and message in lines[0], result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_the_sweep_file_s_own_mistakes_are_sweep_errors(tmp_path):
+    with pytest.raises(SweepError, match="seed"):
+        load_sweep(sweep_file(tmp_path, '[sweep]\nscenario = "x"\nsample = "random"\npoints = 3\n'
+                                        '[[axes]]\npath = "a.b"\nvalues = [1]\n'))
+    with pytest.raises(SweepError, match="swept twice"):
+        load_sweep(sweep_file(tmp_path, '[sweep]\nscenario = "x"\n[[axes]]\npath = "a.b"\nvalues = [1]\n'
+                                        '[[axes]]\npath = "a.b"\nvalues = [2]\n'))
+    with pytest.raises(InputError, match="--scheduler"):
+        make_executor("dask")
+
+
+@pytest.fixture(scope="module")
+def small_pool_sweep(tmp_path_factory):
+    """SMALL on the process pool (two workers): the table every other path must give."""
+    folder = tmp_path_factory.mktemp("sweep-pool")
+    spec = load_sweep(sweep_file(folder, SMALL))
+    outcome = sweep(spec, folder / "out", ProcessPool(2))
+    return spec, folder / "out", outcome
+
+
+def test_each_point_is_the_bench_s_own_run_bit_for_bit(small_pool_sweep, tmp_path):
+    spec, out, outcome = small_pool_sweep
+    assert outcome.complete and outcome.failed == 0 and len(outcome.rows) == 4
+    rows = read_table(out / RESULTS_CSV)
+    assert [(r["point"], r["strategy"]) for r in rows] == [(0, "clamp"), (0, "conditioned"), (1, "clamp"),
+                                                           (1, "conditioned")]
+    for row in rows:
+        overrides = {"scenario.duration_s": 0.09, INERTIA: row[INERTIA] * TABLE1_INERTIA_KG_M2}
+        reference = virtual_report("espina_table2_no_load", row["strategy"], tmp_path / f"{row['point']}-{row['strategy']}",
+                                   overrides)["results"][row["strategy"]]
+        for name in ("rise_time_s", "peak_time_s", "overshoot", "settling_time_s", "iae", "peak_torque_nm"):
+            assert row[name] == reference[name] or (math.isnan(row[name]) and reference[name] is None), name
+        assert row["complete"] and row["attempts"] == 1
+    # a heavier rotor rises more slowly under the same torque limit (Espina et al., eq (1)): t_r grows
+    for strategy in ("clamp", "conditioned"):
+        light, heavy = (r for r in rows if r["strategy"] == strategy)
+        assert heavy["rise_time_s"] > light["rise_time_s"]
+    document = json.loads((out / SWEEP_JSON).read_text())
+    assert document["complete"] and document["runs_done"] == 4
+    assert document["base_values"] == {INERTIA: TABLE1_INERTIA_KG_M2}
+
+
+def test_a_dask_cluster_gives_the_pool_s_table_bit_for_bit(small_pool_sweep, tmp_path):
+    """A dask.distributed LocalCluster started here (its scheduler and workers on 127.0.0.1)."""
+    distributed = pytest.importorskip("distributed")  # the test extra installs it: CI runs this test
+    spec, pool_out, _ = small_pool_sweep
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        executor = make_executor("dask", scheduler=cluster.scheduler_address)
+        assert isinstance(executor, DaskCluster) and executor.workers == 2
+        outcome = sweep(spec, tmp_path / "out", executor)
+    assert outcome.complete and outcome.failed == 0
+    assert (tmp_path / "out" / RESULTS_CSV).read_bytes() == (pool_out / RESULTS_CSV).read_bytes()
+
+
+def test_a_task_that_fails_is_retried_once_then_reported(tmp_path):
+    folders = {name: tmp_path / name for name in ("once", "always", "dies")}
+    for folder in folders.values():
+        folder.mkdir()
+    with ProcessPool(2) as pool:
+        outcomes = {o.key: o for o in pool.run(sweep_tasks.fails_once, {"once": folders["once"]})}
+        outcomes |= {o.key: o for o in pool.run(sweep_tasks.always_fails, {"always": folders["always"]})}
+        outcomes |= {o.key: o for o in pool.run(sweep_tasks.kills_its_worker_once, {"dies": folders["dies"]})}
+        squares = {o.key: o.result for o in pool.run(sweep_tasks.square, {str(i): i for i in range(6)})}
+    assert outcomes["once"].ok and outcomes["once"].result == "second try" and outcomes["once"].attempts == 2
+    assert not outcomes["always"].ok and outcomes["always"].attempts == 2
+    assert outcomes["always"].error == "RuntimeError: this task always fails"
+    assert outcomes["dies"].ok and outcomes["dies"].attempts == 2  # on a new pool: the first one broke
+    assert squares == {str(i): i * i for i in range(6)}  # the new pool works on
+    assert [len(list(f.iterdir())) for f in folders.values()] == [2, 2, 2]
+
+
+def _resumable(tmp_path: Path) -> Path:
+    return sweep_file(tmp_path, """
+        [sweep]
+        scenario = "espina_table2_no_load"
+        strategies = ["conditioned"]
+        [settings]
+        "scenario.duration_s" = 0.06
+        [[axes]]
+        path = "plant.motor.inertia_kg_m2"
+        relative = true
+        values = [0.6, 0.8, 1.0, 1.2, 1.4, 1.6]
+    """)
+
+
+def test_a_killed_sweep_resumes_without_redoing_its_finished_runs(tmp_path):
+    path = _resumable(tmp_path)
+    reference = tmp_path / "reference"
+    sweep(load_sweep(path), reference, ProcessPool(2))
+    out = tmp_path / "out"
+    bench = HilProcess(["sweep", str(path), "--out", str(out), "--workers", "1"])
+    bench.wait_for_line("sweep: 2/6 runs")
+    bench.look()
+    assert any("spawn_main" in child.command for child in bench.children)  # its worker
+    bench.send(signal.SIGKILL)
+    status, _ = bench.finish()  # fails if the worker outlived it
+    assert status == -signal.SIGKILL
+    before = read_journal(out)
+    assert 2 <= len(before) < 6
+    result = run_hil("sweep", str(path), "--out", str(out), "--workers", "1", timeout_s=300)
+    assert result.returncode == 0, result.stderr
+    assert f"{len(before)} of 6 runs are in" in result.stderr
+    lines = (out / JOURNAL).read_text().splitlines()
+    keys = [json.loads(line)["key"] for line in lines]
+    assert len(keys) == len(set(keys)) == 6  # each run once: the finished ones were not run again
+    assert (out / RESULTS_CSV).read_bytes() == (reference / RESULTS_CSV).read_bytes()
+
+
+def test_a_sigterm_leaves_the_table_and_an_incomplete_page_then_resumes(tmp_path):
+    path = _resumable(tmp_path)
+    out = tmp_path / "out"
+    bench = HilProcess(["sweep", str(path), "--out", str(out), "--workers", "1"])
+    bench.wait_for_line("sweep: 1/6 runs")
+    bench.look()
+    bench.send(signal.SIGTERM)
+    status, stderr = bench.finish()
+    assert status == 130, stderr
+    assert "the same command resumes" in stderr
+    document = json.loads((out / SWEEP_JSON).read_text())
+    assert not document["complete"] and 1 <= document["runs_done"] < 6
+    assert len(read_table(out / RESULTS_CSV)) == document["runs_done"]
+    again = run_hil("sweep", str(path), "--out", str(out), timeout_s=300)
+    assert again.returncode == 0, again.stderr
+    assert json.loads((out / SWEEP_JSON).read_text())["complete"]
+    assert len(read_table(out / RESULTS_CSV)) == 6
+
+
+def test_another_sweep_s_folder_is_refused(small_pool_sweep, tmp_path):
+    _, out, _ = small_pool_sweep
+    other = _resumable(tmp_path)
+    result = run_hil("sweep", str(other), "--out", str(out), timeout_s=120)
+    assert result.returncode == 2 and "holds another sweep's results" in result.stderr, result.stderr
