@@ -83,10 +83,10 @@ def test_a_random_sample_is_drawn_from_its_seed_within_each_range(tmp_path):
         [[axes]]
         path = "plant.motor.inertia_kg_m2"
         relative = true
-        linear = {{ start = 0.5, stop = 1.5, count = 2 }}
+        linear = {{ start = 0.5, stop = 1.5 }}
         [[axes]]
         path = "controller.torque_limit_nm"
-        log = {{ start = 0.5, stop = 8.0, count = 2 }}
+        log = {{ start = 0.5, stop = 8.0 }}
         [[axes]]
         path = "controller.kp_nm_s_per_rad"
         values = [0.3, 0.393, 0.5]

@@ -270,7 +270,6 @@ def sweep(spec: SweepSpec, out: Path, executor: Executor, *, force: bool = False
                  out / JOURNAL, len(todo))
     log.info("%s: %d points x %d strategies on %s", spec.name, len(plan.points), len(plan.strategies),
              executor.describe())
-    failed = 0
     complete = False
     # what a SIGKILL leaves: sweep.json (whose sha256 lets the next invocation resume) and a page saying so
     _write_up(plan, out, records, executor, False, 0.0, write_page)
@@ -286,7 +285,6 @@ def sweep(spec: SweepSpec, out: Path, executor: Executor, *, force: bool = False
                         journal.flush()
                         os.fsync(journal.fileno())
                     records[outcome.key] = record
-                    failed += record["failed"]
                     if record["failed"]:
                         log.warning("%s: point %d, %s failed twice: %s", spec.name, record["point"],
                                     record["strategy"], record["error"])

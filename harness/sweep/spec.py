@@ -24,8 +24,8 @@
 Each point is the base scenario with its axes' values set over it through the scenario-override API
 (:func:`harness.kinds.load_scenario`): an axis path is checked exactly as a scenario key is, and a point is
 fully determined by its values (``hil run SCENARIO --set PATH=VALUE ...`` gives the same run).
-A random sample draws each axis independently: uniformly over a linear range, log-uniformly over a log range,
-uniformly among listed values (numpy's PCG64 seeded with ``seed``).
+A random sample draws each axis independently: uniformly over a linear range, log-uniformly over a log range
+(their ``count`` is not needed), uniformly among listed values (numpy's PCG64 seeded with ``seed``).
 """
 
 from __future__ import annotations
@@ -185,7 +185,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
     axes_raw = raw.get("axes")
     if not isinstance(axes_raw, list) or not axes_raw:
         raise fail("[[axes]]", "missing: at least one axis (path = \"plant.motor.inertia_kg_m2\", values = [...])")
-    axes = tuple(_axis(fail, i, axis) for i, axis in enumerate(axes_raw))
+    axes = tuple(_axis(fail, i, axis, sample) for i, axis in enumerate(axes_raw))
     seen = [axis.path for axis in axes]
     for axis_path in seen:
         if seen.count(axis_path) > 1:
@@ -226,7 +226,8 @@ def _flatten(table: Mapping[str, Any], prefix: str = "") -> list[tuple[str, Any]
     return flat
 
 
-def _axis(fail, i: int, raw: Any) -> Axis:
+def _axis(fail, i: int, raw: Any, sample: str) -> Axis:
+    """One [[axes]] table; a random sample draws from a range, which then needs no count."""
     where = f"[[axes]] #{i + 1}"
     if not isinstance(raw, dict):
         raise fail(where, "expected a table")
@@ -250,9 +251,10 @@ def _axis(fail, i: int, raw: Any) -> Axis:
             raise fail(where, "values: a value given twice")
     else:
         span = raw[spacing]
-        if not isinstance(span, dict) or set(span) != RANGE_KEYS:
-            raise fail(where, f"{spacing}: expected {{ start = ..., stop = ..., count = ... }}")
-        start, stop, count = span["start"], span["stop"], span["count"]
+        needed = RANGE_KEYS if sample == "grid" else RANGE_KEYS - {"count"}
+        if not isinstance(span, dict) or not needed <= set(span) <= RANGE_KEYS:
+            raise fail(where, f"{spacing}: expected {{ start = ..., stop = ...{', count = ...' * (sample == 'grid')} }}")
+        start, stop, count = span["start"], span["stop"], span.get("count", 2)
         if not (_real(start) and _real(stop)) or start == stop:
             raise fail(where, f"{spacing}: start and stop: two different numbers")
         if not _whole(count, 2):
