@@ -188,6 +188,19 @@ def compare(scenario: str | Path | ScenarioHead, controllers: Sequence[str | Any
     return Bench(out, **bench).compare(scenario, controllers, overrides=overrides)
 
 
+def sweep(sweep_file: str | Path, out: str | Path, *, executor: str = "pool", workers: int | None = None,
+          scheduler: str | None = None, force: bool = False):
+    """``hil sweep SWEEP_FILE --out OUT``: every point of the sweep file, each strategy a lockstep run, on the
+    local process pool (``workers`` processes, one per usable CPU by default) or the Dask cluster whose
+    scheduler is at ``scheduler`` (``executor="dask"``); resumes from ``out``'s journal. Returns a
+    :class:`harness.sweep.runner.SweepOutcome` (its ``rows`` are results.csv's; docs/sweeps.md)."""
+    from harness.executors import make_executor
+    from harness.sweep.runner import sweep as run_sweep
+    from harness.sweep.spec import load_sweep
+
+    return run_sweep(load_sweep(sweep_file), Path(out), make_executor(executor, workers, scheduler), force=force)
+
+
 def _bus_options(options: Mapping[str, Any]) -> BusOptions:
     """BusOptions from a mapping of its fields; every other key is the interface's own keyword argument."""
     fields = set(BusOptions.__dataclass_fields__) - {"bus_kwargs"}
@@ -265,5 +278,5 @@ __all__ = [
     "Outcome",
     "PhaseCurrentLaw", "PhaseOutput", "PiOutput", "PreFilter", "Report", "RunInterrupted", "RunResult", "ScenarioError",
     "Score", "Scores", "SpeedLaw", "StepScoreSettings", "TraceColumns", "ViewerOptions", "check_band",
-    "compare", "load_law", "load_scenario", "run",
+    "compare", "load_law", "load_scenario", "run", "sweep",
 ]

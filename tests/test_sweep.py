@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from conftest import run_hil, virtual_report
+from harness import api
 from harness.errors import InputError
 from harness.executors import DaskCluster, ProcessPool, make_executor
 from harness.sweep.runner import JOURNAL, RESULTS_CSV, SWEEP_JSON, read_journal, read_table, sweep
@@ -134,9 +135,9 @@ def test_the_sweep_file_s_own_mistakes_are_sweep_errors(tmp_path):
 def small_pool_sweep(tmp_path_factory):
     """SMALL on the process pool (two workers): the table every other path must give."""
     folder = tmp_path_factory.mktemp("sweep-pool")
-    spec = load_sweep(sweep_file(folder, SMALL))
-    outcome = sweep(spec, folder / "out", ProcessPool(2))
-    return spec, folder / "out", outcome
+    path = sweep_file(folder, SMALL)
+    outcome = api.sweep(path, folder / "out", workers=2)
+    return load_sweep(path), folder / "out", outcome
 
 
 def test_each_point_is_the_bench_s_own_run_bit_for_bit(small_pool_sweep, tmp_path):
