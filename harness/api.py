@@ -81,6 +81,12 @@ class Bench:
     force            delete an earlier run's files in a given folder
     page             write report.html beside report.md, with its figures
                      (True; False saves about a second a compare)
+    workers          how many processes run a compare's strategies at once
+                     (None: the default, 1: in turn, in this process;
+                     benchmarks/compare_pool.py): lockstep runs on the virtual bus with the
+                     controller inline, no ECU, no live viewer; the same runs,
+                     files and report as in turn, bit for bit
+                     (:func:`harness.bench.pool_size`)
     ===============  =========================================================
     """
 
@@ -93,8 +99,12 @@ class Bench:
     viewer: ViewerOptions | None = None
     force: bool = False
     page: bool = True
+    workers: int | None = None
 
     def __post_init__(self) -> None:
+        if self.workers is not None and (isinstance(self.workers, bool) or not isinstance(self.workers, int)
+                                         or self.workers < 1):
+            raise InputError(f"workers: a whole number of at least 1, or None, not {self.workers!r}")
         object.__setattr__(self, "out", Path(self.out))
         if isinstance(self.bus, Mapping):
             object.__setattr__(self, "bus", _bus_options(self.bus))
@@ -114,7 +124,7 @@ class Bench:
     def compare(self, scenario: str | Path | ScenarioHead, controllers: Sequence[str | Any] | None = None, *,
                 overrides: Mapping[str, Any] | None = None, labels: Mapping[int, str] | None = None,
                 folder: Path | None = None, on_report=None, watch=None) -> Report:
-        """Runs in turn, one report: ``controllers`` strategy names and your own controllers, mixed (every
+        """Runs, one report: ``controllers`` strategy names and your own controllers, mixed (every
         strategy of the scenario's kind by default, as ``hil compare``). ``labels``: a label by position for
         your controllers. A stop (Ctrl-C, SIGTERM) raises RunInterrupted once the partial report is written.
         ``on_report(report dict)``: called once it is written, before the bench waits for a live viewer;
@@ -158,7 +168,8 @@ class Bench:
         log.debug("%s: into %s", scenario.name, folder)
         with stops_raised():
             report = run_scenario(scenario, strategies, folder, options, self.controller, mode, viewer=viewer,
-                                  on_report=on_report, ecu=ecu, laws=laws, watch=watch, page=self.page)
+                                  on_report=on_report, ecu=ecu, laws=laws, watch=watch, page=self.page,
+                                  workers=self.workers)
         return Report.from_report(scenario, report, folder)
 
     def _mapping(self, scenario: ScenarioHead, options: BusOptions):

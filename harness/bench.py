@@ -9,6 +9,7 @@ stop signal that comes while a run is written up waits until it is
 
 from __future__ import annotations
 
+import gc
 import logging
 import shutil
 import signal
@@ -25,10 +26,12 @@ import numpy as np
 
 from harness import criteria, resources
 from harness.affinity import pinned, plan_cpus
+from harness.controllers.interface import check_picklable
 from harness.ecu.clock import EcuLockstepClock, FreeRunningClock
 from harness.ecu.link import ECU_COLUMNS, EcuLink
 from harness.ecu.mapping import EcuMapping
-from harness.errors import HilError, InputError, RunInterrupted
+from harness.errors import HilError, InputError, LawError, RunInterrupted
+from harness.executors import ProcessPool
 from harness.faults.layer import FaultLayer
 from harness.faults.record import FaultRecord
 from harness.kinds import kind_of
@@ -39,7 +42,7 @@ from harness.loop.realtime import RealtimeClock
 from harness.loop.side import LoopSide
 from harness.record.frame_log import FrameLogWriter, UncountedFrameLog
 from harness.record.timing import not_held
-from harness.record.trace import SpilledColumn, Trace
+from harness.record.trace import SpilledColumn, Trace, read_trace_csv
 from harness.report import PAGE_NAME, UNFINISHED, StrategyRun, build_report, write_reports
 from harness.report_page import write_page
 from harness.view.live import RerunLog
@@ -256,8 +259,12 @@ def run_task(task: RunTask) -> StrategyRun:
                             progress=log.debug, law=task.law)[0]
     start_resource_tracker()
     with FrameLogWriter() as frame_writer:
-        return run_strategy(scenario, task.strategy, task.out_dir, options, "inline", codec, frame_writer,
-                            progress=log.debug, law=task.law)[0]
+        run = run_strategy(scenario, task.strategy, task.out_dir, options, "inline", codec, frame_writer,
+                           progress=log.debug, law=task.law)[0]
+    # The writer's semaphores are held by a reference cycle (its frame log's): freed now, for a worker that is
+    # ended (ProcessPool.close) leaves them to the resource tracker, which warns of them as leaked.
+    gc.collect()
+    return run
 
 
 def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray | SpilledColumn],
@@ -277,10 +284,15 @@ def _write_timing_csv(path: Path, period_s: float, columns: dict[str, np.ndarray
 def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOptions,
                  controller_mode: str, mode: str = "lockstep", progress=log.info,
                  viewer: ViewerOptions = ViewerOptions(), on_report=None, ecu: EcuMapping | None = None,
-                 laws: Mapping[str, Any] = MappingProxyType({}), watch=None, page: bool = True) -> dict:
-    """Run every strategy in turn and write report.json and report.md into ``out_dir``, and report.html
-    beside them unless ``page`` is False (:mod:`harness.report_page`; its figures cost about a second a
-    compare, README's "report.html").
+                 laws: Mapping[str, Any] = MappingProxyType({}), watch=None, page: bool = True,
+                 workers: int | None = None) -> dict:
+    """Run every strategy and write report.json and report.md into ``out_dir``, and report.html beside them
+    unless ``page`` is False (:mod:`harness.report_page`; its figures cost about a second a compare,
+    README's "report.html").
+
+    The strategies run in turn in this process, or on a pool of ``workers`` processes where the runs allow
+    it (:func:`pool_size`; ``workers`` 1: in turn, None: the default, :data:`DEFAULT_WORKERS`): the same
+    runs, files and report, bit for bit.
 
     ``ecu``: the controller speaks its own protocol through this mapping (realtime only: free-running).
     ``laws``: your own controllers by label (:mod:`harness.controllers.interface`); a strategy that names
@@ -327,25 +339,27 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
     stopped: str | None = None  # why the runs ended early, if a stop (Ctrl-C, SIGTERM, SIGHUP) ended them
     kept: list[int] = []        # stop signals held back while the report was written
     frame_writer = rerun_log = None
+    size = pool_size(workers, scenario, strategies, options, controller_mode, mode, viewer, ecu, laws, progress)
+    pooled: _PooledRuns | None = None
     try:
         codec = Codec(resources.dbc_path())
         start_resource_tracker()  # before any shared memory
-        frame_writer = FrameLogWriter()
-        rerun_log = RerunLog(viewer, scenario, strategies, warn=log.warning, mode=mode) if viewer.enabled else None
-        for strategy in strategies:
-            started = time.perf_counter()
-            run, stopped = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec,
-                                        frame_writer, mode, progress, rerun_log, ecu, laws.get(strategy), watch)
-            runs.append(run)
-            status = "ok" if run.complete else f"INCOMPLETE: {run.error}"
-            if run.fault:
-                status += f"; PLANT FAULT: {run.fault}"
-            failed = [outcome["why"] for outcome in run.criteria if not outcome["passed"]]
-            if failed:
-                status += "; CRITERIA FAILED: " + "; ".join(failed)
-            progress(f"{scenario.name} / {strategy}: {status} ({time.perf_counter() - started:.1f} s)")
-            if stopped is not None:
-                break
+        if size > 1:
+            pooled = _PooledRuns(scenario, strategies, out_dir, laws, size, mode, codec, progress)
+            pooled.run(lambda: RerunLog(viewer, scenario, strategies, warn=log.warning, mode=mode)
+                       if viewer.enabled else None)
+        else:
+            frame_writer = FrameLogWriter()
+            rerun_log = (RerunLog(viewer, scenario, strategies, warn=log.warning, mode=mode) if viewer.enabled
+                         else None)
+            for strategy in strategies:
+                started = time.perf_counter()
+                run, stopped = run_strategy(scenario, strategy, out_dir, options, controller_mode, codec,
+                                            frame_writer, mode, progress, rerun_log, ecu, laws.get(strategy), watch)
+                runs.append(run)
+                progress(_status_line(scenario, run, time.perf_counter() - started))
+                if stopped is not None:
+                    break
     except KeyboardInterrupt as err:  # between runs, or while the bench's processes started
         stopped = _interruption(err)
         raise
@@ -354,6 +368,8 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
             try:
                 if frame_writer is not None:
                     frame_writer.close()
+                if pooled is not None:
+                    runs, rerun_log = pooled.close(stopped)
                 report = build_report(kind, scenario, runs, **describe, stopped=stopped)
                 write_reports(kind, report, out_dir, PAGE_NAME if page else None)
                 if page:
@@ -369,6 +385,141 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
     if rerun_log is not None:
         rerun_log.wait_for_viewers()
     return report
+
+
+#: ``workers`` None: in turn. On the project's 2-core machine the pool was slower, 0.57 times the speed
+#: (``benchmarks/compare_pool.py``, Table II's 6 strategies: 8.50 s in turn, 15.03 s on 2 workers): each
+#: worker imports the bench and each run starts its own frame-log writer, with no idle core to hide them.
+DEFAULT_WORKERS = 1
+
+
+def pool_size(workers: int | None, scenario, strategies: list[str], options: BusOptions, controller_mode: str,
+              mode: str, viewer: ViewerOptions, ecu: EcuMapping | None, laws: Mapping[str, Any],
+              progress=log.info) -> int:
+    """How many processes run a compare's strategies: 1 (in turn, in this process) unless every run can be
+    a :class:`RunTask` (lockstep, python-can's virtual bus, the controller inline, no ECU mapping, no live
+    viewer, your controllers picklable, and a recorded run no longer than its trace's ring, which the
+    recorder follows) and there is more than one; then ``workers`` (None: :data:`DEFAULT_WORKERS`), at most
+    one per strategy. Asked for more than one and given one, ``progress`` says why."""
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers: at least 1, not {workers}")
+    wanted = workers or DEFAULT_WORKERS
+    size = min(wanted, len(strategies))
+    if size < 2:
+        return 1
+    why = None
+    if mode != "lockstep":
+        why = f"a {mode} run has the machine to itself"
+    elif options.interface != "virtual" or controller_mode != "inline":
+        why = "only runs on python-can's virtual bus with the controller inline go to a pool"
+    elif ecu is not None:
+        why = "an ECU's runs are on its bus"
+    elif viewer.live:
+        why = "a live viewer follows the runs as they go"
+    elif viewer.enabled and scenario.periods + 1 > Trace.CAPACITY:
+        why = (f"a recorded run longer than the trace's ring ({Trace.CAPACITY} ticks) is recorded as it goes "
+               "(--no-rrd to pool it)")
+    else:
+        try:
+            for law in laws.values():
+                if law is not None:
+                    check_picklable(law)
+        except LawError as err:
+            why = str(err)
+    if why is not None:
+        if workers is not None:
+            progress(f"{scenario.name}: the runs go in turn, not on {wanted} workers: {why}")
+        return 1
+    return size
+
+
+class _PooledRuns:
+    """A compare's strategies on a :class:`~harness.executors.ProcessPool`: each a :func:`run_task` into
+    ``out_dir`` (the same run, bit for bit, as in turn in this process), recorded here after it from its
+    trace file, reported in the strategies' order.
+
+    The recorder starts once the first run is in (its ~1-2 s of start-up then overlap the other runs); a
+    stop before that leaves no recording. A task that failed twice (:meth:`Executor.run`'s retry), and the
+    runs a stop leaves unfinished (their workers are ended), are reported incomplete with the reason."""
+
+    def __init__(self, scenario, strategies: list[str], out_dir: Path, laws: Mapping[str, Any], workers: int,
+                 mode: str, codec: Codec, progress) -> None:
+        self.scenario = scenario
+        self.strategies = strategies
+        self.out_dir = out_dir
+        self.laws = laws
+        self.mode = mode
+        self.codec = codec
+        self.progress = progress
+        self.pool = ProcessPool(workers)
+        self.finished: dict[str, StrategyRun] = {}
+        self.rerun_log: RerunLog | None = None
+
+    def run(self, recording) -> None:
+        """Every run; ``recording()``: the compare's RerunLog, or None."""
+        overrides = tuple(self.scenario.overrides)
+        tasks = {strategy: RunTask(str(self.scenario.path), overrides, strategy, self.out_dir,
+                                   law=self.laws.get(strategy)) for strategy in self.strategies}
+        self.progress(f"{self.scenario.name}: {len(tasks)} runs on a {self.pool.describe()}")
+        started = time.perf_counter()
+        for outcome in self.pool.run(run_task, tasks):
+            run = outcome.result if outcome.ok else self._unfinished(
+                outcome.key, f"{outcome.error} (the run failed {outcome.attempts} times)")
+            self.finished[outcome.key] = run
+            self.progress(_status_line(self.scenario, run, time.perf_counter() - started))
+            if len(self.finished) == 1:
+                self.rerun_log = recording()
+            if self.rerun_log is not None:
+                self._record(run)
+
+    def _record(self, run: StrategyRun, stopped: str | None = None) -> None:
+        """``run``'s rows from its trace file into the recording (as they were in the trace the worker
+        filled: the file's ``%.17g`` reads back the same float64; in lockstep the wall-clock timing
+        columns, not in the file, are not recorded), then its end."""
+        if "trace" in run.files:
+            columns = read_trace_csv(self.out_dir / run.files["trace"])
+            trace = self.rerun_log.new_trace(self.scenario.periods + 1, tuple(columns))
+            trace.length = len(next(iter(columns.values())))
+            for name, values in columns.items():
+                trace.columns[name][:trace.length] = values
+            self.rerun_log.follow(run.strategy, trace, 0)
+        self.rerun_log.log_run_end(run.strategy, run, stopped)
+
+    def _unfinished(self, strategy: str, error: str) -> StrategyRun:
+        """The result of a run that gave none: incomplete, ``error`` its reason, scored as a run with no tick
+        (as a run whose bus failed is)."""
+        kind = kind_of(self.scenario)
+        metrics = kind.score(self.scenario, strategy, {name: np.empty(0) for name in kind.columns}, self.codec)
+        outcomes = criteria.check(self.scenario.criteria, strategy, metrics,
+                                  kind.paper_scores(self.scenario, strategy), kind.metric_units, complete=False)
+        return StrategyRun(strategy=strategy, complete=False, error=error, fault=None, fault_t_s=None,
+                           metrics=metrics, files={}, timing={"mode": self.mode, "periods": 0},
+                           criteria=[outcome.as_dict() for outcome in outcomes])
+
+    def close(self, stopped: str | None) -> tuple[list[StrategyRun], RerunLog | None]:
+        """End the workers (a run still going is abandoned: ``stopped`` says why); every strategy's result
+        in order, and the recording."""
+        self.pool.close()
+        runs = []
+        for strategy in self.strategies:
+            run = self.finished.get(strategy)
+            if run is None:
+                run = self._unfinished(strategy, stopped or "not run: the compare ended on an error")
+                if self.rerun_log is not None:
+                    self._record(run, stopped)
+            runs.append(run)
+        return runs, self.rerun_log
+
+
+def _status_line(scenario, run: StrategyRun, seconds: float) -> str:
+    """The progress line of a run that has ended: ok, or why not, its fault and criteria failed."""
+    status = "ok" if run.complete else f"INCOMPLETE: {run.error}"
+    if run.fault:
+        status += f"; PLANT FAULT: {run.fault}"
+    failed = [outcome["why"] for outcome in run.criteria if not outcome["passed"]]
+    if failed:
+        status += "; CRITERIA FAILED: " + "; ".join(failed)
+    return f"{scenario.name} / {run.strategy}: {status} ({seconds:.1f} s)"
 
 
 def _write_page(kind, scenario, report: dict, out_dir: Path) -> None:
@@ -398,5 +549,5 @@ def _held_stop(signum: int) -> str:
     return f"interrupted (signal {signal.Signals(signum).name})"
 
 
-__all__ = ["EXTERNAL", "MODES", "RunTask", "check_strategies", "default_strategies", "run_scenario", "run_strategy",
-           "run_task"]
+__all__ = ["DEFAULT_WORKERS", "EXTERNAL", "MODES", "RunTask", "check_strategies", "default_strategies", "pool_size",
+           "run_scenario", "run_strategy", "run_task"]

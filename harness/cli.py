@@ -117,6 +117,7 @@ def _runs_arguments(p: argparse.ArgumentParser) -> None:
     """run and compare: the clock and who answers."""
     from harness.bench import MODES
     from harness.launch import CONTROLLER_MODES
+    from harness.wire.bus import whole_number
 
     _scenario_arguments(p)
     p.add_argument("--mode", choices=MODES,
@@ -126,6 +127,10 @@ def _runs_arguments(p: argparse.ArgumentParser) -> None:
                    help="who answers on the bus: auto = in this process on virtual (inline in lockstep, a thread "
                         "in realtime), a child process otherwise; "
                         "external = someone else's controller (hil controller, firmware, an ECU)")
+    p.add_argument("--workers", type=whole_number(1, "a number of processes (1 or more)"), metavar="N",
+                   help="run the strategies on N processes at once (default 1: in turn): lockstep "
+                        "on the virtual bus with the controller inline, no --ecu, no live viewer; the same "
+                        "results, bit for bit")
 
 
 def _run_arguments(p: argparse.ArgumentParser) -> None:
@@ -238,7 +243,7 @@ def _run(args: argparse.Namespace) -> int:
     viewer = ViewerOptions(rrd_path=None if args.no_rrd else (args.rrd or args.out / "trace.rrd"),
                            spawn=args.view, connect_url=args.connect, serve_web_bind=args.serve_web)
     bench = Bench(args.out, BusOptions.from_args(args), args.mode, args.controller, args.ecu, viewer=viewer,
-                  force=args.force, page=not args.no_page)
+                  force=args.force, page=not args.no_page, workers=getattr(args, "workers", None))
     kind = kind_of(scenario)
 
     def show(report: dict) -> None:  # before the bench waits for a viewer to be closed
