@@ -13,18 +13,21 @@ leaves three records, read here independently of the bench's codec and clock:
 :func:`check_against_its_log` ties them together exactly: the ECU's n-th command is the bench's n-th, to
 the bit; the speed it used is the one a feedback frame carried (which tells which tick it was); the bench's
 reference law (``harness.controllers.speed``, the ``conditioned`` strategy behind eq (10)'s pre-filter) fed
-the ECU's inputs gives its outputs, to the bit. :func:`native_under_the_same_timing` then runs the native
-reference, quantised as the bench's own DBC quantises it, against the same plant with the same timing (each
-command computed from the tick the ECU computed it from, applied at the tick the bench applied it): what the
-ECU's scores are compared with, within :func:`quantisation_tolerance`. That holds at any load: how many
-commands came in time is the machine's business, and it is the same for both.
+the ECU's inputs gives its outputs, to the bit. :func:`law_under_the_same_timing` then closes the loop offline:
+the native reference against the same plant with the run's own timing (each command computed from the tick
+the ECU computed it from, applied at the tick the bench applied it), every quantity carried as a DBC carries
+it. On the ECU's DBC (:func:`ecu_quanta`: encoded and decoded by cantools, in the units its README gives)
+it is the ECU's run: :func:`check_the_replay` compares what the ECU read, what the plant applied and the
+speed, tick by tick. That holds at any load: how many commands came in time is the machine's business, and
+the replay takes it from the run. On the bench's own DBC (:data:`NATIVE_QUANTA`) it is what the native
+reference would have scored under that timing: printed beside, what the ECU's DBC costs.
 """
 
 from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,9 +43,6 @@ from plant.pmsm_drive import PmsmDrive
 
 ROOT = Path(__file__).resolve().parents[1]
 ECU_EXAMPLES = ROOT / "examples" / "ecu"
-#: The bench's own DBC's quanta (dbc/hil_bench.dbc): Feedback.Speed and SpeedReference.SpeedRef, Command.TorqueRef
-NATIVE_SPEED_QUANTUM_RAD_S = 0.001
-NATIVE_TORQUE_QUANTUM_NM = 1e-5
 STEP_SCORES = ("rise_time_s", "peak_time_s", "overshoot", "settling_time_s")
 
 
@@ -54,15 +54,10 @@ class EcuCase:
     node_id: int
     node_id_shift: int
     speed: tuple[str, str]         # the feedback message and signal the ECU's law reads
+    reference: tuple[str, str]     # the speed reference's message and signal (in the speed signal's unit)
     command: tuple[str, str]       # the command message and signal
     speed_unit_rad_s: float        # one unit of the speed signal, in rad/s
     command_unit_nm: float         # one unit of the command signal's physical value, in N.m
-    #: the half-quantum of each quantity on this DBC, in the bench's units (rad/s, N.m), and as a function
-    #: of the value for a float32 signal (relative half-ulp 2**-24)
-    speed_half_quantum: float
-    speed_relative: float
-    torque_half_quantum: float
-    torque_relative: float
 
     @property
     def folder(self) -> Path:
@@ -79,15 +74,11 @@ class EcuCase:
 
 POLE_PAIRS, FLUX_WB = 4, 0.046  # Espina et al. Table I (plant/presets/espina_table1.toml)
 KT_NM_PER_A = 1.5 * POLE_PAIRS * FLUX_WB
-FLOAT32_RELATIVE = 2.0 ** -24
 
-ODRIVE = EcuCase("odrive_style", 1, 5, ("Get_Encoder_Estimates", "Vel_Estimate"), ("Set_Input_Torque", "Input_Torque"),
-                 speed_unit_rad_s=2 * math.pi, command_unit_nm=1.0, speed_half_quantum=0.0,
-                 speed_relative=FLOAT32_RELATIVE, torque_half_quantum=0.0, torque_relative=FLOAT32_RELATIVE)
-VESC = EcuCase("vesc_style", 0x2A, 0, ("STATUS", "Erpm"), ("SET_CURRENT", "Current"),
-               speed_unit_rad_s=2 * math.pi / 60 / POLE_PAIRS, command_unit_nm=KT_NM_PER_A,
-               speed_half_quantum=0.5 * 2 * math.pi / 60 / POLE_PAIRS, speed_relative=0.0,
-               torque_half_quantum=0.5e-3 * KT_NM_PER_A, torque_relative=0.0)
+ODRIVE = EcuCase("odrive_style", 1, 5, ("Get_Encoder_Estimates", "Vel_Estimate"), ("Set_Input_Vel", "Input_Vel"),
+                 ("Set_Input_Torque", "Input_Torque"), speed_unit_rad_s=2 * math.pi, command_unit_nm=1.0)
+VESC = EcuCase("vesc_style", 0x2A, 0, ("STATUS", "Erpm"), ("SET_RPM", "Rpm"), ("SET_CURRENT", "Current"),
+               speed_unit_rad_s=2 * math.pi / 60 / POLE_PAIRS, command_unit_nm=KT_NM_PER_A)
 
 
 @dataclass
@@ -131,7 +122,9 @@ def check_against_its_log(run: EcuRun, case: EcuCase) -> list[int]:
     # last frame may be the disable's zero, which its law did not compute; the last rows may have gone
     # after the bench stopped logging)
     shared = min(len(run.log), len(run.commands))
-    assert shared >= len(run.trace["t_s"]) // 2, f"only {shared} commands in the frame log"
+    # the ECU was in the loop: a command it computed came in time to be applied (how many did is the machine's)
+    assert any(0 <= run.commands[n][0] < len(run.trace["t_s"]) - 1 for n in range(shared)), \
+        f"none of the ECU's {shared} commands came during the run"
     assert len(run.commands) - shared <= 1
     for n in range(shared):
         assert run.commands[n][2] == run.log[n]["sent_value"] or run.commands[n][1] == run.log[n]["sent_value"], n
@@ -159,42 +152,102 @@ def bench_law_gives_its_commands(run: EcuRun, scenario) -> None:
         assert law.update(row["speed_ref_rad_s"], row["speed_rad_s"]).output == row["torque_nm"], n
 
 
-def native_under_the_same_timing(run: EcuRun, used_tick: list[int], scenario) -> dict[str, np.ndarray]:
-    """The native reference (the same law on the bench's DBC's quanta) against the same drive with the ECU run's
-    timing: its n-th command computed from the tick the ECU's n-th was computed from, and applied over the
-    periods the bench applied the ECU's (the newest that came before each tick). Returns its trace's speed,
-    reference and time columns."""
+@dataclass(frozen=True)
+class Quanta:
+    """What a DBC carries of each of the law's quantities: an SI value in, the SI value its receiver reads out."""
+
+    speed: Callable[[float], float]      # the feedback the law reads
+    reference: Callable[[float], float]  # the speed reference the law reads
+    torque: Callable[[float], float]     # the law's torque as the plant applies it
+
+
+def _rounded(quantum: float) -> Callable[[float], float]:
+    return lambda value: round(value / quantum) * quantum
+
+
+#: The bench's own DBC (dbc/hil_bench.dbc): Feedback.Speed and SpeedReference.SpeedRef in 0.001 rad/s,
+#: Command.TorqueRef in 1e-5 N.m
+NATIVE_QUANTA = Quanta(speed=_rounded(0.001), reference=_rounded(0.001), torque=_rounded(1e-5))
+
+
+def ecu_quanta(case: EcuCase) -> Quanta:
+    """The ECU's DBC, through cantools (the codec both the ECU and the bench use), in the units of the case."""
+    db = cantools.database.load_file(case.dbc)
+
+    def carried(message_name: str, signal: str, unit: float) -> Callable[[float], float]:
+        message = db.get_message_by_name(message_name)
+        others = {other.name: 0 for other in message.signals}
+
+        def carry(value: float) -> float:
+            data = message.encode({**others, signal: value / unit})
+            return message.decode(data, decode_choices=False)[signal] * unit
+        return carry
+
+    return Quanta(speed=carried(*case.speed, case.speed_unit_rad_s),
+                  reference=carried(*case.reference, case.speed_unit_rad_s),
+                  torque=carried(*case.command, case.command_unit_nm))
+
+
+def law_under_the_same_timing(run: EcuRun, used_tick: list[int], scenario, quanta: Quanta) -> dict[str, np.ndarray]:
+    """The native reference (the bench's conditioned law) against the same drive with the ECU run's timing, each
+    quantity as ``quanta`` carries it: its n-th command computed from the tick the ECU's n-th was computed from,
+    and applied over the periods the bench applied the ECU's (the newest that came before each tick; an idle
+    zero over the first). Returns its trace's time, speed, reference and applied torque columns, and, for each
+    command that came before the last period, the speed and reference its law read."""
     trace = run.trace
     ticks = len(trace["t_s"])
-    period_s = scenario.control_period_s
-    q_speed, q_torque = NATIVE_SPEED_QUANTUM_RAD_S, NATIVE_TORQUE_QUANTUM_NM
-    # the reference values the scenario can have in force: the ECU's (quantised) one snaps to its own
+    # the reference values the scenario can have in force: the one the ECU read was one of them, carried
     levels = [scenario.reference.initial, *(value for _, value in scenario.reference.steps)]
     law = SpeedLoopController.from_settings("conditioned", scenario.controller)
-    law.reset(round(scenario.reference.initial / q_speed) * q_speed)
+    law.reset(quanta.reference(scenario.reference.initial))
     drive = PmsmDrive(scenario.plant)
     drive.reset(scenario.initial_speed_rad_s)
-    speed = np.empty(ticks)
-    newest_by_tick: dict[int, int] = {}  # the run tick during which it came: the newest command's index
-    for n in range(len(used_tick)):
-        newest_by_tick[run.commands[n][0]] = n
-    outputs: dict[int, float] = {}
-    applied, n_done = 0.0, 0
+    speed, applied = np.empty(ticks), np.full(ticks, math.nan)
+    read_speed, read_reference, outputs = (np.empty(len(used_tick)) for _ in range(3))
+    newest_by_tick = {run.commands[n][0]: n for n in range(len(used_tick))}  # the run tick during which it came
+    torque, n_done = 0.0, 0
     for k in range(ticks):
         speed[k] = drive.speed_rad_s
         if k == ticks - 1:
             break
         # the commands that came during period k - 1 (computed from ticks <= k - 1): the newest is applied at k
         while n_done < len(used_tick) and run.commands[n_done][0] <= k - 1:
-            tick = max(used_tick[n_done], 0)
-            reference = min(levels, key=lambda level: abs(level - run.log[n_done]["speed_ref_rad_s"]))
-            out = law.update(round(reference / q_speed) * q_speed, round(speed[tick] / q_speed) * q_speed).output
-            outputs[n_done] = round(out / q_torque) * q_torque
+            level = min(levels, key=lambda value: abs(value - run.log[n_done]["speed_ref_rad_s"]))
+            read_speed[n_done] = quanta.speed(speed[max(used_tick[n_done], 0)])
+            read_reference[n_done] = quanta.reference(level)
+            outputs[n_done] = quanta.torque(law.update(read_reference[n_done], read_speed[n_done]).output)
             n_done += 1
-        if k - 1 in newest_by_tick and newest_by_tick[k - 1] < len(used_tick):
-            applied = outputs[newest_by_tick[k - 1]]
-        drive.step(applied, float(trace["load_torque_nm"][k]), period_s)
-    return {"t_s": trace["t_s"], "speed_rad_s": speed, "speed_ref_rad_s": trace["speed_ref_rad_s"]}
+        if k and k - 1 in newest_by_tick:
+            torque = outputs[newest_by_tick[k - 1]]
+        applied[k] = torque
+        drive.step(torque, float(trace["load_torque_nm"][k]), scenario.control_period_s)
+    return {"t_s": trace["t_s"], "speed_rad_s": speed, "speed_ref_rad_s": trace["speed_ref_rad_s"],
+            "torque_applied_nm": applied, "read_speed_rad_s": read_speed[:n_done],
+            "read_reference_rad_s": read_reference[:n_done]}
+
+
+#: The replay on the ECU's quanta and the run differ only where the bench, the ECU and the case convert a unit
+#: with their products in another order (a few ulps): a quantisation turned the other way by those would
+#: break the match, at odds of an ulp to a quantum a value
+REPLAY_RELATIVE = 1e-12
+
+
+def check_the_replay(run: EcuRun, replay: dict[str, np.ndarray]) -> None:
+    """The ECU's run is the replay of the native law on its DBC's quanta under its own timing: each command's
+    speed and reference as the ECU read them, the torque the plant applied over each period and the speed at
+    each tick. The first difference is the defect's place: a feedback, reference or command conversion."""
+    def first_difference(ours, theirs) -> str:
+        n = int(np.flatnonzero(~np.isclose(ours, theirs, rtol=REPLAY_RELATIVE, atol=REPLAY_RELATIVE))[0])
+        return f"at {n}: the run's {ours[n]!r}, the replay's {theirs[n]!r}"
+
+    for column, ours in (("read_speed_rad_s", [row["speed_rad_s"] for row in run.log]),
+                         ("read_reference_rad_s", [row["speed_ref_rad_s"] for row in run.log]),
+                         ("torque_applied_nm", run.trace["torque_applied_nm"][:-1]),
+                         ("speed_rad_s", run.trace["speed_rad_s"])):
+        theirs = replay[column][:len(ours)]
+        ours = np.asarray(ours[:len(theirs)])
+        assert np.allclose(ours, theirs, rtol=REPLAY_RELATIVE, atol=REPLAY_RELATIVE), \
+            f"{column} {first_difference(ours, theirs)}"
 
 
 def step_scores(scenario, columns) -> dict[str, float]:
@@ -203,78 +256,6 @@ def step_scores(scenario, columns) -> dict[str, float]:
                         reference=columns["speed_ref_rad_s"], settings=scenario.scoring,
                         final_value=scenario.step_target_rad_s if scenario.final_value_is_target else None).as_dict()
     return {key: scores[key] for key in STEP_SCORES}
-
-
-def closed_loop_l1(scenario, ticks: int = 4000) -> tuple[float, float]:
-    """The l1 norms of the linear loop's impulse responses (the bench's period, one period of command delay,
-    the PI of the scenario, the drive's J and B, no saturation): from an error on the measured speed to the
-    speed (rad/s per rad/s), and from an error on the applied torque to the speed (rad/s per N.m). A bounded
-    error e on every sample moves the speed by at most l1 * e (the loop's peak-to-peak gain)."""
-    motor = scenario.plant.motor
-    j, b, ts = motor.inertia_kg_m2, motor.viscous_friction_nm_s, scenario.control_period_s
-    kp, ki = scenario.controller.gains.kp_nm_s_per_rad, scenario.controller.gains.ki_nm_per_rad
-    a = math.exp(-b * ts / j)
-    gain = (1 - a) / b if b else ts / j  # zero-order-hold speed response to a torque held over a period
-    norms = []
-    for injected in ("measurement", "torque"):
-        w = integrator = 0.0
-        pending = 0.0  # the command computed at k - 1, applied over [k, k+1)
-        total = 0.0
-        for k in range(ticks):
-            noise = 1.0 if (injected == "measurement" and k == 0) else 0.0
-            disturbance = 1.0 if (injected == "torque" and k == 0) else 0.0
-            error = -(w + noise)
-            command = kp * error + integrator
-            integrator += ki * ts * error
-            w = a * w + gain * (pending + disturbance)
-            pending = command
-            total += abs(w)
-        norms.append(total)
-    return norms[0], norms[1]
-
-
-def quantisation_tolerance(case: EcuCase, scenario, native: dict[str, np.ndarray]) -> dict[str, float]:
-    """How far the ECU's step scores may be from the native reference's under the same timing, from the
-    quanta alone.
-
-    Each sample the ECU's law reads a speed at most ``d_fb`` from the native one (the two DBCs' half-quanta;
-    float32's relative half-ulp at the run's top speed) and a reference ``d_ref`` away (the ECU's quantised
-    step target); the plant applies a torque at most ``d_tq`` from the native one. The loop's peak-to-peak
-    gains (:func:`closed_loop_l1`) bound the speed's deviation: ``d_w = l1_fb (d_fb + d_ref) + l1_tq d_tq``
-    (a reference offset acts on the error as a measurement offset does). The overshoot moves by at most
-    ``d_w``; an interpolated crossing by ``d_w / |slope|`` there, plus a period (the samples the scorer sees);
-    the peak, a sample, by the width of the top of the native peak within ``2 d_w``, plus a period.
-    """
-    speed, t_s = native["speed_rad_s"], native["t_s"]
-    top = float(np.max(np.abs(speed)))
-    target = scenario.step_target_rad_s
-    d_fb = case.speed_half_quantum + case.speed_relative * top + 0.5 * NATIVE_SPEED_QUANTUM_RAD_S
-    in_units = target / case.speed_unit_rad_s  # the step target as the ECU's reference signal carries it
-    carried = round(in_units) if case.speed_half_quantum else float(np.float32(in_units))
-    ecu_target = carried * case.speed_unit_rad_s
-    d_ref = abs(ecu_target - target) + 0.5 * NATIVE_SPEED_QUANTUM_RAD_S
-    torque_limit = scenario.controller.torque_limit_nm
-    d_tq = case.torque_half_quantum + case.torque_relative * torque_limit + 0.5 * NATIVE_TORQUE_QUANTUM_NM
-    l1_fb, l1_tq = closed_loop_l1(scenario)
-    d_w = l1_fb * (d_fb + d_ref) + l1_tq * d_tq
-    period = scenario.control_period_s
-    slope = np.gradient(speed, t_s)
-    scores = step_scores(scenario, native)
-
-    def crossing(at_s: float) -> float:
-        k = int(np.clip(np.searchsorted(t_s, at_s), 1, len(t_s) - 1))
-        steepness = max(abs(slope[k - 1]), abs(slope[k]), 1e-9)
-        return d_w / steepness + period
-
-    peak = int(np.argmax(speed))
-    near_top = np.flatnonzero(speed >= speed[peak] - 2 * d_w)
-    return {
-        "d_w_rad_s": d_w,
-        "overshoot": d_w,
-        "rise_time_s": crossing(scenario.step_time_s + scores["rise_time_s"]),
-        "settling_time_s": crossing(scenario.step_time_s + scores["settling_time_s"]),
-        "peak_time_s": (near_top.max() - near_top.min()) * period + period,
-    }
 
 
 # -- a run: the stand-in in its own process, hil plant against it -------------------------------------
@@ -353,20 +334,16 @@ def run_and_check_stand_in(case: EcuCase, folder: Path, bundled: str, settings: 
     check_drive_replay(scenario, run.trace)
     used_tick = check_against_its_log(run, case)
     bench_law_gives_its_commands(run, scenario)
-    native = native_under_the_same_timing(run, used_tick, scenario)
-    ours, theirs = step_scores(scenario, run.trace), step_scores(scenario, native)
-    tolerance = quantisation_tolerance(case, scenario, native)
+    replay = law_under_the_same_timing(run, used_tick, scenario, ecu_quanta(case))
+    native = law_under_the_same_timing(run, used_tick, scenario, NATIVE_QUANTA)
+    ours, replayed, theirs = (step_scores(scenario, columns) for columns in (run.trace, replay, native))
     for score in STEP_SCORES:
-        print(f"  {score}: ECU {ours[score]:.6g}, native under the same timing {theirs[score]:.6g}, "
-              f"tolerance {tolerance[score]:.3g}")
-    window_end_s = scenario.duration_s - scenario.step_time_s
+        print(f"  {score}: ECU {ours[score]:.6g}, the native law under the same timing on its DBC "
+              f"{replayed[score]:.6g}, on the bench's {theirs[score]:.6g}")
+    check_the_replay(run, replay)
     for score in STEP_SCORES:
-        a, b = ours[score], theirs[score]
-        if math.isnan(a) and math.isnan(b):
-            continue  # undefined in both: e.g. never settled by the end of a run whose timing was wrecked
-        if math.isnan(a) or math.isnan(b):  # defined in one only: the other's instant is at the run's end, within
-            a, b = (window_end_s, b) if math.isnan(a) else (a, window_end_s)
-        assert abs(a - b) <= tolerance[score], score
+        assert math.isclose(ours[score], replayed[score], rel_tol=1e-9) or math.isnan(ours[score]) and \
+            math.isnan(replayed[score]), score
     return ours
 
 

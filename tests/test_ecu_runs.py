@@ -3,9 +3,10 @@
 * over udp_multicast in a private network namespace, the stand-in in its own process (its own timer): the run
   completes free-running; the plant applied the newest command before each tick and its state is the replay
   of what it applied; the ECU's own log, the frame log and the trace agree to the bit (tests/ecu_record.py);
-  and its step scores are the native reference's (the bench's conditioned controller on the bench's DBC's
-  quanta, under the same timing) within the quantisation the ECU's DBC imposes (the derivation is
-  ``quantisation_tolerance``'s). What timing the run had is printed, never asserted;
+  and the run, tick by tick, and its step scores are the native reference's (the bench's conditioned
+  controller) replayed offline on the ECU's DBC's quanta under the run's own timing, whatever that timing
+  was. What timing the run had is printed, never asserted, as are the scores the native reference would
+  have had on the bench's own DBC under it;
 * on python-can's virtual bus with the stand-in in a thread: an ECU that reports an error or falls silent
   ends the run as a fault, with the disable frames sent at once.
 """
@@ -36,6 +37,12 @@ CASES = {"odrive_style": ODRIVE, "vesc_style": VESC}
 UDP_GROUP = "239.74.163.2"
 NO_WATCHDOG_SETTINGS = {"scenario.watchdog_periods": NO_WATCHDOG}  # over espina_table2_1khz
 
+
+def shown(score: float | None) -> str:
+    """A score of a report: null where it is undefined (a run that never settled, its timing wrecked)."""
+    return "undefined" if score is None else f"{score:.6g}"
+
+
 @pytest.mark.multiprocess
 @pytest.mark.parametrize("name", CASES)
 def test_a_stand_in_ecu_scores_as_the_native_law_under_the_same_timing_within_its_dbc_quantisation(
@@ -46,7 +53,7 @@ def test_a_stand_in_ecu_scores_as_the_native_law_under_the_same_timing_within_it
     ours = run_and_check_stand_in(CASES[name], tmp_path, "espina_table2_1khz", NO_WATCHDOG_SETTINGS, bus, wrapper)
     native = native_free_running(tmp_path, "espina_table2_1khz", NO_WATCHDOG_SETTINGS, bus, wrapper)
     print("  beside the native reference's own free-running run (its timing, not the ECU's): "
-          + ", ".join(f"{score} {ours[score]:.6g} / {native[score]:.6g}" for score in ours)
+          + ", ".join(f"{score} {ours[score]:.6g} / {shown(native[score])}" for score in ours)
           + f"; its periods without a command: {native['timing']['missing_commands']}")
 
 
