@@ -179,17 +179,18 @@ def colours(strategies: Sequence[str]) -> dict[str, str]:
             for i, name in enumerate(strategies)}
 
 
-def new_figure(rows: int = 1, height_in: float = 3.6, sharex: bool = True):
+def new_figure(rows: int = 1, height_in: float = 3.6, sharex: bool = True, columns: int = 1):
     """A matplotlib figure of ``rows`` axes stacked, ``height_in`` each, drawn by Agg (pyplot is never used,
-    so no figure is kept anywhere once it is drawn). Fixed margins: matplotlib's constrained layout would
-    cost a third of the page's time."""
+    so no figure is kept anywhere once it is drawn); ``columns`` > 1: that many side by side in each row,
+    the axes row by row. Fixed margins: matplotlib's constrained layout would cost a third of the page's
+    time."""
     from matplotlib.figure import Figure
 
     height = height_in * rows
     figure = Figure(figsize=(FIGURE_WIDTH_IN, height), dpi=FIGURE_DPI)
     figure.subplots_adjust(left=0.85 / FIGURE_WIDTH_IN, right=1 - 0.2 / FIGURE_WIDTH_IN, top=1 - 0.35 / height,
-                           bottom=0.5 / height, hspace=0.85 / height_in)
-    axes = figure.subplots(rows, 1, sharex=sharex, squeeze=False)[:, 0]
+                           bottom=0.5 / height, hspace=0.85 / height_in, wspace=1.1 * columns / FIGURE_WIDTH_IN)
+    axes = figure.subplots(rows, columns, sharex=sharex, squeeze=False).ravel()
     for ax in axes:
         ax.grid(True, alpha=0.3)
     return figure, list(axes)

@@ -87,14 +87,18 @@ def page_html(kind: LoopKind, report: Mapping[str, Any], out_dir: Path, figures:
         if report["paper"].get("shows"):
             parts.append(f"<p>The paper shows: {_e(report['paper']['shows'])}</p>")
         parts.append(_event_tables(kind, report))
-    for figure in figures:
-        encoded = base64.b64encode(png_bytes(figure.figure)).decode("ascii")
-        parts.append(f"<figure class=\"plot\"><h2>{_e(figure.title)}</h2><img alt=\"{_e(figure.title)}\" "
-                     f"src=\"data:image/png;base64,{encoded}\"><figcaption>{_e(figure.caption)}</figcaption></figure>")
+    parts += [figure_html(figure) for figure in figures]
     if report["results"]:
         parts += ["<h2>All scores</h2>", _scores_table(report), _against_table(report), _criteria_list(report)]
     parts.append("</body></html>\n")
     return "\n".join(part for part in parts if part)
+
+
+def figure_html(figure: PageFigure) -> str:
+    """A figure as the page shows it: its title, the PNG inlined as base64 (nothing fetched), its caption."""
+    encoded = base64.b64encode(png_bytes(figure.figure)).decode("ascii")
+    return (f"<figure class=\"plot\"><h2>{_e(figure.title)}</h2><img alt=\"{_e(figure.title)}\" "
+            f"src=\"data:image/png;base64,{encoded}\"><figcaption>{_e(figure.caption)}</figcaption></figure>")
 
 
 def _e(text: Any) -> str:
@@ -236,4 +240,4 @@ def _histogram(path: Path, column: str, edges_ms: np.ndarray) -> np.ndarray:
     return counts
 
 
-__all__ = ["status", "timing_figure", "write_page", "page_html"]
+__all__ = ["figure_html", "status", "timing_figure", "write_page", "page_html"]
