@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+from collections import deque
 import uuid
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -97,12 +98,14 @@ class ProcessPool(Executor):
     """A pool of ``workers`` spawned processes on this machine (default: one per usable CPU)."""
 
     name = "pool"
+    LEAVE_TIMEOUT_S = 10.0  # for an idle worker to leave when the pool is closed
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = usable_cpus() if workers is None else workers
         if self.workers < 1:
             raise InputError(f"--workers: at least 1, not {self.workers}")
         self._pool: ProcessPoolExecutor | None = None
+        self._running: dict[Future, str] = {}  # the tasks in the pool, by future (:meth:`run`)
 
     def _new_pool(self) -> ProcessPoolExecutor:
         self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
@@ -110,52 +113,66 @@ class ProcessPool(Executor):
         return self._pool
 
     def run(self, fn: Callable[[Any], Any], tasks: Mapping[str, Any], retries: int = 1) -> Iterator[TaskOutcome]:
+        """As :meth:`Executor.run`. At most two tasks a worker are in the pool at a time (``wait`` is linear
+        in them). A worker that dies breaks the pool, and every task in it with it: those are run again on
+        a new pool, each by itself and uncharged, so that only the one that kills its worker running alone
+        is charged an attempt (an innocent neighbour never fails for it)."""
         pool = self._pool or self._new_pool()
-        running: dict[Future, tuple[str, int]] = {}
-
-        def submit(key: str, attempt: int) -> None:
-            running[pool.submit(fn, tasks[key])] = (key, attempt)
-
-        for key in tasks:
-            submit(key, 1)
-        while running:
+        waiting = deque(tasks)
+        suspects: deque[str] = deque()  # in the pool when it broke: each by itself until the culprit is found
+        tries = dict.fromkeys(tasks, 0)
+        running = self._running
+        alone = False  # one task alone in the pool (a suspect run by itself, or the last one)
+        while waiting or suspects or running:
+            if not running:
+                alone = bool(suspects)
+            while (suspects if alone else waiting) and len(running) < (1 if alone else 2 * self.workers):
+                key = (suspects if alone else waiting).popleft()
+                tries[key] += 1
+                running[pool.submit(fn, tasks[key])] = key
             done, _ = wait(running, return_when=FIRST_COMPLETED)
-            again: list[tuple[str, int]] = []
+            alone = alone or len(running) == 1  # a worker that dies now was killed by this task
             broken = False
             for future in done:
-                key, attempt = running.pop(future)
+                key = running.pop(future)
                 err = future.exception()
+                died = isinstance(err, BrokenProcessPool)
+                broken = broken or died
                 if err is None:
-                    yield TaskOutcome(key, future.result(), None, attempt)
-                elif attempt <= retries:
-                    again.append((key, attempt + 1))
+                    yield TaskOutcome(key, future.result(), None, tries[key])
+                elif died and not alone:
+                    tries[key] -= 1
+                    suspects.append(key)
+                elif tries[key] <= retries:
+                    (suspects if died else waiting).appendleft(key)
                 else:
-                    yield TaskOutcome(key, None, describe_error(err), attempt)
-                broken = broken or isinstance(err, BrokenProcessPool)
-            if broken:  # a worker died: the tasks still running die with the pool (an attempt each), a new one
-                for future in list(running):
-                    key, attempt = running.pop(future)
-                    if attempt <= retries:
-                        again.append((key, attempt + 1))
-                    else:
-                        yield TaskOutcome(key, None, "BrokenProcessPool: a worker process died", attempt)
+                    yield TaskOutcome(key, None, describe_error(err), tries[key])
+            if broken:
+                for key in running.values():
+                    tries[key] -= 1
+                    suspects.append(key)
+                running.clear()
                 self._terminate()
                 pool = self._new_pool()
-            for key, attempt in again:
-                submit(key, attempt)
 
     def _terminate(self) -> None:
-        """End the pool's processes now, by pid (``concurrent.futures`` would wait for their tasks)."""
+        """End the pool: its idle workers leave as asked; one still running a task is ended by pid
+        (``concurrent.futures`` would wait for its task), and so is one that does not leave in time."""
         pool, self._pool = self._pool, None
         if pool is None:
             return
         processes = list(getattr(pool, "_processes", {}).values())  # the pool's own table of its workers
+        busy = any(not future.done() for future in self._running)
+        self._running.clear()
+        if busy:
+            for process in processes:
+                process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
         for process in processes:
+            process.join(self.LEAVE_TIMEOUT_S)
             if process.is_alive():
                 process.terminate()
-        pool.shutdown(wait=True, cancel_futures=True)
-        for process in processes:
-            process.join()
+                process.join()
 
     def close(self) -> None:
         self._terminate()

@@ -31,5 +31,13 @@ def kills_its_worker_once(folder: Path) -> str:
     return "after the worker died"
 
 
+def kills_its_worker_or_squares(arg) -> int:
+    """``arg`` a folder: kill the worker, every time; a number: its square (the innocent neighbours)."""
+    if isinstance(arg, Path):
+        _tries(arg)
+        os._exit(3)
+    return arg * arg
+
+
 def square(x: int) -> int:
     return x * x

@@ -88,8 +88,8 @@ def test_the_pool_gives_the_serial_compare_bit_for_bit(tmp_path):
 @pytest.mark.bus
 def test_a_task_that_fails_twice_is_reported_incomplete_with_its_error(tmp_path):
     """The controller's unpickling kills its worker (concurrent.futures' worker dies on a task it cannot
-    read): the pool is made again, the task retried once, then its run reported incomplete, never lost. A
-    run that shared the broken pool loses an attempt too (harness.executors), so only its place is checked."""
+    read): the pool is made again, the task retried once, then its run reported incomplete, never lost. The
+    run that shared the broken pool is run again, uncharged (harness.executors), and completes."""
     report = Bench(tmp_path, workers=2, page=False, rrd=False).compare(
         SCENARIO, ["none", UnpicklableInWorker(0.3)], overrides=SHORT, folder=tmp_path / "c")
     broken = report.results["broken"]
@@ -98,6 +98,7 @@ def test_a_task_that_fails_twice_is_reported_incomplete_with_its_error(tmp_path)
     saved = json.loads((tmp_path / "c" / "report.json").read_text())
     assert saved["complete"] is False and saved["stopped"] is None
     assert list(saved["results"]) == ["none", "broken"]
+    assert report.results["none"].complete
     assert saved["results"]["broken"]["files"] == {} and saved["results"]["broken"]["timing"]["periods"] == 0
 
 

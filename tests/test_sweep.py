@@ -167,7 +167,7 @@ def test_a_dask_cluster_gives_the_pool_s_table_bit_for_bit(small_pool_sweep, tmp
     distributed = pytest.importorskip("distributed")  # the test extra installs it: CI runs this test
     spec, pool_out, _ = small_pool_sweep
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as cluster:
+                                  dashboard_address="127.0.0.1:0") as cluster:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         executor = make_executor("dask", scheduler=cluster.scheduler_address)
         assert isinstance(executor, DaskCluster) and executor.workers == 2
@@ -191,6 +191,21 @@ def test_a_task_that_fails_is_retried_once_then_reported(tmp_path):
     assert outcomes["dies"].ok and outcomes["dies"].attempts == 2  # on a new pool: the first one broke
     assert squares == {str(i): i * i for i in range(6)}  # the new pool works on
     assert [len(list(f.iterdir())) for f in folders.values()] == [2, 2, 2]
+
+
+def test_a_task_that_kills_its_worker_costs_its_neighbours_nothing(tmp_path):
+    """The tasks in the pool when a worker dies die with it; each is run again by itself, uncharged, and only
+    the one that kills its worker alone is charged and, twice, reported."""
+    killer = tmp_path / "killer"
+    killer.mkdir()
+    tasks = {"killer": killer, **{str(i): i for i in range(8)}}
+    with ProcessPool(2) as pool:
+        outcomes = {o.key: o for o in pool.run(sweep_tasks.kills_its_worker_or_squares, tasks)}
+    assert not outcomes["killer"].ok and outcomes["killer"].attempts == 2
+    assert outcomes["killer"].error.startswith("BrokenProcessPool: ")
+    assert {key: (o.result, o.attempts) for key, o in outcomes.items() if key != "killer"} == {
+        str(i): (i * i, 1) for i in range(8)}
+    assert len(list(killer.iterdir())) >= 2  # it ran at least twice (more if it broke the pool beside others)
 
 
 def _resumable(tmp_path: Path) -> Path:
