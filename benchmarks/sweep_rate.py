@@ -228,9 +228,6 @@ def main() -> None:
         run_task(next(iter(tasks.values())))  # this process's first run: imports and caches, untimed
         if not args.no_dask:
             dask = stack.enter_context(DaskCluster(stack.enter_context(local_cluster(cpus))))
-            # DaskCluster.run's as_completed needs a default client, and DaskCluster's is not one
-            # (set_as_default=False): this block makes it the current one.
-            stack.enter_context(dask._client.as_current())
             timed_executor(dask, run_task, tasks)  # warm: the workers import the bench
         for rep in range(args.repeat):
             wall_s, results = timed_serial(run_task, tasks)

@@ -387,9 +387,10 @@ def run_scenario(scenario, strategies: list[str], out_dir: Path, options: BusOpt
     return report
 
 
-#: ``workers`` None: in turn. On the project's 2-core machine the pool was slower, 0.57 times the speed
-#: (``benchmarks/compare_pool.py``, Table II's 6 strategies: 8.50 s in turn, 15.03 s on 2 workers): each
-#: worker imports the bench and each run starts its own frame-log writer, with no idle core to hide them.
+#: ``workers`` None: in turn. On the project's 2-core machine the pool was no faster (``benchmarks/compare_pool.py``:
+#: Table II's 6 strategies 0.82 times the speed in turn at load 1.5, 0.57 at load 7-8; Fig. 14's 1.01): a compare in
+#: turn keeps two cores busy already (the loop, its frame-log writer, its recorder), each worker imports the bench
+#: and each pooled run starts a frame-log writer of its own. ``--workers N`` is for a machine with cores to spare.
 DEFAULT_WORKERS = 1
 
 

@@ -51,9 +51,9 @@ SWEEP_FILES = (JOURNAL, RESULTS_CSV, SWEEP_JSON, PAGE_HTML, PAGE_MD, RUNS_FOLDER
 #: The columns of every row before the axes and the scores.
 HEAD_COLUMNS = ("point", "strategy")
 STATUS_COLUMNS = ("complete", "fault", "error", "attempts")
-#: The scores the page plots when the sweep file names none: Espina et al.'s Table II columns, where the kind
-#: has them (its overshoot both in rad/s and in %), else every score of the kind.
-DEFAULT_SCORES = ("rise_time_s", "peak_time_s", "overshoot", "overshoot_pct", "settling_time_s")
+#: The scores the page plots when the sweep file names none: Espina et al.'s Table II columns (t_r, t_p, M_p in
+#: rad/s, t_s), where the kind has them, else every score of the kind.
+DEFAULT_SCORES = ("rise_time_s", "peak_time_s", "overshoot", "settling_time_s")
 log = logging.getLogger(__name__)
 
 
@@ -208,6 +208,14 @@ def prepare_folder(spec: SweepSpec, out: Path, force: bool) -> bool:
     return bool(kept)
 
 
+def _earlier_seconds(out: Path) -> float:
+    """The time the earlier invocations of a resumed sweep took (sweep.json's ``seconds``)."""
+    try:
+        return float(json.loads((out / SWEEP_JSON).read_text())["seconds"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0.0
+
+
 def table_rows(plan: SweepPlan, records: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
     """The table's rows, in the sweep's order, for the runs in ``records``."""
     rows = []
@@ -260,6 +268,7 @@ def sweep(spec: SweepSpec, out: Path, executor: Executor, *, force: bool = False
 
     plan = plan_sweep(spec, out)
     resumed = prepare_folder(spec, out, force)
+    seconds_before = _earlier_seconds(out) if resumed else 0.0
     records = {key: record for key, record in read_journal(out).items()
                if key in plan.tasks and not record["failed"]} if resumed else {}
     todo = {key: task for key, task in plan.tasks.items() if key not in records}
@@ -272,7 +281,7 @@ def sweep(spec: SweepSpec, out: Path, executor: Executor, *, force: bool = False
              executor.describe())
     complete = False
     # what a SIGKILL leaves: sweep.json (whose sha256 lets the next invocation resume) and a page saying so
-    _write_up(plan, out, records, executor, False, 0.0, write_page)
+    _write_up(plan, out, records, executor, False, seconds_before, write_page)
     try:
         with stops_raised(), (out / JOURNAL).open("a") as journal, (progress or _no_progress)(
                 len(plan.tasks), len(records)) as advance:
@@ -297,7 +306,8 @@ def sweep(spec: SweepSpec, out: Path, executor: Executor, *, force: bool = False
                              f"in {out}: the same command resumes") from None
     finally:
         with stop_signals_held():
-            result = _write_up(plan, out, records, executor, complete, time.perf_counter() - started, write_page)
+            result = _write_up(plan, out, records, executor, complete,
+                               seconds_before + time.perf_counter() - started, write_page)
     return result
 
 
