@@ -269,3 +269,31 @@ def test_another_sweep_s_folder_is_refused(small_pool_sweep, tmp_path):
     other = _resumable(tmp_path)
     result = run_hil("sweep", str(other), "--out", str(out), timeout_s=120)
     assert result.returncode == 2 and "holds another sweep's results" in result.stderr, result.stderr
+
+
+def test_the_conditioned_pi_s_overshoot_depends_less_on_the_inertia_than_tracking_s(tmp_path):
+    """Espina et al., Section VI: tracking "strongly depends on the plant parameters", the conditioned PI is
+    "more parameter independent". Table II's full step at 0.5, 1 and 1.5 times Table I's inertia (the README's
+    21-point map has these three among its points): the spread of M_p over them, from the rows themselves, is
+    sweep.json's, and the conditioned PI's is less than half the tracking strategy's (0.60 against 1.36 rad/s
+    on the 21 points)."""
+    path = sweep_file(tmp_path, """
+        [sweep]
+        scenario = "espina_table2_no_load"
+        strategies = ["conditioned", "tracking"]
+        [[axes]]
+        path = "plant.motor.inertia_kg_m2"
+        relative = true
+        values = [0.5, 1.0, 1.5]
+    """)
+    outcome = api.sweep(path, tmp_path / "out")
+    assert outcome.complete and outcome.failed == 0
+    overshoot = {strategy: [r["overshoot"] for r in outcome.rows if r["strategy"] == strategy]
+                 for strategy in ("conditioned", "tracking")}
+    spreads = {strategy: max(values) - min(values) for strategy, values in overshoot.items()}
+    summary = json.loads((tmp_path / "out" / SWEEP_JSON).read_text())["summary"]["axes"][INERTIA]["strategies"]
+    for strategy, spread in spreads.items():
+        assert summary[strategy]["overshoot"]["spread"] == spread
+    assert spreads["conditioned"] < 0.5 * spreads["tracking"]
+    # tracking's overshoot grows with the inertia it was not tuned for (0.21, 1.26, 1.56 rad/s)
+    assert overshoot["tracking"] == sorted(overshoot["tracking"])
