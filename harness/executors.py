@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import re
 from collections import deque
 import uuid
 from collections.abc import Callable, Iterator, Mapping
@@ -37,6 +38,7 @@ from harness.lifeline import die_with_parent
 
 EXECUTORS = ("pool", "dask")
 DASK_CONNECT_TIMEOUT_S = 10.0
+DASK_ADDRESS = re.compile(r"(tcp|tls)://(\[[0-9a-fA-F:]+\]|[^\s:/\[\]]+):\d{1,5}")  # what Client(address) takes
 
 
 @dataclass(frozen=True)
@@ -188,6 +190,8 @@ class DaskCluster(Executor):
             import distributed
         except ImportError:
             raise InputError("--executor dask needs dask.distributed: pip install 'hil-bench[dask]'") from None
+        if not DASK_ADDRESS.fullmatch(address):
+            raise InputError(f"--scheduler {address!r}: expected a Dask scheduler's address, tcp://HOST:PORT")
         self._distributed = distributed
         self.address = address
         try:

@@ -129,6 +129,8 @@ def test_the_sweep_file_s_own_mistakes_are_sweep_errors(tmp_path):
                                         '[[axes]]\npath = "a.b"\nvalues = [2]\n'))
     with pytest.raises(InputError, match="--scheduler"):
         make_executor("dask")
+    with pytest.raises(InputError, match="tcp://HOST:PORT"):
+        make_executor("dask", scheduler="localhost")  # before any connection is tried
 
 
 @pytest.fixture(scope="module")

@@ -103,16 +103,16 @@ def plan_sweep(spec: SweepSpec, out: Path) -> SweepPlan:
     base_values = {axis.path: _base_value(spec, base, axis.path) for axis in spec.axes if axis.relative}
     settings = dict(spec.settings)
     for axis in spec.axes:  # each axis alone first: a bad path is named as the axis's, not as a point's
-        _checked(spec, base, {**settings, axis.path: _absolute(axis.path, axis.values[0], base_values)},
+        _checked(spec, {**settings, axis.path: _absolute(axis.path, axis.values[0], base_values)},
                  f"[[axes]] {axis.path}")
     points = tuple(spec.points())
     tasks: dict[str, RunTask] = {}
     for point in points:
         overrides = {**settings, **{path: _absolute(path, value, base_values) for path, value in point.values}}
-        _checked(spec, base, overrides, f"point {point.index} ({_describe(point)})")
+        _checked(spec, overrides, f"point {point.index} ({_describe(point)})")
         for strategy in strategies:
             key = run_key(point, strategy)
-            tasks[key] = RunTask(str(base.path), tuple(overrides.items()), strategy, out / RUNS_FOLDER / key,
+            tasks[key] = RunTask(spec.scenario, tuple(overrides.items()), strategy, out / RUNS_FOLDER / key,
                                  keep_files=spec.keep_files)
     scores = tuple(kind.metric_units)
     for name in spec.scores:
@@ -130,9 +130,9 @@ def _describe(point: Point) -> str:
     return ", ".join(f"{path}={value:g}" for path, value in point.values)
 
 
-def _checked(spec: SweepSpec, base: ScenarioHead, overrides: dict[str, Any], where: str) -> None:
+def _checked(spec: SweepSpec, overrides: dict[str, Any], where: str) -> None:
     try:
-        load_scenario(base.path, overrides)
+        load_scenario(spec.scenario, overrides)
     except ScenarioError as err:
         raise SweepError(f"{spec.path}: {where}: {err}") from None
 
@@ -148,7 +148,7 @@ def _base_value(spec: SweepSpec, base: ScenarioHead, path: str) -> float:
         for part in path.split("."):
             node = getattr(node, part, None)
     if isinstance(node, bool) or not isinstance(node, (int, float)) or not math.isfinite(node) or node == 0:
-        _checked(spec, base, dict(spec.settings) | {path: 1.0}, f"[[axes]] {path}")  # a bad path says so first
+        _checked(spec, dict(spec.settings) | {path: 1.0}, f"[[axes]] {path}")  # a bad path says so first
         raise SweepError(f"{spec.path}: [[axes]] {path}: relative = true needs a non-zero number at this key in the "
                          f"base scenario, and it has {node!r}; give the values themselves")
     return float(node)
