@@ -199,33 +199,50 @@ class DaskCluster(Executor):
         except (OSError, TimeoutError, ValueError) as err:
             raise HilError(f"cannot reach the Dask scheduler at {address}: {describe_error(err)}") from err
         self.workers = max(sum(self._client.nthreads().values()), 1)
-        self._token = uuid.uuid4().hex[:8]
+        self._token = uuid.uuid4().hex[:8]  # task keys unique on a cluster others may use too
+        self._pending: dict[str, tuple[Any, str, int]] = {}  # by Dask key: (future, task key, attempt)
 
     def describe(self) -> str:
         return f"dask at {self.address}, {self.workers} worker thread{'s' if self.workers != 1 else ''}"
 
     def run(self, fn: Callable[[Any], Any], tasks: Mapping[str, Any], retries: int = 1) -> Iterator[TaskOutcome]:
-        attempts: dict[Any, tuple[str, int]] = {}
+        pending = self._pending
 
         def submit(key: str, attempt: int):
             future = self._client.submit(fn, tasks[key], key=f"hil-{self._token}-{key}-{attempt}", pure=False,
                                          retries=0)
-            attempts[future.key] = (key, attempt)
+            pending[future.key] = (future, key, attempt)
             return future
 
         completed = self._distributed.as_completed([submit(key, 1) for key in tasks], loop=self._client.loop)
         for future in completed:
-            key, attempt = attempts.pop(future.key)
+            _, key, attempt = pending.pop(future.key)
             if future.status == "finished":
                 yield TaskOutcome(key, future.result(), None, attempt)
             elif attempt <= retries:
                 completed.add(submit(key, attempt + 1))
             else:
-                yield TaskOutcome(key, None, describe_error(future.exception()), attempt)
+                yield TaskOutcome(key, None, _dask_error(future), attempt)
             future.release()
 
     def close(self) -> None:
-        self._client.close()
+        """Cancel what is still on the cluster (a run already going finishes there, its result dropped), then
+        leave it."""
+        futures = [future for future, _, _ in self._pending.values()]
+        self._pending.clear()
+        try:
+            if futures:
+                self._client.cancel(futures)
+        finally:
+            self._client.close()
+
+
+def _dask_error(future) -> str:
+    """A failed Dask future's error as one line (a cancelled one has no exception to give)."""
+    try:
+        return describe_error(future.exception())
+    except Exception as err:  # distributed raises CancelledError, and others, for a task it lost
+        return f"the cluster gave no result ({future.status}: {describe_error(err)})"
 
 
 def make_executor(name: str = "pool", workers: int | None = None, scheduler: str | None = None) -> Executor:

@@ -260,6 +260,7 @@ def test_a_sigterm_leaves_the_table_and_an_incomplete_page_then_resumes(tmp_path
     document = json.loads((out / SWEEP_JSON).read_text())
     assert not document["complete"] and 1 <= document["runs_done"] < 6
     assert len(read_table(out / RESULTS_CSV)) == document["runs_done"]
+    assert "INCOMPLETE" in (out / "sweep.html").read_text()
     again = run_hil("sweep", str(path), "--out", str(out), timeout_s=300)
     assert again.returncode == 0, again.stderr
     assert json.loads((out / SWEEP_JSON).read_text())["complete"]
