@@ -1,4 +1,5 @@
-"""Regenerate the README's pictures: run the scenarios, then photograph their rerun view and report.html.
+"""Regenerate the README's pictures: run the scenarios, then photograph their rerun view and report.html (and a
+sweep's sweep.html).
 
     .venv/bin/python scripts/screenshots.py                  # every picture, into docs/
     .venv/bin/python scripts/screenshots.py --only table2_report --wait 90
@@ -54,7 +55,8 @@ CHROMIUM_FLAGS = (
 
 @dataclass(frozen=True)
 class Picture:
-    """One README picture: ``scenario``'s compare, photographed as ``what`` (``rerun`` or ``page``)."""
+    """One README picture: ``scenario``'s compare, photographed as ``what`` (``rerun`` or ``page``); or, ``what``
+    ``sweep``, ``scenario`` a sweep file whose sweep.html is photographed."""
 
     name: str
     scenario: str
@@ -69,6 +71,7 @@ PICTURES = (
     Picture("table2_report", "espina_table2_no_load", "page"),
     Picture("table2_compare", "espina_table2_no_load", "rerun"),
     Picture("ghoshal_fig2_compare", "ghoshal_fig2_pi_rollover", "rerun"),
+    Picture("sweep_inertia", "examples/sweeps/espina_inertia_mismatch.toml", "sweep"),
 )
 
 
@@ -232,6 +235,7 @@ def main() -> int:
     parser.add_argument("--size", type=_size, default=(1600, 1400), help="rerun's window, WIDTHxHEIGHT")
     parser.add_argument("--page-width", type=int, default=1280, help="report.html's width in pixels")
     parser.add_argument("--max-height", type=int, default=2400, help="report.html's picture at most this tall")
+    parser.add_argument("--sweep-height", type=int, default=1950, help="sweep.html's picture: its top, this tall")
     args = parser.parse_args()
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     if chromium is None:
@@ -239,12 +243,17 @@ def main() -> int:
         return 2
     pictures = [p for p in PICTURES if not args.only or p.name in args.only]
     hil = Path(sys.executable).with_name("hil")
-    for scenario in dict.fromkeys(p.scenario for p in pictures):
+    for scenario in dict.fromkeys(p.scenario for p in pictures if p.what != "sweep"):
         subprocess.run([str(hil), "-q", "compare", scenario, "--out", str(args.out / scenario), "--force"],
                        check=True, stdout=subprocess.DEVNULL)
     for picture in pictures:
         folder = args.out / picture.scenario
-        if picture.what == "page":
+        if picture.what == "sweep":
+            folder = args.out / picture.name
+            subprocess.run([str(hil), "-q", "sweep", picture.scenario, "--out", str(folder.resolve()), "--force"],
+                           check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
+            photograph_page(chromium, folder / "sweep.html", picture.png, args.page_width, args.sweep_height)
+        elif picture.what == "page":
             photograph_page(chromium, folder / "report.html", picture.png, args.page_width, args.max_height)
         else:
             photograph_recording(chromium, folder / "trace.rrd", picture.png, args.size, args.wait)
