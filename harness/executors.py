@@ -16,15 +16,22 @@ its error, never lost.
   tasks that were running are retried.
 - :class:`DaskCluster`: a ``dask.distributed`` client of the scheduler at an
   address (the optional extra ``hil-bench[dask]``); the workers need the
-  same hil-bench installed. Dask's own retries are off: the retry is ours,
-  the same as the pool's.
+  same hil-bench installed. Dask's retries of a task that raised are off:
+  that retry is ours, the same as the pool's (the scheduler still reruns a
+  task whose worker died, up to its ``allowed-failures``, before it fails
+  with KilledWorker, which ours retries once more). A closed executor
+  cancels what it left on the cluster; a run already going finishes there,
+  its result dropped.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import multiprocessing.connection
 import os
 import re
+import signal
+import threading
 from collections import deque
 import uuid
 from collections.abc import Callable, Iterator, Mapping
@@ -34,7 +41,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from harness.errors import HilError, InputError
-from harness.lifeline import die_with_parent
+from harness.lifeline import STOP_SIGNALS, die_with_parent, leave_process_group, stop_signals_held
 
 EXECUTORS = ("pool", "dask")
 DASK_CONNECT_TIMEOUT_S = 10.0
@@ -89,11 +96,20 @@ def usable_cpus() -> int:
 
 
 def _worker_start(parent_pid: int) -> None:
-    """A pool worker's first act: a process group of its own, so that a stop signal to the bench's group (a
-    terminal's Ctrl-C, ``timeout``) reaches the bench alone, which ends its workers by pid; and it ends when
-    the bench does, however the bench ends (``harness.lifeline``)."""
-    os.setpgid(0, 0)
+    """A pool worker's first act (started with the stop signals held: :meth:`ProcessPool.run`): a
+    process group of its own, so that a stop signal to the bench's group (a terminal's Ctrl-C, ``timeout``)
+    reaches the bench alone, which ends its workers by pid; and it ends when the bench does, however the
+    bench ends (``harness.lifeline``): by the kernel's parent-death signal, and, should a run have held that
+    signal back (a run's write-up holds the stop signals), by a thread that watches the bench's sentinel."""
+    leave_process_group({signum: signal.SIG_DFL for signum in STOP_SIGNALS})
     die_with_parent(parent_pid)
+    sentinel = multiprocessing.parent_process().sentinel
+    threading.Thread(target=_exit_with_parent, args=(sentinel,), name="hil-worker-lifeline", daemon=True).start()
+
+
+def _exit_with_parent(sentinel: int) -> None:
+    multiprocessing.connection.wait([sentinel])
+    os._exit(1)
 
 
 class ProcessPool(Executor):
@@ -131,7 +147,8 @@ class ProcessPool(Executor):
             while (suspects if alone else waiting) and len(running) < (1 if alone else 2 * self.workers):
                 key = (suspects if alone else waiting).popleft()
                 tries[key] += 1
-                running[pool.submit(fn, tasks[key])] = key
+                with stop_signals_held():  # a submit may start a worker: it starts with them held, as it is known
+                    running[pool.submit(fn, tasks[key])] = key
             done, _ = wait(running, return_when=FIRST_COMPLETED)
             alone = alone or len(running) == 1  # a worker that dies now was killed by this task
             broken = False
@@ -173,8 +190,8 @@ class ProcessPool(Executor):
         for process in processes:
             process.join(self.LEAVE_TIMEOUT_S)
             if process.is_alive():
-                process.terminate()
-                process.join()
+                process.kill()
+                process.join(self.LEAVE_TIMEOUT_S)
 
     def close(self) -> None:
         self._terminate()

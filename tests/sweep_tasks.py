@@ -41,3 +41,25 @@ def kills_its_worker_or_squares(arg) -> int:
 
 def square(x: int) -> int:
     return x * x
+
+
+def holds_the_stop_signals(folder: Path) -> None:
+    """Block the stop signals (as a run's write-up does, harness.lifeline.stop_signals_held), say so with a file
+    named after this worker's pid, then wait for the end of the world: only the worker's lifeline ends it."""
+    import threading
+
+    from harness.lifeline import stop_signals_held
+
+    with stop_signals_held():
+        (folder / f"worker-{os.getpid()}").touch()
+        threading.Event().wait()
+
+
+if __name__ == "__main__":  # python tests/sweep_tasks.py FOLDER: a bench of one pool worker running the above
+    import sys
+
+    from harness.executors import ProcessPool
+
+    with ProcessPool(1) as pool:
+        for _ in pool.run(holds_the_stop_signals, {"hold": Path(sys.argv[1])}):
+            pass

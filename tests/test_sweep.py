@@ -9,14 +9,19 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import select
 import signal
+import subprocess
+import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import run_hil, virtual_report
+from conftest import ROOT, run_hil, virtual_report
 from harness import api
 from harness.errors import InputError
 from harness.executors import DaskCluster, ProcessPool, make_executor
@@ -208,6 +213,29 @@ def test_a_task_that_kills_its_worker_costs_its_neighbours_nothing(tmp_path):
     assert {key: (o.result, o.attempts) for key, o in outcomes.items() if key != "killer"} == {
         str(i): (i * i, 1) for i in range(8)}
     assert len(list(killer.iterdir())) >= 2  # it ran at least twice (more if it broke the pool beside others)
+
+
+def test_a_worker_ends_with_its_bench_even_when_the_stop_signals_are_held(tmp_path):
+    """The kernel's parent-death SIGTERM is held back while a run writes itself up; the worker's lifeline thread,
+    on the bench's sentinel, ends it all the same when the bench is killed."""
+    bench = subprocess.Popen([sys.executable, str(Path(sweep_tasks.__file__)), str(tmp_path)],
+                             env={**os.environ, "PYTHONPATH": str(ROOT)}, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (marks := list(tmp_path.glob("worker-*"))):
+            assert bench.poll() is None and time.monotonic() < deadline, "the worker never started its task"
+            time.sleep(0.05)  # polling for a file: its creation has no event to wait on
+        worker = int(marks[0].name.split("-")[1])
+        pidfd = os.pidfd_open(worker)
+        bench.kill()
+        bench.wait()
+        ended, _, _ = select.select([pidfd], [], [], 60)
+        os.close(pidfd)
+        assert ended, f"worker {worker} outlived its bench"
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+            bench.wait()
 
 
 def _resumable(tmp_path: Path) -> Path:
