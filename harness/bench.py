@@ -15,6 +15,7 @@ import shutil
 import signal
 import time
 import traceback
+import uuid
 from collections.abc import Mapping
 from contextlib import nullcontext
 from dataclasses import dataclass
@@ -251,7 +252,8 @@ def run_task(task: RunTask) -> StrategyRun:
     from harness.kinds import load_scenario
 
     scenario = load_scenario(task.scenario, dict(task.overrides))
-    options = BusOptions(interface="virtual").resolved()  # a fresh channel, whatever python-can's configuration
+    # a channel of its own, whatever python-can's configuration names (two runs in one Dask worker's threads)
+    options = BusOptions(interface="virtual", channel=f"hil-{uuid.uuid4().hex[:12]}").resolved()
     task.out_dir.mkdir(parents=True, exist_ok=True)
     codec = Codec(resources.dbc_path())
     if not task.keep_files:

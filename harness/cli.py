@@ -430,12 +430,14 @@ def _reproduce(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace) -> int:
     """hil sweep: :func:`harness.sweep.runner.sweep`; exit 1 if a run failed twice."""
     from harness.executors import make_executor
-    from harness.sweep.runner import PAGE_HTML, RESULTS_CSV, progress_counter, sweep
+    from harness.sweep.files import PAGE_HTML, RESULTS_CSV
+    from harness.sweep.runner import sweep
     from harness.sweep.spec import load_sweep
+    from harness.view.progress import count_bar
 
     spec = load_sweep(args.sweep_file)
     outcome = sweep(spec, args.out, make_executor(args.executor, args.workers, args.scheduler), force=args.force,
-                    progress=None if args.quiet else progress_counter)
+                    progress=None if args.quiet else count_bar)
     print(f"hil: {len(outcome.rows)} runs: {args.out / RESULTS_CSV}, {args.out / PAGE_HTML}")
     if outcome.failed:
         print(f"hil: error: {outcome.failed} runs failed twice; see {args.out / PAGE_HTML}", file=sys.stderr)

@@ -60,3 +60,11 @@ def prepare(folder: Path, force: bool = False, needed_bytes: int = 0) -> None:
         raise InputError(f"{where}: the run's traces need up to {needed_bytes / 1e9:.3g} GB and "
                          f"{DISK_RESERVE_BYTES / 1e9:.3g} GB are kept free (harness/limits.py), but the disk has "
                          f"{free / 1e9:.3g} GB free")
+
+
+def write_whole(path: Path, text: str) -> None:
+    """``text`` into ``path``, whole or not at all: written beside it (``.partial``), then renamed over it, so
+    that a reader, or a bench killed meanwhile, never sees half a file."""
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(text)
+    partial.replace(path)

@@ -11,6 +11,7 @@ import json
 import math
 import os
 import select
+import shutil
 import signal
 import subprocess
 import sys
@@ -25,7 +26,8 @@ from conftest import ROOT, run_hil, virtual_report
 from harness import api
 from harness.errors import InputError
 from harness.executors import DaskCluster, ProcessPool, make_executor
-from harness.sweep.runner import JOURNAL, RESULTS_CSV, SWEEP_JSON, read_journal, read_table, sweep
+from harness.sweep.files import JOURNAL, RESULTS_CSV, SWEEP_JSON
+from harness.sweep.runner import read_journal, read_table, sweep
 from harness.sweep.spec import SweepError, load_sweep
 from test_stops import Bench as HilProcess
 
@@ -112,7 +114,7 @@ def test_a_random_sample_is_drawn_from_its_seed_within_each_range(tmp_path):
 
 @pytest.mark.parametrize("axis, message", [
     ('path = "plant.motor.inertia"\nvalues = [1e-3]', "plant.motor.inertia"),
-    ('path = "plant.motor.inertia_kg_m2"\nvalues = [1e-3, -1e-3]', "point 1 (plant.motor.inertia_kg_m2=-0.001)"),
+    ('path = "plant.motor.inertia_kg_m2"\nvalues = [1e-3, -1e-3]', "[[axes]] plant.motor.inertia_kg_m2 = -0.001: "),
     ('path = "controler.kp_nm_s_per_rad"\nvalues = [0.3]', "controler"),
     ('path = "plant.motor.inertia_kg_m2"\nlinear = { start = 1, stop = 2 }', "count"),
 ])
@@ -173,7 +175,8 @@ def test_a_dask_cluster_gives_the_pool_s_table_bit_for_bit(small_pool_sweep, tmp
     """A dask.distributed LocalCluster started here (its scheduler and workers on 127.0.0.1)."""
     distributed = pytest.importorskip("distributed")  # the test extra installs it: CI runs this test
     spec, pool_out, _ = small_pool_sweep
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+    # two threads in one worker process: two runs at once in one process, each on a virtual channel of its own
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, host="127.0.0.1",
                                   dashboard_address="127.0.0.1:0") as cluster:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         executor = make_executor("dask", scheduler=cluster.scheduler_address)
@@ -238,24 +241,32 @@ def test_a_worker_ends_with_its_bench_even_when_the_stop_signals_are_held(tmp_pa
             bench.wait()
 
 
+#: Six runs of Table II's whole step, one worker: a signal after the first or second run's line lands while
+#: more than a second of runs is left, on any machine (a run takes about half a second of CPU).
+RESUMABLE = """
+    [sweep]
+    scenario = "espina_table2_no_load"
+    strategies = ["conditioned"]
+    [[axes]]
+    path = "plant.motor.inertia_kg_m2"
+    relative = true
+    values = [0.6, 0.8, 1.0, 1.2, 1.4, 1.6]
+"""
+
+
 def _resumable(tmp_path: Path) -> Path:
-    return sweep_file(tmp_path, """
-        [sweep]
-        scenario = "espina_table2_no_load"
-        strategies = ["conditioned"]
-        [settings]
-        "scenario.duration_s" = 0.06
-        [[axes]]
-        path = "plant.motor.inertia_kg_m2"
-        relative = true
-        values = [0.6, 0.8, 1.0, 1.2, 1.4, 1.6]
-    """)
+    return sweep_file(tmp_path, RESUMABLE)
 
 
-def test_a_killed_sweep_resumes_without_redoing_its_finished_runs(tmp_path):
+@pytest.fixture(scope="module")
+def resumable_reference(tmp_path_factory):
+    """RESUMABLE's table, run without a stop."""
+    folder = tmp_path_factory.mktemp("resumable")
+    return api.sweep(sweep_file(folder, RESUMABLE), folder / "out", workers=2).out / RESULTS_CSV
+
+
+def test_a_killed_sweep_resumes_without_redoing_its_finished_runs(tmp_path, resumable_reference):
     path = _resumable(tmp_path)
-    reference = tmp_path / "reference"
-    sweep(load_sweep(path), reference, ProcessPool(2))
     out = tmp_path / "out"
     bench = HilProcess(["sweep", str(path), "--out", str(out), "--workers", "1"])
     bench.wait_for_line("sweep: 2/6 runs")
@@ -272,10 +283,10 @@ def test_a_killed_sweep_resumes_without_redoing_its_finished_runs(tmp_path):
     lines = (out / JOURNAL).read_text().splitlines()
     keys = [json.loads(line)["key"] for line in lines]
     assert len(keys) == len(set(keys)) == 6  # each run once: the finished ones were not run again
-    assert (out / RESULTS_CSV).read_bytes() == (reference / RESULTS_CSV).read_bytes()
+    assert (out / RESULTS_CSV).read_bytes() == resumable_reference.read_bytes()
 
 
-def test_a_sigterm_leaves_the_table_and_an_incomplete_page_then_resumes(tmp_path):
+def test_a_sigterm_leaves_the_table_and_an_incomplete_page_then_resumes(tmp_path, resumable_reference):
     path = _resumable(tmp_path)
     out = tmp_path / "out"
     bench = HilProcess(["sweep", str(path), "--out", str(out), "--workers", "1"])
@@ -292,7 +303,7 @@ def test_a_sigterm_leaves_the_table_and_an_incomplete_page_then_resumes(tmp_path
     again = run_hil("sweep", str(path), "--out", str(out), timeout_s=300)
     assert again.returncode == 0, again.stderr
     assert json.loads((out / SWEEP_JSON).read_text())["complete"]
-    assert len(read_table(out / RESULTS_CSV)) == 6
+    assert (out / RESULTS_CSV).read_bytes() == resumable_reference.read_bytes()
 
 
 def test_another_sweep_s_folder_is_refused(small_pool_sweep, tmp_path):
@@ -328,3 +339,27 @@ def test_the_conditioned_pi_s_overshoot_depends_less_on_the_inertia_than_trackin
     assert spreads["conditioned"] < 0.5 * spreads["tracking"]
     # tracking's overshoot grows with the inertia it was not tuned for (0.21, 1.26, 1.56 rad/s)
     assert overshoot["tracking"] == sorted(overshoot["tracking"])
+
+
+def test_a_journal_line_a_kill_cut_short_is_dropped_and_its_run_done_again(small_pool_sweep, tmp_path):
+    spec, pool_out, _ = small_pool_sweep
+    out = tmp_path / "out"
+    shutil.copytree(pool_out, out)
+    lines = (out / JOURNAL).read_text().splitlines(keepends=True)
+    (out / JOURNAL).write_text("".join(lines[:-1]) + lines[-1][:25])  # the last run's line, half written
+    outcome = sweep(spec, out, ProcessPool(1))
+    assert outcome.complete
+    again = (out / JOURNAL).read_text().splitlines()
+    assert len(again) == 4 and all(json.loads(line)["key"] for line in again)
+    assert (out / RESULTS_CSV).read_bytes() == (pool_out / RESULTS_CSV).read_bytes()
+
+
+def test_a_resumed_sweep_whose_scenario_changed_is_refused(small_pool_sweep, tmp_path):
+    """The same sweep file over a base scenario edited since: its table would mix two plants."""
+    scenario = tmp_path / "table2.toml"
+    shutil.copy(ROOT / "scenarios" / "espina_table2_no_load.toml", scenario)
+    path = sweep_file(tmp_path, SMALL.replace('"espina_table2_no_load"', '"table2.toml"'))
+    assert api.sweep(path, tmp_path / "out", workers=1).complete
+    scenario.write_text(scenario.read_text().replace("kp_nm_s_per_rad = 0.393", "kp_nm_s_per_rad = 0.4"))
+    result = run_hil("sweep", str(path), "--out", str(tmp_path / "out"), timeout_s=120)
+    assert result.returncode == 2 and "its base scenario has changed since" in result.stderr, result.stderr

@@ -7,10 +7,10 @@ import base64
 import html
 import json
 import math
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from harness.out_folder import write_whole
 from harness.report_page import STYLE
 from harness.reproduce.items import Comparison, Reproduction, StudyOutcome
 from harness.reproduce.papers import ITEMS, PaperItem
@@ -22,16 +22,10 @@ def write_pages(out: Path, outcomes: Sequence[StudyOutcome], *, quick: bool, pen
                 stopped: bool = False) -> None:
     """The three files into ``out`` (written whole each time: a reader never sees half a page)."""
     head = _status(outcomes, quick, pending, wall_s, stopped)
-    _write(out / PAGE_JSON, json.dumps(_json(out, outcomes, quick, pending, wall_s, stopped), indent=2,
+    write_whole(out / PAGE_JSON, json.dumps(_json(out, outcomes, quick, pending, wall_s, stopped), indent=2,
                                        allow_nan=False))
-    _write(out / PAGE_MD, _markdown(out, outcomes, head))
-    _write(out / PAGE_HTML, _html(out, outcomes, head))
-
-
-def _write(path: Path, text: str) -> None:
-    partial = path.with_suffix(path.suffix + ".partial")
-    partial.write_text(text)
-    os.replace(partial, path)
+    write_whole(out / PAGE_MD, _markdown(out, outcomes, head))
+    write_whole(out / PAGE_HTML, _html(out, outcomes, head))
 
 
 def _finite(value: float | None) -> float | None:

@@ -39,13 +39,10 @@ import numpy as np
 from harness.plotting import PageFigure, colours, new_figure
 from harness.report import display_unit, number
 from harness.report_page import STYLE, figure_html
+from harness.out_folder import write_whole
+from harness.sweep.files import PAGE_HTML, PAGE_MD, RESULTS_CSV, SWEEP_JSON
 from harness.sweep.spec import Axis, Point, SweepSpec
 
-PAGE_NAME = "sweep.html"
-MARKDOWN_NAME = "sweep.md"
-#: The runner's files beside the page, linked from its header.
-RESULTS_NAME = "results.csv"
-SUMMARY_NAME = "sweep.json"
 
 #: Espina et al.'s claim the headline reads: the strategy said to depend strongly on the plant parameters,
 #: and the one said to be more independent of them, with the paper's words.
@@ -467,8 +464,8 @@ def write_page(spec: SweepSpec, rows: list[dict], out: Path, status: Mapping[str
     drawn = figures(spec, results, summary) if any(
         results.shown(p, s, score) is not None for (p, s) in results.rows for score in scores) else []
     out.mkdir(parents=True, exist_ok=True)
-    (out / PAGE_NAME).write_text(_page_html(spec, status, header, sections, runs, marked, drawn))
-    (out / MARKDOWN_NAME).write_text(_page_markdown(spec, status, header, sections, runs, marked))
+    write_whole(out / PAGE_HTML, _page_html(spec, status, header, sections, runs, marked, drawn))
+    write_whole(out / PAGE_MD, _page_markdown(spec, status, header, sections, runs, marked))
     return summary
 
 
@@ -493,7 +490,7 @@ class Section:
 def _page_html(spec: SweepSpec, status: Mapping[str, Any], header: Sequence[tuple[str, str]],
                sections: Sequence[Section], runs: Table, marked: int, drawn: Sequence[PageFigure]) -> str:
     title = title_of(spec, status)
-    files = ", ".join(f"<a href=\"{name}\">{name}</a>" for name in (RESULTS_NAME, SUMMARY_NAME, MARKDOWN_NAME))
+    files = ", ".join(f"<a href=\"{name}\">{name}</a>" for name in (RESULTS_CSV, SWEEP_JSON, PAGE_MD))
     head_rows = "".join(f"<tr><th>{_e(k)}</th><td{' class=fail' if v.startswith('INCOMPLETE') else ''}>{_e(v)}</td>"
                         "</tr>" for k, v in header) + f"<tr><th>files</th><td>{files}</td></tr>"
     parts = [f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{_e(title)}</title>"
@@ -521,8 +518,8 @@ def _page_html(spec: SweepSpec, status: Mapping[str, Any], header: Sequence[tupl
 def _page_markdown(spec: SweepSpec, status: Mapping[str, Any], header: Sequence[tuple[str, str]],
                    sections: Sequence[Section], runs: Table, marked: int) -> str:
     lines = [f"# {title_of(spec, status)}", "", *(f"- {k}: {v}" for k, v in header),
-             f"- files: [`{PAGE_NAME}`]({PAGE_NAME}) (the figures), [`{RESULTS_NAME}`]({RESULTS_NAME}), "
-             f"[`{SUMMARY_NAME}`]({SUMMARY_NAME})", "", "## Parameter dependence", "", INTRO, ""]
+             f"- files: [`{PAGE_HTML}`]({PAGE_HTML}) (the figures), [`{RESULTS_CSV}`]({RESULTS_CSV}), "
+             f"[`{SWEEP_JSON}`]({SWEEP_JSON})", "", "## Parameter dependence", "", INTRO, ""]
     for section in sections:
         lines += [f"### {section.title}", "", section.over, "", *section.table.markdown(), "",
                   *([section.claim, ""] if section.claim else [])]
@@ -645,5 +642,5 @@ def _heat_ticks(set_ticks, set_labels, values: Sequence[float]) -> None:
     set_labels([f"{values[i]:.3g}" for i in chosen], fontsize=7)
 
 
-__all__ = ["MARKDOWN_NAME", "PAGE_NAME", "Results", "axis_bases", "ranking", "ranking_text", "run_state", "summarise",
+__all__ = ["Results", "axis_bases", "ranking", "ranking_text", "run_state", "summarise",
            "write_page"]

@@ -19,12 +19,12 @@ sweep file asks (``keep_files``), which costs about a megabyte a run.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import logging
 import math
 import os
 import shutil
-import sys
 import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
@@ -32,22 +32,20 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from harness.bench import RunTask, check_strategies, default_strategies, run_task
 from harness.errors import InputError, RunInterrupted, ScenarioError
 from harness.executors import Executor
 from harness.kinds import kind_of, load_scenario
 from harness.lifeline import stop_signals_held, stops_raised
+from harness.out_folder import write_whole
 from harness.report import StrategyRun
 from harness.schema import ScenarioHead
+from harness.sweep.files import JOURNAL, PAGE_HTML, RESULTS_CSV, RUNS_FOLDER, SWEEP_FILES, SWEEP_JSON
+from harness.sweep.page import write_page
 from harness.sweep.spec import Point, SweepError, SweepSpec
 
-JOURNAL = "runs.jsonl"
-RESULTS_CSV = "results.csv"
-SWEEP_JSON = "sweep.json"
-PAGE_HTML = "sweep.html"
-PAGE_MD = "sweep.md"
-RUNS_FOLDER = "runs"  # each run's own folder, for what it writes (kept files, a fault log, an error)
-SWEEP_FILES = (JOURNAL, RESULTS_CSV, SWEEP_JSON, PAGE_HTML, PAGE_MD, RUNS_FOLDER)
 #: The columns of every row before the axes and the scores.
 HEAD_COLUMNS = ("point", "strategy")
 STATUS_COLUMNS = ("complete", "fault", "error", "attempts")
@@ -65,7 +63,7 @@ class SweepPlan:
     base: ScenarioHead
     strategies: tuple[str, ...]
     points: tuple[Point, ...]
-    base_values: Mapping[str, float]   # each relative axis's value in the base scenario
+    base_values: Mapping[str, float]   # each axis's value in the base scenario, where it has one
     tasks: Mapping[str, RunTask]       # by run key (:func:`run_key`), in the sweep's order
     scores: tuple[str, ...]            # the scalar scores of the kind, in its order
     units: Mapping[str, str]
@@ -100,20 +98,26 @@ def plan_sweep(spec: SweepSpec, out: Path) -> SweepPlan:
         check_strategies(base, list(strategies))
     except InputError as err:
         raise SweepError(f"{spec.path}: [sweep] strategies: {err}") from None
-    base_values = {axis.path: _base_value(spec, base, axis.path) for axis in spec.axes if axis.relative}
+    base_values = {axis.path: _base_value(spec, base, axis.path, axis.relative) for axis in spec.axes}
+    relative = {axis.path: base_values[axis.path] for axis in spec.axes if axis.relative}
     settings = dict(spec.settings)
-    for axis in spec.axes:  # each axis alone first: a bad path is named as the axis's, not as a point's
-        _checked(spec, {**settings, axis.path: _absolute(axis.path, axis.values[0], base_values)},
-                 f"[[axes]] {axis.path}")
     points = tuple(spec.points())
+    first = dict(points[0].values)
+    # Each axis's values one at a time (a random axis: its least and greatest draw), the other axes at the first
+    # point's: a bad path or value is named before any run; a combination the scenario refuses fails its runs.
+    for axis in spec.axes:
+        drawn = [point.value(axis.path) for point in points]
+        for value in (sorted(set(drawn)) if spec.sample == "grid" else (min(drawn), max(drawn))):
+            overrides = {**settings, **_absolute({**first, axis.path: value}, relative)}
+            where = f"[[axes]] {axis.path}" if value == first[axis.path] else f"[[axes]] {axis.path} = {value:g}"
+            _checked(spec, overrides, where)
+    folder = (out / RUNS_FOLDER).resolve()  # a Dask worker's own folder otherwise (docs/sweeps.md)
     tasks: dict[str, RunTask] = {}
     for point in points:
-        overrides = {**settings, **{path: _absolute(path, value, base_values) for path, value in point.values}}
-        _checked(spec, overrides, f"point {point.index} ({_describe(point)})")
+        overrides = tuple({**settings, **_absolute(dict(point.values), relative)}.items())
         for strategy in strategies:
             key = run_key(point, strategy)
-            tasks[key] = RunTask(spec.scenario, tuple(overrides.items()), strategy, out / RUNS_FOLDER / key,
-                                 keep_files=spec.keep_files)
+            tasks[key] = RunTask(spec.scenario, overrides, strategy, folder / key, keep_files=spec.keep_files)
     scores = tuple(kind.metric_units)
     for name in spec.scores:
         if name not in scores:
@@ -122,12 +126,9 @@ def plan_sweep(spec: SweepSpec, out: Path) -> SweepPlan:
     return SweepPlan(spec, base, strategies, points, base_values, tasks, scores, dict(kind.metric_units))
 
 
-def _absolute(path: str, value: float, base_values: Mapping[str, float]) -> float:
-    return value * base_values[path] if path in base_values else value
-
-
-def _describe(point: Point) -> str:
-    return ", ".join(f"{path}={value:g}" for path, value in point.values)
+def _absolute(values: Mapping[str, float], relative: Mapping[str, float]) -> dict[str, float]:
+    """A point's values as the scenario's: a relative axis's factor times its base value."""
+    return {path: value * relative[path] if path in relative else value for path, value in values.items()}
 
 
 def _checked(spec: SweepSpec, overrides: dict[str, Any], where: str) -> None:
@@ -137,9 +138,10 @@ def _checked(spec: SweepSpec, overrides: dict[str, Any], where: str) -> None:
         raise SweepError(f"{spec.path}: {where}: {err}") from None
 
 
-def _base_value(spec: SweepSpec, base: ScenarioHead, path: str) -> float:
-    """A relative axis's base: the scenario file's value at ``path``, else the parsed scenario's (a plant
-    preset's parameter: ``plant.motor.inertia_kg_m2``)."""
+def _base_value(spec: SweepSpec, base: ScenarioHead, path: str, relative: bool) -> float | None:
+    """An axis's value in the base scenario: the scenario file's at ``path``, else the parsed scenario's (a
+    plant preset's parameter: ``plant.motor.inertia_kg_m2``); None if it has no number there, which a
+    relative axis may not be (a SweepError)."""
     node: Any = base.raw
     for part in path.split("."):
         node = node.get(part) if isinstance(node, Mapping) else None
@@ -147,11 +149,13 @@ def _base_value(spec: SweepSpec, base: ScenarioHead, path: str) -> float:
         node = base
         for part in path.split("."):
             node = getattr(node, part, None)
-    if isinstance(node, bool) or not isinstance(node, (int, float)) or not math.isfinite(node) or node == 0:
+    if isinstance(node, bool) or not isinstance(node, (int, float)) or not math.isfinite(node):
+        node = None
+    if relative and not node:
         _checked(spec, dict(spec.settings) | {path: 1.0}, f"[[axes]] {path}")  # a bad path says so first
         raise SweepError(f"{spec.path}: [[axes]] {path}: relative = true needs a non-zero number at this key in the "
                          f"base scenario, and it has {node!r}; give the values themselves")
-    return float(node)
+    return None if node is None else float(node)
 
 
 def read_journal(out: Path) -> dict[str, dict[str, Any]]:
@@ -164,43 +168,55 @@ def read_journal(out: Path) -> dict[str, dict[str, Any]]:
     for line in lines:
         try:
             record = json.loads(line)
-        except json.JSONDecodeError:
+            records[record["key"]] = record
+        except (json.JSONDecodeError, KeyError, TypeError):
             continue
-        records[record["key"]] = record
     return records
+
+
+def _open_journal(path: Path):
+    """The journal, to append to: a last line a kill cut short is cut off first (the next line would join it)."""
+    journal = path.open("a+b")
+    journal.seek(0)
+    text = journal.read()
+    if text and not text.endswith(b"\n"):
+        journal.truncate(text.rfind(b"\n") + 1)
+    return journal
 
 
 def _record(key: str, task: RunTask, point: Point, run: StrategyRun | None, error: str | None,
             attempts: int) -> dict[str, Any]:
     """A journal line: the run's point, its status and its scalar scores."""
     metrics = run.metrics if run is not None else {}
-    scores = {name: value for name, value in metrics.items()
-              if isinstance(value, (int, float)) and not isinstance(value, bool)}
+    scores = {name: float(value) for name, value in metrics.items()  # numpy's too, as Python's floats
+              if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))}
     return {"key": key, "point": point.index, "strategy": task.strategy, "values": dict(point.values),
             "complete": bool(run is not None and run.complete), "fault": (run.fault if run is not None else None) or "",
             "error": error or (run.error if run is not None else None) or "", "failed": run is None,
             "attempts": attempts, "scores": scores}
 
 
-def prepare_folder(spec: SweepSpec, out: Path, force: bool) -> bool:
+def prepare_folder(plan: SweepPlan, out: Path, force: bool) -> bool:
     """Make ``out`` ready; True if it holds this sweep's earlier runs to resume from. InputError (one line) if
-    it is another sweep's (a different sweep file's sha256), or holds files that are not a sweep's."""
+    it holds another sweep's (another sweep file's sha256, or its base scenario's since: a mixed table), unless
+    ``force`` (they are deleted). A folder whose sweep never wrote its journal starts afresh."""
     where = f"--out {out}"
     if out.exists() and not out.is_dir():
         raise InputError(f"{where}: a file, not a folder")
     kept = [out / name for name in SWEEP_FILES if (out / name).exists()]
+    earlier = _earlier(out)
+    if kept and not force and not earlier and not read_journal(out):
+        force = True  # a sweep stopped before its first run left nothing to resume
+    if kept and not force:
+        same = (earlier.get("sweep_sha256"), earlier.get("scenario_sha256")) == (plan.spec.sha256, plan.base.sha256)
+        if not same:
+            what = ("its base scenario has changed since" if earlier.get("sweep_sha256") == plan.spec.sha256
+                    else f"another sweep's results ({earlier.get('sweep_file', 'unknown')})")
+            raise InputError(f"{where}: holds {what}; give a new folder, or --force to delete them")
     if force:
         for path in kept:
             shutil.rmtree(path) if path.is_dir() else path.unlink()
         kept = []
-    if kept:
-        try:
-            earlier = json.loads((out / SWEEP_JSON).read_text())
-        except (OSError, json.JSONDecodeError):
-            earlier = {}
-        if earlier.get("sweep_sha256") != spec.sha256:
-            raise InputError(f"{where}: holds another sweep's results ({earlier.get('sweep_file', 'unknown')}); "
-                             "give a new folder, or --force to delete them")
     try:
         (out / RUNS_FOLDER).mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -208,12 +224,13 @@ def prepare_folder(spec: SweepSpec, out: Path, force: bool) -> bool:
     return bool(kept)
 
 
-def _earlier_seconds(out: Path) -> float:
-    """The time the earlier invocations of a resumed sweep took (sweep.json's ``seconds``)."""
+def _earlier(out: Path) -> dict[str, Any]:
+    """sweep.json of an earlier invocation into ``out`` (empty if none)."""
     try:
-        return float(json.loads((out / SWEEP_JSON).read_text())["seconds"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return 0.0
+        document = json.loads((out / SWEEP_JSON).read_text())
+    except (OSError, ValueError):
+        return {}
+    return document if isinstance(document, dict) else {}
 
 
 def table_rows(plan: SweepPlan, records: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
@@ -234,14 +251,13 @@ def table_rows(plan: SweepPlan, records: Mapping[str, Mapping[str, Any]]) -> lis
 def write_table(plan: SweepPlan, rows: list[dict[str, Any]], path: Path) -> None:
     """results.csv: the rows, every float as Python's repr (it reads back bit for bit), whole or not at all."""
     columns = [*HEAD_COLUMNS, *(axis.path for axis in plan.spec.axes), *STATUS_COLUMNS, *plan.scores]
-    partial = path.with_name(path.name + ".partial")
-    with partial.open("w", newline="") as file:
-        writer = csv.writer(file)
-        writer.writerow(columns)
-        for row in rows:
-            writer.writerow([repr(value) if isinstance(value, float) else value for value in
-                             (row.get(column, "") for column in columns)])
-    partial.replace(path)
+    text = io.StringIO(newline="")
+    writer = csv.writer(text)
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([float.__repr__(value) if isinstance(value, float) else value for value in
+                         (row.get(column, "") for column in columns)])
+    write_whole(path, text.getvalue())
 
 
 def read_table(path: Path) -> list[dict[str, Any]]:
@@ -262,79 +278,80 @@ def _cell(key: str, text: str) -> Any:
 
 def sweep(spec: SweepSpec, out: Path, executor: Executor, *, force: bool = False, progress=None) -> SweepOutcome:
     """Run the sweep into ``out`` on ``executor`` (resuming from ``out``'s journal), then write its table and
-    page. A stop (Ctrl-C, SIGTERM, SIGHUP) ends the workers, writes the table and the page as far as they go
-    (marked INCOMPLETE) and raises :class:`RunInterrupted`; the next invocation resumes."""
-    from harness.sweep.page import write_page
-
-    plan = plan_sweep(spec, out)
-    resumed = prepare_folder(spec, out, force)
-    seconds_before = _earlier_seconds(out) if resumed else 0.0
-    records = {key: record for key, record in read_journal(out).items()
-               if key in plan.tasks and not record["failed"]} if resumed else {}
-    todo = {key: task for key, task in plan.tasks.items() if key not in records}
-    points_by_key = {run_key(point, strategy): point for point in plan.points for strategy in plan.strategies}
-    started = time.perf_counter()
-    if records:
-        log.info("%s: %d of %d runs are in %s already; %d to run", spec.name, len(records), len(plan.tasks),
-                 out / JOURNAL, len(todo))
-    log.info("%s: %d points x %d strategies on %s", spec.name, len(plan.points), len(plan.strategies),
-             executor.describe())
-    complete = False
-    # what a SIGKILL leaves: sweep.json (whose sha256 lets the next invocation resume) and a page saying so
-    _write_up(plan, out, records, executor, False, seconds_before, write_page)
-    try:
-        with stops_raised(), (out / JOURNAL).open("a") as journal, (progress or _no_progress)(
-                len(plan.tasks), len(records)) as advance:
-            try:
+    page; the executor is closed at the end, whatever happens. A stop (Ctrl-C, SIGTERM, SIGHUP) ends the
+    workers, writes the table and the page as far as they go (marked INCOMPLETE) and raises
+    :class:`RunInterrupted`; the next invocation resumes. ``progress(total, done)``: a context manager that
+    gives a function to call with each run done (:func:`harness.view.progress.count_bar`)."""
+    with executor:
+        plan = plan_sweep(spec, out)
+        resumed = prepare_folder(plan, out, force)
+        seconds_before = float(_earlier(out).get("seconds", 0.0)) if resumed else 0.0
+        records = {key: record for key, record in read_journal(out).items()
+                   if key in plan.tasks and not record["failed"]} if resumed else {}
+        todo = {key: task for key, task in plan.tasks.items() if key not in records}
+        points_by_key = {run_key(point, strategy): point for point in plan.points for strategy in plan.strategies}
+        if records:
+            log.info("%s: %d of %d runs are in %s already; %d to run", spec.name, len(records), len(plan.tasks),
+                     out / JOURNAL, len(todo))
+        log.info("%s: %d points x %d strategies on %s", spec.name, len(plan.points), len(plan.strategies),
+                 executor.describe())
+        started = time.perf_counter()
+        complete = False
+        with stop_signals_held():  # what a SIGKILL leaves: sweep.json (the next invocation resumes) and the page
+            _write_up(plan, out, records, executor, False, seconds_before)
+        try:
+            with stops_raised(), _open_journal(out / JOURNAL) as journal, (progress or _no_progress)(
+                    len(plan.tasks), len(records)) as advance:
                 for outcome in executor.run(run_task, todo):
                     record = _record(outcome.key, plan.tasks[outcome.key], points_by_key[outcome.key],
                                      outcome.result, outcome.error, outcome.attempts)
-                    with stop_signals_held():  # a line is whole or absent
-                        journal.write(json.dumps(record) + "\n")
+                    with stop_signals_held():  # a line is whole or absent, and in the table if in the journal
+                        journal.write(json.dumps(record).encode() + b"\n")
                         journal.flush()
                         os.fsync(journal.fileno())
-                    records[outcome.key] = record
+                        records[outcome.key] = record
                     if record["failed"]:
                         log.warning("%s: point %d, %s failed twice: %s", spec.name, record["point"],
                                     record["strategy"], record["error"])
                     advance(1)
-            finally:
-                executor.close()
-        complete = True
-    except KeyboardInterrupt as err:
-        raise RunInterrupted(f"interrupted ({err or 'by the user'}); {len(records)} of {len(plan.tasks)} runs are "
-                             f"in {out}: the same command resumes") from None
-    finally:
-        with stop_signals_held():
-            result = _write_up(plan, out, records, executor, complete,
-                               seconds_before + time.perf_counter() - started, write_page)
-    return result
+            complete = True
+        except KeyboardInterrupt as err:
+            raise RunInterrupted(f"interrupted ({err or 'by the user'}); {len(records)} of {len(plan.tasks)} runs "
+                                 f"are in {out}: the same command resumes") from None
+        finally:
+            with stop_signals_held():
+                executor.close()  # the workers end before the write-up (a stop: they are abandoned)
+                result = _write_up(plan, out, records, executor, complete,
+                                   seconds_before + time.perf_counter() - started)
+        return result
 
 
 def _write_up(plan: SweepPlan, out: Path, records: Mapping[str, Mapping[str, Any]], executor: Executor,
-              complete: bool, seconds: float, write_page) -> SweepOutcome:
-    """The table, the page and sweep.json, as far as the runs go."""
+              complete: bool, seconds: float) -> SweepOutcome:
+    """sweep.json, the table and the page, as far as the runs go (sweep.json first: it is what a resumed sweep
+    is recognised by)."""
     rows = table_rows(plan, records)
-    write_table(plan, rows, out / RESULTS_CSV)
     failed = sum(1 for record in records.values() if record["failed"])
     spec = plan.spec
     status = {"complete": complete and len(records) == len(plan.tasks), "executor": executor.describe(),
               "points": len(plan.points), "runs_total": len(plan.tasks), "runs_done": len(records),
-              "runs_failed": failed, "seconds": seconds, "base_values": dict(plan.base_values),
+              "runs_failed": failed, "seconds": seconds,
+              "base_values": {path: value for path, value in plan.base_values.items() if value is not None},
               "scores": [name for name in (spec.scores or DEFAULT_SCORES) if name in plan.scores] or list(plan.scores),
               "units": dict(plan.units), "scenario": plan.base.name, "seed": spec.seed}
+    document = {"sweep_file": str(spec.path), "sweep_sha256": spec.sha256, "name": spec.name,
+                "scenario": str(plan.base.path), "scenario_sha256": plan.base.sha256,
+                "strategies": list(plan.strategies), "axes": [axis.path for axis in spec.axes],
+                "sample": spec.sample, **status}
+    write_whole(out / SWEEP_JSON, json.dumps(document, indent=1) + "\n")
+    write_table(plan, rows, out / RESULTS_CSV)
     summary: dict[str, Any] = {}
     try:
         summary = write_page(spec, rows, out, status)
     except Exception as err:  # a plotting library's error: the table holds every result all the same
         log.warning("%s not written: %s: %s", out / PAGE_HTML, type(err).__name__, err)
-    document = {"sweep_file": str(spec.path), "sweep_sha256": spec.sha256, "name": spec.name,
-                "scenario": str(plan.base.path), "scenario_sha256": plan.base.sha256,
-                "strategies": list(plan.strategies), "axes": [axis.path for axis in spec.axes],
-                "sample": spec.sample, **status, "summary": summary}
-    partial = out / (SWEEP_JSON + ".partial")
-    partial.write_text(json.dumps(document, indent=1) + "\n")
-    partial.replace(out / SWEEP_JSON)
+    if summary:
+        write_whole(out / SWEEP_JSON, json.dumps({**document, "summary": summary}, indent=1) + "\n")
     _remove_empty_run_folders(out / RUNS_FOLDER)
     return SweepOutcome(out, rows, failed, status["complete"], summary)
 
@@ -351,31 +368,5 @@ def _no_progress(total: int, done: int) -> Iterator:
     yield lambda n: None
 
 
-@contextmanager
-def progress_counter(total: int, done: int, stream=sys.stderr) -> Iterator:
-    """``hil sweep``'s progress: on a terminal a bar (tqdm: runs done, their rate, the time left); elsewhere a
-    line every tenth of the runs."""
-    if stream.isatty():
-        from tqdm import tqdm
-
-        bar = tqdm(total=total, initial=done, desc="sweep", unit=" runs", file=stream, dynamic_ncols=True,
-                   smoothing=0.1)
-        try:
-            yield bar.update
-        finally:
-            bar.close()
-        return
-    started, count, step = time.perf_counter(), [done], max(total // 10, 1)
-
-    def advance(n: int) -> None:
-        count[0] += n
-        if count[0] % step == 0 or count[0] == total:
-            rate = (count[0] - done) / max(time.perf_counter() - started, 1e-9)
-            left = (total - count[0]) / rate if rate > 0 else math.inf
-            print(f"sweep: {count[0]}/{total} runs, {rate:.2f} runs/s, {left:.0f} s left", file=stream, flush=True)
-
-    yield advance
-
-
-__all__ = ["SWEEP_FILES", "SweepOutcome", "SweepPlan", "plan_sweep", "read_journal", "read_table", "sweep",
-           "table_rows", "write_table"]
+__all__ = ["SweepOutcome", "SweepPlan", "plan_sweep", "read_journal", "read_table", "sweep", "table_rows",
+           "write_table"]

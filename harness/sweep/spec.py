@@ -131,7 +131,7 @@ def _draw(axis: Axis, rng: np.random.Generator, count: int) -> np.ndarray:
 
 def load_sweep(path: str | Path) -> SweepSpec:
     """Parse and check a sweep file; a :class:`SweepError` (one line) if anything is wrong. The scenario and
-    the axes' paths are checked against the scenario by :func:`harness.sweep.points.scenario_for`."""
+    the axes' paths are checked against the scenario by :func:`harness.sweep.runner.plan_sweep`."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -151,7 +151,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
     head = raw.get("sweep")
     if not isinstance(head, dict):
         raise fail("[sweep]", "missing: it names the base scenario (scenario = \"espina_table2_no_load\")")
-    for key in set(head) - SWEEP_KEYS:
+    for key in sorted(set(head) - SWEEP_KEYS):
         raise fail(f"[sweep] {key}", f"unknown key; allowed: {', '.join(sorted(SWEEP_KEYS))}")
     scenario = head.get("scenario")
     if not isinstance(scenario, str) or not scenario.strip():
@@ -193,7 +193,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
         if axis_path in dict(flat_settings):
             raise fail(f"[[axes]] {axis_path}", "also set in [settings]")
     scores = head.get("scores", [])
-    if not isinstance(scores, list) or not scores and "scores" in head or not all(isinstance(s, str) for s in scores):
+    if not isinstance(scores, list) or ("scores" in head and not scores) or not all(isinstance(s, str) for s in scores):
         raise fail("[sweep] scores", "expected a list of score names (overshoot, settling_time_s, ...)")
     keep_files = head.get("keep_files", False)
     if not isinstance(keep_files, bool):
@@ -235,7 +235,7 @@ def _axis(fail, i: int, raw: Any, sample: str) -> Axis:
     if not isinstance(axis_path, str) or not axis_path:
         raise fail(where, "path: expected a scenario key (plant.motor.inertia_kg_m2)")
     where = f"[[axes]] {axis_path}"
-    for key in set(raw) - AXIS_KEYS:
+    for key in sorted(set(raw) - AXIS_KEYS):
         raise fail(where, f"unknown key {key!r}; allowed: {', '.join(sorted(AXIS_KEYS))}")
     given = [key for key in ("values", "linear", "log") if key in raw]
     if len(given) != 1:

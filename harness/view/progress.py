@@ -8,8 +8,10 @@ trace holds every :data:`POLL_S`: the loop itself does nothing for it.
 
 from __future__ import annotations
 
+import math
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import TextIO
@@ -46,3 +48,32 @@ def progress_bar(label: str, done: Callable[[], int], total: int, stream: TextIO
         stop.set()
         thread.join()
         bar.close()
+
+
+@contextmanager
+def count_bar(total: int, done: int, label: str = "sweep", unit: str = "runs",
+              stream: TextIO = sys.stderr) -> Iterator[Callable[[int], None]]:
+    """Progress over ``total`` things, ``done`` of them already (``hil sweep``'s runs): yields a function to
+    call with each count done. On a terminal a bar (things done, their rate, the time left); elsewhere a line
+    every tenth of them (a CI log)."""
+    if stream.isatty():
+        from tqdm import tqdm  # here: a sweep off a terminal never imports it
+
+        bar = tqdm(total=total, initial=done, desc=label, unit=f" {unit}", file=stream, dynamic_ncols=True,
+                   smoothing=0.1)
+        try:
+            yield bar.update
+        finally:
+            bar.close()
+        return
+    started, count, step = time.perf_counter(), [done], max(total // 10, 1)
+
+    def advance(n: int) -> None:
+        count[0] += n
+        if count[0] % step == 0 or count[0] == total:
+            rate = (count[0] - done) / max(time.perf_counter() - started, 1e-9)
+            left = (total - count[0]) / rate if rate > 0 else math.inf
+            print(f"{label}: {count[0]}/{total} {unit}, {rate:.2f} {unit}/s, {left:.0f} s left", file=stream,
+                  flush=True)
+
+    yield advance
