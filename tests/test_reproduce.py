@@ -19,6 +19,7 @@ from harness.reproduce.items import ESPINA, Reproduction
 from harness.reproduce.page import PAGE_HTML, PAGE_JSON, PAGE_MD, covers
 from harness.reproduce.papers import ITEMS, results
 from harness.reproduce.runner import reproduce
+from harness.sweep.runner import RESULTS_CSV, read_table
 
 #: Table II/III's rows: the paper's key in the scenario file, report.json's key and its scale to the paper's unit.
 ROWS = {"t_r": ("rise_time_ms", "rise_time_s", 1e3), "t_p": ("peak_time_ms", "peak_time_s", 1e3),
@@ -145,3 +146,26 @@ def test_the_tables_study_gives_each_runs_scores_beside_the_scenario_files_paper
     markdown = (out / PAGE_MD).read_text()
     assert "## Espina et al., Table II: the 100 rad/s step at no load" in markdown
     assert "| conditioned M_p (rad/s) |" in markdown
+
+
+def test_the_robustness_study_gives_sec_vi_the_spreads_of_its_sweep(quick_page):
+    """Espina et al. Sec. VI, tracking "strongly depends on the plant parameters", the conditioned PI is "more
+    parameter independent": the study's M_p spreads are max - min of the overshoot in its sweep's results.csv
+    (read back here), the ratio is theirs, and the conditioned PI's spread is below the tracking one's."""
+    out, page = quick_page
+    (item,) = next(s for s in page["studies"] if s["name"] == "espina_robustness")["reproductions"]
+    assert item["item"] == "Sec. VI" and len(item["figures"]) == 1
+    (folder,) = item["runs"]
+    rows = read_table(out / folder / RESULTS_CSV)
+    assert rows and all(row["complete"] and not row["fault"] and not row["error"] for row in rows)
+    spreads = {}
+    for strategy in {row["strategy"] for row in rows}:
+        overshoot = [row["overshoot"] for row in rows if row["strategy"] == strategy]
+        spreads[strategy] = max(overshoot) - min(overshoot)
+    bench = {c["quantity"]: c["bench"] for c in item["comparisons"]}
+    for strategy, spread in spreads.items():
+        assert bench[f"{strategy} M_p spread over the inertia"] == pytest.approx(spread, rel=1e-12)
+    assert bench["tracking / conditioned M_p spread"] == pytest.approx(spreads["tracking"] / spreads["conditioned"])
+    assert all(c["paper"] is None for c in item["comparisons"])
+    assert spreads["conditioned"] < spreads["tracking"]
+    assert "## Espina et al., Sec. VI: " in (out / PAGE_MD).read_text()

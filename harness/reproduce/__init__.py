@@ -12,6 +12,7 @@ STUDIES = (
     "espina_fits",
     "espina_figures",
     "espina_foc",
+    "espina_robustness",
     "espina_sampling",
     "ghoshal_figures",
 )

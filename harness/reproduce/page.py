@@ -14,6 +14,8 @@ from pathlib import Path
 from harness.report_page import STYLE
 from harness.reproduce.items import Comparison, Reproduction, StudyOutcome
 from harness.reproduce.papers import ITEMS, PaperItem
+from harness.sweep.page import MARKDOWN_NAME as SWEEP_PAGE_MD
+from harness.sweep.page import PAGE_NAME as SWEEP_PAGE_HTML
 
 PAGE_HTML, PAGE_MD, PAGE_JSON = "reproduce.html", "reproduce.md", "reproduce.json"
 
@@ -145,16 +147,20 @@ def _markdown(out: Path, outcomes, head: list[str]) -> str:
             lines.append("")
         lines += [f"![{f.caption}]({_relative(out, f.path)})" for f in r.figures]
         if r.runs:
-            lines += ["", "Runs: " + ", ".join(f"[{_relative(out, p)}]({_relative(out, Path(p) / 'report.md')})"
+            lines += ["", "Runs: " + ", ".join(f"[{_relative(out, p)}]({_relative(out, _report(p, markdown=True))})"
                                              for p in r.runs)]
         lines.append("")
     return "\n".join(lines)
 
 
-def _report(folder: Path) -> Path:
-    """A run folder's report.html, or its report.md where the page was not drawn."""
-    page = Path(folder) / "report.html"
-    return page if page.exists() else Path(folder) / "report.md"
+def _report(folder: Path, markdown: bool = False) -> Path:
+    """A run folder's report.html, or its report.md where the page was not drawn (``markdown``: its report.md);
+    a sweep's folder (``hil sweep``'s): its sweep.html (sweep.md)."""
+    folder = Path(folder)
+    if (folder / SWEEP_PAGE_HTML).exists():
+        return folder / (SWEEP_PAGE_MD if markdown else SWEEP_PAGE_HTML)
+    page = folder / "report.html"
+    return page if page.exists() and not markdown else folder / "report.md"
 
 
 def _e(text: str) -> str:

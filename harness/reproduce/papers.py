@@ -51,6 +51,8 @@ ITEMS = (
     PaperItem(ESPINA, "Fig. 17", "the load impact of 2.5 x rated torque"),
     PaperItem(ESPINA, "Table II", "the 100 rad/s step at no load"),
     PaperItem(ESPINA, "Table III", "the 100 rad/s step at full load"),
+    PaperItem(ESPINA, "Sec. VI", "the conclusion: tracking depends strongly on the plant parameters, the "
+              "conditioned PI less"),
     PaperItem(ESPINA, "Sec. VII", "the experiment's larger overshoot: the simulation had no sampling and no delay"),
     PaperItem(ESPINA, "Fig. 18", "the experiment (dead zone and conditioned)",
               "nothing to run: the experiment's traces and its sampling period are not printed; Sec. VII's "
