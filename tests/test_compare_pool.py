@@ -79,7 +79,7 @@ def test_the_pool_gives_the_serial_compare_bit_for_bit(tmp_path):
     serial_rows, serial_speeds = _recording(tmp_path / "serial" / "trace.rrd")
     pooled_rows, pooled_speeds = _recording(tmp_path / "pool" / "trace.rrd")
     assert pooled_rows == serial_rows
-    assert serial_rows[f"/none/plant/speed"] == round(0.08 / scenario.control_period_s) + 1
+    assert serial_rows["/none/plant/speed"] == round(0.08 / scenario.control_period_s) + 1
     assert set(pooled_speeds) == {f"/{name}/plant/speed" for name in serial.results}
     for path, values in serial_speeds.items():
         np.testing.assert_array_equal(pooled_speeds[path], values)

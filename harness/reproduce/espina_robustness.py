@@ -110,7 +110,7 @@ def _claim_item(context: StudyContext, outcome) -> Reproduction:
         "those points, as the sweep's own page (sweep.html, its parameter dependence table) gives it. "
         f"The tracking strategy's spread is {ratio:.1f} times the conditioned PI's. Ranked by the spread, "
         f"smallest first: {ranking_text(axis['ranking'][SCORE], cells)}"
-        + (f"; by the spread over M_p at Table I's inertia: "
+        + ("; by the spread over M_p at Table I's inertia: "
            + " < ".join(f"{s} {100 * cells[s]['relative_spread']:.0f} %" for s in relative) if relative else "")
         + ". " + _times_text(axis["strategies"]))
     return Reproduction(ESPINA, "Sec. VI", "the overshoot of Table II's step over the rotor's inertia, "

@@ -14,8 +14,8 @@ from harness.out_folder import write_whole
 from harness.report_page import STYLE
 from harness.reproduce.items import Comparison, Reproduction, StudyOutcome
 from harness.reproduce.papers import ITEMS, PaperItem
-from harness.sweep.page import MARKDOWN_NAME as SWEEP_PAGE_MD
-from harness.sweep.page import PAGE_NAME as SWEEP_PAGE_HTML
+from harness.sweep.files import PAGE_HTML as SWEEP_PAGE_HTML
+from harness.sweep.files import PAGE_MD as SWEEP_PAGE_MD
 
 PAGE_HTML, PAGE_MD, PAGE_JSON = "reproduce.html", "reproduce.md", "reproduce.json"
 
