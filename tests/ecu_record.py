@@ -212,7 +212,8 @@ def law_under_the_same_timing(run: EcuRun, used_tick: list[int], scenario, quant
             break
         # the commands that came during period k - 1 (computed from ticks <= k - 1): the newest is applied at k
         while n_done < len(used_tick) and run.commands[n_done][0] <= k - 1:
-            level = min(levels, key=lambda value: abs(value - run.log[n_done]["speed_ref_rad_s"]))
+            # the reference in force at the tick it was computed from (the bench's trace, not the ECU's own log)
+            level = min(levels, key=lambda value: abs(value - trace["speed_ref_rad_s"][max(used_tick[n_done], 0)]))
             read_speed[n_done] = quanta.speed(speed[max(used_tick[n_done], 0)])
             read_reference[n_done] = quanta.reference(level)
             outputs[n_done] = quanta.torque(law.update(read_reference[n_done], read_speed[n_done]).output)
@@ -245,6 +246,8 @@ def check_the_replay(run: EcuRun, replay: dict[str, np.ndarray]) -> None:
                          ("torque_applied_nm", run.trace["torque_applied_nm"][:-1]),
                          ("speed_rad_s", run.trace["speed_rad_s"])):
         theirs = replay[column][:len(ours)]
+        # every command but one that came after the last period was replayed; every tick was
+        assert len(theirs) >= len(ours) - 1, f"{column}: the replay has {len(theirs)} values, the run {len(ours)}"
         ours = np.asarray(ours[:len(theirs)])
         assert np.allclose(ours, theirs, rtol=REPLAY_RELATIVE, atol=REPLAY_RELATIVE), \
             f"{column} {first_difference(ours, theirs)}"
