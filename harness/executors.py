@@ -65,7 +65,9 @@ class TaskOutcome:
 def describe_error(err: BaseException) -> str:
     """One line for a task's error: a bench error's own words, else its type and message."""
     text = " ".join(str(err).split())
-    return text if isinstance(err, HilError) and text else f"{type(err).__name__}: {text}" if text else type(err).__name__
+    if isinstance(err, HilError) and text:
+        return text
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
 
 
 class Executor:
