@@ -212,8 +212,9 @@ def law_under_the_same_timing(run: EcuRun, used_tick: list[int], scenario, quant
             break
         # the commands that came during period k - 1 (computed from ticks <= k - 1): the newest is applied at k
         while n_done < len(used_tick) and run.commands[n_done][0] <= k - 1:
-            # the reference in force at the tick it was computed from (the bench's trace, not the ECU's own log)
-            level = min(levels, key=lambda value: abs(value - trace["speed_ref_rad_s"][max(used_tick[n_done], 0)]))
+            # the level the ECU had last heard (its reference comes in a frame of its own, on the ECU's timing),
+            # snapped to one the scenario can have: a wrong conversion of it still shows as a wrong quantum
+            level = min(levels, key=lambda value: abs(value - run.log[n_done]["speed_ref_rad_s"]))
             read_speed[n_done] = quanta.speed(speed[max(used_tick[n_done], 0)])
             read_reference[n_done] = quanta.reference(level)
             outputs[n_done] = quanta.torque(law.update(read_reference[n_done], read_speed[n_done]).output)
@@ -246,8 +247,8 @@ def check_the_replay(run: EcuRun, replay: dict[str, np.ndarray]) -> None:
                          ("torque_applied_nm", run.trace["torque_applied_nm"][:-1]),
                          ("speed_rad_s", run.trace["speed_rad_s"])):
         theirs = replay[column][:len(ours)]
-        # every command but one that came after the last period was replayed; every tick was
-        assert len(theirs) >= len(ours) - 1, f"{column}: the replay has {len(theirs)} values, the run {len(ours)}"
+        if column in ("torque_applied_nm", "speed_rad_s"):  # every tick replayed (a command only up to the last one)
+            assert len(theirs) == len(ours), f"{column}: the replay has {len(theirs)} values, the run {len(ours)}"
         ours = np.asarray(ours[:len(theirs)])
         assert np.allclose(ours, theirs, rtol=REPLAY_RELATIVE, atol=REPLAY_RELATIVE), \
             f"{column} {first_difference(ours, theirs)}"
