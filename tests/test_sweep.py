@@ -363,3 +363,23 @@ def test_a_resumed_sweep_whose_scenario_changed_is_refused(small_pool_sweep, tmp
     scenario.write_text(scenario.read_text().replace("kp_nm_s_per_rad = 0.393", "kp_nm_s_per_rad = 0.4"))
     result = run_hil("sweep", str(path), "--out", str(tmp_path / "out"), timeout_s=120)
     assert result.returncode == 2 and "its base scenario has changed since" in result.stderr, result.stderr
+
+
+def test_a_sweep_of_another_kind_meets_ghoshal_s_eq_9_at_every_point(tmp_path):
+    """Ghoshal and John, eq (9): a tracking PI held in saturation by a constant error E settles at
+    Y_ss = Y_max + E / K_lim. Fig. 6's open loop (E = 1.25 V, Y_max = 5 V, 1 s) over K_lim: the floating-point
+    PI's final output at each point is eq (9)'s within the telemetry's quantum (0.001 V, OutputA of the DBC)."""
+    path = sweep_file(tmp_path, """
+        [sweep]
+        scenario = "ghoshal_fig6_pi_tracking"
+        strategies = ["pi_tracking_float"]
+        [[axes]]
+        path = "controller.k_lim"
+        values = [0.5, 1.0, 2.0, 4.0]
+    """)
+    outcome = api.sweep(path, tmp_path / "out", workers=2)
+    assert outcome.complete and len(outcome.rows) == 4
+    for row in outcome.rows:
+        assert row["final_output_v"] == pytest.approx(5.0 + 1.25 / row["controller.k_lim"], abs=0.001 + 1e-9)
+    page = (tmp_path / "out" / "sweep.md").read_text()
+    assert "final_output" in page and "Espina" not in page  # its own kind's scores; no claim of the other paper

@@ -472,8 +472,13 @@ def write_page(spec: SweepSpec, rows: list[dict], out: Path, status: Mapping[str
 INTRO = ("The spread of a score is its max - min over the runs that count (complete, no fault, no error, the score "
          "finite), in the score's unit; in brackets, that spread in % of the value at the point nearest the base; "
          "#1 is the smallest spread. A strategy missing a value at some point (a failed, faulted or incomplete run, "
-         "a score not defined: never settled, a point not run yet) ranks after every strategy that has them all. "
-         f"Espina et al. say tracking \"{DEPENDENT[1]}\" and the conditioned PI is \"{INDEPENDENT[1]}\".")
+         "a score not defined: never settled, a point not run yet) ranks after every strategy that has them all.")
+CLAIM_INTRO = f"Espina et al. say tracking \"{DEPENDENT[1]}\" and the conditioned PI is \"{INDEPENDENT[1]}\"."
+
+
+def _intro(sections: Sequence[Section]) -> str:
+    """The headline's words; Espina et al.'s claim where a section speaks of it (both its strategies ran)."""
+    return INTRO + (" " + CLAIM_INTRO if any(section.claim for section in sections) else "")
 
 
 @dataclass(frozen=True)
@@ -499,7 +504,7 @@ def _page_html(spec: SweepSpec, status: Mapping[str, Any], header: Sequence[tupl
     if not status.get("complete"):
         parts.append(f"<p class=\"banner\" id=\"status\"><strong>INCOMPLETE</strong>: {status.get('runs_done')} of "
                      f"{status.get('runs_total')} runs done; this page is of the runs so far.</p>")
-    parts += ["<h2 id=\"parameter-dependence\">Parameter dependence</h2>", f"<p>{_e(INTRO)}</p>"]
+    parts += ["<h2 id=\"parameter-dependence\">Parameter dependence</h2>", f"<p>{_e(_intro(sections))}</p>"]
     for section in sections:
         parts += [f"<h3>{_e(section.title)}</h3><p>{_e(section.over)}</p>", section.table.html()]
         if section.claim:
@@ -519,7 +524,7 @@ def _page_markdown(spec: SweepSpec, status: Mapping[str, Any], header: Sequence[
                    sections: Sequence[Section], runs: Table, marked: int) -> str:
     lines = [f"# {title_of(spec, status)}", "", *(f"- {k}: {v}" for k, v in header),
              f"- files: [`{PAGE_HTML}`]({PAGE_HTML}) (the figures), [`{RESULTS_CSV}`]({RESULTS_CSV}), "
-             f"[`{SWEEP_JSON}`]({SWEEP_JSON})", "", "## Parameter dependence", "", INTRO, ""]
+             f"[`{SWEEP_JSON}`]({SWEEP_JSON})", "", "## Parameter dependence", "", _intro(sections), ""]
     for section in sections:
         lines += [f"### {section.title}", "", section.over, "", *section.table.markdown(), "",
                   *([section.claim, ""] if section.claim else [])]

@@ -50,7 +50,7 @@ from harness.sweep.spec import Point, SweepError, SweepSpec
 HEAD_COLUMNS = ("point", "strategy")
 STATUS_COLUMNS = ("complete", "fault", "error", "attempts")
 #: The scores the page plots when the sweep file names none: Espina et al.'s Table II columns (t_r, t_p, M_p in
-#: rad/s, t_s), where the kind has them, else every score of the kind.
+#: rad/s, t_s), where the kind has them (:func:`_plotted_scores`).
 DEFAULT_SCORES = ("rise_time_s", "peak_time_s", "overshoot", "settling_time_s")
 log = logging.getLogger(__name__)
 
@@ -337,7 +337,7 @@ def _write_up(plan: SweepPlan, out: Path, records: Mapping[str, Mapping[str, Any
               "points": len(plan.points), "runs_total": len(plan.tasks), "runs_done": len(records),
               "runs_failed": failed, "seconds": seconds,
               "base_values": {path: value for path, value in plan.base_values.items() if value is not None},
-              "scores": [name for name in (spec.scores or DEFAULT_SCORES) if name in plan.scores] or list(plan.scores),
+              "scores": _plotted_scores(plan, rows),
               "units": dict(plan.units), "scenario": plan.base.name, "seed": spec.seed}
     document = {"sweep_file": str(spec.path), "sweep_sha256": spec.sha256, "name": spec.name,
                 "scenario": str(plan.base.path), "scenario_sha256": plan.base.sha256,
@@ -354,6 +354,18 @@ def _write_up(plan: SweepPlan, out: Path, records: Mapping[str, Mapping[str, Any
         write_whole(out / SWEEP_JSON, json.dumps({**document, "summary": summary}, indent=1) + "\n")
     _remove_empty_run_folders(out / RUNS_FOLDER)
     return SweepOutcome(out, rows, failed, status["complete"], summary)
+
+
+def _plotted_scores(plan: SweepPlan, rows: list[dict[str, Any]]) -> list[str]:
+    """What the page plots: the sweep file's scores; else Table II's (a speed loop's); else every score of the
+    kind that some run has (a phase-current loop's step scores are undefined on a sine, and the other way)."""
+    if plan.spec.scores:
+        return list(plan.spec.scores)
+    table = [name for name in DEFAULT_SCORES if name in plan.scores]
+    if table:
+        return table
+    scored = [name for name in plan.scores if any(math.isfinite(row.get(name, math.nan)) for row in rows)]
+    return scored or list(plan.scores)
 
 
 def _remove_empty_run_folders(folder: Path) -> None:
