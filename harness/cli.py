@@ -215,9 +215,12 @@ def _sweep_arguments(p: argparse.ArgumentParser) -> None:
     from harness.wire.bus import whole_number
 
     p.add_argument("sweep_file", type=Path, metavar="SWEEP_FILE", help="the sweep file (TOML, docs/sweeps.md)")
-    p.add_argument("--out", type=_folder, required=True, metavar="DIR",
-                   help="output folder; one that holds this sweep's earlier runs resumes them")
+    p.add_argument("--out", type=_folder, metavar="DIR",
+                   help="output folder (required unless --dry-run); one that holds this sweep's earlier runs "
+                        "resumes them")
     p.add_argument("--force", action="store_true", help="delete an earlier sweep's files in --out first")
+    p.add_argument("--dry-run", action="store_true",
+                   help="check the sweep file against its scenario and list its points; run nothing")
     p.add_argument("--executor", choices=EXECUTORS, default="pool",
                    help="pool: processes on this machine (the default); dask: an existing Dask cluster")
     p.add_argument("--workers", type=whole_number(1, "a number of processes (1 or more)"), metavar="N",
@@ -436,6 +439,10 @@ def _sweep(args: argparse.Namespace) -> int:
     from harness.view.progress import count_bar
 
     spec = load_sweep(args.sweep_file)
+    if args.dry_run:
+        return _sweep_plan(spec, args.out or Path("."))
+    if args.out is None:
+        raise InputError("--out DIR is required (or --dry-run)")
     outcome = sweep(spec, args.out, make_executor(args.executor, args.workers, args.scheduler), force=args.force,
                     progress=None if args.quiet else count_bar)
     print(f"hil: {len(outcome.rows)} runs: {args.out / RESULTS_CSV}, {args.out / PAGE_HTML}")
@@ -443,6 +450,28 @@ def _sweep(args: argparse.Namespace) -> int:
         print(f"hil: error: {outcome.failed} runs failed twice; see {args.out / PAGE_HTML}", file=sys.stderr)
         return EXIT_FAILED
     return 0
+
+
+def _sweep_plan(spec, out: Path) -> int:
+    """hil sweep --dry-run: the sweep checked (:func:`harness.sweep.runner.plan_sweep`) and its points listed,
+    each axis's value as given and as the scenario gets it."""
+    from harness.sweep.runner import plan_sweep, run_key
+
+    plan = plan_sweep(spec, out)
+    sample = f"a random sample, seed {spec.seed}" if spec.sample == "random" else "a grid"
+    print(f"{spec.name}: {len(plan.points)} points ({sample}) x {len(plan.strategies)} strategies "
+          f"({', '.join(plan.strategies)}) = {len(plan.tasks)} lockstep runs of {plan.base.name}")
+    shown = LISTED_POINTS
+    for point in plan.points[:shown]:
+        given = dict(plan.tasks[run_key(point, plan.strategies[0])].overrides)
+        print(f"  {point.index:>6}  " + ", ".join(
+            f"{path}={value:g}" + (f" ({given[path]:g})" if given[path] != value else "") for path, value in point.values))
+    if len(plan.points) > shown:
+        print(f"  ... and {len(plan.points) - shown} more")
+    return 0
+
+
+LISTED_POINTS = 20  # hil sweep --dry-run: the points listed
 
 
 def _scenarios(args: argparse.Namespace) -> int:

@@ -232,6 +232,9 @@ def law_under_the_same_timing(run: EcuRun, used_tick: list[int], scenario, quant
 #: with their products in another order (a few ulps): a quantisation turned the other way by those would
 #: break the match, at odds of an ulp to a quantum a value
 REPLAY_RELATIVE = 1e-12
+#: ... and near zero (a speed or a torque that crosses it), an absolute floor in the value's unit (rad/s, N.m):
+#: a few ulps of the run's largest values (100 rad/s: 1.4e-14 an ulp)
+REPLAY_FLOOR = 1e-12
 
 
 def check_the_replay(run: EcuRun, replay: dict[str, np.ndarray]) -> None:
@@ -239,7 +242,7 @@ def check_the_replay(run: EcuRun, replay: dict[str, np.ndarray]) -> None:
     speed and reference as the ECU read them, the torque the plant applied over each period and the speed at
     each tick. The first difference is the defect's place: a feedback, reference or command conversion."""
     def first_difference(ours, theirs) -> str:
-        n = int(np.flatnonzero(~np.isclose(ours, theirs, rtol=REPLAY_RELATIVE, atol=REPLAY_RELATIVE))[0])
+        n = int(np.flatnonzero(~np.isclose(ours, theirs, rtol=REPLAY_RELATIVE, atol=REPLAY_FLOOR))[0])
         return f"at {n}: the run's {ours[n]!r}, the replay's {theirs[n]!r}"
 
     for column, ours in (("read_speed_rad_s", [row["speed_rad_s"] for row in run.log]),
@@ -250,7 +253,7 @@ def check_the_replay(run: EcuRun, replay: dict[str, np.ndarray]) -> None:
         if column in ("torque_applied_nm", "speed_rad_s"):  # every tick replayed (a command only up to the last one)
             assert len(theirs) == len(ours), f"{column}: the replay has {len(theirs)} values, the run {len(ours)}"
         ours = np.asarray(ours[:len(theirs)])
-        assert np.allclose(ours, theirs, rtol=REPLAY_RELATIVE, atol=REPLAY_RELATIVE), \
+        assert np.allclose(ours, theirs, rtol=REPLAY_RELATIVE, atol=REPLAY_FLOOR), \
             f"{column} {first_difference(ours, theirs)}"
 
 

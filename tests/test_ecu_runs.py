@@ -45,7 +45,7 @@ def shown(score: float | None) -> str:
 
 @pytest.mark.multiprocess
 @pytest.mark.parametrize("name", CASES)
-def test_a_stand_in_ecu_scores_as_the_native_law_under_the_same_timing_within_its_dbc_quantisation(
+def test_a_stand_in_ecu_is_the_native_law_replayed_on_its_own_timing_and_dbc_quanta(
         name, namespace, tmp_path):
     """Over udp_multicast, the stand-in in its own process: every check of tests/ecu_record.py; the native
     reference's own free-running run is printed beside (its timing is its own: not compared)."""

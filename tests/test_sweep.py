@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import select
 import shutil
 import signal
@@ -383,3 +384,15 @@ def test_a_sweep_of_another_kind_meets_ghoshal_s_eq_9_at_every_point(tmp_path):
         assert row["final_output_v"] == pytest.approx(5.0 + 1.25 / row["controller.k_lim"], abs=0.001 + 1e-9)
     page = (tmp_path / "out" / "sweep.md").read_text()
     assert "final_output" in page and "Espina" not in page  # its own kind's scores; no claim of the other paper
+
+
+def test_a_dry_run_lists_the_points_and_runs_nothing(tmp_path):
+    result = run_hil("sweep", str(ROOT / "examples" / "sweeps" / "espina_random_plant.toml"), "--dry-run",
+                     timeout_s=120)
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert lines[0].startswith("espina_random_plant: 40 points (a random sample, seed 20261223) x 2 strategies")
+    assert len(lines) == 1 + 20 + 1 and lines[-1] == "  ... and 20 more"
+    # the relative axis's factor, then in brackets the inertia the scenario gets (x Table I's 0.8e-3 kg.m^2)
+    factor, inertia = re.search(r"plant.motor.inertia_kg_m2=([0-9.e-]+) \(([0-9.e-]+)\)", lines[1]).groups()
+    assert float(inertia) == pytest.approx(float(factor) * TABLE1_INERTIA_KG_M2, rel=1e-5)
