@@ -75,6 +75,8 @@ class Executor:
 
     name = ""
     workers = 1
+    #: whether a task may start processes of its own (a kept frame log's writer: ``keep_files``)
+    children_allowed = True
 
     def run(self, fn: Callable[[Any], Any], tasks: Mapping[str, Any], retries: int = 1) -> Iterator[TaskOutcome]:
         raise NotImplementedError
@@ -203,6 +205,7 @@ class DaskCluster(Executor):
     """The Dask distributed cluster whose scheduler is at ``address`` (``tcp://127.0.0.1:8786``)."""
 
     name = "dask"
+    children_allowed = False  # Dask's workers are daemonic processes (multiprocessing refuses them children)
 
     def __init__(self, address: str, connect_timeout_s: float = DASK_CONNECT_TIMEOUT_S) -> None:
         try:

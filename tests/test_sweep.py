@@ -183,6 +183,10 @@ def test_a_dask_cluster_gives_the_pool_s_table_bit_for_bit(small_pool_sweep, tmp
         executor = make_executor("dask", scheduler=cluster.scheduler_address)
         assert isinstance(executor, DaskCluster) and executor.workers == 2
         outcome = sweep(spec, tmp_path / "out", executor)
+        kept = load_sweep(sweep_file(tmp_path, SMALL.replace("[settings]", "keep_files = true\n    [settings]"),
+                                     "kept.toml"))
+        with pytest.raises(SweepError, match="keep_files"):  # its workers may not start a frame-log writer
+            sweep(kept, tmp_path / "kept", make_executor("dask", scheduler=cluster.scheduler_address))
     assert outcome.complete and outcome.failed == 0
     assert (tmp_path / "out" / RESULTS_CSV).read_bytes() == (pool_out / RESULTS_CSV).read_bytes()
 
@@ -396,3 +400,25 @@ def test_a_dry_run_lists_the_points_and_runs_nothing(tmp_path):
     # the relative axis's factor, then in brackets the inertia the scenario gets (x Table I's 0.8e-3 kg.m^2)
     factor, inertia = re.search(r"plant.motor.inertia_kg_m2=([0-9.e-]+) \(([0-9.e-]+)\)", lines[1]).groups()
     assert float(inertia) == pytest.approx(float(factor) * TABLE1_INERTIA_KG_M2, rel=1e-5)
+
+
+def test_a_kept_run_is_hil_run_s_trace_and_frames(tmp_path):
+    """keep_files: a point's trace file is byte for byte, and its frame log frame for frame, what hil run writes
+    with the point's settings (docs/sweeps.md: "the same run, bit for bit, frames and trace included")."""
+    import can
+
+    path = sweep_file(tmp_path, SMALL.replace("[settings]", "keep_files = true\n    [settings]")
+                      .replace('strategies = ["clamp", "conditioned"]', 'strategies = ["conditioned"]')
+                      .replace("values = [0.7, 1.3]", "values = [1.3]"))
+    assert api.sweep(path, tmp_path / "out", workers=1).complete
+    kept = tmp_path / "out" / "runs" / "000000-conditioned"
+    overrides = {"scenario.duration_s": 0.09, INERTIA: 1.3 * TABLE1_INERTIA_KG_M2}
+    virtual_report("espina_table2_no_load", "conditioned", tmp_path / "run", overrides)
+    name = "trace_conditioned.csv"
+    assert (kept / name).read_bytes() == (tmp_path / "run" / name).read_bytes()
+
+    def frames(blf: Path) -> list[tuple]:
+        return [(m.arbitration_id, bytes(m.data), m.is_rx) for m in can.BLFReader(str(blf))]
+
+    ours, theirs = frames(kept / "frames_conditioned.blf"), frames(tmp_path / "run" / "frames_conditioned.blf")
+    assert len(ours) > 1000 and ours == theirs

@@ -283,6 +283,10 @@ def sweep(spec: SweepSpec, out: Path, executor: Executor, *, force: bool = False
     :class:`RunInterrupted`; the next invocation resumes. ``progress(total, done)``: a context manager that
     gives a function to call with each run done (:func:`harness.view.progress.count_bar`)."""
     with executor:
+        if spec.keep_files and not executor.children_allowed:
+            raise SweepError(f"{spec.path}: [sweep] keep_files: each run's frame log is written by a process of its "
+                             f"own, which {executor.name}'s workers may not start; run it on the pool, or give "
+                             "hil run a point's settings")
         plan = plan_sweep(spec, out)
         resumed = prepare_folder(plan, out, force)
         seconds_before = float(_earlier(out).get("seconds", 0.0)) if resumed else 0.0
