@@ -1,14 +1,15 @@
 """``hil sweep``: every point of a sweep file, each strategy a lockstep run, on an executor; one table, one page.
 
-What the output folder holds (:data:`SWEEP_FILES`):
+What the output folder holds (named in :mod:`harness.sweep.files`):
 
 - ``runs.jsonl``: the journal, one line a finished run, appended and synced as each run ends: what a
   killed sweep leaves, and what the next ``hil sweep`` of the same file into the same folder resumes from
   (the runs it holds are not run again; a failed run is).
 - ``results.csv``: the table, every point's values and every run's scores, in the sweep's order (points,
   then strategies); written at the end, and as far as it goes when a stop ends the sweep.
-- ``sweep.json``: the sweep file's sha256 and path, the base scenario and the base values of relative axes,
-  the seed, the executor, the counts, and the page's summary (the spreads, :mod:`harness.sweep.page`).
+- ``sweep.json``: the sweep file's sha256 and path, the base scenario's and its sha256 (a resume checks both),
+  the axes' base values, the seed, the executor, the counts, and the page's summary (the spreads,
+  :mod:`harness.sweep.page`).
 - ``sweep.html`` and ``sweep.md``: the page (INCOMPLETE until every run is in).
 
 A run's scores are the bench's (``hil run SCENARIO --set PATH=VALUE ...`` gives the same run, bit for bit,
