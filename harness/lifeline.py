@@ -50,6 +50,9 @@ def stop_signals_held(kept: list[int] | None = None) -> Iterator[None]:
         if kept is not None:
             while (info := signal.sigtimedwait(STOP_SIGNALS, 0)) is not None:
                 kept.append(info.si_signo)
+                handlers = signal.getsignal(info.si_signo)
+                if isinstance(handlers, StopHandlers):  # taken here: the caller acts on it as on one raised
+                    handlers.taken(info.si_signo)
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
@@ -71,7 +74,9 @@ class StopHandlers:
     only noted, so that they never cut that short (``docs/design.md``, "Stops")."""
 
     def __init__(self) -> None:
-        self.first: str | None = None
+        self.first: str | None = None    # the first stop signal's name: the reason, whenever it is raised
+        self._raised = threading.Event()  # its KeyboardInterrupt has been raised
+        self.resender: threading.Thread | None = None  # sends a stop that landed in a finalizer again
 
     def __call__(self, signum: int, frame: object) -> None:
         name = signal.Signals(signum).name
@@ -80,20 +85,36 @@ class StopHandlers:
             # one: keep it waiting here until the block ends.
             signal.pthread_kill(threading.get_ident(), signum)
             return
-        if self.first is None:
-            if _in_finalizer(frame):
-                # Python swallows an exception raised in a __del__ ("Exception ignored in"), and the stop with
-                # it (the property test of tests/test_stops.py found one in python-can's BusABC.__del__): the
-                # signal comes again a moment later, once the finalizer has returned.
-                resend = threading.Timer(RESEND_S, signal.pthread_kill, (threading.main_thread().ident, signum))
-                resend.daemon = True
+        if self._raised.is_set():
+            print(f"hil: {name}: stopping already (after {self.first}); writing what the run has", file=sys.stderr,
+                  flush=True)
+            return
+        if _in_finalizer(frame):
+            # Python swallows an exception raised in a __del__ ("Exception ignored in"), and the stop with it
+            # (the property test of tests/test_stops.py found one in python-can's BusABC.__del__): the first
+            # stop is noted as the reason now, and raised once out of the finalizer, at the next stop signal:
+            # another one's, or this one's, sent again every RESEND_S until it is raised (a single resend could
+            # land in a finalizer too).
+            if self.first is None:
+                self.first = name
+                self.resender = threading.Thread(target=self._resend, args=(threading.main_thread().ident, signum),
+                                                 name="hil-stop-resend", daemon=True)
                 with stop_signals_held():  # the thread inherits the mask: no stop signal is ever delivered to it
-                    resend.start()
-                return
-            self.first = name
-            raise KeyboardInterrupt() if signum == signal.SIGINT else KeyboardInterrupt(f"signal {name}")
-        print(f"hil: {name}: stopping already (after {self.first}); writing what the run has", file=sys.stderr,
-              flush=True)
+                    self.resender.start()
+            return
+        self.first = self.first or name
+        self._raised.set()
+        raise KeyboardInterrupt() if self.first == "SIGINT" else KeyboardInterrupt(f"signal {self.first}")
+
+    def taken(self, signum: int) -> None:
+        """A stop signal taken off the queue while held (:func:`stop_signals_held`'s ``kept``): the stop is
+        acted on as if raised, and a resend no longer needed."""
+        self.first = self.first or signal.Signals(signum).name
+        self._raised.set()
+
+    def _resend(self, thread_id: int, signum: int) -> None:
+        while not self._raised.wait(RESEND_S):
+            signal.pthread_kill(thread_id, signum)
 
     def install(self) -> None:
         for signum in STOP_SIGNALS:

@@ -474,3 +474,29 @@ def test_a_stop_that_lands_in_a_finalizer_is_delivered_again():
         assert stops.first == "SIGHUP"
     finally:
         signal.signal(signal.SIGHUP, previous)
+
+
+def test_the_first_stop_is_the_reason_though_it_landed_in_a_finalizer():
+    """Found by the property test above (CI, 2026-12-23): SIGINT and SIGTERM sent together both landed in
+    python-can's ``BusABC.__del__`` (the clock's collection at a run's start); a SIGHUP a moment later was
+    raised first and became the reason. The first stop is the reason, whenever it is raised."""
+    import sys
+
+    from harness.lifeline import StopHandlers
+
+    stops = StopHandlers()
+    saved = {signum: signal.signal(signum, stops) for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    try:
+        class Finalized:
+            def __del__(self):  # what the interpreter does when both land here
+                stops(signal.SIGINT, sys._getframe())
+                stops(signal.SIGTERM, sys._getframe())
+
+        with pytest.raises(KeyboardInterrupt) as raised:
+            Finalized()
+            stops(signal.SIGHUP, sys._getframe())  # the next stop, outside the finalizer: raises the first's
+        assert str(raised.value) == "" and stops.first == "SIGINT"  # Ctrl-C's own: "interrupted by the user"
+        stops.resender.join()  # raised: it sends no more (one it sent meanwhile is only noted)
+    finally:
+        for signum, handler in saved.items():
+            signal.signal(signum, handler)
