@@ -62,6 +62,11 @@ EXIT_STATUSES = ("exit status: 0 all went well; 1 a failure (the bus, the contro
                  "6 a criterion of the scenario's [criteria] failed; 130 interrupted (the first that applies)")
 
 
+SWEEP_EXIT_STATUSES = ("exit status: 0 every run is in (a run that faulted or did not complete is a result); 1 a "
+                       "run failed twice (in the table with its error); 2 bad input; 130 interrupted (the same "
+                       "command resumes)")
+
+
 def _parser(argv: list[str]) -> argparse.ArgumentParser:
     """hil's parser, with the arguments of the subcommand ``argv`` names (its first word that is not an
     option: hil's own options take no value) and only the names and help of the others."""
@@ -76,7 +81,8 @@ def _parser(argv: list[str]) -> argparse.ArgumentParser:
     named = next((word for word in argv if not word.startswith("-")), None)
     for name, (help_text, description) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=description or help_text,
-                           epilog=EXIT_STATUSES if name in ("run", "compare", "plant") else None)
+                           epilog=EXIT_STATUSES if name in ("run", "compare", "plant") else
+                           SWEEP_EXIT_STATUSES if name == "sweep" else None)
         if name == named:
             ARGUMENTS[name](p)
     return parser
