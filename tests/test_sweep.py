@@ -7,6 +7,7 @@ overrides, conftest.virtual_report): a sweep's point must be that run, bit for b
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -231,8 +232,10 @@ def test_a_worker_ends_with_its_bench_even_when_the_stop_signals_are_held(tmp_pa
     try:
         deadline = time.monotonic() + 120
         while not (marks := list(tmp_path.glob("worker-*"))):
-            assert bench.poll() is None and time.monotonic() < deadline, "the worker never started its task"
-            time.sleep(0.05)  # polling for a file: its creation has no event to wait on
+            assert time.monotonic() < deadline, "the worker never started its task"
+            with contextlib.suppress(subprocess.TimeoutExpired):  # between two looks at the folder, over at once
+                bench.wait(timeout=0.05)                           # if the bench ends (the assert below says so)
+            assert bench.returncode is None, "the bench ended before its worker started its task"
         worker = int(marks[0].name.split("-")[1])
         pidfd = os.pidfd_open(worker)
         bench.kill()
