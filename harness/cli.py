@@ -522,7 +522,26 @@ def _logging_to_stderr(level: int):
 
 
 def main(argv: list[str] | None = None) -> int:
-    StopHandlers().install()
+    handlers = StopHandlers()
+    handlers.install()
+    try:
+        status = _command(argv)
+    finally:
+        unraised = handlers.settle()
+        # Done: a stop signal now would only cut the exit short. Ignored, process-wide: as Python ends it puts
+        # the default action back for a signal whose handler is a Python function, and a SIGTERM or SIGHUP
+        # delivered to any thread then (the kernel picks one that does not block it) killed hil and changed
+        # its exit status; an ignored signal stays ignored (the property test of tests/test_stops.py).
+        for signum in STOP_SIGNALS:
+            signal.signal(signum, signal.SIG_IGN)
+    if unraised is not None and status == 0:  # a stop noted in a finalizer as the command ended, never raised
+        print(f"hil: interrupted ({unraised})", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return status
+
+
+def _command(argv: list[str] | None) -> int:
+    """hil's command line, run: its exit status (:data:`EXIT_STATUSES`)."""
     try:
         argv = sys.argv[1:] if argv is None else argv
         args = _parser(argv).parse_args(argv)
@@ -550,13 +569,6 @@ def main(argv: list[str] | None = None) -> int:
             for line in str(err).splitlines() or [""]:  # a mapping file's mistakes: a line each
                 print(f"hil: error: {line}", file=sys.stderr)
         return EXIT_USAGE if isinstance(err, InputError) else EXIT_FAILED
-    finally:
-        # Done: a stop signal now would only cut the exit short. Ignored, process-wide: as Python ends it puts
-        # the default action back for a signal whose handler is a Python function, and a SIGTERM or SIGHUP
-        # delivered to any thread then (the kernel picks one that does not block it) killed hil and changed
-        # its exit status; an ignored signal stays ignored (the property test of tests/test_stops.py).
-        for signum in STOP_SIGNALS:
-            signal.signal(signum, signal.SIG_IGN)
 
 
 if __name__ == "__main__":

@@ -262,9 +262,10 @@ class DaskCluster(Executor):
 def _dask_error(future) -> str:
     """A failed Dask future's error as one line (a cancelled one has no exception to give)."""
     try:
-        return describe_error(future.exception())
-    except Exception as err:  # distributed raises CancelledError, and others, for a task it lost
-        return f"the cluster gave no result ({future.status}: {describe_error(err)})"
+        err = future.exception()
+    except Exception as lost:  # distributed may raise for a task it lost
+        err = lost
+    return describe_error(err) if err is not None else f"the cluster gave no result (the task {future.status})"
 
 
 def make_executor(name: str = "pool", workers: int | None = None, scheduler: str | None = None) -> Executor:

@@ -71,12 +71,20 @@ def _in_finalizer(frame) -> bool:
 class StopHandlers:
     """SIGINT (Ctrl-C), SIGTERM and SIGHUP: the first is raised as KeyboardInterrupt (Ctrl-C's own, or one
     naming the signal), which stops the run and writes what it has (``harness.bench``); the next ones are
-    only noted, so that they never cut that short (``docs/design.md``, "Stops")."""
+    only noted, so that they never cut that short (``docs/design.md``, "Stops").
+
+    Python swallows an exception raised in a ``__del__`` ("Exception ignored in"), and the stop with it (the
+    property test of tests/test_stops.py found them in python-can's ``BusABC.__del__``): a stop that lands in
+    one is noted as the reason there, and raised at the next stop signal, another one's or its own, which a
+    thread started by :meth:`install` sends again every :data:`RESEND_S` until it is (one resend could land in
+    a finalizer too). :meth:`settle` ends that thread, and says whether a stop was noted and never raised."""
 
     def __init__(self) -> None:
         self.first: str | None = None    # the first stop signal's name: the reason, whenever it is raised
-        self._raised = threading.Event()  # its KeyboardInterrupt has been raised
-        self.resender: threading.Thread | None = None  # sends a stop that landed in a finalizer again
+        self._raised = threading.Event()  # the stop is raised (or taken: :meth:`taken`), or the handlers settled
+        self._noted = threading.Event()   # a stop landed in a finalizer: the resender sends it again
+        self._noted_signum = 0
+        self._resender: threading.Thread | None = None
 
     def __call__(self, signum: int, frame: object) -> None:
         name = signal.Signals(signum).name
@@ -90,35 +98,49 @@ class StopHandlers:
                   flush=True)
             return
         if _in_finalizer(frame):
-            # Python swallows an exception raised in a __del__ ("Exception ignored in"), and the stop with it
-            # (the property test of tests/test_stops.py found one in python-can's BusABC.__del__): the first
-            # stop is noted as the reason now, and raised once out of the finalizer, at the next stop signal:
-            # another one's, or this one's, sent again every RESEND_S until it is raised (a single resend could
-            # land in a finalizer too).
             if self.first is None:
-                self.first = name
-                self.resender = threading.Thread(target=self._resend, args=(threading.main_thread().ident, signum),
-                                                 name="hil-stop-resend", daemon=True)
-                with stop_signals_held():  # the thread inherits the mask: no stop signal is ever delivered to it
-                    self.resender.start()
+                self.first, self._noted_signum = name, signum
+                self._noted.set()
             return
         self.first = self.first or name
         self._raised.set()
-        raise KeyboardInterrupt() if self.first == "SIGINT" else KeyboardInterrupt(f"signal {self.first}")
+        raise interruption(self.first)
 
     def taken(self, signum: int) -> None:
         """A stop signal taken off the queue while held (:func:`stop_signals_held`'s ``kept``): the stop is
-        acted on as if raised, and a resend no longer needed."""
+        acted on as if raised, and no longer sent again."""
         self.first = self.first or signal.Signals(signum).name
         self._raised.set()
 
-    def _resend(self, thread_id: int, signum: int) -> None:
-        while not self._raised.wait(RESEND_S):
-            signal.pthread_kill(thread_id, signum)
-
     def install(self) -> None:
+        """These handlers for the stop signals, and the thread that sends a stop noted in a finalizer again
+        (started here, not in a handler: a thread's start takes a lock that a finalizer may run under)."""
         for signum in STOP_SIGNALS:
             signal.signal(signum, self)
+        self._resender = threading.Thread(target=self._resend, args=(threading.main_thread().ident,),
+                                          name="hil-stop-resend", daemon=True)
+        with stop_signals_held():  # the thread inherits the mask: no stop signal is ever delivered to it
+            self._resender.start()
+
+    def settle(self) -> str | None:
+        """Stop sending a noted stop again (the handlers are about to go); the stop's reason if one was noted
+        and never raised (the program must still stop), else None."""
+        unraised = self.first if self.first is not None and not self._raised.is_set() else None
+        self._raised.set()
+        self._noted.set()
+        if self._resender is not None:
+            self._resender.join()
+        return unraised
+
+    def _resend(self, thread_id: int) -> None:
+        self._noted.wait()
+        while not self._raised.wait(RESEND_S):
+            signal.pthread_kill(thread_id, self._noted_signum)
+
+
+def interruption(reason: str) -> KeyboardInterrupt:
+    """The KeyboardInterrupt :class:`StopHandlers` raises for a stop named ``reason`` (``"SIGTERM"``)."""
+    return KeyboardInterrupt() if reason == "SIGINT" else KeyboardInterrupt(f"signal {reason}")
 
 
 @contextmanager
@@ -132,9 +154,17 @@ def stops_raised() -> Iterator[None]:
         yield
         return
     saved = {signum: signal.getsignal(signum) for signum in STOP_SIGNALS}
-    StopHandlers().install()
+    handlers = StopHandlers()
+    handlers.install()
     try:
         yield
+    except BaseException:
+        handlers.settle()
+        raise
+    else:
+        unraised = handlers.settle()
+        if unraised is not None:  # noted in a finalizer at the block's very end: the stop is not lost
+            raise interruption(unraised)
     finally:
         for signum, handler in saved.items():
             signal.signal(signum, handler)

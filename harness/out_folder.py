@@ -9,6 +9,7 @@ which deletes those files and nothing else (the user's own files stay).
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -63,8 +64,11 @@ def prepare(folder: Path, force: bool = False, needed_bytes: int = 0) -> None:
 
 
 def write_whole(path: Path, text: str) -> None:
-    """``text`` into ``path``, whole or not at all: written beside it (``.partial``), then renamed over it, so
-    that a reader, or a bench killed meanwhile, never sees half a file."""
+    """``text`` into ``path``, whole or not at all: written beside it (``.partial``) and synced, then renamed over
+    it, so that a reader, or a bench killed meanwhile, never sees half a file."""
     partial = path.with_name(path.name + ".partial")
-    partial.write_text(text)
+    with partial.open("w") as file:
+        file.write(text)
+        file.flush()
+        os.fsync(file.fileno())  # on the disk before the rename: a power cut leaves the old file or the new
     partial.replace(path)

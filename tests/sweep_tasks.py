@@ -44,12 +44,15 @@ def square(x: int) -> int:
 
 
 def holds_the_stop_signals(folder: Path) -> None:
-    """Block the stop signals (as a run's write-up does, harness.lifeline.stop_signals_held), say so with a file
-    named after this worker's pid, then wait for the end of the world: only the worker's lifeline ends it."""
+    """Block the stop signals (as a run's write-up does, harness.lifeline.stop_signals_held) and ignore SIGTERM
+    (the parent-death signal, which another thread could take), say so with a file named after this worker's
+    pid, then wait for the end of the world: only the lifeline thread, on the bench's sentinel, ends it."""
+    import signal
     import threading
 
     from harness.lifeline import stop_signals_held
 
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     with stop_signals_held():
         (folder / f"worker-{os.getpid()}").touch()
         threading.Event().wait()

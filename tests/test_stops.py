@@ -462,7 +462,8 @@ def test_a_stop_that_lands_in_a_finalizer_is_delivered_again():
     from harness.lifeline import StopHandlers
 
     stops = StopHandlers()
-    previous = signal.signal(signal.SIGHUP, stops)
+    saved = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    stops.install()
     try:
         class Finalized:
             def __del__(self):
@@ -473,7 +474,9 @@ def test_a_stop_that_lands_in_a_finalizer_is_delivered_again():
             threading.Event().wait(30)  # the signal sent again ends this wait
         assert stops.first == "SIGHUP"
     finally:
-        signal.signal(signal.SIGHUP, previous)
+        assert stops.settle() is None  # raised: nothing left unraised
+        for signum, handler in saved.items():
+            signal.signal(signum, handler)
 
 
 def test_the_first_stop_is_the_reason_though_it_landed_in_a_finalizer():
@@ -485,7 +488,8 @@ def test_the_first_stop_is_the_reason_though_it_landed_in_a_finalizer():
     from harness.lifeline import StopHandlers
 
     stops = StopHandlers()
-    saved = {signum: signal.signal(signum, stops) for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    saved = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    stops.install()
     try:
         class Finalized:
             def __del__(self):  # what the interpreter does when both land here
@@ -496,7 +500,27 @@ def test_the_first_stop_is_the_reason_though_it_landed_in_a_finalizer():
             Finalized()
             stops(signal.SIGHUP, sys._getframe())  # the next stop, outside the finalizer: raises the first's
         assert str(raised.value) == "" and stops.first == "SIGINT"  # Ctrl-C's own: "interrupted by the user"
-        stops.resender.join()  # raised: it sends no more (one it sent meanwhile is only noted)
     finally:
+        assert stops.settle() is None  # its resender ends (one it sent meanwhile was only noted)
         for signum, handler in saved.items():
             signal.signal(signum, handler)
+
+
+def test_a_stop_noted_in_a_finalizer_at_a_block_s_end_is_raised_as_the_block_ends():
+    """A stop that lands in a finalizer as :func:`harness.lifeline.stops_raised`'s block ends (before its resend
+    comes) is not lost: the block raises it, and leaves no resender behind with the program's own handlers."""
+    import sys
+    import threading
+
+    from harness.lifeline import stops_raised
+
+    with pytest.raises(KeyboardInterrupt, match="signal SIGTERM"):
+        with stops_raised():
+            stops = signal.getsignal(signal.SIGTERM)
+
+            class Finalized:
+                def __del__(self):
+                    stops(signal.SIGTERM, sys._getframe())
+
+            Finalized()
+    assert not any(thread.name == "hil-stop-resend" for thread in threading.enumerate())

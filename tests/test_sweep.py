@@ -249,8 +249,16 @@ def test_a_worker_ends_with_its_bench_even_when_the_stop_signals_are_held(tmp_pa
             bench.wait()
 
 
-#: Six runs of Table II's whole step, one worker: a signal after the first or second run's line lands while
-#: more than a second of runs is left, on any machine (a run takes about half a second of CPU).
+def _stop_the_worker(bench: HilProcess) -> int:
+    """Note the bench's children, and stop (SIGSTOP) its one pool worker: no run ends until it is continued."""
+    bench.look()
+    workers = [child.pid for child in bench.children if "spawn_main" in child.command]
+    assert len(workers) == 1, bench.children
+    os.kill(workers[0], signal.SIGSTOP)
+    return workers[0]
+
+
+#: Six runs of Table II's whole step, one worker (stopped while the bench is signalled: _stop_the_worker).
 RESUMABLE = """
     [sweep]
     scenario = "espina_table2_no_load"
@@ -278,13 +286,13 @@ def test_a_killed_sweep_resumes_without_redoing_its_finished_runs(tmp_path, resu
     out = tmp_path / "out"
     bench = HilProcess(["sweep", str(path), "--out", str(out), "--workers", "1"])
     bench.wait_for_line("sweep: 2/6 runs")
-    bench.look()
-    assert any("spawn_main" in child.command for child in bench.children)  # its worker
+    worker = _stop_the_worker(bench)  # no run ends meanwhile, however slowly the test goes on
     bench.send(signal.SIGKILL)
+    os.kill(worker, signal.SIGCONT)
     status, _ = bench.finish()  # fails if the worker outlived it
     assert status == -signal.SIGKILL
     before = read_journal(out)
-    assert 2 <= len(before) < 6
+    assert 2 <= len(before) <= 3  # the two the line counted, and the one the worker may have sent meanwhile
     result = run_hil("sweep", str(path), "--out", str(out), "--workers", "1", timeout_s=300)
     assert result.returncode == 0, result.stderr
     assert f"{len(before)} of 6 runs are in" in result.stderr
@@ -299,8 +307,9 @@ def test_a_sigterm_leaves_the_table_and_an_incomplete_page_then_resumes(tmp_path
     out = tmp_path / "out"
     bench = HilProcess(["sweep", str(path), "--out", str(out), "--workers", "1"])
     bench.wait_for_line("sweep: 1/6 runs")
-    bench.look()
+    worker = _stop_the_worker(bench)
     bench.send(signal.SIGTERM)
+    os.kill(worker, signal.SIGCONT)  # the bench has stopped taking results: it ends the worker
     status, stderr = bench.finish()
     assert status == 130, stderr
     assert "the same command resumes" in stderr
@@ -425,3 +434,20 @@ def test_a_kept_run_is_hil_run_s_trace_and_frames(tmp_path):
 
     ours, theirs = frames(kept / "frames_conditioned.blf"), frames(tmp_path / "run" / "frames_conditioned.blf")
     assert len(ours) > 1000 and ours == theirs
+
+
+def test_a_folder_with_a_sweep_s_names_but_no_sweep_json_is_not_emptied(tmp_path):
+    """Files under a sweep's names (results.csv, runs/) but no sweep.json: another program's, or a sweep's that
+    lost its identity. Refused, and nothing deleted, unless --force; an empty runs/ alone (a sweep killed as it
+    started) is no obstacle."""
+    out = tmp_path / "out"
+    (out / "runs").mkdir(parents=True)
+    (out / "runs" / "mine.txt").write_text("a user's file")
+    (out / "results.csv").write_text("a user's table")
+    path = sweep_file(tmp_path, SMALL)
+    result = run_hil("sweep", str(path), "--out", str(out), timeout_s=120)
+    assert result.returncode == 2 and "no sweep.json" in result.stderr, result.stderr
+    assert (out / "runs" / "mine.txt").exists() and (out / "results.csv").read_text() == "a user's table"
+    empty = tmp_path / "empty"
+    (empty / "runs").mkdir(parents=True)
+    assert api.sweep(path, empty, workers=1).complete

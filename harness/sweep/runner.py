@@ -163,7 +163,7 @@ def read_journal(out: Path) -> dict[str, dict[str, Any]]:
     """The runs a sweep into ``out`` finished, by run key (a last line cut short by a kill is skipped)."""
     records: dict[str, dict[str, Any]] = {}
     try:
-        lines = (out / JOURNAL).read_text().splitlines()
+        lines = _lines(out / JOURNAL)
     except FileNotFoundError:
         return records
     for line in lines:
@@ -173,6 +173,12 @@ def read_journal(out: Path) -> dict[str, dict[str, Any]]:
         except (json.JSONDecodeError, KeyError, TypeError):
             continue
     return records
+
+
+def _lines(path: Path) -> list[str]:
+    """The whole lines of ``path`` (a last one without its newline is one a kill cut short: not one)."""
+    text = path.read_text()
+    return text.splitlines() if text.endswith("\n") else text.splitlines()[:-1]
 
 
 def _open_journal(path: Path):
@@ -199,15 +205,18 @@ def _record(key: str, task: RunTask, point: Point, run: StrategyRun | None, erro
 
 def prepare_folder(plan: SweepPlan, out: Path, force: bool) -> bool:
     """Make ``out`` ready; True if it holds this sweep's earlier runs to resume from. InputError (one line) if
-    it holds another sweep's (another sweep file's sha256, or its base scenario's since: a mixed table), unless
-    ``force`` (they are deleted). A folder whose sweep never wrote its journal starts afresh."""
+    it holds another sweep's (another sweep file's sha256, or its base scenario's since: a mixed table), or a
+    sweep's files without sweep.json, unless ``force`` (they are deleted)."""
     where = f"--out {out}"
     if out.exists() and not out.is_dir():
         raise InputError(f"{where}: a file, not a folder")
     kept = [out / name for name in SWEEP_FILES if (out / name).exists()]
     earlier = _earlier(out)
-    if kept and not force and not earlier and not read_journal(out):
-        force = True  # a sweep stopped before its first run left nothing to resume
+    if kept == [out / RUNS_FOLDER] and not any(kept[0].iterdir()):
+        kept = []  # a sweep killed as it started: nothing of it to resume, nothing of anyone's to delete
+    if kept and not force and not earlier:
+        raise InputError(f"{where}: holds a sweep's files but no {SWEEP_JSON} (another program's, or a sweep's whose "
+                         f"{SWEEP_JSON} is lost); give a new folder, or --force to delete them")
     if kept and not force:
         same = (earlier.get("sweep_sha256"), earlier.get("scenario_sha256")) == (plan.spec.sha256, plan.base.sha256)
         if not same:
@@ -308,9 +317,9 @@ def sweep(spec: SweepSpec, out: Path, executor: Executor, *, force: bool = False
             with stops_raised(), _open_journal(out / JOURNAL) as journal, (progress or _no_progress)(
                     len(plan.tasks), len(records)) as advance:
                 for outcome in executor.run(run_task, todo):
-                    record = _record(outcome.key, plan.tasks[outcome.key], points_by_key[outcome.key],
-                                     outcome.result, outcome.error, outcome.attempts)
                     with stop_signals_held():  # a line is whole or absent, and in the table if in the journal
+                        record = _record(outcome.key, plan.tasks[outcome.key], points_by_key[outcome.key],
+                                         outcome.result, outcome.error, outcome.attempts)
                         journal.write(json.dumps(record).encode() + b"\n")
                         journal.flush()
                         os.fsync(journal.fileno())
