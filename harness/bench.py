@@ -41,7 +41,7 @@ from harness.lifeline import start_resource_tracker, stop_signals_held
 from harness.loop.lockstep import LockstepClock
 from harness.loop.realtime import RealtimeClock
 from harness.loop.side import LoopSide
-from harness.record.frame_log import FrameLogWriter, UncountedFrameLog
+from harness.record.frame_log import FrameLogWriter, UnkeptFrameLog
 from harness.record.timing import not_held
 from harness.record.trace import SpilledColumn, Trace, read_trace_csv
 from harness.report import PAGE_NAME, UNFINISHED, StrategyRun, build_report, write_reports
@@ -109,7 +109,7 @@ def run_strategy(scenario, strategy: str, out_dir: Path, options: BusOptions, co
     cpus = plan_cpus() if mode == "realtime" else None
     busy_poll = cpus is not None and controller_mode != "thread"
     kept: list[int] = []  # stop signals held back while the run was written up
-    frame_log = frame_writer.open(out_dir / files["frames"]) if keep_files else UncountedFrameLog()
+    frame_log = frame_writer.open(out_dir / files["frames"]) if keep_files else UnkeptFrameLog()
     record: FaultRecord | None = None
     if scenario.faults:
         files["faults"] = f"faults_{strategy}.csv"

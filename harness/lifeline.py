@@ -158,16 +158,12 @@ def stops_raised() -> Iterator[None]:
     handlers.install()
     try:
         yield
-    except BaseException:
-        handlers.settle()
-        raise
-    else:
-        unraised = handlers.settle()
-        if unraised is not None:  # noted in a finalizer at the block's very end: the stop is not lost
-            raise interruption(unraised)
     finally:
+        unraised = handlers.settle()
         for signum, handler in saved.items():
             signal.signal(signum, handler)
+    if unraised is not None:  # noted in a finalizer at the block's very end (and not raised): not lost
+        raise interruption(unraised)
 
 
 def leave_process_group(handlers: dict[int, object]) -> int:

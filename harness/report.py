@@ -155,8 +155,10 @@ def display_unit(key: str, unit: str) -> tuple[str, str, float]:
     return key, unit, 1.0
 
 
-def _finite(value: Any) -> float | None:
-    return float(value) if isinstance(value, (int, float)) and math.isfinite(value) else None
+def finite(value: Any) -> float | None:
+    """``value`` as a float if it is a finite number (not a boolean), else None: a score that is defined."""
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) \
+        and math.isfinite(value) else None
 
 
 def score_rows(report: Mapping[str, Any], defined_only: bool = False) -> list[ScoreRow]:
@@ -171,7 +173,7 @@ def score_rows(report: Mapping[str, Any], defined_only: bool = False) -> list[Sc
         label, shown_unit, scale = display_unit(key, unit)
         cells = []
         for strategy, result in report["results"].items():
-            ours, paper = _finite(result.get(key)), _finite((result.get("paper") or {}).get(key))
+            ours, paper = finite(result.get(key)), finite((result.get("paper") or {}).get(key))
             ours = None if ours is None else ours * scale
             paper = None if paper is None else paper * scale
             deviation = ours - paper if ours is not None and paper is not None else None

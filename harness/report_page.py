@@ -72,20 +72,20 @@ def page_html(kind: LoopKind, report: Mapping[str, Any], out_dir: Path, figures:
     scenario = report["scenario"]
     verdict = status(report)
     title = f"{scenario['name']}: {scenario['description']}" + ("" if verdict == "complete" else f" ({verdict})")
-    parts = [f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{_e(title)}</title>"
-             f"<style>{STYLE}</style></head><body>", f"<h1>{_e(title)}</h1>", _header(report, out_dir)]
+    parts = [f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{escape(title)}</title>"
+             f"<style>{STYLE}</style></head><body>", f"<h1>{escape(title)}</h1>", _header(report, out_dir)]
     if verdict == "runs not finished":
         again = "; the bench writes this page again once they have" if report["stopped"] == UNFINISHED else ""
-        parts.append(f"<p class=\"banner pending\" id=\"status\">The runs have not finished ({_e(report['stopped'])})"
+        parts.append(f"<p class=\"banner pending\" id=\"status\">The runs have not finished ({escape(report['stopped'])})"
                      f"{again}.</p>")
     elif verdict != "complete":
         why = [*run_notes(report), *([f"stopped: {report['stopped']}"] if report.get("stopped") else [])]
         parts.append(f"<div class=\"banner\" id=\"status\"><strong>{verdict}</strong><ul>"
-                     + "".join(f"<li>{_e(line)}</li>" for line in why) + "</ul></div>")
+                     + "".join(f"<li>{escape(line)}</li>" for line in why) + "</ul></div>")
     if report["results"]:
-        parts += [f"<h2>{_e(_table_title(report))}</h2>", _kind_table(kind, report)]
+        parts += [f"<h2>{escape(_table_title(report))}</h2>", _kind_table(kind, report)]
         if report["paper"].get("shows"):
-            parts.append(f"<p>The paper shows: {_e(report['paper']['shows'])}</p>")
+            parts.append(f"<p>The paper shows: {escape(report['paper']['shows'])}</p>")
         parts.append(_event_tables(kind, report))
     parts += [figure_html(figure) for figure in figures]
     if report["results"]:
@@ -97,16 +97,17 @@ def page_html(kind: LoopKind, report: Mapping[str, Any], out_dir: Path, figures:
 def figure_html(figure: PageFigure) -> str:
     """A figure as the page shows it: its title, the PNG inlined as base64 (nothing fetched), its caption."""
     encoded = base64.b64encode(png_bytes(figure.figure)).decode("ascii")
-    return (f"<figure class=\"plot\"><h2>{_e(figure.title)}</h2><img alt=\"{_e(figure.title)}\" "
-            f"src=\"data:image/png;base64,{encoded}\"><figcaption>{_e(figure.caption)}</figcaption></figure>")
+    return (f"<figure class=\"plot\"><h2>{escape(figure.title)}</h2><img alt=\"{escape(figure.title)}\" "
+            f"src=\"data:image/png;base64,{encoded}\"><figcaption>{escape(figure.caption)}</figcaption></figure>")
 
 
-def _e(text: Any) -> str:
+def escape(text: Any) -> str:
+    """``text`` for an HTML page (quotes too: it goes into attributes)."""
     return html.escape(str(text), quote=True)
 
 
 def _link(name: str, out_dir: Path) -> str:
-    return f"<a href=\"{_e(name)}\">{_e(name)}</a>" if (out_dir / name).exists() else f"{_e(name)} (not written)"
+    return f"<a href=\"{escape(name)}\">{escape(name)}</a>" if (out_dir / name).exists() else f"{escape(name)} (not written)"
 
 
 def _header(report: Mapping[str, Any], out_dir: Path) -> str:
@@ -114,16 +115,16 @@ def _header(report: Mapping[str, Any], out_dir: Path) -> str:
     bus = report["bus"]
     files = [name for result in report["results"].values() for name in result.get("files", {}).values()]
     rows = [
-        ("scenario", f"{scenario['name']} (<code>{_e(scenario['path'])}</code>, sha256 {scenario['sha256'][:12]})"
-         + ("; overridden: " + ", ".join(f"<code>{_e(k)} = {_e(repr(v))}</code>" for k, v in scenario["overrides"].items())
+        ("scenario", f"{scenario['name']} (<code>{escape(scenario['path'])}</code>, sha256 {scenario['sha256'][:12]})"
+         + ("; overridden: " + ", ".join(f"<code>{escape(k)} = {escape(repr(v))}</code>" for k, v in scenario["overrides"].items())
             if scenario.get("overrides") else "")),
-        ("source", _e(scenario["source"])),
-        ("mode", f"{_e(report['mode'])}, control period {scenario['control_period_s'] * 1e6:g} us, command delay "
+        ("source", escape(scenario["source"])),
+        ("mode", f"{escape(report['mode'])}, control period {scenario['control_period_s'] * 1e6:g} us, command delay "
                  f"{scenario['command_delay_periods']} period(s)"),
-        ("bus", f"{_e(bus['interface'])} {_e(bus['channel'])}"),
-        ("controller", _e(report["controller"])),
+        ("bus", f"{escape(bus['interface'])} {escape(bus['channel'])}"),
+        ("controller", escape(report["controller"])),
         ("complete", ("yes" if report["complete"] else "<span class=\"fail\">no</span>")
-         + (f"; stopped: {_e(report['stopped'])}" if report.get("stopped") else "")),
+         + (f"; stopped: {escape(report['stopped'])}" if report.get("stopped") else "")),
         ("criteria", "none" if report.get("passed") is None else
          "all held" if report["passed"] else "<span class=\"fail\">some failed</span>"),
         ("files", ", ".join(_link(name, out_dir) for name in ["report.md", "report.json", *files, "trace.rrd"])),
@@ -139,12 +140,12 @@ def _table_title(report: Mapping[str, Any]) -> str:
 def _kind_table(kind: LoopKind, report: Mapping[str, Any]) -> str:
     """The kind's table (report.md's and hil's: ``LoopKind.table_rows``), the runs' marks in its header."""
     results = report["results"]
-    head = "".join(f"<th{' class=fail' if run_marks(r) else ''}>{_e(name + run_marks(r))}</th>"
+    head = "".join(f"<th{' class=fail' if run_marks(r) else ''}>{escape(name + run_marks(r))}</th>"
                    for name, r in results.items())
     body = kind.table_rows(results, report["paper"])
     if any(result.get("criteria") for result in results.values()):
         body.append(["criteria", *(criteria_verdict(result) for result in results.values())])
-    rows = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in row) + "</tr>" for row in body)
+    rows = "".join("<tr>" + "".join(f"<td>{escape(c)}</td>" for c in row) + "</tr>" for row in body)
     return f"<table class=\"kind\"><tr><th></th>{head}</tr>{rows}</table>"
 
 
@@ -154,21 +155,21 @@ def _event_tables(kind: LoopKind, report: Mapping[str, Any]) -> str:
     if not tables:
         return ""
     results = report["results"]
-    head = "".join(f"<th>{_e(name + run_marks(r))}</th>" for name, r in results.items())
+    head = "".join(f"<th>{escape(name + run_marks(r))}</th>" for name, r in results.items())
     parts = ["<h2>Events</h2><p>Every reference and load step, each scored over its window (up to the next "
              "event): a reference step as the table above, a load step by its speed dip, its recovery time into "
              "the recovery band and its IAE.</p>"]
     for i, (title, rows) in enumerate(tables):
-        body = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in row) + "</tr>" for row in rows)
-        parts.append(f"<h3>{_e(title)}</h3><table class=\"event\" id=\"event-{i + 1}\"><tr><th></th>{head}</tr>"
+        body = "".join("<tr>" + "".join(f"<td>{escape(c)}</td>" for c in row) + "</tr>" for row in rows)
+        parts.append(f"<h3>{escape(title)}</h3><table class=\"event\" id=\"event-{i + 1}\"><tr><th></th>{head}</tr>"
                      f"{body}</table>")
     return "\n".join(parts)
 
 
 def _scores_table(report: Mapping[str, Any]) -> str:
     results = report["results"]
-    head = "".join(f"<th>{_e(name + run_marks(r))}</th>" for name, r in results.items())
-    body = "".join(f"<tr><td>{_e(row.label)}</td>" + "".join(f"<td>{number(c.ours)}</td>" for c in row.cells)
+    head = "".join(f"<th>{escape(name + run_marks(r))}</th>" for name, r in results.items())
+    body = "".join(f"<tr><td>{escape(row.label)}</td>" + "".join(f"<td>{number(c.ours)}</td>" for c in row.cells)
                    + "</tr>" for row in score_rows(report, defined_only=True))
     return f"<table id=\"scores\"><tr><th>score</th>{head}</tr>{body}</table>"
 
@@ -179,11 +180,11 @@ def _against_table(report: Mapping[str, Any]) -> str:
     rows = []
     for row, c in against_paper(score_rows(report)):
         css = "" if c.verdict is None else " class=\"pass\"" if c.verdict else " class=\"fail\""
-        rows.append(f"<tr data-score=\"{_e(row.key)}\" data-strategy=\"{_e(c.strategy)}\"><td>{_e(row.label)}</td>"
-                    f"<td>{_e(c.strategy)}</td><td>{number(c.ours)}</td><td>{number(c.paper)}</td>"
+        rows.append(f"<tr data-score=\"{escape(row.key)}\" data-strategy=\"{escape(c.strategy)}\"><td>{escape(row.label)}</td>"
+                    f"<td>{escape(c.strategy)}</td><td>{number(c.ours)}</td><td>{number(c.paper)}</td>"
                     f"<td>{number(c.deviation, '.3g', signed=True)}</td>"
                     f"<td>{number(c.deviation_pct, '.1f', signed=True)}</td>"
-                    f"<td{css} title=\"{_e('; '.join(c.why))}\">{c.verdict_text}</td></tr>")
+                    f"<td{css} title=\"{escape('; '.join(c.why))}\">{c.verdict_text}</td></tr>")
     if not rows:
         return ""
     return ("<h2>Against the paper</h2><p>ours - paper: the deviation, in the score's unit and in % of the "
@@ -194,8 +195,8 @@ def _against_table(report: Mapping[str, Any]) -> str:
 
 def _criteria_list(report: Mapping[str, Any]) -> str:
     """Each criterion checked, strategy by strategy, with its line (what was measured against what)."""
-    items = [f"<li{'' if o['passed'] else ' class=fail'}>{_e(name)}: {'held' if o['passed'] else 'FAILED'}: "
-             f"{_e(o['why'])}</li>" for name, result in report["results"].items() for o in result.get("criteria") or []]
+    items = [f"<li{'' if o['passed'] else ' class=fail'}>{escape(name)}: {'held' if o['passed'] else 'FAILED'}: "
+             f"{escape(o['why'])}</li>" for name, result in report["results"].items() for o in result.get("criteria") or []]
     return "<h2>Criteria</h2><ul id=\"criteria\">" + "".join(items) + "</ul>" if items else ""
 
 

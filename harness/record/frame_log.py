@@ -348,10 +348,11 @@ class FrameLog:
         self.close()
 
 
-class UncountedFrameLog:
-    """A run whose frames are not kept: a sweep's point (:mod:`harness.sweep`), fully determined by its
-    settings, keeps its scores, and ``hil run`` with the same settings gives its frame log bit for bit. It
-    counts the frames, as :class:`FrameLog` does, and writes nothing (no writer process either)."""
+class UnkeptFrameLog:
+    """The frame log of a run whose frames are not kept: a sweep's point (:mod:`harness.sweep`), fully
+    determined by its settings, keeps its scores, and ``hil run`` with the same settings gives its frame log
+    bit for bit. It counts the frames, as :class:`FrameLog` does, and writes nothing (no writer process
+    either)."""
 
     path = None
     stalls = 0

@@ -27,7 +27,6 @@ map per score, a panel per strategy, over the first two axes (the others at thei
 
 from __future__ import annotations
 
-import html
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -37,8 +36,8 @@ from typing import Any
 import numpy as np
 
 from harness.plotting import PageFigure, colours, new_figure
-from harness.report import display_unit, number
-from harness.report_page import STYLE, figure_html
+from harness.report import display_unit, finite, number
+from harness.report_page import STYLE, escape, figure_html
 from harness.out_folder import write_whole
 from harness.sweep.files import PAGE_HTML, PAGE_MD, RESULTS_CSV, SWEEP_JSON
 from harness.sweep.spec import Axis, Point, SweepSpec
@@ -66,11 +65,6 @@ def run_state(row: Mapping[str, Any]) -> str:
     return OK if row.get("complete") else INCOMPLETE
 
 
-def _finite(value: Any) -> float | None:
-    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) \
-        and math.isfinite(value) else None
-
-
 @dataclass(frozen=True)
 class Base:
     """Where an axis's base is, in the axis's values as given: ``target`` (1 for a relative axis, the base
@@ -88,7 +82,7 @@ def axis_bases(spec: SweepSpec, base_values: Mapping[str, Any]) -> dict[str, Bas
     equally near values, the first."""
     bases = {}
     for axis in spec.axes:
-        base_value = _finite(base_values.get(axis.path))
+        base_value = finite(base_values.get(axis.path))
         note = ""
         if axis.relative:
             target = 1.0
@@ -119,12 +113,12 @@ class Results:
     def value(self, point: int, strategy: str, score: str) -> float | None:
         """The score of a run that counts (complete, no fault, no error) where it is finite, else None."""
         row = self.rows.get((point, strategy))
-        return _finite(row.get(score)) if row is not None and run_state(row) == OK else None
+        return finite(row.get(score)) if row is not None and run_state(row) == OK else None
 
     def shown(self, point: int, strategy: str, score: str) -> float | None:
         """The score wherever it is finite, a faulted or incomplete run's too (drawn hollow)."""
         row = self.rows.get((point, strategy))
-        return None if row is None else _finite(row.get(score))
+        return None if row is None else finite(row.get(score))
 
 
 def reference_point(spec: SweepSpec, points: Sequence[Point], bases: Mapping[str, Base]) -> Point | None:
@@ -319,9 +313,9 @@ class Table:
     rows: tuple[tuple[str, ...], ...]
 
     def html(self) -> str:
-        head = "".join(f"<th>{_e(c)}</th>" for c in self.head)
-        body = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in row) + "</tr>" for row in self.rows)
-        return f"<table id=\"{_e(self.id)}\"><tr>{head}</tr>{body}</table>"
+        head = "".join(f"<th>{escape(c)}</th>" for c in self.head)
+        body = "".join("<tr>" + "".join(f"<td>{escape(c)}</td>" for c in row) + "</tr>" for row in self.rows)
+        return f"<table id=\"{escape(self.id)}\"><tr>{head}</tr>{body}</table>"
 
     def markdown(self) -> list[str]:
         def line(cells: Sequence[str]) -> str:
@@ -382,15 +376,11 @@ def detail_table(table_id: str, block: Mapping[str, Any], scores: Sequence[str],
 def runs_table(spec: SweepSpec, results: Results) -> tuple[Table, int]:
     """The runs that failed, faulted or did not complete (at most :data:`LISTED_RUNS`), and how many there are."""
     marked = [(key, row) for key, row in results.rows.items() if run_state(row) != OK]
-    rows = tuple((str(point), strategy, *(number(_finite(row.get(a.path)), "g") for a in spec.axes), run_state(row),
+    rows = tuple((str(point), strategy, *(number(finite(row.get(a.path)), "g") for a in spec.axes), run_state(row),
                   str(row.get("error") or row.get("fault") or ""), str(row.get("attempts", "")))
                  for (point, strategy), row in marked[:LISTED_RUNS])
     head = ("point", "strategy", *(a.path for a in spec.axes), "state", "why", "attempts")
     return Table("runs", head, rows), len(marked)
-
-
-def _e(text: Any) -> str:
-    return html.escape(str(text), quote=True)
 
 
 def _values_text(spec: SweepSpec, axis: Axis) -> str:
@@ -419,7 +409,7 @@ def header_rows(spec: SweepSpec, results: Results, status: Mapping[str, Any], su
     sample = (f"random: {spec.sample_points} points, seed {spec.seed}" if spec.sample == "random"
               else f"grid: {len(results.points)} points")
     marked = ", ".join(f"{runs[state]} {state}" for state in (FAILED, FAULTED, INCOMPLETE))
-    seconds = _finite(status.get("seconds"))
+    seconds = finite(status.get("seconds"))
     return [
         ("sweep", f"{spec.name}: {spec.description}" if spec.description else spec.name),
         ("sweep file", f"{spec.path} (sha256 {spec.sha256[:12]})"),
@@ -496,23 +486,23 @@ def _page_html(spec: SweepSpec, status: Mapping[str, Any], header: Sequence[tupl
                sections: Sequence[Section], runs: Table, marked: int, drawn: Sequence[PageFigure]) -> str:
     title = title_of(spec, status)
     files = ", ".join(f"<a href=\"{name}\">{name}</a>" for name in (RESULTS_CSV, SWEEP_JSON, PAGE_MD))
-    head_rows = "".join(f"<tr><th>{_e(k)}</th><td{' class=fail' if v.startswith('INCOMPLETE') else ''}>{_e(v)}</td>"
+    head_rows = "".join(f"<tr><th>{escape(k)}</th><td{' class=fail' if v.startswith('INCOMPLETE') else ''}>{escape(v)}</td>"
                         "</tr>" for k, v in header) + f"<tr><th>files</th><td>{files}</td></tr>"
-    parts = [f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{_e(title)}</title>"
-             f"<style>{STYLE}</style></head><body>", f"<h1>{_e(title)}</h1>",
+    parts = [f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{escape(title)}</title>"
+             f"<style>{STYLE}</style></head><body>", f"<h1>{escape(title)}</h1>",
              f"<table class=\"header\" id=\"header\">{head_rows}</table>"]
     if not status.get("complete"):
         parts.append(f"<p class=\"banner\" id=\"status\"><strong>INCOMPLETE</strong>: {status.get('runs_done')} of "
                      f"{status.get('runs_total')} runs done; this page is of the runs so far.</p>")
-    parts += ["<h2 id=\"parameter-dependence\">Parameter dependence</h2>", f"<p>{_e(_intro(sections))}</p>"]
+    parts += ["<h2 id=\"parameter-dependence\">Parameter dependence</h2>", f"<p>{escape(_intro(sections))}</p>"]
     for section in sections:
-        parts += [f"<h3>{_e(section.title)}</h3><p>{_e(section.over)}</p>", section.table.html()]
+        parts += [f"<h3>{escape(section.title)}</h3><p>{escape(section.over)}</p>", section.table.html()]
         if section.claim:
-            parts.append(f"<p class=\"claim\">{_e(section.claim)}</p>")
+            parts.append(f"<p class=\"claim\">{escape(section.claim)}</p>")
     parts += [figure_html(figure) for figure in drawn]
     parts.append("<h2>Spreads in detail</h2>")
     for section in sections:
-        parts += [f"<h3>{_e(section.title)}</h3>", section.detail.html()]
+        parts += [f"<h3>{escape(section.title)}</h3>", section.detail.html()]
     if marked:
         parts += [f"<h2>Runs without scores that count</h2><p>{marked} run(s) failed, faulted or did not complete"
                   + (f"; the first {LISTED_RUNS} listed" if marked > LISTED_RUNS else "") + ".</p>", runs.html()]

@@ -184,10 +184,12 @@ def _lines(path: Path) -> list[str]:
 def _open_journal(path: Path):
     """The journal, to append to: a last line a kill cut short is cut off first (the next line would join it)."""
     journal = path.open("a+b")
-    journal.seek(0)
-    text = journal.read()
-    if text and not text.endswith(b"\n"):
-        journal.truncate(text.rfind(b"\n") + 1)
+    size = journal.seek(0, os.SEEK_END)
+    if size:
+        journal.seek(size - 1)
+        if journal.read(1) != b"\n":  # only then is the whole journal read, to find its last whole line
+            journal.seek(0)
+            journal.truncate(journal.read().rfind(b"\n") + 1)
     return journal
 
 
